@@ -1,0 +1,1 @@
+//! lls-bake (being written)

@@ -1,0 +1,1 @@
+//! lls-cache (being written)

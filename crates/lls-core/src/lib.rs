@@ -1,0 +1,27 @@
+//! # lls-core
+//!
+//! The ground floor of lls: everything both stages (`bake` and `render`) need
+//! and nothing either owns alone.
+//!
+//! - [`records`]: the plain-data (`#[repr(C)]`, [`bytemuck::Pod`]) records that
+//!   the cache stores and that render reads in place from the mapped file.
+//! - [`scene`] and [`obj`]: the scene model (triangles, diffuse `Kd`, one-sided
+//!   `Ke` emission) and a validating Wavefront OBJ/MTL loader.
+//! - [`ray`] and [`bvh`]: watertight ray–triangle intersection, floating-point
+//!   error bounds and robust ray spawning, and closest-hit / occlusion
+//!   queries over an obvhs CWBVH that can live in borrowed (mapped) memory.
+//! - [`camera`]: the camera JSON format and pinhole ray generation.
+//! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
+//! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
+#![deny(missing_docs)]
+
+pub mod bvh;
+pub mod camera;
+pub mod image;
+pub mod obj;
+pub mod ray;
+pub mod records;
+pub mod sampling;
+pub mod scene;
+
+pub use glam::Vec3;

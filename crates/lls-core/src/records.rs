@@ -1,0 +1,150 @@
+//! Plain-data records shared by bake, the cache and render.
+//!
+//! Every type here is `#[repr(C)]`, [`Pod`] and free of padding, so a slice of
+//! them can be written to the cache as raw little-endian bytes and borrowed
+//! back from a memory map without copying. Vectors are `[f32; 3]`, never
+//! glam's `Vec3A` (whose fourth lane is garbage). The sizes are asserted at
+//! compile time: changing one is a cache-format change.
+
+use bytemuck::{Pod, Zeroable};
+
+/// One triangle: its three vertices in the order of the file. The geometric
+/// normal is `(v[1]-v[0]) x (v[2]-v[0])`; the front side is the side it points
+/// to (the vertices wind counter-clockwise seen from there).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct Triangle {
+    /// Vertex positions.
+    pub v: [[f32; 3]; 3],
+}
+
+/// A diffuse material: Lambertian reflectance on both sides, and emitted
+/// radiance from the front face only.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct Material {
+    /// Diffuse reflectance `Kd`, each channel in `[0, 1]`.
+    pub kd: [f32; 3],
+    /// Emitted radiance `Ke` (front face only), each channel `>= 0`.
+    pub ke: [f32; 3],
+}
+
+/// An emitting triangle with its place in the power distribution.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct Emitter {
+    /// Index of the triangle in the scene's triangle array.
+    pub triangle: u32,
+    /// Area of the triangle.
+    pub area: f32,
+    /// Emitted power: `area * pi * luminance(Ke)`.
+    pub power: f32,
+    /// Inclusive cumulative share of the total power: the last emitter's is 1.
+    pub cdf: f32,
+}
+
+/// The VPL sits on an emitter: it emits with a one-sided cosine lobe from the
+/// front face, and `flux` is the emitted power it carries.
+pub const VPL_ON_LIGHT: u32 = 0;
+/// The VPL sits on a reflector: `normal` faces the side the light arrived
+/// from, and `flux` already includes that surface's `Kd`.
+pub const VPL_ON_REFLECTOR: u32 = 1;
+
+/// A virtual point light.
+///
+/// The radiance it sends toward a direction `w` (unit, leaving the VPL) is
+/// `flux * max(0, dot(normal, w)) / pi`, divided by the number of light paths
+/// already (bake normalises by paths, not by VPLs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct Vpl {
+    /// Position on the surface.
+    pub pos: [f32; 3],
+    /// Bound on the absolute floating-point error of `pos`, per axis, used to
+    /// offset shadow rays that end at the VPL.
+    pub pos_err: [f32; 3],
+    /// Unit normal of the side the VPL lights.
+    pub normal: [f32; 3],
+    /// RGB flux (already divided by the number of light paths).
+    pub flux: [f32; 3],
+    /// [`VPL_ON_LIGHT`] or [`VPL_ON_REFLECTOR`].
+    pub kind: u32,
+    /// Index of the triangle the VPL sits on.
+    pub triangle: u32,
+}
+
+/// A surface sampling point: the seed of one cell.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct Ssp {
+    /// Position on the surface.
+    pub pos: [f32; 3],
+    /// Unit normal of the side of the surface this cell covers (turned toward
+    /// the side the sampling line came from).
+    pub normal: [f32; 3],
+    /// Index of the triangle the point lies on.
+    pub triangle: u32,
+    /// Index of the cell's entry in the cell table (equal to the SSP index).
+    pub cell: u32,
+}
+
+/// One node of the flat kd-tree over SSPs.
+///
+/// The tree is implicit and balanced: node `i` has children `2i+1` and `2i+2`,
+/// and stores SSP `ssp` as its splitting point; `axis` is 0, 1 or 2, or 3 for
+/// a leaf. The node array has exactly one node per SSP.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct KdNode {
+    /// Index of the SSP stored at this node.
+    pub ssp: u32,
+    /// Split axis (0 = x, 1 = y, 2 = z) or 3 for a node without children.
+    pub axis: u32,
+}
+
+/// Per-cell header of the local light set.
+///
+/// The cell's entries are `entries[first .. first + n_full + n_partial]`: the
+/// fully visible VPLs come first, then the partly visible ones.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct CellInfo {
+    /// Index of the cell's first entry.
+    pub first: u32,
+    /// Number of fully visible VPLs.
+    pub n_full: u32,
+    /// Number of partly visible VPLs.
+    pub n_partial: u32,
+    /// Number of sample points the visibility was estimated from (0: the cell
+    /// has no usable light set and render falls back to all VPLs).
+    pub n_samples: u32,
+    /// Sum of the expected contributions (luminance) of the fully visible VPLs.
+    pub full_total: f32,
+    /// Radius of the cell: the largest distance from the SSP to one of its
+    /// sample points (0 where the cell has only its SSP).
+    pub radius: f32,
+}
+
+/// One VPL in a cell's local light set.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct CellEntry {
+    /// Index into the VPL array.
+    pub vpl: u32,
+    /// For a fully visible VPL: the inclusive cumulative share of
+    /// `full_total` up to and including this entry (the importance table;
+    /// the last fully visible entry of a cell has 1). For a partly visible
+    /// VPL: the fraction of the cell's sample points that see it.
+    pub value: f32,
+}
+
+const _: () = {
+    assert!(size_of::<Triangle>() == 36);
+    assert!(size_of::<Material>() == 24);
+    assert!(size_of::<Emitter>() == 16);
+    assert!(size_of::<Vpl>() == 56);
+    assert!(size_of::<Ssp>() == 32);
+    assert!(size_of::<KdNode>() == 8);
+    assert!(size_of::<CellInfo>() == 24);
+    assert!(size_of::<CellEntry>() == 8);
+};

@@ -1,0 +1,1 @@
+//! lls-render (being written)
