@@ -1,1 +1,205 @@
-fn main() {}
+//! `bake`: scene in, local-light-set cache out.
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use lls_bake::{BakeParams, bake, progress::Bars};
+use lls_cache::{CacheContents, CacheMeta, hash_files, write_cache};
+use lls_core::obj::load_obj;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Bake a scene's virtual point lights, cells and local light sets into a
+/// cache that `render` maps.
+///
+/// The defaults were chosen from the measured time/error front
+/// (BENCHMARKS.md): on the Cornell box they give about 3000 VPLs and 8192
+/// cells of about 25 samples.
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// The scene: a Wavefront OBJ (with its MTL files beside it).
+    scene: PathBuf,
+    /// Where to write the cache (written to a temporary file, then renamed).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Light paths; each leaves one VPL on a light and one per bounce.
+    #[arg(long, default_value_t = BakeParams::default().light_paths)]
+    light_paths: u64,
+    /// Most bounces (reflector VPLs) per light path.
+    #[arg(long, default_value_t = BakeParams::default().max_bounces)]
+    max_bounces: u32,
+    /// Number of cells (surface sampling points).
+    #[arg(long, default_value_t = BakeParams::default().cells)]
+    cells: u32,
+    /// Mean sample points per cell, the SSP included (the sketch: 25).
+    #[arg(long, default_value_t = BakeParams::default().cell_samples)]
+    cell_samples: u32,
+    /// Cells with fewer samples get no light set (render tests all VPLs there).
+    #[arg(long, default_value_t = BakeParams::default().min_cell_samples)]
+    min_cell_samples: u32,
+    /// Minimum cosine between a point's normal and its cell's.
+    #[arg(long, default_value_t = BakeParams::default().normal_cos)]
+    normal_cos: f32,
+    /// Seed of every random decision.
+    #[arg(long, default_value_t = BakeParams::default().seed)]
+    seed: u64,
+    /// Worker threads (default: all cores). The cache does not depend on it.
+    #[arg(short = 'j', long)]
+    threads: Option<usize>,
+    /// Also write the summary as JSON here.
+    #[arg(long)]
+    stats: Option<PathBuf>,
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("bake: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let args = Args::parse();
+    if let Some(j) = args.threads {
+        if j == 0 {
+            bail!("-j: must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(j)
+            .build_global()
+            .context("cannot start the thread pool")?;
+    }
+    let t0 = Instant::now();
+    let (scene, report) = load_obj(&args.scene)?;
+    for w in &report.warnings {
+        eprintln!("bake: warning: {w}");
+    }
+    let load_s = t0.elapsed().as_secs_f64();
+    eprintln!(
+        "scene: {} triangles, {} materials ({} degenerate triangles dropped) in {load_s:.2} s",
+        report.triangles, report.materials, report.degenerate_dropped
+    );
+    let scene_hash = hash_files(&report.files)?;
+    let params = BakeParams {
+        light_paths: args.light_paths,
+        max_bounces: args.max_bounces,
+        cells: args.cells,
+        cell_samples: args.cell_samples,
+        min_cell_samples: args.min_cell_samples,
+        normal_cos: args.normal_cos,
+        seed: args.seed,
+        ..BakeParams::default()
+    };
+    let out = bake(&scene, &params, &Bars::new())
+        .with_context(|| format!("{}", args.scene.display()))?;
+
+    let t = Instant::now();
+    let mut stats = out.stats.clone();
+    stats.insert("time_load_s".into(), load_s);
+    let scene_name = args
+        .scene
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    // Timings vary run to run: they are printed and written to --stats but
+    // kept out of the cache, whose bytes must not depend on anything but the
+    // inputs.
+    let cached_stats = out
+        .stats
+        .iter()
+        .filter(|(k, _)| !k.starts_with("time_"))
+        .map(|(k, v)| (k.clone(), *v))
+        .collect();
+    let meta = CacheMeta {
+        producer: format!("lls {}", env!("CARGO_PKG_VERSION")),
+        scene_name,
+        scene_hash,
+        seed: params.seed,
+        light_paths: params.light_paths,
+        max_bounces: params.max_bounces,
+        cells: params.cells,
+        cell_samples: params.cell_samples,
+        normal_cos: out.rule.normal_cos,
+        plane_slope: out.rule.plane_slope,
+        cell_max_dist: out.rule.max_dist,
+        scene_center: out.scene_center,
+        scene_radius: out.scene_radius,
+        stats: cached_stats,
+    };
+    let contents = CacheContents {
+        meta: &meta,
+        triangles: &scene.triangles,
+        tri_material: &scene.tri_material,
+        materials: &scene.materials,
+        bvh_nodes: &out.bvh.nodes,
+        bvh_prims: &out.bvh.prim_indices,
+        emitters: &out.emitters,
+        vpls: &out.vpls,
+        ssps: &out.ssps,
+        kd_nodes: &out.kd_nodes,
+        cells: &out.cells,
+        cell_entries: &out.cell_entries,
+    };
+    let size = write_cache(&args.output, &contents)?;
+    stats.insert("time_write_s".into(), t.elapsed().as_secs_f64());
+    stats.insert("cache_bytes".into(), size as f64);
+    stats.insert("time_total_s".into(), t0.elapsed().as_secs_f64());
+    print_summary(&args.output, &stats);
+    if let Some(p) = &args.stats {
+        let text = serde_json::to_string_pretty(&stats)?;
+        std::fs::write(p, text).with_context(|| format!("{}: cannot write stats", p.display()))?;
+    }
+    Ok(())
+}
+
+fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, f64>) {
+    let g = |k: &str| s.get(k).copied().unwrap_or(0.0);
+    let cells = g("cells").max(1.0);
+    println!("cache      {}", path.display());
+    println!(
+        "vpls       {} ({} on lights, {} bounced)",
+        g("vpls"),
+        g("vpls_on_lights"),
+        g("vpls_bounced")
+    );
+    println!(
+        "cells      {} ({} without a light set), samples per cell mean {:.1} min {} max {}, {} unassigned",
+        g("cells"),
+        g("cells_without_set"),
+        g("samples_per_cell_mean"),
+        g("samples_per_cell_min"),
+        g("samples_per_cell_max"),
+        g("samples_unassigned")
+    );
+    println!(
+        "pairs      fully visible {:.1}%, partly {:.1}%, invisible {:.1}% ({:.1}% culled without a ray)",
+        100.0 * g("share_full"),
+        100.0 * g("share_partial"),
+        100.0 * g("share_invisible"),
+        100.0 * g("pairs_culled") / (g("pairs_full") + g("pairs_partial") + g("pairs_invisible")).max(1.0)
+    );
+    println!(
+        "rays       {} shadow rays ({:.1} per cell per VPL)",
+        g("shadow_rays"),
+        g("shadow_rays") / (cells * g("vpls").max(1.0))
+    );
+    println!(
+        "time       load {:.2} s, bvh {:.2} s, vpls {:.2} s, cells {:.2} s, light sets {:.2} s, write {:.2} s, total {:.2} s",
+        g("time_load_s"),
+        g("time_bvh_s"),
+        g("time_vpls_s"),
+        g("time_cells_s"),
+        g("time_lightsets_s"),
+        g("time_write_s"),
+        g("time_total_s")
+    );
+    use lls_core::records::{CellEntry, CellInfo, KdNode, Ssp};
+    let per_cell = (size_of::<CellInfo>() + size_of::<Ssp>() + size_of::<KdNode>()) as f64;
+    let set_bytes = g("cell_entries") * size_of::<CellEntry>() as f64 + cells * per_cell;
+    println!(
+        "size       {:.2} MiB; light sets {} entries, {:.0} bytes per cell",
+        g("cache_bytes") / (1024.0 * 1024.0),
+        g("cell_entries"),
+        set_bytes / cells
+    );
+}

@@ -1,1 +1,310 @@
-fn main() {}
+//! `render`: map a baked cache and shade frames or whole walkthroughs.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, ValueEnum};
+use lls_cache::{Cache, OpenOptions, hash_files};
+use lls_core::camera::{Camera, CameraDesc};
+use lls_core::image::{Image, compare};
+use lls_render::walk::CameraPath;
+use lls_render::{Counters, DEFAULT_CLAMP, Mode, RenderOptions, Renderer};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ModeArg {
+    /// Local light sets (the fast one).
+    Lls,
+    /// Every VPL shadow-tested (classic instant radiosity).
+    AllVpls,
+    /// Unbiased path tracing (ground truth).
+    Path,
+}
+
+/// Render frames from a cache made by `bake`.
+///
+/// One frame: `render CACHE --camera CAM.json -o OUT.exr`.
+/// A walkthrough: `render CACHE --path PATH.json --out-dir DIR [--frames A..B]`.
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// The cache file written by `bake`.
+    cache: PathBuf,
+    /// Camera JSON of a single frame.
+    #[arg(long, conflicts_with = "path", required_unless_present = "path")]
+    camera: Option<PathBuf>,
+    /// Output EXR of a single frame.
+    #[arg(short, long, requires = "camera")]
+    output: Option<PathBuf>,
+    /// Walkthrough JSON (keyframes).
+    #[arg(long, requires = "out_dir")]
+    path: Option<PathBuf>,
+    /// Folder for the walkthrough's frames (frame_0000.exr, .png, stats.json).
+    #[arg(long)]
+    out_dir: Option<PathBuf>,
+    /// Sub-range of the walkthrough's frames, `A..B` (B excluded).
+    #[arg(long, requires = "path")]
+    frames: Option<String>,
+    /// Image width (wins over the camera file's).
+    #[arg(long)]
+    width: Option<u32>,
+    /// Image height (wins over the camera file's).
+    #[arg(long)]
+    height: Option<u32>,
+    /// Samples per pixel.
+    #[arg(long, default_value_t = 1)]
+    spp: u32,
+    /// Shading mode.
+    #[arg(long, value_enum, default_value_t = ModeArg::Lls)]
+    mode: ModeArg,
+    /// Importance samples from each cell's fully visible VPLs (0: add all).
+    #[arg(long, default_value_t = 0)]
+    is_samples: u32,
+    /// Singularity clamp, relative to the scene radius (0: off).
+    #[arg(long, default_value_t = DEFAULT_CLAMP)]
+    clamp: f32,
+    /// Longest path of `--mode path`, in bounces.
+    #[arg(long, default_value_t = 1000)]
+    max_depth: u32,
+    /// Also write an sRGB PNG preview (single frame).
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Exposure of the PNG previews, in stops.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    exposure: f32,
+    /// Write the frame's figures as JSON here.
+    #[arg(long)]
+    stats: Option<PathBuf>,
+    /// Compare with this EXR (same size) and report the error.
+    #[arg(long)]
+    compare: Option<PathBuf>,
+    /// Seed of the per-pixel random numbers.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads (default: all cores). Images do not depend on it.
+    #[arg(short = 'j', long)]
+    threads: Option<usize>,
+    /// Refuse the cache unless it was baked from this scene (content hash).
+    #[arg(long)]
+    scene: Option<PathBuf>,
+    /// Skip checksum verification when opening the cache.
+    #[arg(long)]
+    no_verify: bool,
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("render: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let args = Args::parse();
+    if let Some(j) = args.threads {
+        if j == 0 {
+            bail!("-j: must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(j)
+            .build_global()
+            .context("cannot start the thread pool")?;
+    }
+    if args.spp == 0 {
+        bail!("--spp: must be at least 1");
+    }
+    if !(args.clamp >= 0.0 && args.clamp.is_finite()) {
+        bail!("--clamp: must be finite and >= 0");
+    }
+    let opts = RenderOptions {
+        mode: match args.mode {
+            ModeArg::Lls => Mode::Lls,
+            ModeArg::AllVpls => Mode::AllVpls,
+            ModeArg::Path => Mode::Path,
+        },
+        spp: args.spp,
+        seed: args.seed,
+        is_samples: args.is_samples,
+        clamp: args.clamp,
+        max_depth: args.max_depth,
+    };
+    let reference = match &args.compare {
+        Some(p) => Some(Image::read_exr(p)?),
+        None => None,
+    };
+
+    let t_open = Instant::now();
+    let expected_scene_hash = match &args.scene {
+        Some(obj) => {
+            let (_, report) = lls_core::obj::load_obj(obj)?;
+            Some(hash_files(&report.files)?)
+        }
+        None => None,
+    };
+    let cache = Cache::open(
+        &args.cache,
+        &OpenOptions {
+            verify_checksums: !args.no_verify,
+            expected_scene_hash,
+        },
+    )?;
+    let renderer = Renderer::new(&cache).with_context(|| args.cache.display().to_string())?;
+    let open_s = t_open.elapsed().as_secs_f64();
+
+    let ctx = Ctx {
+        args: &args,
+        opts: &opts,
+        renderer: &renderer,
+        open_s,
+        reference: reference.as_ref(),
+    };
+    if let Some(cam) = &args.camera {
+        let Some(out) = &args.output else {
+            bail!("-o/--output: required with --camera");
+        };
+        let desc = CameraDesc::load(cam)?;
+        let stats = ctx.frame(&desc, 0, out, args.png.as_deref())?;
+        if let Some(p) = &args.stats {
+            write_json(p, &stats)?;
+        }
+    } else if let Some(path) = &args.path {
+        let Some(dir) = &args.out_dir else {
+            bail!("--out-dir: required with --path");
+        };
+        let walk = CameraPath::load(path)?;
+        let (a, b) = match &args.frames {
+            Some(r) => parse_range(r, walk.frames)?,
+            None => (0, walk.frames),
+        };
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create the output folder", dir.display()))?;
+        let mut all = Vec::new();
+        for f in a..b {
+            let desc = walk.camera_at(f);
+            let exr = dir.join(format!("frame_{f:04}.exr"));
+            let png = dir.join(format!("frame_{f:04}.png"));
+            let mut s = ctx.frame(&desc, u64::from(f), &exr, Some(&png))?;
+            s["frame"] = json!(f);
+            all.push(s);
+        }
+        let stats_path = args
+            .stats
+            .clone()
+            .unwrap_or_else(|| dir.join(format!("stats_{a:04}_{b:04}.json")));
+        write_json(&stats_path, &Value::Array(all))?;
+        eprintln!("frames {a}..{b} written to {}", dir.display());
+    }
+    Ok(())
+}
+
+struct Ctx<'a> {
+    args: &'a Args,
+    opts: &'a RenderOptions,
+    renderer: &'a Renderer<'a>,
+    open_s: f64,
+    reference: Option<&'a Image>,
+}
+
+impl Ctx<'_> {
+    fn frame(&self, desc: &CameraDesc, frame: u64, exr: &Path, png: Option<&Path>) -> Result<Value> {
+        let width = self.args.width.or(desc.width).unwrap_or(640);
+        let height = self.args.height.or(desc.height).unwrap_or(480);
+        let camera = Camera::new(desc, width, height)?;
+        let t = Instant::now();
+        let bar = progress_bar(u64::from(height));
+        let (img, c) = self
+            .renderer
+            .render(&camera, self.opts, frame, &|n| bar.set_position(n));
+        bar.finish_and_clear();
+        let render_s = t.elapsed().as_secs_f64();
+        img.write_exr(exr)?;
+        if let Some(p) = png {
+            img.write_png(p, self.args.exposure)?;
+        }
+        let mut stats = self.stats(width, height, &c, render_s);
+        if let Some(r) = self.reference {
+            let m = compare(&img, r).with_context(|| {
+                format!(
+                    "--compare {}",
+                    self.args.compare.as_deref().unwrap_or(Path::new("")).display()
+                )
+            })?;
+            for (k, v) in [
+                ("rmse", m.rmse),
+                ("rel_rmse", m.rel_rmse),
+                ("relmse", m.relmse),
+                ("mae", m.mae),
+                ("mean_ratio", m.mean_ratio),
+            ] {
+                stats[k] = json!(v);
+            }
+            println!(
+                "compare: rmse {:.6} rel_rmse {:.6} relmse {:.6} mae {:.6} mean_ratio {:.6}",
+                m.rmse, m.rel_rmse, m.relmse, m.mae, m.mean_ratio
+            );
+        }
+        let px = f64::from(width) * f64::from(height);
+        println!(
+            "frame {frame}: {} {width}x{height} {} spp in {render_s:.3} s, {:.2} shadow rays/px, {:.1} VPL evaluations/px, {} fallback points -> {}",
+            self.opts.mode.name(),
+            self.opts.spp,
+            c.shadow_rays as f64 / px,
+            c.vpl_evaluations as f64 / px,
+            c.fallback_points,
+            exr.display()
+        );
+        Ok(stats)
+    }
+
+    fn stats(&self, width: u32, height: u32, c: &Counters, render_s: f64) -> Value {
+        json!({
+            "width": width,
+            "height": height,
+            "spp": self.opts.spp,
+            "mode": self.opts.mode.name(),
+            "is_samples": self.opts.is_samples,
+            "clamp": self.opts.clamp,
+            "seconds": self.open_s + render_s,
+            "cache_open_seconds": self.open_s,
+            "render_seconds": render_s,
+            "primary_rays": c.primary_rays,
+            "shadow_rays": c.shadow_rays,
+            "vpl_evaluations": c.vpl_evaluations,
+            "fallback_points": c.fallback_points,
+            "cell_points": c.cell_points,
+            "nonfinite_samples": c.nonfinite_samples,
+            "vpls": self.renderer.vpl_count(),
+            "cells": self.renderer.cell_count(),
+            "resident_bytes": lls_render::resident_bytes(),
+        })
+    }
+}
+
+fn progress_bar(len: u64) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(len)
+    } else {
+        indicatif::ProgressBar::hidden()
+    }
+}
+
+fn parse_range(r: &str, frames: u32) -> Result<(u32, u32)> {
+    let Some((a, b)) = r.split_once("..") else {
+        bail!("--frames {r}: expected A..B");
+    };
+    let a: u32 = a.trim().parse().with_context(|| format!("--frames {r}: bad start"))?;
+    let b: u32 = b.trim().parse().with_context(|| format!("--frames {r}: bad end"))?;
+    if a >= b || b > frames {
+        bail!("--frames {r}: need A < B <= {frames} (the path's frame count)");
+    }
+    Ok((a, b))
+}
+
+fn write_json(path: &Path, v: &Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(v)?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("{}: cannot write", path.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))?;
+    Ok(())
+}

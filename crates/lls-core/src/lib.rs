@@ -10,6 +10,8 @@
 //! - [`ray`] and [`bvh`]: watertight ray–triangle intersection, floating-point
 //!   error bounds and robust ray spawning, and closest-hit / occlusion
 //!   queries over an obvhs CWBVH that can live in borrowed (mapped) memory.
+//! - [`cells`]: the flat kd-tree over surface sampling points and the side-
+//!   and normal-aware cell lookup shared by bake and render.
 //! - [`camera`]: the camera JSON format and pinhole ray generation.
 //! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
 //! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
@@ -17,6 +19,7 @@
 
 pub mod bvh;
 pub mod camera;
+pub mod cells;
 pub mod image;
 pub mod obj;
 pub mod ray;

@@ -1,1 +1,252 @@
-//! lls-render (being written)
+//! # lls-render
+//!
+//! The second stage of lls: shades frames from a mapped cache, never
+//! recomputing what the bake stored.
+//!
+//! - [`Renderer`] borrows every array from an open [`lls_cache::Cache`] and
+//!   shades a camera's frame in one of three [`Mode`]s: `lls` (local light
+//!   sets), `all-vpls` (classic instant radiosity, every VPL shadow-tested)
+//!   and `path` (an unbiased path tracer, the ground truth).
+//! - [`walk`] reads walkthrough files and interpolates cameras along them.
+//!
+//! Every pixel's random numbers come from a counter-based generator keyed by
+//! (seed, frame, pixel), so an image does not depend on the thread count and
+//! a frame rendered alone equals the same frame of a whole walkthrough.
+#![deny(missing_docs)]
+
+pub mod shade;
+pub mod walk;
+
+use lls_cache::Cache;
+use lls_core::bvh::{BvhError, Tracer};
+use lls_core::camera::Camera;
+use lls_core::cells::{CellRule, KdTree};
+use lls_core::image::Image;
+use lls_core::records::{CellEntry, CellInfo, Emitter, Material, Vpl};
+use lls_core::sampling::Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// How a frame is shaded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Local light sets: fully visible VPLs without shadow rays (optionally
+    /// importance-sampled), partly visible ones shadow-tested, invisible ones
+    /// skipped.
+    Lls,
+    /// Every VPL shadow-tested: classic instant radiosity.
+    AllVpls,
+    /// Unbiased path tracing with next-event estimation.
+    Path,
+}
+
+impl Mode {
+    /// The name used on the command line and in stats files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Lls => "lls",
+            Mode::AllVpls => "all-vpls",
+            Mode::Path => "path",
+        }
+    }
+}
+
+/// Options of one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderOptions {
+    /// Shading mode.
+    pub mode: Mode,
+    /// Samples (primary rays) per pixel.
+    pub spp: u32,
+    /// Seed of the per-pixel generators.
+    pub seed: u64,
+    /// Importance samples drawn from a cell's fully visible VPLs; 0 adds
+    /// them all.
+    pub is_samples: u32,
+    /// Singularity clamp of the VPL modes: the geometry term uses
+    /// `max(d^2, (clamp * scene_radius)^2)`; 0 switches it off.
+    pub clamp: f32,
+    /// Longest path in `path` mode, in bounces (Russian roulette ends most
+    /// paths much sooner).
+    pub max_depth: u32,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            mode: Mode::Lls,
+            spp: 1,
+            seed: 1,
+            is_samples: 0,
+            clamp: DEFAULT_CLAMP,
+            max_depth: 1000,
+        }
+    }
+}
+
+/// Default singularity clamp, relative to the scene radius (chosen by the
+/// error against `path`; see BENCHMARKS.md).
+pub const DEFAULT_CLAMP: f32 = 0.05;
+
+/// Counters of one frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Counters {
+    /// Camera rays.
+    pub primary_rays: u64,
+    /// Shadow rays (VPL tests, fallbacks, next-event estimation).
+    pub shadow_rays: u64,
+    /// VPL contributions evaluated.
+    pub vpl_evaluations: u64,
+    /// Shading points with no usable cell (shaded with all VPLs, tested).
+    pub fallback_points: u64,
+    /// Shading points that found a cell.
+    pub cell_points: u64,
+    /// Samples dropped because they were not finite (should stay 0).
+    pub nonfinite_samples: u64,
+}
+
+impl Counters {
+    fn add(&mut self, o: &Counters) {
+        self.primary_rays += o.primary_rays;
+        self.shadow_rays += o.shadow_rays;
+        self.vpl_evaluations += o.vpl_evaluations;
+        self.fallback_points += o.fallback_points;
+        self.cell_points += o.cell_points;
+        self.nonfinite_samples += o.nonfinite_samples;
+    }
+}
+
+/// Why a renderer could not be made.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RenderError {
+    /// The cached BVH does not index its arrays consistently.
+    #[error("cache BVH: {0}")]
+    Bvh(#[from] BvhError),
+    /// A requested option cannot be honoured.
+    #[error("bad option {name}: {why}")]
+    BadOption {
+        /// The option's command-line name.
+        name: &'static str,
+        /// What is wrong.
+        why: String,
+    },
+}
+
+/// A renderer over the arrays of one mapped cache.
+pub struct Renderer<'a> {
+    pub(crate) tracer: Tracer<'a>,
+    pub(crate) tri_material: &'a [u32],
+    pub(crate) materials: &'a [Material],
+    pub(crate) emitters: &'a [Emitter],
+    pub(crate) emitter_power: f32,
+    pub(crate) vpls: &'a [Vpl],
+    pub(crate) kd: KdTree<'a>,
+    pub(crate) cells: &'a [CellInfo],
+    pub(crate) entries: &'a [CellEntry],
+    pub(crate) rule: CellRule,
+    pub(crate) scene_radius: f32,
+}
+
+impl<'a> Renderer<'a> {
+    /// Borrows everything from `cache` (which has validated its arrays).
+    pub fn new(cache: &'a Cache) -> Result<Self, RenderError> {
+        let meta = cache.meta();
+        let tracer = Tracer::new(cache.bvh_nodes(), cache.bvh_prims(), cache.triangles())?;
+        let emitters = cache.emitters();
+        Ok(Renderer {
+            tracer,
+            tri_material: cache.tri_material(),
+            materials: cache.materials(),
+            emitters,
+            emitter_power: emitters.iter().map(|e| e.power).sum(),
+            vpls: cache.vpls(),
+            kd: KdTree::new(cache.kd_nodes(), cache.ssps()),
+            cells: cache.cells(),
+            entries: cache.cell_entries(),
+            rule: CellRule {
+                normal_cos: meta.normal_cos,
+                plane_slope: meta.plane_slope,
+                max_dist: meta.cell_max_dist,
+            },
+            scene_radius: meta.scene_radius,
+        })
+    }
+
+    /// Number of VPLs in the cache.
+    pub fn vpl_count(&self) -> usize {
+        self.vpls.len()
+    }
+
+    /// Number of cells in the cache.
+    pub fn cell_count(&self) -> usize {
+        self.cells.len()
+    }
+
+    /// Renders one frame. `frame` keys the random numbers, so frame `f` of
+    /// a walkthrough is the same whether rendered alone or in sequence.
+    /// `progress` is called with the number of rows finished so far.
+    pub fn render(
+        &self,
+        camera: &Camera,
+        opts: &RenderOptions,
+        frame: u64,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> (Image, Counters) {
+        let w = camera.width();
+        let h = camera.height();
+        let done = AtomicU64::new(0);
+        let rows: Vec<(Vec<[f32; 3]>, Counters)> = (0..h)
+            .into_par_iter()
+            .map(|y| {
+                let mut c = Counters::default();
+                let mut row = Vec::with_capacity(w as usize);
+                for x in 0..w {
+                    let pixel = u64::from(y) * u64::from(w) + u64::from(x);
+                    let mut rng = Rng::new(opts.seed, frame, pixel);
+                    let mut sum = [0.0f64; 3];
+                    for _ in 0..opts.spp {
+                        let (o, d) = camera.ray(x, y, rng.next_f32(), rng.next_f32());
+                        c.primary_rays += 1;
+                        let l = self.radiance(o, d, opts, &mut rng, &mut c);
+                        if l.iter().all(|v| v.is_finite()) {
+                            for k in 0..3 {
+                                sum[k] += f64::from(l[k].max(0.0));
+                            }
+                        } else {
+                            c.nonfinite_samples += 1;
+                        }
+                    }
+                    let inv = 1.0 / f64::from(opts.spp.max(1));
+                    row.push(sum.map(|s| (s * inv) as f32));
+                }
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1);
+                (row, c)
+            })
+            .collect();
+        let mut img = Image::new(w, h);
+        let mut total = Counters::default();
+        img.pixels.clear();
+        for (row, c) in rows {
+            img.pixels.extend_from_slice(&row);
+            total.add(&c);
+        }
+        (img, total)
+    }
+}
+
+/// The process's resident set size in bytes (Linux `/proc/self/status`),
+/// or 0 where it cannot be read.
+pub fn resident_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
+}

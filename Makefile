@@ -1,0 +1,49 @@
+# lls — build, demo, test, lint, benchmarks.
+CARGO ?= cargo
+BIN := target/release
+OUT := out
+SCENE := scenes/cornell-box
+
+.PHONY: build demo test lint unit bench tradeoff tradeoff-quick native determinism clean
+
+build:
+	$(CARGO) build --release --locked
+
+## Bake the default scene, render one frame and a short walkthrough.
+demo: build
+	@mkdir -p $(OUT)
+	$(BIN)/bake $(SCENE)/cornell.obj -o $(OUT)/cornell.llsc
+	$(BIN)/render $(OUT)/cornell.llsc --camera $(SCENE)/camera.json --width 512 --height 512 \
+		-o $(OUT)/cornell.exr --png $(OUT)/cornell.png --stats $(OUT)/cornell.json
+	$(BIN)/render $(OUT)/cornell.llsc --path $(SCENE)/path.json --out-dir $(OUT)/walk
+	@echo
+	@echo "demo: image   $(OUT)/cornell.png (linear: $(OUT)/cornell.exr, figures: $(OUT)/cornell.json)"
+	@echo "demo: frames  $(OUT)/walk/frame_*.png"
+
+## The whole suite: lint, unit and end-to-end tests.
+test: lint unit
+
+unit:
+	$(CARGO) test --workspace --locked
+
+lint:
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets --locked -- -D warnings
+
+## The bake must give the same bytes at any thread count.
+determinism: build
+	@mkdir -p $(OUT)
+	$(BIN)/bake $(SCENE)/cornell.obj -o $(OUT)/det-j1.llsc -j 1 --cells 2048 --light-paths 256
+	$(BIN)/bake $(SCENE)/cornell.obj -o $(OUT)/det-j2.llsc -j 2 --cells 2048 --light-paths 256
+	@a=$$(sha256sum < $(OUT)/det-j1.llsc); b=$$(sha256sum < $(OUT)/det-j2.llsc); \
+	 echo "j1 $$a"; echo "j2 $$b"; [ "$$a" = "$$b" ] || { echo "determinism: caches differ"; exit 1; }
+
+bench:
+	$(CARGO) run --release --locked -p lls-core --example raybench
+
+## Opt-in: tuned for this CPU (changes float results: caches stop being portable).
+native:
+	RUSTFLAGS="-C target-cpu=native" $(CARGO) build --release --locked --target-dir target/native
+
+clean:
+	rm -rf $(OUT)

@@ -1,0 +1,245 @@
+//! Local light sets: per cell, which VPLs are fully, partly or not visible.
+//!
+//! For every cell and VPL, each of the cell's sample points where the two
+//! face each other (the point is in front of the VPL and the VPL in front
+//! of the point's side) casts a shadow ray:
+//!
+//! - visible from all of them: **fully visible**; render adds it without a
+//!   shadow ray. Its expected contribution, the mean over *all* the cell's
+//!   samples of `luminance(flux) * G` (with `G` clamped at a small distance
+//!   relative to the scene, so a VPL touching the cell cannot take all the
+//!   weight), drives render's importance sampling;
+//! - visible from some: **partly visible**, with the visible fraction;
+//!   render shadow-tests it;
+//! - visible from none (or facing none of the samples): **invisible**, not
+//!   stored; render skips it.
+//!
+//! Each cell's fully visible entries carry an inclusive CDF over
+//! `E_i + 0.01 * mean(E)`: the small uniform share keeps every fully visible
+//! VPL's probability above zero, so sampling stays unbiased even where the
+//! samples under-estimate a VPL.
+
+use crate::cells::{CellSet, SidePoint};
+use crate::{BakeParams, Progress};
+use glam::Vec3;
+use lls_core::bvh::Tracer;
+use lls_core::records::{CellEntry, CellInfo, Vpl};
+use lls_core::scene::{Scene, luminance};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+
+/// The geometry-term clamp of the importance weights, relative to the scene
+/// radius.
+pub const IMPORTANCE_CLAMP: f32 = 1e-2;
+
+/// Share of the uniform component in each cell's importance distribution.
+pub const UNIFORM_SHARE: f32 = 0.01;
+
+/// The classified light sets and their figures.
+pub struct LightSets {
+    /// One header per cell.
+    pub cells: Vec<CellInfo>,
+    /// All cells' entries, cell after cell.
+    pub entries: Vec<CellEntry>,
+    /// Shadow rays cast.
+    pub shadow_rays: u64,
+    /// (cell, VPL) pairs found fully visible.
+    pub pairs_full: u64,
+    /// (cell, VPL) pairs found partly visible.
+    pub pairs_partial: u64,
+    /// (cell, VPL) pairs found invisible after shadow rays.
+    pub pairs_occluded: u64,
+    /// (cell, VPL) pairs culled without a ray (facing away at every sample).
+    pub pairs_culled: u64,
+    /// Cells with too few samples to get a light set.
+    pub cells_without_set: u64,
+}
+
+impl LightSets {
+    /// Adds the light-set figures to a bake summary.
+    pub fn add_stats(&self, stats: &mut BTreeMap<String, f64>) {
+        let pairs = (self.pairs_full + self.pairs_partial + self.pairs_occluded + self.pairs_culled)
+            .max(1) as f64;
+        stats.insert("shadow_rays".into(), self.shadow_rays as f64);
+        stats.insert("pairs_full".into(), self.pairs_full as f64);
+        stats.insert("pairs_partial".into(), self.pairs_partial as f64);
+        stats.insert(
+            "pairs_invisible".into(),
+            (self.pairs_occluded + self.pairs_culled) as f64,
+        );
+        stats.insert("pairs_culled".into(), self.pairs_culled as f64);
+        stats.insert("share_full".into(), self.pairs_full as f64 / pairs);
+        stats.insert("share_partial".into(), self.pairs_partial as f64 / pairs);
+        stats.insert(
+            "share_invisible".into(),
+            (self.pairs_occluded + self.pairs_culled) as f64 / pairs,
+        );
+        stats.insert("cells_without_set".into(), self.cells_without_set as f64);
+        stats.insert("cell_entries".into(), self.entries.len() as f64);
+    }
+}
+
+#[derive(Default)]
+struct CellResult {
+    info: CellInfo,
+    entries: Vec<CellEntry>,
+    rays: u64,
+    full: u64,
+    partial: u64,
+    occluded: u64,
+    culled: u64,
+}
+
+/// Classifies every VPL for every cell.
+pub fn classify(
+    _scene: &Scene,
+    tracer: &Tracer,
+    vpls: &[Vpl],
+    cells: &CellSet,
+    scene_radius: f32,
+    params: &BakeParams,
+    progress: &dyn Progress,
+) -> LightSets {
+    let n = cells.ssps.len();
+    progress.phase("light sets", n as u64);
+    let dmin = IMPORTANCE_CLAMP * scene_radius;
+    let dmin2 = dmin * dmin;
+    let results: Vec<CellResult> = (0..n)
+        .into_par_iter()
+        .map(|c| {
+            let r = classify_cell(tracer, vpls, cells, c, dmin2, params);
+            progress.tick(1);
+            r
+        })
+        .collect();
+    progress.done();
+
+    let total: usize = results.iter().map(|r| r.entries.len()).sum();
+    let mut entries = Vec::with_capacity(total);
+    let mut infos = Vec::with_capacity(n);
+    let mut sets = LightSets {
+        cells: Vec::new(),
+        entries: Vec::new(),
+        shadow_rays: 0,
+        pairs_full: 0,
+        pairs_partial: 0,
+        pairs_occluded: 0,
+        pairs_culled: 0,
+        cells_without_set: 0,
+    };
+    for r in results {
+        let mut info = r.info;
+        info.first = entries.len() as u32;
+        if info.n_samples == 0 {
+            sets.cells_without_set += 1;
+        }
+        entries.extend_from_slice(&r.entries);
+        infos.push(info);
+        sets.shadow_rays += r.rays;
+        sets.pairs_full += r.full;
+        sets.pairs_partial += r.partial;
+        sets.pairs_occluded += r.occluded;
+        sets.pairs_culled += r.culled;
+    }
+    sets.cells = infos;
+    sets.entries = entries;
+    sets
+}
+
+fn classify_cell(
+    tracer: &Tracer,
+    vpls: &[Vpl],
+    cells: &CellSet,
+    c: usize,
+    dmin2: f32,
+    params: &BakeParams,
+) -> CellResult {
+    let lo = cells.offsets[c] as usize;
+    let hi = cells.offsets[c + 1] as usize;
+    let mut pts: Vec<SidePoint> = Vec::with_capacity(hi - lo + 1);
+    pts.push(cells.ssp_points[c]);
+    pts.extend_from_slice(&cells.samples[lo..hi]);
+    let ssp = pts[0].point.p;
+    let radius = pts
+        .iter()
+        .map(|s| (s.point.p - ssp).length())
+        .fold(0.0f32, f32::max);
+    let mut out = CellResult {
+        info: CellInfo {
+            radius,
+            ..CellInfo::default()
+        },
+        ..CellResult::default()
+    };
+    if (pts.len() as u32) < params.min_cell_samples.max(1) {
+        return out;
+    }
+    let k = pts.len() as f32;
+    let mut full: Vec<(u32, f32)> = Vec::new();
+    let mut partial: Vec<CellEntry> = Vec::new();
+    for (j, v) in vpls.iter().enumerate() {
+        let pv = Vec3::from(v.pos);
+        let nv = Vec3::from(v.normal);
+        let ev = Vec3::from(v.pos_err);
+        let lum = luminance(v.flux);
+        let mut facing = 0u32;
+        let mut visible = 0u32;
+        let mut e = 0.0f32;
+        for x in &pts {
+            let w = pv - x.point.p;
+            let cx = x.normal.dot(w);
+            let cv = -nv.dot(w);
+            if !(cx > 0.0 && cv > 0.0) {
+                continue;
+            }
+            facing += 1;
+            out.rays += 1;
+            if tracer.visible(&x.point, pv, ev, nv) {
+                visible += 1;
+                let d2 = w.length_squared();
+                e += lum * cx * cv / (d2 * d2.max(dmin2));
+            }
+        }
+        if facing == 0 {
+            out.culled += 1;
+        } else if visible == 0 {
+            out.occluded += 1;
+        } else if visible == facing {
+            out.full += 1;
+            let e = e / k;
+            full.push((j as u32, if e.is_finite() { e } else { 0.0 }));
+        } else {
+            out.partial += 1;
+            partial.push(CellEntry {
+                vpl: j as u32,
+                value: visible as f32 / facing as f32,
+            });
+        }
+    }
+    let total: f32 = full.iter().map(|f| f.1).sum();
+    let mean = if full.is_empty() {
+        0.0
+    } else {
+        total / full.len() as f32
+    };
+    let floor = if mean > 0.0 { UNIFORM_SHARE * mean } else { 1.0 };
+    let wsum: f64 = full.iter().map(|f| f64::from(f.1 + floor)).sum();
+    let mut acc = 0.0f64;
+    let nf = full.len();
+    out.entries.reserve(nf + partial.len());
+    for (i, (vpl, e)) in full.into_iter().enumerate() {
+        acc += f64::from(e + floor);
+        let cdf = if i + 1 == nf {
+            1.0
+        } else {
+            (acc / wsum).min(1.0) as f32
+        };
+        out.entries.push(CellEntry { vpl, value: cdf });
+    }
+    out.entries.extend_from_slice(&partial);
+    out.info.n_full = nf as u32;
+    out.info.n_partial = partial.len() as u32;
+    out.info.n_samples = pts.len() as u32;
+    out.info.full_total = total;
+    out
+}

@@ -1,0 +1,284 @@
+//! Virtual point lights from light paths (Keller 1997, Instant Radiosity).
+//!
+//! Path `i` picks an emitting triangle by power and a uniform point on it
+//! (Halton dimensions 0–2), stores a VPL there that carries the emitted
+//! power, then leaves it along a cosine-distributed direction (dimensions
+//! 3–4) and deposits a VPL at every diffuse hit, continuing with Russian
+//! roulette on the albedo. Flux is normalised by the number of *paths*, so
+//! the estimate stays unbiased however many VPLs a path leaves.
+//!
+//! Flux convention (see [`Vpl`]): a VPL sends intensity
+//! `flux * max(0, cos) / pi` toward a direction at angle `cos` from its
+//! normal. For an on-light VPL at a point drawn with area density
+//! `p_e / A_e`, `flux = pi * Ke * A_e / (p_e * N)`; a reflector VPL's flux
+//! is the power arriving along the path times the surface's `Kd`.
+
+use crate::{BakeParams, Progress, streams};
+use glam::Vec3;
+use lls_core::bvh::Tracer;
+use lls_core::ray::{SurfacePoint, offset_ray_origin};
+use lls_core::records::{Emitter, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl};
+use lls_core::sampling::{
+    Rng, cosine_hemisphere, halton, orthonormal_basis, sample_emitter, uniform_triangle,
+};
+use lls_core::scene::{Scene, luminance};
+use rayon::prelude::*;
+use std::f32::consts::PI;
+
+/// The number of Halton dimensions used before falling back to the
+/// counter-based generator (higher Halton bases correlate badly).
+const HALTON_DIMS: u32 = 32;
+
+/// The per-path sample source: scrambled Halton for the first dimensions,
+/// then a counter-based stream keyed by the path index.
+struct PathSampler {
+    index: u64,
+    seed: u64,
+    rng: Rng,
+}
+
+impl PathSampler {
+    fn new(index: u64, seed: u64) -> Self {
+        PathSampler {
+            index,
+            seed,
+            rng: Rng::new(seed, streams::LIGHT_PATH, index),
+        }
+    }
+
+    fn get(&mut self, dim: u32) -> f32 {
+        if dim < HALTON_DIMS {
+            halton(dim, self.index, self.seed)
+        } else {
+            self.rng.next_f32()
+        }
+    }
+}
+
+/// Generates the VPLs of `params.light_paths` light paths, in path order.
+pub fn generate(
+    scene: &Scene,
+    emitters: &[Emitter],
+    tracer: &Tracer,
+    params: &BakeParams,
+    progress: &dyn Progress,
+) -> Vec<Vpl> {
+    let n = params.light_paths;
+    progress.phase("vpls", n);
+    let chunk = 4096u64;
+    let chunks: Vec<Vec<Vpl>> = (0..n.div_ceil(chunk))
+        .into_par_iter()
+        .map(|c| {
+            let mut out = Vec::new();
+            let end = ((c + 1) * chunk).min(n);
+            for i in c * chunk..end {
+                trace_path(scene, emitters, tracer, params, i, &mut out);
+            }
+            progress.tick(end - c * chunk);
+            out
+        })
+        .collect();
+    progress.done();
+    chunks.concat()
+}
+
+fn scale(c: [f32; 3], s: f32) -> [f32; 3] {
+    [c[0] * s, c[1] * s, c[2] * s]
+}
+
+fn mul(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] * b[0], a[1] * b[1], a[2] * b[2]]
+}
+
+/// Appends the VPLs of light path `i` to `out`.
+fn trace_path(
+    scene: &Scene,
+    emitters: &[Emitter],
+    tracer: &Tracer,
+    params: &BakeParams,
+    i: u64,
+    out: &mut Vec<Vpl>,
+) {
+    let mut s = PathSampler::new(i, params.seed);
+    let e = sample_emitter(emitters, s.get(0));
+    let em = &emitters[e];
+    let total_power: f32 = emitters.iter().map(|e| e.power).sum();
+    let p_e = em.power / total_power;
+    if !(p_e > 0.0) {
+        return;
+    }
+    let tri_index = em.triangle;
+    let tri = &scene.triangles[tri_index as usize];
+    let (b0, b1, b2) = uniform_triangle(s.get(1), s.get(2));
+    let sp = SurfacePoint::from_barycentric(tri, tri_index, b0, b1, b2);
+    let ke = scene.material_of(tri_index).ke;
+    let flux = scale(ke, PI * em.area / (p_e * params.light_paths as f32));
+    if !flux.iter().all(|c| c.is_finite()) {
+        return;
+    }
+    out.push(Vpl {
+        pos: sp.p.to_array(),
+        pos_err: sp.p_err.to_array(),
+        normal: sp.ng.to_array(),
+        flux,
+        kind: VPL_ON_LIGHT,
+        triangle: tri_index,
+    });
+
+    // Leave the light with a cosine lobe about its front normal: the power
+    // carried is the VPL's flux (cosine sampling cancels the lobe).
+    let mut beta = flux;
+    let mut n = sp.ng;
+    let mut dir = local_to_world(n, cosine_hemisphere(s.get(3), s.get(4)));
+    let mut origin = offset_ray_origin(sp.p, sp.p_err, n, dir);
+    for bounce in 0..params.max_bounces {
+        let Some(hit) = tracer.closest_hit(origin, dir, f32::INFINITY) else {
+            break;
+        };
+        let p = hit.point;
+        n = if p.ng.dot(dir) > 0.0 { -p.ng } else { p.ng };
+        let kd = scene.material_of(p.triangle).kd;
+        let vflux = mul(beta, kd);
+        if !(luminance(vflux) > 0.0) || !vflux.iter().all(|c| c.is_finite()) {
+            break;
+        }
+        out.push(Vpl {
+            pos: p.p.to_array(),
+            pos_err: p.p_err.to_array(),
+            normal: n.to_array(),
+            flux: vflux,
+            kind: VPL_ON_REFLECTOR,
+            triangle: p.triangle,
+        });
+        if bounce + 1 == params.max_bounces {
+            break;
+        }
+        // Russian roulette on the albedo; survivors carry beta * Kd / q.
+        let q = kd[0].max(kd[1]).max(kd[2]).min(1.0);
+        let d = 5 + 3 * bounce;
+        if s.get(d) >= q {
+            break;
+        }
+        beta = scale(vflux, 1.0 / q);
+        dir = local_to_world(n, cosine_hemisphere(s.get(d + 1), s.get(d + 2)));
+        origin = offset_ray_origin(p.p, p.p_err, n, dir);
+    }
+}
+
+/// Turns a local direction (z up) into world space about unit normal `n`.
+pub fn local_to_world(n: Vec3, l: Vec3) -> Vec3 {
+    let (t, b) = orthonormal_basis(n);
+    (t * l.x + b * l.y + n * l.z).normalize()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lls_core::bvh::build_bvh;
+    use lls_core::records::{Material, Triangle};
+
+    /// A closed unit cube room, faces inward, with a given albedo, and an
+    /// emitter quad on the ceiling.
+    pub(crate) fn furnace_box(kd: f32, ke: f32) -> Scene {
+        let mut tris = Vec::new();
+        let mut mats = Vec::new();
+        let q = |a: [f32; 3], b: [f32; 3], c: [f32; 3], d: [f32; 3]| {
+            [Triangle { v: [a, b, c] }, Triangle { v: [a, c, d] }]
+        };
+        // Inward-facing faces of [0,1]^3.
+        let faces = [
+            q([0., 0., 0.], [1., 0., 0.], [1., 0., 1.], [0., 0., 1.]), // floor, +y? check below
+            q([0., 1., 0.], [0., 1., 1.], [1., 1., 1.], [1., 1., 0.]),
+            q([0., 0., 0.], [0., 0., 1.], [0., 1., 1.], [0., 1., 0.]),
+            q([1., 0., 0.], [1., 1., 0.], [1., 1., 1.], [1., 0., 1.]),
+            q([0., 0., 0.], [0., 1., 0.], [1., 1., 0.], [1., 0., 0.]),
+            q([0., 0., 1.], [1., 0., 1.], [1., 1., 1.], [0., 1., 1.]),
+        ];
+        for f in faces {
+            for t in f {
+                // Orient inward: the normal must point toward the centre.
+                let v = t.v.map(Vec3::from);
+                let ng = (v[1] - v[0]).cross(v[2] - v[0]);
+                let c = (v[0] + v[1] + v[2]) / 3.0;
+                let t = if ng.dot(Vec3::splat(0.5) - c) > 0.0 {
+                    t
+                } else {
+                    Triangle {
+                        v: [t.v[0], t.v[2], t.v[1]],
+                    }
+                };
+                tris.push(t);
+                mats.push(0);
+            }
+        }
+        Scene {
+            triangles: tris,
+            tri_material: mats,
+            materials: vec![Material {
+                kd: [kd; 3],
+                ke: [ke; 3],
+            }],
+            material_names: vec!["m".into()],
+        }
+    }
+
+    #[test]
+    fn furnace_flux_is_conserved() {
+        // In a closed box where every surface emits Ke and reflects Kd, the
+        // VPL flux per bounce is the emitted power times Kd^k, so the total
+        // is power * 1/(1-Kd) in expectation.
+        let kd = 0.5;
+        let scene = furnace_box(kd, 1.0);
+        let emitters = scene.emitters();
+        let bvh = build_bvh(&scene.triangles);
+        let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).unwrap();
+        let params = BakeParams {
+            light_paths: 20000,
+            max_bounces: 64,
+            ..BakeParams::default()
+        };
+        let vpls = generate(&scene, &emitters, &tracer, &params, &crate::progress::Silent);
+        let emitted: f64 = vpls
+            .iter()
+            .filter(|v| v.kind == VPL_ON_LIGHT)
+            .map(|v| v.flux[0] as f64)
+            .sum();
+        let total_area = 6.0;
+        let power = std::f64::consts::PI * total_area;
+        assert!((emitted / power - 1.0).abs() < 1e-3, "emitted {emitted}");
+        let reflected: f64 = vpls
+            .iter()
+            .filter(|v| v.kind == VPL_ON_REFLECTOR)
+            .map(|v| v.flux[0] as f64)
+            .sum();
+        let expect = power * kd / (1.0 - kd);
+        assert!(
+            (reflected / expect - 1.0).abs() < 0.03,
+            "reflected {reflected} expected {expect}"
+        );
+        // Reflector VPLs face into the box.
+        for v in &vpls {
+            let n = Vec3::from(v.normal);
+            let p = Vec3::from(v.pos);
+            assert!(n.dot(Vec3::splat(0.5) - p) > 0.0);
+        }
+    }
+
+    #[test]
+    fn same_seed_same_vpls_other_seed_differs() {
+        let scene = furnace_box(0.5, 1.0);
+        let emitters = scene.emitters();
+        let bvh = build_bvh(&scene.triangles);
+        let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).unwrap();
+        let p1 = BakeParams {
+            light_paths: 300,
+            ..BakeParams::default()
+        };
+        let a = generate(&scene, &emitters, &tracer, &p1, &crate::progress::Silent);
+        let b = generate(&scene, &emitters, &tracer, &p1, &crate::progress::Silent);
+        assert_eq!(a, b);
+        let p2 = BakeParams { seed: 2, ..p1 };
+        let c = generate(&scene, &emitters, &tracer, &p2, &crate::progress::Silent);
+        assert_ne!(a, c);
+    }
+}

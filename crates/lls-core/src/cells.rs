@@ -1,0 +1,358 @@
+//! Cells: the flat kd-tree over surface sampling points (SSPs) and the
+//! side- and normal-aware lookup that maps a surface point to its cell.
+//!
+//! A cell is the part of the surface nearest to its SSP among the SSPs that
+//! are *compatible* with the point: facing the same way (normals within
+//! [`CellRule::normal_cos`]) and lying close to the point's tangent plane
+//! (the offset along the SSP's normal is at most [`CellRule::plane_slope`]
+//! times the distance). A point on one side of a thin wall therefore never
+//! lands in a cell of the other side, and a point under a table top is not
+//! taken into the table top's cell.
+//!
+//! Bake and render call the same [`KdTree::nearest_compatible`], so the
+//! points a cell's visibility was sampled from are drawn by exactly the rule
+//! that later assigns shading points to it.
+//!
+//! The tree is implicit and left-balanced (as in Jensen's photon map): node
+//! `i` has children `2i+1` and `2i+2`, one node per SSP, no pointers, so it
+//! is a plain array ([`KdNode`]) that the cache stores and render borrows.
+
+use crate::records::{KdNode, Ssp};
+use glam::Vec3;
+
+/// Leaf marker in [`KdNode::axis`].
+pub const LEAF: u32 = 3;
+
+/// The compatibility rule between a query point and an SSP.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellRule {
+    /// Minimum cosine between the query normal and the SSP normal.
+    pub normal_cos: f32,
+    /// Maximum ratio between the offset of the query from the SSP's tangent
+    /// plane and their distance.
+    pub plane_slope: f32,
+    /// Maximum distance between the query and the SSP (squared is used).
+    pub max_dist: f32,
+}
+
+impl CellRule {
+    /// Is an SSP at `s` with normal `ns` compatible with a query at `q`
+    /// with normal `nq`, and if so, at which squared distance?
+    #[inline]
+    pub fn accepts(&self, q: Vec3, nq: Vec3, s: Vec3, ns: Vec3) -> Option<f32> {
+        if nq.dot(ns) < self.normal_cos {
+            return None;
+        }
+        let w = q - s;
+        let d2 = w.length_squared();
+        if d2 > self.max_dist * self.max_dist {
+            return None;
+        }
+        let off = w.dot(ns);
+        if off * off > self.plane_slope * self.plane_slope * d2 {
+            return None;
+        }
+        Some(d2)
+    }
+}
+
+/// Borrowed view of a kd-tree over SSPs (owned arrays or a mapped cache).
+#[derive(Clone, Copy, Debug)]
+pub struct KdTree<'a> {
+    nodes: &'a [KdNode],
+    ssps: &'a [Ssp],
+}
+
+/// Size of the left subtree of a left-balanced binary tree with `m` nodes.
+fn left_size(m: usize) -> usize {
+    if m <= 1 {
+        return 0;
+    }
+    let h = usize::BITS - 1 - m.leading_zeros(); // floor(log2(m))
+    let full_above = (1usize << h) - 1; // nodes in complete levels 0..h-1
+    let last = m - full_above; // nodes on the last level
+    let half = 1usize << (h - 1); // last-level slots under the left subtree
+    (half - 1) + last.min(half)
+}
+
+/// Builds the left-balanced kd-tree over `ssps`: one node per SSP.
+///
+/// Deterministic: the split axis is the widest extent of the subset, and the
+/// median is chosen under a total order (coordinate, then SSP index), so the
+/// same SSPs always give the same array.
+pub fn build_kdtree(ssps: &[Ssp]) -> Vec<KdNode> {
+    let n = ssps.len();
+    let mut nodes = vec![KdNode { ssp: 0, axis: LEAF }; n];
+    let mut idx: Vec<u32> = (0..n as u32).collect();
+    // Explicit stack of (node index, start, end) instead of recursion.
+    let mut stack = vec![(0usize, 0usize, n)];
+    while let Some((node, lo, hi)) = stack.pop() {
+        let m = hi - lo;
+        if m == 0 {
+            continue;
+        }
+        let slice = &mut idx[lo..hi];
+        let mut bmin = Vec3::splat(f32::INFINITY);
+        let mut bmax = Vec3::splat(f32::NEG_INFINITY);
+        for &i in slice.iter() {
+            let p = Vec3::from(ssps[i as usize].pos);
+            bmin = bmin.min(p);
+            bmax = bmax.max(p);
+        }
+        let ext = bmax - bmin;
+        let axis = if ext.x >= ext.y && ext.x >= ext.z {
+            0
+        } else if ext.y >= ext.z {
+            1
+        } else {
+            2
+        };
+        let l = left_size(m);
+        let key = |i: &u32| (ssps[*i as usize].pos[axis], *i);
+        slice.select_nth_unstable_by(l, |a, b| {
+            let (ka, ia) = key(a);
+            let (kb, ib) = key(b);
+            ka.total_cmp(&kb).then(ia.cmp(&ib))
+        });
+        let has_children = 2 * node + 1 < n;
+        nodes[node] = KdNode {
+            ssp: slice[l],
+            axis: if has_children { axis as u32 } else { LEAF },
+        };
+        stack.push((2 * node + 1, lo, lo + l));
+        stack.push((2 * node + 2, lo + l + 1, hi));
+    }
+    nodes
+}
+
+impl<'a> KdTree<'a> {
+    /// A view over a node array made by [`build_kdtree`] for `ssps`.
+    ///
+    /// The indices are assumed valid (the cache reader checks every
+    /// `KdNode::ssp < ssps.len()` and `axis <= 3`); a bad index makes a
+    /// query skip that node rather than panic.
+    pub fn new(nodes: &'a [KdNode], ssps: &'a [Ssp]) -> Self {
+        KdTree { nodes, ssps }
+    }
+
+    /// Number of SSPs in the tree.
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// The SSP with index `i`, if there is one.
+    pub fn ssp(&self, i: usize) -> Option<&'a Ssp> {
+        self.ssps.get(i)
+    }
+
+    /// True when the tree holds no SSP.
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    /// The SSP nearest to `q` among those `rule` accepts for a point with
+    /// unit normal `nq`: its index, or `None` if no SSP within
+    /// `rule.max_dist` is compatible. Ties go to the lower SSP index.
+    pub fn nearest_compatible(&self, q: Vec3, nq: Vec3, rule: &CellRule) -> Option<u32> {
+        let n = self.nodes.len();
+        if n == 0 {
+            return None;
+        }
+        let mut best: Option<(f32, u32)> = None;
+        let mut best_d2 = rule.max_dist * rule.max_dist;
+        // Stack of (node, squared distance from q to the node's half-space).
+        let mut stack: [(u32, f32); 64] = [(0, 0.0); 64];
+        let mut sp = 1usize;
+        stack[0] = (0, 0.0);
+        while sp > 0 {
+            sp -= 1;
+            let (node, bound) = stack[sp];
+            if bound > best_d2 {
+                continue;
+            }
+            let Some(kd) = self.nodes.get(node as usize) else {
+                continue;
+            };
+            let Some(s) = self.ssps.get(kd.ssp as usize) else {
+                continue;
+            };
+            let sp_pos = Vec3::from(s.pos);
+            if let Some(d2) = rule.accepts(q, nq, sp_pos, Vec3::from(s.normal)) {
+                let better = match best {
+                    None => d2 <= best_d2,
+                    Some((bd, bi)) => d2 < bd || (d2 == bd && kd.ssp < bi),
+                };
+                if better {
+                    best = Some((d2, kd.ssp));
+                    best_d2 = d2;
+                }
+            }
+            if kd.axis >= LEAF {
+                continue;
+            }
+            let axis = kd.axis as usize;
+            let diff = q[axis] - sp_pos[axis];
+            let (near, far) = if diff < 0.0 {
+                (2 * node + 1, 2 * node + 2)
+            } else {
+                (2 * node + 2, 2 * node + 1)
+            };
+            // Far child first on the stack, so the near one pops next.
+            if (far as usize) < n && sp < stack.len() {
+                stack[sp] = (far, bound.max(diff * diff));
+                sp += 1;
+            }
+            if (near as usize) < n && sp < stack.len() {
+                stack[sp] = (near, bound);
+                sp += 1;
+            }
+        }
+        best.map(|(_, i)| i)
+    }
+}
+
+/// Reference for tests: the same query by a linear scan.
+pub fn nearest_compatible_linear(ssps: &[Ssp], q: Vec3, nq: Vec3, rule: &CellRule) -> Option<u32> {
+    let mut best: Option<(f32, u32)> = None;
+    for (i, s) in ssps.iter().enumerate() {
+        if let Some(d2) = rule.accepts(q, nq, Vec3::from(s.pos), Vec3::from(s.normal)) {
+            if best.is_none_or(|(bd, _)| d2 < bd) {
+                best = Some((d2, i as u32));
+            }
+        }
+    }
+    best.map(|(_, i)| i)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn splitmix(x: &mut u64) -> f32 {
+        *x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = *x;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    fn random_ssps(n: usize, seed: u64, dup: bool) -> Vec<Ssp> {
+        let mut s = seed;
+        (0..n)
+            .map(|i| {
+                let mut pos = [splitmix(&mut s), splitmix(&mut s), splitmix(&mut s)];
+                if dup && i % 3 == 0 {
+                    pos = [0.5, 0.5, 0.5];
+                }
+                // Normals: one of six axis directions, as on the walls of a box.
+                let k = (splitmix(&mut s) * 6.0) as usize % 6;
+                let mut normal = [0.0; 3];
+                normal[k / 2] = if k % 2 == 0 { 1.0 } else { -1.0 };
+                Ssp {
+                    pos,
+                    normal,
+                    triangle: 0,
+                    cell: i as u32,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn left_balanced_sizes() {
+        // m = left + 1 + right, and both subtrees are left-balanced shapes.
+        assert_eq!(left_size(1), 0);
+        assert_eq!(left_size(2), 1);
+        assert_eq!(left_size(3), 1);
+        assert_eq!(left_size(4), 2);
+        assert_eq!(left_size(5), 3);
+        assert_eq!(left_size(6), 3);
+        assert_eq!(left_size(7), 3);
+        assert_eq!(left_size(8), 4);
+    }
+
+    #[test]
+    fn every_ssp_is_in_the_tree_once() {
+        for n in [0, 1, 2, 3, 10, 1000, 1023, 1024, 1025] {
+            let ssps = random_ssps(n, n as u64, false);
+            let nodes = build_kdtree(&ssps);
+            let mut seen: Vec<u32> = nodes.iter().map(|k| k.ssp).collect();
+            seen.sort();
+            assert_eq!(seen, (0..n as u32).collect::<Vec<_>>());
+            for (i, k) in nodes.iter().enumerate() {
+                assert_eq!(k.axis == LEAF, 2 * i + 1 >= n, "node {i} of {n}");
+            }
+        }
+    }
+
+    #[test]
+    fn kdtree_matches_linear_scan() {
+        for (n, dup) in [(1, false), (7, false), (500, false), (5000, true)] {
+            let ssps = random_ssps(n, 17 + n as u64, dup);
+            let nodes = build_kdtree(&ssps);
+            let tree = KdTree::new(&nodes, &ssps);
+            let mut s = 99u64;
+            for max_dist in [0.05f32, 0.2, 10.0] {
+                let rule = CellRule {
+                    normal_cos: 0.8,
+                    plane_slope: 0.5,
+                    max_dist,
+                };
+                for _ in 0..3000 {
+                    let q = Vec3::new(splitmix(&mut s), splitmix(&mut s), splitmix(&mut s));
+                    let k = (splitmix(&mut s) * 6.0) as usize % 6;
+                    let mut nq = Vec3::ZERO;
+                    nq[k / 2] = if k % 2 == 0 { 1.0 } else { -1.0 };
+                    let a = tree.nearest_compatible(q, nq, &rule);
+                    let b = nearest_compatible_linear(&ssps, q, nq, &rule);
+                    // Equal distance ties may resolve to different SSPs only
+                    // when they sit at the same distance.
+                    match (a, b) {
+                        (Some(a), Some(b)) if a != b => {
+                            let da = (q - Vec3::from(ssps[a as usize].pos)).length_squared();
+                            let db = (q - Vec3::from(ssps[b as usize].pos)).length_squared();
+                            assert_eq!(da, db, "n {n} q {q:?}");
+                        }
+                        (a, b) => assert_eq!(a, b, "n {n} q {q:?}"),
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn other_side_of_a_thin_wall_is_never_chosen() {
+        // A wall at x = 0.5 with SSPs on both sides, densely on the far side.
+        let mut ssps = Vec::new();
+        for i in 0..100 {
+            let y = i as f32 / 100.0;
+            ssps.push(Ssp {
+                pos: [0.5, y, 0.5],
+                normal: [1.0, 0.0, 0.0],
+                triangle: 0,
+                cell: ssps.len() as u32,
+            });
+        }
+        ssps.push(Ssp {
+            pos: [0.5, 0.9, 0.9],
+            normal: [-1.0, 0.0, 0.0],
+            triangle: 0,
+            cell: ssps.len() as u32,
+        });
+        let nodes = build_kdtree(&ssps);
+        let tree = KdTree::new(&nodes, &ssps);
+        let rule = CellRule {
+            normal_cos: 0.8,
+            plane_slope: 0.5,
+            max_dist: 10.0,
+        };
+        let q = Vec3::new(0.5, 0.3, 0.5);
+        assert_eq!(
+            tree.nearest_compatible(q, Vec3::new(-1.0, 0.0, 0.0), &rule),
+            Some(100)
+        );
+        // A parallel surface below (offset along the normal) is rejected.
+        let q2 = Vec3::new(0.3, 0.5, 0.5);
+        assert_eq!(tree.nearest_compatible(q2, Vec3::X, &rule), None);
+    }
+}
