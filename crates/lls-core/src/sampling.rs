@@ -1,1 +1,602 @@
-//! (being written)
+//! Counter-based random numbers, scrambled Halton points and sample warps.
+//!
+//! Every random number in lls is a pure function of a few integers: a seed,
+//! a stream (what the number is for) and an index (which item it is for).
+//! [`hash3`] mixes them; [`Rng`] turns one such triple into a sequence by
+//! hashing an internal counter too. Nothing depends on thread scheduling.
+//!
+//! [`halton`] gives randomised low-discrepancy points (random digit
+//! permutations, one independent permutation per dimension and digit), and
+//! the warps map unit-square samples to the hemisphere, sphere and triangle.
+
+use glam::Vec3;
+
+/// The largest `f32` below one, `1 - 2^-24`.
+pub const ONE_MINUS_EPSILON_F32: f32 = 1.0 - f32::EPSILON / 2.0;
+
+const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// A strong 64-bit bijective mixer (the splitmix64 / Stafford "Mix13"
+/// finaliser): every input bit affects every output bit.
+#[inline]
+pub fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Hashes a `(seed, stream, index)` triple to 64 well-mixed bits.
+///
+/// Each word is folded in through a bijective mixer, so for a fixed prefix the
+/// map from the last word to the hash is a bijection: distinct indices never
+/// collide within one `(seed, stream)`.
+#[inline]
+pub fn hash3(seed: u64, stream: u64, index: u64) -> u64 {
+    let h = mix64(seed.wrapping_add(GOLDEN));
+    let h = mix64(h ^ stream.wrapping_add(0x6A09_E667_F3BC_C909));
+    mix64(h ^ index.wrapping_add(0xBB67_AE85_84CA_A73B))
+}
+
+/// A counter-based random number generator.
+///
+/// Its key is derived from `(seed, stream, index)` and each call hashes the
+/// key with an internal counter, so two generators built from the same triple
+/// produce the same sequence wherever and whenever they run.
+#[derive(Clone, Debug)]
+pub struct Rng {
+    key0: u64,
+    key1: u64,
+    counter: u64,
+}
+
+impl Rng {
+    /// Creates the generator for one `(seed, stream, index)` triple.
+    pub fn new(seed: u64, stream: u64, index: u64) -> Rng {
+        let key0 = hash3(seed, stream, index);
+        Rng {
+            key0,
+            key1: mix64(key0 ^ 0x3C6E_F372_FE94_F82B),
+            counter: 0,
+        }
+    }
+
+    /// Returns 64 uniformly distributed bits and advances the counter.
+    #[inline]
+    pub fn next_u64(&mut self) -> u64 {
+        let c = self.counter;
+        self.counter = self.counter.wrapping_add(1);
+        mix64(mix64(self.key0 ^ c.wrapping_mul(GOLDEN)).wrapping_add(self.key1))
+    }
+
+    /// Returns a uniform `f32` in `[0, 1)` (a multiple of `2^-24`, never 1).
+    #[inline]
+    pub fn next_f32(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+    }
+
+    /// Returns a uniform `f64` in `[0, 1)` (a multiple of `2^-53`, never 1).
+    #[inline]
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+}
+
+/// Number of Halton dimensions with their own prime base.
+pub const HALTON_DIMS: usize = 256;
+
+/// The first [`HALTON_DIMS`] primes, computed at compile time.
+const PRIMES: [u32; HALTON_DIMS] = {
+    let mut primes = [0u32; HALTON_DIMS];
+    let mut count = 0;
+    let mut candidate = 2u32;
+    while count < HALTON_DIMS {
+        let mut is_prime = true;
+        let mut k = 0;
+        while k < count {
+            let p = primes[k];
+            if p * p > candidate {
+                break;
+            }
+            if candidate % p == 0 {
+                is_prime = false;
+                break;
+            }
+            k += 1;
+        }
+        if is_prime {
+            primes[count] = candidate;
+            count += 1;
+        }
+        candidate += 1;
+    }
+    primes
+};
+
+/// The prime base of Halton dimension `dim`, or `None` past [`HALTON_DIMS`].
+pub fn halton_base(dim: u32) -> Option<u32> {
+    PRIMES.get(dim as usize).copied()
+}
+
+/// Element `i` of a pseudo-random permutation of `0..n` selected by `p`
+/// (Kensler 2013, "Correlated Multi-Jittered Sampling", as in pbrt-v4).
+/// A bijective hash on the next power of two, cycle-walked into `0..n`.
+fn permutation_element(mut i: u32, n: u32, p: u32) -> u32 {
+    debug_assert!(n > 0 && i < n);
+    let mut w = n - 1;
+    w |= w >> 1;
+    w |= w >> 2;
+    w |= w >> 4;
+    w |= w >> 8;
+    w |= w >> 16;
+    loop {
+        i ^= p;
+        i = i.wrapping_mul(0xe170_893d);
+        i ^= p >> 16;
+        i ^= (i & w) >> 4;
+        i ^= p >> 8;
+        i = i.wrapping_mul(0x0929_eb3f);
+        i ^= p >> 23;
+        i ^= (i & w) >> 1;
+        i = i.wrapping_mul(1 | (p >> 27));
+        i = i.wrapping_mul(0x6935_fa69);
+        i ^= (i & w) >> 11;
+        i = i.wrapping_mul(0x74dc_b303);
+        i ^= (i & w) >> 2;
+        i = i.wrapping_mul(0x9e50_1cc3);
+        i ^= (i & w) >> 2;
+        i = i.wrapping_mul(0xc860_a3df);
+        i &= w;
+        i ^= i >> 5;
+        if i < n {
+            break;
+        }
+    }
+    (i.wrapping_add(p)) % n
+}
+
+/// Converts a value in `[0, 1]` to an `f32` strictly below one, rounding
+/// toward zero (so a point never moves up across a stratum boundary).
+#[inline]
+fn below_one(x: f64) -> f32 {
+    let mut y = x as f32;
+    if y as f64 > x && y > 0.0 {
+        y = f32::from_bits(y.to_bits() - 1);
+    }
+    if y < 1.0 {
+        y.max(0.0)
+    } else {
+        ONE_MINUS_EPSILON_F32
+    }
+}
+
+/// Scrambled Halton point: coordinate `dim` (0-based; bases 2, 3, 5, 7, ...)
+/// of sample `index`, randomised by `seed`, in `[0, 1)`.
+///
+/// Each base-`b` digit position `k` of the radical inverse goes through its own
+/// random permutation of `0..b`, chosen by hashing `hash3(seed, dim, 0)` with
+/// `k`; the digits beyond the index's length (zeros) are permuted too, down to
+/// `2^-25`, below the `f32` resolution of the result. Digit permutations keep
+/// the stratification of the plain sequence: the first `b^k` indices of
+/// dimension `dim` fall one in each interval `[j / b^k, (j + 1) / b^k)`.
+///
+/// Dimensions from [`HALTON_DIMS`] on have no base and return a hashed uniform
+/// value instead (still deterministic).
+pub fn halton(dim: u32, index: u64, seed: u64) -> f32 {
+    let Some(base) = halton_base(dim) else {
+        let bits = hash3(seed, dim as u64 ^ 0xA5A5_0000_0000_0000, index);
+        return (bits >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+    };
+    let key = hash3(seed, dim as u64, 0);
+    let b = base as u64;
+    let inv_base = 1.0 / base as f64;
+    let mut inv_base_m = 1.0f64;
+    let mut reversed: u64 = 0;
+    let mut a = index;
+    let mut digit_index: u64 = 0;
+    // `reversed` stays below b * 2^25, far from overflowing.
+    while inv_base_m > 1.0 / (1u64 << 25) as f64 {
+        let next = a / b;
+        let digit = (a - next * b) as u32;
+        digit_index += 1;
+        let perm_seed = mix64(key ^ digit_index.wrapping_mul(GOLDEN)) as u32;
+        let permuted = permutation_element(digit, base, perm_seed);
+        reversed = reversed * b + permuted as u64;
+        inv_base_m *= inv_base;
+        a = next;
+    }
+    below_one(reversed as f64 * inv_base_m)
+}
+
+/// An orthonormal basis `(t, b)` completing the unit vector `n` so that
+/// `(t, b, n)` is right-handed (Duff et al. 2017, "Building an Orthonormal
+/// Basis, Revisited": branchless, no singularity).
+pub fn orthonormal_basis(n: Vec3) -> (Vec3, Vec3) {
+    let sign = 1.0f32.copysign(n.z);
+    let a = -1.0 / (sign + n.z);
+    let b = n.x * n.y * a;
+    let t = Vec3::new(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x);
+    let bt = Vec3::new(b, sign + n.y * n.y * a, -n.y);
+    (t, bt)
+}
+
+/// Clamps a unit-square coordinate into `[0, 1]`, mapping NaN to 0.
+#[inline]
+fn unit(u: f32) -> f32 {
+    if u > 0.0 { u.min(1.0) } else { 0.0 }
+}
+
+/// Cosine-weighted direction on the hemisphere around local `+z`
+/// (pdf `cos(theta) / pi`), through the concentric disk mapping
+/// (Shirley and Chiu 1997).
+pub fn cosine_hemisphere(u1: f32, u2: f32) -> Vec3 {
+    let ox = 2.0 * unit(u1) - 1.0;
+    let oy = 2.0 * unit(u2) - 1.0;
+    if ox == 0.0 && oy == 0.0 {
+        return Vec3::Z;
+    }
+    let (r, theta) = if ox.abs() > oy.abs() {
+        (ox, std::f32::consts::FRAC_PI_4 * (oy / ox))
+    } else {
+        (
+            oy,
+            std::f32::consts::FRAC_PI_2 - std::f32::consts::FRAC_PI_4 * (ox / oy),
+        )
+    };
+    let x = r * theta.cos();
+    let y = r * theta.sin();
+    let z = (1.0 - x * x - y * y).max(0.0).sqrt();
+    Vec3::new(x, y, z)
+}
+
+/// Uniformly distributed direction on the unit sphere (pdf `1 / (4 pi)`).
+pub fn uniform_sphere(u1: f32, u2: f32) -> Vec3 {
+    let z = 1.0 - 2.0 * unit(u1);
+    let r = (1.0 - z * z).max(0.0).sqrt();
+    let phi = 2.0 * std::f32::consts::PI * unit(u2);
+    Vec3::new(r * phi.cos(), r * phi.sin(), z)
+}
+
+/// Barycentrics `(b0, b1, b2)` of a point uniformly distributed over a
+/// triangle's area, from two unit-square coordinates.
+///
+/// Uses the low-distortion square-to-triangle map of Heitz (2019, as in
+/// pbrt-v4). `b1` and `b2` are rounded down to multiples of `2^-24`, so
+/// `b0 = 1 - b1 - b2` and the sum `b0 + b1 + b2` are exact: all three are in
+/// `[0, 1]` and add up to exactly 1.
+pub fn uniform_triangle(u1: f32, u2: f32) -> (f32, f32, f32) {
+    let u1 = unit(u1);
+    let u2 = unit(u2);
+    let (b1, b2) = if u1 < u2 {
+        let b1 = u1 / 2.0;
+        (b1, u2 - b1)
+    } else {
+        let b2 = u2 / 2.0;
+        (u1 - b2, b2)
+    };
+    const SCALE: f32 = (1u32 << 24) as f32;
+    let q1 = (b1 * SCALE).floor().max(0.0);
+    let q2 = (b2 * SCALE).floor().max(0.0).min(SCALE - q1);
+    let b1 = q1 / SCALE;
+    let b2 = q2 / SCALE;
+    (1.0 - b1 - b2, b1, b2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hash3_depends_on_every_word() {
+        let base = hash3(1, 2, 3);
+        assert_eq!(base, hash3(1, 2, 3));
+        assert_ne!(base, hash3(0, 2, 3));
+        assert_ne!(base, hash3(1, 3, 3));
+        assert_ne!(base, hash3(1, 2, 4));
+        // Swapping words must change the hash.
+        assert_ne!(hash3(1, 2, 3), hash3(2, 1, 3));
+        assert_ne!(hash3(1, 2, 3), hash3(1, 3, 2));
+    }
+
+    #[test]
+    fn hash3_avalanche() {
+        // Flipping one input bit flips about half the output bits.
+        let mut total = 0u64;
+        let mut n = 0u64;
+        for i in 0..64u64 {
+            for bit in 0..64 {
+                let a = hash3(7, 11, i);
+                let b = hash3(7, 11, i ^ (1 << bit));
+                total += (a ^ b).count_ones() as u64;
+                n += 1;
+            }
+        }
+        let mean = total as f64 / n as f64;
+        assert!((mean - 32.0).abs() < 0.5, "mean flipped bits {mean}");
+    }
+
+    #[test]
+    fn rng_is_deterministic_and_streams_differ() {
+        let mut a = Rng::new(42, 1, 5);
+        let mut b = Rng::new(42, 1, 5);
+        let xs: Vec<u64> = (0..100).map(|_| a.next_u64()).collect();
+        let ys: Vec<u64> = (0..100).map(|_| b.next_u64()).collect();
+        assert_eq!(xs, ys);
+        let mut c = Rng::new(42, 2, 5);
+        let zs: Vec<u64> = (0..100).map(|_| c.next_u64()).collect();
+        assert_ne!(xs, zs);
+        let mut d = Rng::new(42, 1, 6);
+        assert_ne!(xs[0], d.next_u64());
+        // A clone continues the same sequence.
+        let mut e = Rng::new(9, 9, 9);
+        e.next_u64();
+        let mut f = e.clone();
+        assert_eq!(e.next_u64(), f.next_u64());
+    }
+
+    /// Chi-square statistic of `n` samples over `bins` equal bins.
+    fn chi_square(samples: impl Iterator<Item = f64>, bins: usize) -> f64 {
+        let mut counts = vec![0u64; bins];
+        let mut n = 0u64;
+        for x in samples {
+            assert!((0.0..1.0).contains(&x), "sample {x} out of [0,1)");
+            counts[((x * bins as f64) as usize).min(bins - 1)] += 1;
+            n += 1;
+        }
+        let expected = n as f64 / bins as f64;
+        counts
+            .iter()
+            .map(|&c| (c as f64 - expected).powi(2) / expected)
+            .sum()
+    }
+
+    #[test]
+    fn rng_uniformity_chi_square() {
+        // 99 degrees of freedom: the 99.9% quantile is about 148.2.
+        let mut rng = Rng::new(1234, 0, 0);
+        let chi = chi_square((0..200_000).map(|_| rng.next_f32() as f64), 100);
+        assert!(chi < 148.2, "f32 chi-square {chi}");
+        let mut rng = Rng::new(1234, 1, 0);
+        let chi = chi_square((0..200_000).map(|_| rng.next_f64()), 100);
+        assert!(chi < 148.2, "f64 chi-square {chi}");
+        // Across indices (first draw of many generators), as bake uses them.
+        let chi = chi_square(
+            (0..200_000u64).map(|i| Rng::new(5, 3, i).next_f32() as f64),
+            100,
+        );
+        assert!(chi < 148.2, "cross-index chi-square {chi}");
+    }
+
+    #[test]
+    fn rng_pairs_are_uniform_in_2d() {
+        // Consecutive pairs over a 16x16 grid: 255 dof, 99.9% quantile ~ 330.5.
+        let mut rng = Rng::new(77, 0, 0);
+        let bins = 16usize;
+        let mut counts = vec![0u64; bins * bins];
+        let n = 256_000;
+        for _ in 0..n {
+            let x = (rng.next_f32() * bins as f32) as usize;
+            let y = (rng.next_f32() * bins as f32) as usize;
+            counts[y * bins + x] += 1;
+        }
+        let e = n as f64 / (bins * bins) as f64;
+        let chi: f64 = counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum();
+        assert!(chi < 330.5, "2-D chi-square {chi}");
+    }
+
+    #[test]
+    fn next_f32_never_one() {
+        // The largest possible output is 1 - 2^-24.
+        let top = (u64::MAX >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
+        assert!(top < 1.0);
+        assert_eq!(top, ONE_MINUS_EPSILON_F32);
+        let top64 = (u64::MAX >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+        assert!(top64 < 1.0);
+    }
+
+    #[test]
+    fn primes_table() {
+        assert_eq!(&PRIMES[..12], &[2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37]);
+        assert_eq!(PRIMES[31], 131);
+        for &p in PRIMES.iter() {
+            assert!((2..p).take_while(|d| d * d <= p).all(|d| p % d != 0));
+        }
+    }
+
+    #[test]
+    fn permutation_element_is_a_permutation() {
+        for &n in &[1u32, 2, 3, 5, 7, 13, 131, 1000] {
+            for seed in [0u32, 1, 0xdead_beef, 12345] {
+                let mut seen = vec![false; n as usize];
+                for i in 0..n {
+                    let j = permutation_element(i, n, seed);
+                    assert!(j < n);
+                    assert!(!seen[j as usize], "n={n} seed={seed} repeats {j}");
+                    seen[j as usize] = true;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn halton_stratifies_each_base() {
+        for dim in [0u32, 1, 2, 3, 10, 31] {
+            let base = halton_base(dim).unwrap() as u64;
+            let mut m = base;
+            while m * base <= 4096 {
+                m *= base;
+            }
+            for seed in [0u64, 1, 99] {
+                let mut hit = vec![false; m as usize];
+                for i in 0..m {
+                    let x = halton(dim, i, seed);
+                    assert!((0.0..1.0).contains(&x));
+                    let cell = (x as f64 * m as f64) as usize;
+                    assert!(!hit[cell], "dim {dim} seed {seed}: cell {cell} twice");
+                    hit[cell] = true;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn halton_2d_elementary_intervals() {
+        // The first 2^3 * 3^2 = 72 points of dims (0, 1) put exactly one
+        // point in each cell of an 8 x 9 grid.
+        for seed in [3u64, 4] {
+            let mut hit = [[false; 9]; 8];
+            for i in 0..72 {
+                let x = (halton(0, i, seed) * 8.0) as usize;
+                let y = (halton(1, i, seed) * 9.0) as usize;
+                assert!(!hit[x][y], "seed {seed}: cell ({x},{y}) twice");
+                hit[x][y] = true;
+            }
+        }
+    }
+
+    #[test]
+    fn halton_seeds_differ_and_unscrambled_structure_is_gone() {
+        let a: Vec<f32> = (0..16).map(|i| halton(0, i, 1)).collect();
+        let b: Vec<f32> = (0..16).map(|i| halton(0, i, 2)).collect();
+        assert_ne!(a, b);
+        assert_eq!(a, (0..16).map(|i| halton(0, i, 1)).collect::<Vec<_>>());
+        // Low discrepancy: the mean of the first 1024 points is close to 1/2,
+        // far closer than random points would be (sd ~ 0.009).
+        for dim in 0..8 {
+            let mean: f64 = (0..1024).map(|i| halton(dim, i, 7) as f64).sum::<f64>() / 1024.0;
+            assert!((mean - 0.5).abs() < 0.003, "dim {dim}: mean {mean}");
+        }
+    }
+
+    #[test]
+    fn halton_high_dims_are_valid() {
+        for dim in [255u32, 256, 1000, u32::MAX] {
+            for i in [0u64, 1, u64::MAX] {
+                let x = halton(dim, i, 5);
+                assert!((0.0..1.0).contains(&x), "dim {dim} index {i}: {x}");
+            }
+        }
+    }
+
+    #[test]
+    fn onb_is_orthonormal_and_right_handed() {
+        let mut rng = Rng::new(1, 2, 3);
+        let mut normals: Vec<Vec3> = (0..2000)
+            .map(|_| uniform_sphere(rng.next_f32(), rng.next_f32()))
+            .collect();
+        normals.extend([Vec3::Z, -Vec3::Z, Vec3::X, -Vec3::X, Vec3::Y, -Vec3::Y]);
+        normals.push(Vec3::new(0.0, 1e-20, -1.0).normalize());
+        for n in normals {
+            let (t, b) = orthonormal_basis(n);
+            assert!((t.length() - 1.0).abs() < 1e-5, "{n} {t}");
+            assert!((b.length() - 1.0).abs() < 1e-5, "{n} {b}");
+            assert!(t.dot(n).abs() < 1e-5 && b.dot(n).abs() < 1e-5 && t.dot(b).abs() < 1e-5);
+            assert!((t.cross(b) - n).length() < 1e-5, "not right-handed at {n}");
+        }
+    }
+
+    #[test]
+    fn cosine_hemisphere_moments() {
+        // For pdf cos(theta)/pi: E[z] = 2/3, E[z^2] = 1/2, E[x] = E[y] = 0,
+        // E[x^2] = E[y^2] = 1/4.
+        let n = 200_000;
+        let mut sums = [0.0f64; 5];
+        let mut rng = Rng::new(8, 0, 0);
+        for _ in 0..n {
+            let d = cosine_hemisphere(rng.next_f32(), rng.next_f32());
+            assert!(d.z >= 0.0);
+            assert!((d.length() - 1.0).abs() < 1e-5);
+            let (x, y, z) = (d.x as f64, d.y as f64, d.z as f64);
+            for (s, v) in sums.iter_mut().zip([z, z * z, x, y, x * x]) {
+                *s += v;
+            }
+        }
+        let m: Vec<f64> = sums.iter().map(|s| s / n as f64).collect();
+        // Standard errors are ~0.0005 to 0.001; allow about 5 sigma.
+        assert!((m[0] - 2.0 / 3.0).abs() < 0.003, "E[z] {}", m[0]);
+        assert!((m[1] - 0.5).abs() < 0.003, "E[z^2] {}", m[1]);
+        assert!(
+            m[2].abs() < 0.005 && m[3].abs() < 0.005,
+            "E[x] {} E[y] {}",
+            m[2],
+            m[3]
+        );
+        assert!((m[4] - 0.25).abs() < 0.003, "E[x^2] {}", m[4]);
+    }
+
+    #[test]
+    fn cosine_hemisphere_histogram_matches_pdf() {
+        // cos^2(theta) of a cosine-distributed direction is uniform on [0,1).
+        let mut rng = Rng::new(9, 0, 0);
+        let chi = chi_square(
+            (0..100_000).map(|_| {
+                let d = cosine_hemisphere(rng.next_f32(), rng.next_f32());
+                ((d.z as f64) * (d.z as f64)).min(1.0 - 1e-12)
+            }),
+            50,
+        );
+        // 49 dof, 99.9% quantile ~ 85.4.
+        assert!(chi < 85.4, "chi-square {chi}");
+    }
+
+    #[test]
+    fn uniform_sphere_moments() {
+        let mut rng = Rng::new(10, 0, 0);
+        let n = 100_000;
+        let mut mean = glam::DVec3::ZERO;
+        let mut zz = 0.0f64;
+        for _ in 0..n {
+            let d = uniform_sphere(rng.next_f32(), rng.next_f32());
+            assert!((d.length() - 1.0).abs() < 1e-5);
+            mean += d.as_dvec3();
+            zz += (d.z as f64).powi(2);
+        }
+        mean /= n as f64;
+        assert!(mean.length() < 0.01, "mean {mean}");
+        assert!((zz / n as f64 - 1.0 / 3.0).abs() < 0.005);
+    }
+
+    #[test]
+    fn uniform_triangle_sums_exactly_to_one_and_is_uniform() {
+        let mut rng = Rng::new(11, 0, 0);
+        // Sub-triangle counts: split the triangle into 4 congruent parts by its
+        // edge midpoints; each must get a quarter.
+        let mut counts = [0u64; 4];
+        let n = 200_000;
+        let edge_cases = [
+            (0.0, 0.0),
+            (ONE_MINUS_EPSILON_F32, ONE_MINUS_EPSILON_F32),
+            (1.0, 1.0),
+            (0.0, 1.0),
+            (1.0, 0.0),
+            (f32::NAN, 0.5),
+            (-3.0, 7.0),
+        ];
+        for (u1, u2) in edge_cases {
+            let (b0, b1, b2) = uniform_triangle(u1, u2);
+            assert_eq!(b0 + b1 + b2, 1.0, "({u1},{u2}) -> {b0} {b1} {b2}");
+            assert!(b0 >= 0.0 && b1 >= 0.0 && b2 >= 0.0);
+        }
+        for _ in 0..n {
+            let (b0, b1, b2) = uniform_triangle(rng.next_f32(), rng.next_f32());
+            assert_eq!(b0 + b1 + b2, 1.0);
+            assert_eq!(b0, 1.0 - b1 - b2);
+            assert!(
+                (0.0..=1.0).contains(&b0) && (0.0..=1.0).contains(&b1) && (0.0..=1.0).contains(&b2)
+            );
+            let k = if b0 > 0.5 {
+                0
+            } else if b1 > 0.5 {
+                1
+            } else if b2 > 0.5 {
+                2
+            } else {
+                3
+            };
+            counts[k] += 1;
+        }
+        let e = n as f64 / 4.0;
+        let chi: f64 = counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum();
+        // 3 dof, 99.9% quantile ~ 16.3.
+        assert!(chi < 16.3, "counts {counts:?}");
+    }
+}

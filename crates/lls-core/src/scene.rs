@@ -1,1 +1,267 @@
-//! (being written)
+//! The scene model: a triangle soup with one diffuse material per triangle,
+//! and the power distribution over its emitting triangles.
+
+use glam::{DVec3, Vec3};
+
+pub use crate::records::{Emitter, Material, Triangle};
+
+/// Rec. 709 luminance `0.2126 r + 0.7152 g + 0.0722 b` of a linear RGB colour.
+#[inline]
+pub fn luminance(c: [f32; 3]) -> f32 {
+    0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]
+}
+
+/// Twice the area vector `(v1 - v0) x (v2 - v0)` of a triangle, in `f64`.
+fn cross_f64(t: &Triangle) -> DVec3 {
+    let p0 = Vec3::from(t.v[0]).as_dvec3();
+    let p1 = Vec3::from(t.v[1]).as_dvec3();
+    let p2 = Vec3::from(t.v[2]).as_dvec3();
+    (p1 - p0).cross(p2 - p0)
+}
+
+/// Area of a triangle (computed in `f64`, rounded to `f32`).
+pub fn triangle_area(t: &Triangle) -> f32 {
+    (0.5 * cross_f64(t).length()) as f32
+}
+
+/// Unit geometric normal `normalize((v1 - v0) x (v2 - v0))` (computed in
+/// `f64`), or the zero vector for a degenerate (zero-area) triangle.
+pub fn triangle_normal(t: &Triangle) -> Vec3 {
+    let c = cross_f64(t);
+    let len = c.length();
+    if len > 0.0 && len.is_finite() {
+        (c / len).as_vec3()
+    } else {
+        Vec3::ZERO
+    }
+}
+
+/// The grey material used where a face names no (known) material.
+pub const DEFAULT_MATERIAL: Material = Material {
+    kd: [0.5, 0.5, 0.5],
+    ke: [0.0, 0.0, 0.0],
+};
+
+/// A loaded scene: triangles with a material index each.
+#[derive(Clone, Debug, Default)]
+pub struct Scene {
+    /// All triangles, in file order (faces fan-triangulated).
+    pub triangles: Vec<Triangle>,
+    /// Material index of each triangle (same length as `triangles`).
+    pub tri_material: Vec<u32>,
+    /// The materials.
+    pub materials: Vec<Material>,
+    /// Material names (same length as `materials`).
+    pub material_names: Vec<String>,
+}
+
+impl Scene {
+    /// Axis-aligned bounding box `(min, max)` of all vertices; `(0, 0)` for a
+    /// scene without triangles.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        if self.triangles.is_empty() {
+            return (Vec3::ZERO, Vec3::ZERO);
+        }
+        let mut lo = Vec3::splat(f32::INFINITY);
+        let mut hi = Vec3::splat(f32::NEG_INFINITY);
+        for t in &self.triangles {
+            for v in t.v {
+                let p = Vec3::from(v);
+                lo = lo.min(p);
+                hi = hi.max(p);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// The emitting triangles: those whose material has `luminance(Ke) > 0`
+    /// and whose area is positive, in triangle order, with
+    /// `power = area * pi * luminance(Ke)` and an inclusive power CDF whose last
+    /// entry is exactly 1. Empty if nothing emits.
+    pub fn emitters(&self) -> Vec<Emitter> {
+        let mut out = Vec::new();
+        let mut powers = Vec::new();
+        for (i, t) in self.triangles.iter().enumerate() {
+            let lum = luminance(self.material_of(i as u32).ke);
+            if !(lum > 0.0 && lum.is_finite()) {
+                continue;
+            }
+            let area = 0.5 * cross_f64(t).length();
+            let area_f32 = area as f32;
+            if !(area_f32 > 0.0 && area_f32.is_finite()) {
+                continue;
+            }
+            let power = area * std::f64::consts::PI * lum as f64;
+            powers.push(power);
+            out.push(Emitter {
+                triangle: i as u32,
+                area: area_f32,
+                power: (power as f32).min(f32::MAX),
+                cdf: 0.0,
+            });
+        }
+        let total: f64 = powers.iter().sum();
+        let mut acc = 0.0f64;
+        for (e, p) in out.iter_mut().zip(&powers) {
+            acc += p;
+            e.cdf = ((acc / total) as f32).min(1.0);
+        }
+        if let Some(last) = out.last_mut() {
+            last.cdf = 1.0;
+        }
+        out
+    }
+
+    /// The material of triangle `tri` ([`DEFAULT_MATERIAL`] if `tri` or its
+    /// material index is out of range, which a loaded scene never has).
+    pub fn material_of(&self, tri: u32) -> &Material {
+        self.tri_material
+            .get(tri as usize)
+            .and_then(|&m| self.materials.get(m as usize))
+            .unwrap_or(&DEFAULT_MATERIAL)
+    }
+}
+
+/// Picks an emitter in proportion to its power: the index of the first
+/// emitter whose `cdf > u` (binary search), for `u` in `[0, 1)`.
+///
+/// Always in range for a non-empty slice (the last index for `u >= 1` or NaN
+/// clamps to a valid one); returns 0 for an empty slice, which callers must
+/// not index.
+pub fn sample_emitter(emitters: &[Emitter], u: f32) -> usize {
+    let i = emitters.partition_point(|e| e.cdf <= u);
+    i.min(emitters.len().saturating_sub(1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::{ONE_MINUS_EPSILON_F32, Rng};
+
+    fn tri(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> Triangle {
+        Triangle { v: [a, b, c] }
+    }
+
+    #[test]
+    fn luminance_weights() {
+        assert_eq!(luminance([1.0, 0.0, 0.0]), 0.2126);
+        assert_eq!(luminance([0.0, 1.0, 0.0]), 0.7152);
+        assert_eq!(luminance([0.0, 0.0, 1.0]), 0.0722);
+        assert!((luminance([1.0, 1.0, 1.0]) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn area_and_normal() {
+        let t = tri([0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0]);
+        assert_eq!(triangle_area(&t), 3.0);
+        assert_eq!(triangle_normal(&t), Vec3::Z);
+        // Reversed winding flips the normal.
+        let r = tri(t.v[0], t.v[2], t.v[1]);
+        assert_eq!(triangle_normal(&r), -Vec3::Z);
+        // Degenerate: repeated vertex and collinear points.
+        let d = tri([1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [2.0, 0.0, 0.0]);
+        assert_eq!(triangle_area(&d), 0.0);
+        assert_eq!(triangle_normal(&d), Vec3::ZERO);
+        let c = tri([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0]);
+        assert_eq!(triangle_normal(&c), Vec3::ZERO);
+        // A tiny triangle keeps a unit normal.
+        let s = tri([0.0, 0.0, 0.0], [1e-20, 0.0, 0.0], [0.0, 1e-20, 0.0]);
+        assert!((triangle_normal(&s) - Vec3::Z).length() < 1e-6);
+    }
+
+    fn scene_with_lights() -> Scene {
+        let mut s = Scene {
+            materials: vec![
+                Material {
+                    kd: [0.5; 3],
+                    ke: [0.0; 3],
+                },
+                Material {
+                    kd: [0.5; 3],
+                    ke: [1.0, 1.0, 1.0],
+                },
+                Material {
+                    kd: [0.5; 3],
+                    ke: [3.0, 3.0, 3.0],
+                },
+            ],
+            material_names: vec!["grey".into(), "l1".into(), "l3".into()],
+            ..Default::default()
+        };
+        let unit = tri([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let big = tri([0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]);
+        let degenerate = tri([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]);
+        for (t, m) in [(unit, 0), (unit, 1), (big, 2), (degenerate, 1), (big, 1)] {
+            s.triangles.push(t);
+            s.tri_material.push(m);
+        }
+        s
+    }
+
+    #[test]
+    fn emitter_powers_and_cdf() {
+        let s = scene_with_lights();
+        let e = s.emitters();
+        let tris: Vec<u32> = e.iter().map(|e| e.triangle).collect();
+        assert_eq!(tris, vec![1, 2, 4]);
+        let pi = std::f32::consts::PI;
+        let lum1 = luminance([1.0; 3]);
+        let lum3 = luminance([3.0; 3]);
+        assert!((e[0].power - 0.5 * pi * lum1).abs() < 1e-5);
+        assert!((e[1].power - 2.0 * pi * lum3).abs() < 1e-4);
+        assert!((e[2].power - 2.0 * pi * lum1).abs() < 1e-5);
+        // Brute-force CDF.
+        let total: f32 = e.iter().map(|e| e.power).sum();
+        let mut acc = 0.0;
+        for x in &e {
+            acc += x.power;
+            assert!((x.cdf - acc / total).abs() < 1e-6);
+        }
+        assert_eq!(e.last().unwrap().cdf, 1.0);
+        assert!(e.windows(2).all(|w| w[0].cdf <= w[1].cdf));
+        assert_eq!(s.bounds(), (Vec3::ZERO, Vec3::new(2.0, 2.0, 0.0)));
+    }
+
+    #[test]
+    fn no_emitters_is_empty() {
+        let mut s = scene_with_lights();
+        s.materials[1].ke = [0.0; 3];
+        s.materials[2].ke = [0.0; 3];
+        assert!(s.emitters().is_empty());
+        assert_eq!(sample_emitter(&[], 0.5), 0);
+        assert_eq!(Scene::default().bounds(), (Vec3::ZERO, Vec3::ZERO));
+    }
+
+    #[test]
+    fn sample_emitter_in_range_and_proportional() {
+        let s = scene_with_lights();
+        let e = s.emitters();
+        assert_eq!(sample_emitter(&e, 0.0), 0);
+        assert_eq!(sample_emitter(&e, ONE_MINUS_EPSILON_F32), e.len() - 1);
+        assert_eq!(sample_emitter(&e, 1.0), e.len() - 1);
+        assert_eq!(sample_emitter(&e, f32::NAN), 0);
+        assert_eq!(sample_emitter(&e, -1.0), 0);
+        assert_eq!(sample_emitter(&e, e[0].cdf), 1);
+        let mut counts = vec![0u64; e.len()];
+        let mut rng = Rng::new(3, 0, 0);
+        let n = 100_000;
+        for _ in 0..n {
+            counts[sample_emitter(&e, rng.next_f32())] += 1;
+        }
+        let total: f32 = e.iter().map(|e| e.power).sum();
+        for (c, x) in counts.iter().zip(&e) {
+            let expect = x.power / total;
+            let got = *c as f32 / n as f32;
+            assert!((got - expect).abs() < 0.01, "got {got} expected {expect}");
+        }
+        // A single emitter is always chosen.
+        assert_eq!(sample_emitter(&e[..1], 0.999), 0);
+    }
+
+    #[test]
+    fn material_of_out_of_range_is_default() {
+        let s = scene_with_lights();
+        assert_eq!(*s.material_of(2), s.materials[2]);
+        assert_eq!(*s.material_of(99), DEFAULT_MATERIAL);
+    }
+}
