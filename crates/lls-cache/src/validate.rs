@@ -1,0 +1,207 @@
+//! Record-level validation shared by the writer (so it never writes a cache
+//! the reader refuses) and the reader (so later indexing cannot panic).
+
+use std::path::Path;
+
+use crate::format::Sec;
+use crate::{CacheContents, CacheError};
+
+/// Checks every cross-array count and every stored index of `c`, and that
+/// all floating-point record fields are finite.
+///
+/// After this passes, for every `i` in range: `tri_material[i] <
+/// materials.len()`, `bvh_prims[i] < triangles.len()`, `emitters[i].triangle
+/// < triangles.len()`, `vpls[i].triangle < triangles.len()` and `vpls[i].kind`
+/// is a known kind, `ssps[i].triangle < triangles.len()`, `ssps[i].cell <
+/// cells.len()`, `kd_nodes[i].ssp < ssps.len()` and `kd_nodes[i].axis <= 3`,
+/// `cells[i].first + n_full + n_partial <= cell_entries.len()` (no overflow),
+/// `cell_entries[i].vpl < vpls.len()`; and `tri_material`, `triangles` have
+/// one length, `ssps`, `kd_nodes`, `cells` another.
+pub(crate) fn validate_contents(path: &Path, c: &CacheContents) -> Result<(), CacheError> {
+    let v = Validator { path };
+    v.counts(
+        Sec::TriMaterial,
+        c.tri_material.len(),
+        Sec::Triangles,
+        c.triangles.len(),
+    )?;
+    v.counts(Sec::KdNodes, c.kd_nodes.len(), Sec::Ssps, c.ssps.len())?;
+    v.counts(Sec::Cells, c.cells.len(), Sec::Ssps, c.ssps.len())?;
+
+    let n_tri = c.triangles.len();
+    let meta = c.meta;
+    let meta_floats = [meta.normal_cos, meta.scene_radius]
+        .into_iter()
+        .chain(meta.scene_center);
+    v.finite(Sec::Meta, 0, meta_floats)?;
+
+    for (i, t) in c.triangles.iter().enumerate() {
+        v.finite(Sec::Triangles, i, t.v.iter().flatten().copied())?;
+    }
+    for (i, &m) in c.tri_material.iter().enumerate() {
+        v.index(
+            Sec::TriMaterial,
+            i,
+            "material index",
+            m,
+            Sec::Materials,
+            c.materials.len(),
+        )?;
+    }
+    for (i, m) in c.materials.iter().enumerate() {
+        v.finite(Sec::Materials, i, m.kd.into_iter().chain(m.ke))?;
+    }
+    for (i, &p) in c.bvh_prims.iter().enumerate() {
+        v.index(Sec::BvhPrims, i, "triangle index", p, Sec::Triangles, n_tri)?;
+    }
+    for (i, e) in c.emitters.iter().enumerate() {
+        v.index(
+            Sec::Emitters,
+            i,
+            "triangle index",
+            e.triangle,
+            Sec::Triangles,
+            n_tri,
+        )?;
+        v.finite(Sec::Emitters, i, [e.area, e.power, e.cdf])?;
+    }
+    for (i, p) in c.vpls.iter().enumerate() {
+        v.index(
+            Sec::Vpls,
+            i,
+            "triangle index",
+            p.triangle,
+            Sec::Triangles,
+            n_tri,
+        )?;
+        let floats = p
+            .pos
+            .into_iter()
+            .chain(p.pos_err)
+            .chain(p.normal)
+            .chain(p.flux);
+        v.finite(Sec::Vpls, i, floats)?;
+        if p.kind != lls_core::records::VPL_ON_LIGHT
+            && p.kind != lls_core::records::VPL_ON_REFLECTOR
+        {
+            return Err(v.bad(Sec::Vpls, i, format!("kind {}, expected 0 or 1", p.kind)));
+        }
+    }
+    for (i, s) in c.ssps.iter().enumerate() {
+        v.index(
+            Sec::Ssps,
+            i,
+            "triangle index",
+            s.triangle,
+            Sec::Triangles,
+            n_tri,
+        )?;
+        v.index(
+            Sec::Ssps,
+            i,
+            "cell index",
+            s.cell,
+            Sec::Cells,
+            c.cells.len(),
+        )?;
+        v.finite(Sec::Ssps, i, s.pos.into_iter().chain(s.normal))?;
+    }
+    for (i, k) in c.kd_nodes.iter().enumerate() {
+        v.index(Sec::KdNodes, i, "ssp index", k.ssp, Sec::Ssps, c.ssps.len())?;
+        if k.axis > 3 {
+            return Err(v.bad(Sec::KdNodes, i, format!("axis {}, expected 0..=3", k.axis)));
+        }
+    }
+    let n_entries = c.cell_entries.len() as u64;
+    for (i, cell) in c.cells.iter().enumerate() {
+        let end = u64::from(cell.first) + u64::from(cell.n_full) + u64::from(cell.n_partial);
+        if end > n_entries {
+            return Err(CacheError::IndexOutOfRange {
+                path: path.to_path_buf(),
+                section: Sec::Cells.name(),
+                index: i as u64,
+                field: "entry range end",
+                value: end,
+                target: Sec::CellEntries.name(),
+                limit: n_entries,
+            });
+        }
+        v.finite(Sec::Cells, i, [cell.full_total, cell.radius])?;
+    }
+    for (i, e) in c.cell_entries.iter().enumerate() {
+        v.index(
+            Sec::CellEntries,
+            i,
+            "vpl index",
+            e.vpl,
+            Sec::Vpls,
+            c.vpls.len(),
+        )?;
+        v.finite(Sec::CellEntries, i, [e.value])?;
+    }
+    Ok(())
+}
+
+/// Error builders bound to one file.
+struct Validator<'a> {
+    path: &'a Path,
+}
+
+impl Validator<'_> {
+    fn counts(&self, a: Sec, a_count: usize, b: Sec, b_count: usize) -> Result<(), CacheError> {
+        if a_count == b_count {
+            return Ok(());
+        }
+        Err(CacheError::CountMismatch {
+            path: self.path.to_path_buf(),
+            a: a.name(),
+            a_count: a_count as u64,
+            b: b.name(),
+            b_count: b_count as u64,
+        })
+    }
+
+    fn index(
+        &self,
+        section: Sec,
+        index: usize,
+        field: &'static str,
+        value: u32,
+        target: Sec,
+        limit: usize,
+    ) -> Result<(), CacheError> {
+        if (value as usize) < limit {
+            return Ok(());
+        }
+        Err(CacheError::IndexOutOfRange {
+            path: self.path.to_path_buf(),
+            section: section.name(),
+            index: index as u64,
+            field,
+            value: u64::from(value),
+            target: target.name(),
+            limit: limit as u64,
+        })
+    }
+
+    fn finite(
+        &self,
+        section: Sec,
+        index: usize,
+        values: impl IntoIterator<Item = f32>,
+    ) -> Result<(), CacheError> {
+        match values.into_iter().find(|x| !x.is_finite()) {
+            None => Ok(()),
+            Some(x) => Err(self.bad(section, index, format!("non-finite value {x}"))),
+        }
+    }
+
+    fn bad(&self, section: Sec, index: usize, detail: String) -> CacheError {
+        CacheError::BadRecord {
+            path: self.path.to_path_buf(),
+            section: section.name(),
+            index: index as u64,
+            detail,
+        }
+    }
+}

@@ -1,0 +1,354 @@
+//! Shared helpers of the integration tests: synthetic caches, a
+//! counter-based random source, scratch directories, and an independent
+//! re-implementation of the documented header layout (from
+//! `cache-format.md`, not from the crate) used to "re-seal" mutated files.
+#![allow(
+    dead_code,
+    reason = "each test binary uses a different subset of the helpers"
+)]
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use lls_cache::{Cache, CacheContents, CacheMeta};
+use lls_core::records::{
+    CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR,
+    Vpl,
+};
+use obvhs::cwbvh::node::CwBvhNode;
+
+/// SplitMix64 finaliser.
+pub fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Counter-based random numbers: value `i` of stream `stream` under `seed`.
+#[derive(Clone, Copy)]
+pub struct Rng {
+    pub seed: u64,
+    pub stream: u64,
+    pub i: u64,
+}
+
+impl Rng {
+    pub fn new(seed: u64, stream: u64) -> Rng {
+        Rng { seed, stream, i: 0 }
+    }
+    pub fn next(&mut self) -> u64 {
+        let v = mix(mix(self.seed ^ mix(self.stream)) ^ self.i);
+        self.i += 1;
+        v
+    }
+    /// Uniform in `0..n` (`n > 0`).
+    pub fn below(&mut self, n: u64) -> u64 {
+        ((u128::from(self.next()) * u128::from(n)) >> 64) as u64
+    }
+    pub fn f32(&mut self) -> f32 {
+        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+    }
+    pub fn v3(&mut self) -> [f32; 3] {
+        [self.f32(), self.f32(), self.f32()]
+    }
+}
+
+/// Owned arrays of a synthetic, internally consistent cache.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Owned {
+    pub meta: CacheMeta,
+    pub triangles: Vec<Triangle>,
+    pub tri_material: Vec<u32>,
+    pub materials: Vec<Material>,
+    pub bvh_nodes: Vec<CwBvhNode>,
+    pub bvh_prims: Vec<u32>,
+    pub emitters: Vec<Emitter>,
+    pub vpls: Vec<Vpl>,
+    pub ssps: Vec<Ssp>,
+    pub kd_nodes: Vec<KdNode>,
+    pub cells: Vec<CellInfo>,
+    pub cell_entries: Vec<CellEntry>,
+}
+
+impl Owned {
+    pub fn contents(&self) -> CacheContents<'_> {
+        CacheContents {
+            meta: &self.meta,
+            triangles: &self.triangles,
+            tri_material: &self.tri_material,
+            materials: &self.materials,
+            bvh_nodes: &self.bvh_nodes,
+            bvh_prims: &self.bvh_prims,
+            emitters: &self.emitters,
+            vpls: &self.vpls,
+            ssps: &self.ssps,
+            kd_nodes: &self.kd_nodes,
+            cells: &self.cells,
+            cell_entries: &self.cell_entries,
+        }
+    }
+}
+
+/// A small synthetic cache; sizes vary with `seed` (`n_vpls` may be 0).
+pub fn synthetic(seed: u64) -> Owned {
+    let mut r = Rng::new(seed, 1);
+    let n_tri = 1 + r.below(40) as usize;
+    let n_mat = 1 + r.below(5) as usize;
+    let n_vpl = if seed % 5 == 4 {
+        0
+    } else {
+        1 + r.below(60) as usize
+    };
+    let n_ssp = 1 + r.below(20) as usize;
+    let triangles: Vec<Triangle> = (0..n_tri)
+        .map(|_| Triangle {
+            v: [r.v3(), r.v3(), r.v3()],
+        })
+        .collect();
+    let tri_material = (0..n_tri).map(|_| r.below(n_mat as u64) as u32).collect();
+    let materials = (0..n_mat)
+        .map(|_| Material {
+            kd: r.v3(),
+            ke: r.v3(),
+        })
+        .collect();
+    let bvh_nodes = (0..1 + n_tri / 8)
+        .map(|i| CwBvhNode {
+            child_base_idx: i as u32,
+            primitive_base_idx: (i * 8) as u32,
+            imask: r.below(256) as u8,
+            child_meta: [r.below(256) as u8; 8],
+            ..Default::default()
+        })
+        .collect();
+    let bvh_prims = (0..n_tri as u32).rev().collect();
+    let n_em = 1 + r.below(3) as usize;
+    let emitters = (0..n_em)
+        .map(|i| Emitter {
+            triangle: r.below(n_tri as u64) as u32,
+            area: r.f32(),
+            power: r.f32(),
+            cdf: (i + 1) as f32 / n_em as f32,
+        })
+        .collect();
+    let vpls = (0..n_vpl)
+        .map(|i| Vpl {
+            pos: r.v3(),
+            pos_err: r.v3(),
+            normal: r.v3(),
+            flux: r.v3(),
+            kind: if i % 3 == 0 {
+                VPL_ON_LIGHT
+            } else {
+                VPL_ON_REFLECTOR
+            },
+            triangle: r.below(n_tri as u64) as u32,
+        })
+        .collect();
+    let ssps = (0..n_ssp)
+        .map(|i| Ssp {
+            pos: r.v3(),
+            normal: r.v3(),
+            triangle: r.below(n_tri as u64) as u32,
+            cell: i as u32,
+        })
+        .collect();
+    let kd_nodes = (0..n_ssp)
+        .map(|i| KdNode {
+            ssp: r.below(n_ssp as u64) as u32,
+            axis: if 2 * i + 1 < n_ssp { (i % 3) as u32 } else { 3 },
+        })
+        .collect();
+    let mut cells = Vec::new();
+    let mut cell_entries = Vec::new();
+    for _ in 0..n_ssp {
+        let (n_full, n_partial) = if n_vpl == 0 {
+            (0, 0)
+        } else {
+            (r.below(6) as u32, r.below(4) as u32)
+        };
+        cells.push(CellInfo {
+            first: cell_entries.len() as u32,
+            n_full,
+            n_partial,
+            n_samples: r.below(64) as u32,
+            full_total: r.f32(),
+            radius: r.f32(),
+        });
+        for _ in 0..n_full + n_partial {
+            cell_entries.push(CellEntry {
+                vpl: r.below(n_vpl as u64) as u32,
+                value: r.f32(),
+            });
+        }
+    }
+    let mut stats = BTreeMap::new();
+    stats.insert("bake_seconds".to_string(), 1.25);
+    stats.insert("vpls".to_string(), n_vpl as f64);
+    stats.insert("mean_full".to_string(), r.f32() as f64);
+    Owned {
+        meta: CacheMeta {
+            producer: "lls 0.1.0".into(),
+            scene_name: "cornell.obj".into(),
+            scene_hash: mix(seed ^ 0xC0FFEE),
+            seed,
+            light_paths: 1000 + seed,
+            max_bounces: 3,
+            cells: n_ssp as u32,
+            cell_samples: 16,
+            normal_cos: 0.9,
+            scene_center: [0.5, 1.0, -0.25],
+            scene_radius: 2.0,
+            stats,
+        },
+        triangles,
+        tri_material,
+        materials,
+        bvh_nodes,
+        bvh_prims,
+        emitters,
+        vpls,
+        ssps,
+        kd_nodes,
+        cells,
+        cell_entries,
+    }
+}
+
+/// A fresh scratch directory for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("lls-cache-it-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+// ---- Independent reading of the documented layout (cache-format.md). ----
+
+pub const HEADER: usize = 64;
+pub const ENTRY: usize = 64;
+
+pub fn rd_u32(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes(b[at..at + 4].try_into().unwrap())
+}
+pub fn rd_u64(b: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(b[at..at + 8].try_into().unwrap())
+}
+pub fn wr_u32(b: &mut [u8], at: usize, v: u32) {
+    b[at..at + 4].copy_from_slice(&v.to_le_bytes());
+}
+pub fn wr_u64(b: &mut [u8], at: usize, v: u64) {
+    b[at..at + 8].copy_from_slice(&v.to_le_bytes());
+}
+
+/// One table entry as documented.
+#[derive(Clone, Debug)]
+pub struct Entry {
+    pub name: String,
+    pub offset: u64,
+    pub length: u64,
+    pub count: u64,
+    pub elem: u32,
+}
+
+/// The section count at header offset 24.
+pub fn section_count(b: &[u8]) -> usize {
+    rd_u32(b, 24) as usize
+}
+
+/// The documented table of a well-formed file.
+pub fn entries(b: &[u8]) -> Vec<Entry> {
+    (0..section_count(b))
+        .map(|i| {
+            let e = &b[HEADER + i * ENTRY..HEADER + (i + 1) * ENTRY];
+            let len = e[..16].iter().position(|&c| c == 0).unwrap_or(16);
+            Entry {
+                name: String::from_utf8_lossy(&e[..len]).into_owned(),
+                offset: rd_u64(e, 16),
+                length: rd_u64(e, 24),
+                count: rd_u64(e, 32),
+                elem: rd_u32(e, 40),
+            }
+        })
+        .collect()
+}
+
+/// Recomputes the header checksum (xxh3-64 of bytes 0..56, then the table).
+pub fn reseal_header(b: &mut [u8]) {
+    if b.len() < HEADER {
+        return;
+    }
+    let n = (rd_u32(b, 24) as usize).min(256);
+    let end = (HEADER + n * ENTRY).min(b.len());
+    let mut h = xxhash_rust::xxh3::Xxh3::new();
+    h.update(&b[..56]);
+    h.update(&b[HEADER..end]);
+    let sum = h.digest();
+    wr_u64(b, 56, sum);
+}
+
+/// Recomputes every in-bounds section checksum, then the header checksum.
+pub fn reseal_all(b: &mut [u8]) {
+    if b.len() < HEADER {
+        return;
+    }
+    let n = (rd_u32(b, 24) as usize).min(256);
+    for i in 0..n {
+        let e = HEADER + i * ENTRY;
+        if e + ENTRY > b.len() {
+            break;
+        }
+        let off = rd_u64(b, e + 16);
+        let len = rd_u64(b, e + 24);
+        if let Some(end) = off.checked_add(len)
+            && end <= b.len() as u64
+        {
+            let sum = xxhash_rust::xxh3::xxh3_64(&b[off as usize..end as usize]);
+            wr_u64(b, e + 48, sum);
+        }
+    }
+    reseal_header(b);
+}
+
+/// Index of the entry named `name`.
+pub fn entry_index(b: &[u8], name: &str) -> usize {
+    entries(b).iter().position(|e| e.name == name).unwrap()
+}
+
+/// Byte offset of entry `i`'s field at `field` (16 offset, 24 length, 32 count, 40 elem size).
+pub fn entry_field(i: usize, field: usize) -> usize {
+    HEADER + i * ENTRY + field
+}
+
+/// Follows every stored index the way render would.
+pub fn touch_everything(c: &Cache) -> u64 {
+    let mut acc = 0u64;
+    for &m in c.tri_material() {
+        acc += c.materials()[m as usize].kd[0].to_bits() as u64;
+    }
+    for &p in c.bvh_prims() {
+        acc += c.triangles()[p as usize].v[0][0].to_bits() as u64;
+    }
+    for e in c.emitters() {
+        acc += c.triangles()[e.triangle as usize].v[1][1].to_bits() as u64;
+    }
+    for v in c.vpls() {
+        acc += c.triangles()[v.triangle as usize].v[2][2].to_bits() as u64;
+    }
+    for s in c.ssps() {
+        acc += c.triangles()[s.triangle as usize].v[0][1].to_bits() as u64;
+        acc += c.cells()[s.cell as usize].n_full as u64;
+    }
+    for k in c.kd_nodes() {
+        acc += c.ssps()[k.ssp as usize].cell as u64 + k.axis as u64;
+    }
+    for cell in c.cells() {
+        let first = cell.first as usize;
+        let n = (cell.n_full + cell.n_partial) as usize;
+        for e in &c.cell_entries()[first..first + n] {
+            acc += c.vpls()[e.vpl as usize].kind as u64;
+        }
+    }
+    acc + c.bvh_nodes().len() as u64 + c.sections().len() as u64 + c.describe().len() as u64
+}

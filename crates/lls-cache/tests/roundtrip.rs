@@ -1,0 +1,208 @@
+//! Round trips: what is written is what is read, byte-identically.
+
+mod common;
+
+use common::{Owned, scratch, synthetic};
+use lls_cache::{Cache, CacheContents, FORMAT_VERSION, OpenOptions, write_cache};
+
+fn assert_same(c: &Cache, o: &Owned) {
+    assert_eq!(c.meta(), &o.meta);
+    assert_eq!(c.triangles(), &o.triangles[..]);
+    assert_eq!(c.tri_material(), &o.tri_material[..]);
+    assert_eq!(c.materials(), &o.materials[..]);
+    assert_eq!(c.bvh_nodes(), &o.bvh_nodes[..]);
+    assert_eq!(c.bvh_prims(), &o.bvh_prims[..]);
+    assert_eq!(c.emitters(), &o.emitters[..]);
+    assert_eq!(c.vpls(), &o.vpls[..]);
+    assert_eq!(c.ssps(), &o.ssps[..]);
+    assert_eq!(c.kd_nodes(), &o.kd_nodes[..]);
+    assert_eq!(c.cells(), &o.cells[..]);
+    assert_eq!(c.cell_entries(), &o.cell_entries[..]);
+}
+
+#[test]
+fn round_trip_many_seeds() {
+    let dir = scratch("roundtrip");
+    for seed in 0..40 {
+        let o = synthetic(seed);
+        let path = dir.join(format!("c{seed}.llsc"));
+        let size = write_cache(&path, &o.contents()).unwrap();
+        assert_eq!(size, std::fs::metadata(&path).unwrap().len());
+        let c = Cache::open(&path, &OpenOptions::default()).unwrap();
+        assert_eq!(c.file_size(), size);
+        assert_eq!(c.path(), path);
+        assert_same(&c, &o);
+        // The in-memory reader agrees.
+        let m = Cache::from_bytes(&std::fs::read(&path).unwrap(), &OpenOptions::default()).unwrap();
+        assert_same(&m, &o);
+        // Opening without checksum verification gives the same arrays.
+        let fast = Cache::open(
+            &path,
+            &OpenOptions {
+                verify_checksums: false,
+                expected_scene_hash: Some(o.meta.scene_hash),
+            },
+        )
+        .unwrap();
+        assert_same(&fast, &o);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn zero_copy_arrays_point_into_the_mapping() {
+    let dir = scratch("zerocopy");
+    let o = synthetic(3);
+    let path = dir.join("c.llsc");
+    write_cache(&path, &o.contents()).unwrap();
+    let c = Cache::open(&path, &OpenOptions::default()).unwrap();
+    // Every array starts at its section's offset from one base address and
+    // is 64-byte aligned there (the map itself is page aligned).
+    let base = c.triangles().as_ptr() as usize - c.sections()[1].offset as usize;
+    assert_eq!(base % 4096, 0);
+    let ptrs = [
+        c.triangles().as_ptr() as usize,
+        c.tri_material().as_ptr() as usize,
+        c.materials().as_ptr() as usize,
+        c.bvh_nodes().as_ptr() as usize,
+        c.bvh_prims().as_ptr() as usize,
+        c.emitters().as_ptr() as usize,
+        c.vpls().as_ptr() as usize,
+        c.ssps().as_ptr() as usize,
+        c.kd_nodes().as_ptr() as usize,
+        c.cells().as_ptr() as usize,
+        c.cell_entries().as_ptr() as usize,
+    ];
+    for (k, p) in ptrs.into_iter().enumerate() {
+        let s = &c.sections()[k + 1];
+        if s.count > 0 {
+            assert_eq!(p - base, s.offset as usize, "section {}", s.name);
+            assert_eq!(p % 64, 0);
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn identical_contents_give_identical_bytes() {
+    let dir = scratch("identical");
+    for seed in [0, 4, 9] {
+        let a = dir.join("a.llsc");
+        let b = dir.join("sub_b.llsc");
+        let o = synthetic(seed);
+        write_cache(&a, &o.contents()).unwrap();
+        // A separately built but equal value, written to another name.
+        let o2 = synthetic(seed);
+        write_cache(&b, &o2.contents()).unwrap();
+        let (ba, bb) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        assert_eq!(ba, bb);
+        // Re-writing from an opened cache reproduces the file too.
+        let c = Cache::open(&a, &OpenOptions::default()).unwrap();
+        let again = dir.join("again.llsc");
+        write_cache(&again, &c.contents()).unwrap();
+        assert_eq!(std::fs::read(&again).unwrap(), ba);
+        // And a different seed gives different bytes.
+        write_cache(&b, &synthetic(seed + 1).contents()).unwrap();
+        assert_ne!(std::fs::read(&b).unwrap(), ba);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn documented_layout_holds() {
+    let o = synthetic(7);
+    let dir = scratch("layout");
+    let path = dir.join("c.llsc");
+    write_cache(&path, &o.contents()).unwrap();
+    let b = std::fs::read(&path).unwrap();
+    assert_eq!(&b[..8], b"LLSCACHE");
+    assert_eq!(common::rd_u32(&b, 8), FORMAT_VERSION);
+    assert_eq!(&b[12..16], &[4, 3, 2, 1]);
+    assert_eq!(common::rd_u32(&b, 16), 64);
+    assert_eq!(common::rd_u32(&b, 20), 64);
+    assert_eq!(common::section_count(&b), 12);
+    assert_eq!(common::rd_u64(&b, 32), b.len() as u64);
+    assert_eq!(common::rd_u64(&b, 40), 64);
+    let names: Vec<_> = common::entries(&b).into_iter().map(|e| e.name).collect();
+    assert_eq!(
+        names,
+        [
+            "meta",
+            "triangles",
+            "tri_material",
+            "materials",
+            "bvh_nodes",
+            "bvh_prims",
+            "emitters",
+            "vpls",
+            "ssps",
+            "kd_nodes",
+            "cells",
+            "cell_entries"
+        ]
+    );
+    let c = Cache::open(&path, &OpenOptions::default()).unwrap();
+    let mut prev_end: u64 = 64 + 12 * 64;
+    for (e, s) in common::entries(&b).iter().zip(c.sections()) {
+        assert_eq!(
+            (e.offset, e.length, e.count, e.elem),
+            (s.offset, s.length, s.count, s.element_size)
+        );
+        assert_eq!(e.offset % 64, 0);
+        assert_eq!(
+            e.offset,
+            prev_end.next_multiple_of(64),
+            "sections are packed in order"
+        );
+        assert_eq!(
+            s.checksum,
+            xxhash_rust::xxh3::xxh3_64(&b[e.offset as usize..(e.offset + e.length) as usize])
+        );
+        prev_end = e.offset + e.length;
+    }
+    assert_eq!(b.len() as u64, prev_end.next_multiple_of(64));
+    // The metadata is plain bincode 2 (standard configuration).
+    let m = &common::entries(&b)[0];
+    let (meta, used): (lls_cache::CacheMeta, usize) = bincode::serde::decode_from_slice(
+        &b[m.offset as usize..(m.offset + m.length) as usize],
+        bincode::config::standard(),
+    )
+    .unwrap();
+    assert_eq!(used as u64, m.length);
+    assert_eq!(meta, o.meta);
+    let text = c.describe();
+    assert!(
+        text.contains("cornell.obj")
+            && text.contains("cell_entries")
+            && text.contains("bake_seconds"),
+        "{text}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn empty_arrays_are_legal() {
+    let o = synthetic(4);
+    assert!(o.vpls.is_empty());
+    let empty = CacheContents {
+        meta: &o.meta,
+        triangles: &[],
+        tri_material: &[],
+        materials: &[],
+        bvh_nodes: &[],
+        bvh_prims: &[],
+        emitters: &[],
+        vpls: &[],
+        ssps: &[],
+        kd_nodes: &[],
+        cells: &[],
+        cell_entries: &[],
+    };
+    let dir = scratch("empty");
+    let path = dir.join("c.llsc");
+    write_cache(&path, &empty).unwrap();
+    let c = Cache::open(&path, &OpenOptions::default()).unwrap();
+    assert!(c.vpls().is_empty() && c.triangles().is_empty() && c.cell_entries().is_empty());
+    assert_eq!(c.meta(), &o.meta);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
