@@ -63,6 +63,11 @@ pub struct CacheMeta {
     pub cell_samples: u32,
     /// Cell/normal compatibility threshold used by the cell lookup.
     pub normal_cos: f32,
+    /// Cell compatibility: maximum ratio between a query's offset from the
+    /// SSP's tangent plane and its distance to the SSP.
+    pub plane_slope: f32,
+    /// Cell compatibility: maximum distance between a query and the SSP.
+    pub cell_max_dist: f32,
     /// Centre of the scene's bounding sphere.
     pub scene_center: [f32; 3],
     /// Radius of the scene's bounding sphere.

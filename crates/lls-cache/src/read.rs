@@ -229,8 +229,13 @@ impl Cache {
         );
         let _ = writeln!(
             s,
-            "  bake          seed {}, {} light paths, max bounces {}, {} cells x {} samples, normal cos {}",
-            m.seed, m.light_paths, m.max_bounces, m.cells, m.cell_samples, m.normal_cos
+            "  bake          seed {}, {} light paths, max bounces {}, {} cells x {} samples",
+            m.seed, m.light_paths, m.max_bounces, m.cells, m.cell_samples
+        );
+        let _ = writeln!(
+            s,
+            "  cell rule     normal cos {}, plane slope {}, max dist {}",
+            m.normal_cos, m.plane_slope, m.cell_max_dist
         );
         let [x, y, z] = m.scene_center;
         let _ = writeln!(

@@ -30,9 +30,14 @@ pub(crate) fn validate_contents(path: &Path, c: &CacheContents) -> Result<(), Ca
 
     let n_tri = c.triangles.len();
     let meta = c.meta;
-    let meta_floats = [meta.normal_cos, meta.scene_radius]
-        .into_iter()
-        .chain(meta.scene_center);
+    let meta_floats = [
+        meta.normal_cos,
+        meta.plane_slope,
+        meta.cell_max_dist,
+        meta.scene_radius,
+    ]
+    .into_iter()
+    .chain(meta.scene_center);
     v.finite(Sec::Meta, 0, meta_floats)?;
 
     for (i, t) in c.triangles.iter().enumerate() {

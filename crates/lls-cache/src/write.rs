@@ -301,6 +301,8 @@ mod tests {
             cells: 1,
             cell_samples: 4,
             normal_cos: 0.5,
+            plane_slope: 0.25,
+            cell_max_dist: 0.75,
             scene_center: [0.0; 3],
             scene_radius: 1.0,
             stats: Default::default(),

@@ -503,6 +503,33 @@ fn writer_refuses_inconsistent_contents() {
     o.cells.pop();
     let err = write_cache(&path, &o.contents()).unwrap_err();
     assert!(matches!(err, CacheError::CountMismatch { .. }), "{err}");
+    let mut o = synthetic(1);
+    o.meta.cell_max_dist = f32::INFINITY;
+    let err = write_cache(&path, &o.contents()).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CacheError::BadRecord {
+                section: "meta",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let mut o = synthetic(1);
+    o.vpls[0].pos[1] = f32::NAN;
+    let err = write_cache(&path, &o.contents()).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CacheError::BadRecord {
+                section: "vpls",
+                index: 0,
+                ..
+            }
+        ),
+        "{err}"
+    );
     assert!(!path.exists());
     assert_eq!(
         std::fs::read_dir(&dir).unwrap().count(),

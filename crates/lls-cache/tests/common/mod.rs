@@ -198,6 +198,8 @@ pub fn synthetic(seed: u64) -> Owned {
             cells: n_ssp as u32,
             cell_samples: 16,
             normal_cos: 0.9,
+            plane_slope: 0.25,
+            cell_max_dist: 0.75,
             scene_center: [0.5, 1.0, -0.25],
             scene_radius: 2.0,
             stats,
