@@ -396,6 +396,13 @@ mod tests {
     }
 
     #[test]
+    fn cache_is_send_and_sync() {
+        fn check<T: Send + Sync>() {}
+        check::<Cache>();
+        check::<CacheError>();
+    }
+
+    #[test]
     fn open_options_default_verifies() {
         let o = OpenOptions::default();
         assert!(o.verify_checksums);
