@@ -235,11 +235,11 @@ impl CameraDesc {
         let up = Vec3::from(self.up).as_dvec3();
         let view = target - eye;
         let view_len = view.length();
-        if !(view_len > 0.0) {
+        if view_len.is_nan() || view_len <= 0.0 {
             return Err(invalid(source, "target", "equals eye: no view direction"));
         }
         let up_len = up.length();
-        if !(up_len > 0.0) {
+        if up_len.is_nan() || up_len <= 0.0 {
             return Err(invalid(source, "up", "is the zero vector"));
         }
         let forward = view / view_len;
@@ -247,7 +247,7 @@ impl CameraDesc {
         let sin = cross.length();
         // Input validation, not geometry: an up vector within ~0.0006 degrees
         // of the view direction leaves the roll undefined in practice.
-        if !(sin > 1e-5) {
+        if sin.is_nan() || sin <= 1e-5 {
             return Err(invalid(
                 source,
                 "up",
@@ -320,7 +320,7 @@ impl Camera {
     pub fn project(&self, p: Vec3) -> Option<(f64, f64)> {
         let d = p.as_dvec3() - self.eye;
         let z = d.dot(self.forward);
-        if !(z > 0.0) {
+        if z.is_nan() || z <= 0.0 {
             return None;
         }
         let x = d.dot(self.right) / (z * self.tan_half_y * self.aspect);

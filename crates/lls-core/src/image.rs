@@ -369,7 +369,7 @@ pub fn compare(image: &Image, reference: &Image) -> Result<Metrics, ImageError> 
     }
     let n = (image.pixels.len() * 3) as f64;
     let mean_ref = sb / n;
-    if !(mean_ref > 0.0) {
+    if mean_ref.is_nan() || mean_ref <= 0.0 {
         return Err(ImageError::BlackReference { mean: mean_ref });
     }
     let rmse = (se / n).sqrt();

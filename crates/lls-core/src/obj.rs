@@ -640,7 +640,7 @@ fn collinear_as_written(p: [[f64; 3]; 3]) -> bool {
     let m = a.abs().max(b.abs()).max(c.abs()).max_element();
     let u = f64::EPSILON / 2.0;
     let bound = 16.0 * u * m * (e1.length() + e2.length()) + 4.0 * u * e1.length() * e2.length();
-    !(cross > bound)
+    cross.is_nan() || cross <= bound
 }
 
 /// One MTL file as handed to tobj.

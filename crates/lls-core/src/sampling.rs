@@ -97,7 +97,7 @@ const PRIMES: [u32; HALTON_DIMS] = {
             if p * p > candidate {
                 break;
             }
-            if candidate % p == 0 {
+            if candidate.is_multiple_of(p) {
                 is_prime = false;
                 break;
             }
