@@ -838,12 +838,20 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
         });
         scene.material_names.push(m.name.clone());
     }
-    let known: HashMap<&str, usize> = mtls
+    let mut known: HashMap<&str, usize> = HashMap::new();
+    for (i, (file, m)) in mtls
         .iter()
-        .flat_map(|f| f.materials.iter())
+        .flat_map(|f| f.materials.iter().map(move |m| (&f.path, m)))
         .enumerate()
-        .map(|(i, m)| (m.name.as_str(), i))
-        .collect();
+    {
+        if known.insert(m.name.as_str(), i).is_some() {
+            report.warnings.push(format!(
+                "{}: material `{}` is defined again; the last definition is used",
+                file.display(),
+                m.name
+            ));
+        }
+    }
     for (name, line) in scan.used_names.iter().zip(&scan.used_lines) {
         if !known.contains_key(name.as_str()) {
             report.warnings.push(format!(

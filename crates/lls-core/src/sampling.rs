@@ -117,43 +117,6 @@ pub fn halton_base(dim: u32) -> Option<u32> {
     PRIMES.get(dim as usize).copied()
 }
 
-/// Element `i` of a pseudo-random permutation of `0..n` selected by `p`
-/// (Kensler 2013, "Correlated Multi-Jittered Sampling", as in pbrt-v4).
-/// A bijective hash on the next power of two, cycle-walked into `0..n`.
-fn permutation_element(mut i: u32, n: u32, p: u32) -> u32 {
-    debug_assert!(n > 0 && i < n);
-    let mut w = n - 1;
-    w |= w >> 1;
-    w |= w >> 2;
-    w |= w >> 4;
-    w |= w >> 8;
-    w |= w >> 16;
-    loop {
-        i ^= p;
-        i = i.wrapping_mul(0xe170_893d);
-        i ^= p >> 16;
-        i ^= (i & w) >> 4;
-        i ^= p >> 8;
-        i = i.wrapping_mul(0x0929_eb3f);
-        i ^= p >> 23;
-        i ^= (i & w) >> 1;
-        i = i.wrapping_mul(1 | (p >> 27));
-        i = i.wrapping_mul(0x6935_fa69);
-        i ^= (i & w) >> 11;
-        i = i.wrapping_mul(0x74dc_b303);
-        i ^= (i & w) >> 2;
-        i = i.wrapping_mul(0x9e50_1cc3);
-        i ^= (i & w) >> 2;
-        i = i.wrapping_mul(0xc860_a3df);
-        i &= w;
-        i ^= i >> 5;
-        if i < n {
-            break;
-        }
-    }
-    (i.wrapping_add(p)) % n
-}
-
 /// Converts a value in `[0, 1]` to an `f32` strictly below one, rounding
 /// toward zero (so a point never moves up across a stratum boundary).
 #[inline]
@@ -173,8 +136,9 @@ fn below_one(x: f64) -> f32 {
 /// of sample `index`, randomised by `seed`, in `[0, 1)`.
 ///
 /// Each base-`b` digit position `k` of the radical inverse goes through its own
-/// random permutation of `0..b`, chosen by hashing `hash3(seed, dim, 0)` with
-/// `k`; the digits beyond the index's length (zeros) are permuted too, down to
+/// random permutation of `0..b` (an affine map `d -> (m d + c) mod b`, with
+/// `m != 0` and `c` drawn by hashing `hash3(seed, dim, 0)` with `k`; for base
+/// 2, a random bit flip per digit); the digits beyond the index's length (zeros) are permuted too, down to
 /// `2^-25`, below the `f32` resolution of the result. Digit permutations keep
 /// the stratification of the plain sequence: the first `b^k` indices of
 /// dimension `dim` fall one in each interval `[j / b^k, (j + 1) / b^k)`.
@@ -187,6 +151,13 @@ pub fn halton(dim: u32, index: u64, seed: u64) -> f32 {
         return (bits >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
     };
     let key = hash3(seed, dim as u64, 0);
+    if base == 2 {
+        // Base 2: a permutation of {0, 1} is a swap or not, so scrambling
+        // every digit is an XOR of the bit-reversed index with random bits.
+        let digits = index.reverse_bits() >> (64 - 25);
+        let scrambled = digits ^ (mix64(key) >> (64 - 25));
+        return below_one(scrambled as f64 / (1u64 << 25) as f64);
+    }
     let b = base as u64;
     let inv_base = 1.0 / base as f64;
     let mut inv_base_m = 1.0f64;
@@ -195,12 +166,24 @@ pub fn halton(dim: u32, index: u64, seed: u64) -> f32 {
     let mut digit_index: u64 = 0;
     // `reversed` stays below b * 2^25, far from overflowing.
     while inv_base_m > 1.0 / (1u64 << 25) as f64 {
-        let next = a / b;
-        let digit = (a - next * b) as u32;
+        // Past the index's own digits only zeros remain: no division needed.
+        let (next, digit) = if a == 0 {
+            (0, 0)
+        } else if a <= u32::MAX as u64 {
+            // 32-bit division is much faster than 64-bit on common CPUs.
+            let a32 = a as u32;
+            ((a32 / base) as u64, a32 % base)
+        } else {
+            (a / b, (a % b) as u32)
+        };
         digit_index += 1;
-        let perm_seed = mix64(key ^ digit_index.wrapping_mul(GOLDEN)) as u32;
-        let permuted = permutation_element(digit, base, perm_seed);
-        reversed = reversed * b + permuted as u64;
+        let h = mix64(key ^ digit_index.wrapping_mul(GOLDEN));
+        // A random affine bijection d -> (m d + c) mod b of the digits (b is
+        // prime, m in 1..b, c in 0..b), drawn without division.
+        let m = 1 + (((h & 0xFFFF_FFFF) * (b - 1)) >> 32);
+        let c = ((h >> 32) * b) >> 32;
+        let permuted = ((m as u32 * digit + c as u32) % base) as u64;
+        reversed = reversed * b + permuted;
         inv_base_m *= inv_base;
         a = next;
     }
@@ -399,21 +382,6 @@ mod tests {
         assert_eq!(PRIMES[31], 131);
         for &p in PRIMES.iter() {
             assert!((2..p).take_while(|d| d * d <= p).all(|d| p % d != 0));
-        }
-    }
-
-    #[test]
-    fn permutation_element_is_a_permutation() {
-        for &n in &[1u32, 2, 3, 5, 7, 13, 131, 1000] {
-            for seed in [0u32, 1, 0xdead_beef, 12345] {
-                let mut seen = vec![false; n as usize];
-                for i in 0..n {
-                    let j = permutation_element(i, n, seed);
-                    assert!(j < n);
-                    assert!(!seen[j as usize], "n={n} seed={seed} repeats {j}");
-                    seen[j as usize] = true;
-                }
-            }
         }
     }
 

@@ -696,7 +696,7 @@ fn missing_mtl_is_a_warning_with_default_grey() {
 #[test]
 fn mtllib_with_several_files_and_single_value_colours() {
     let dir = scratch("several");
-    write(&dir, "a.mtl", "newmtl a\nKd 0.1\n");
+    write(&dir, "a.mtl", "newmtl a\nKd 0.9\nnewmtl a\nKd 0.1\n");
     write(&dir, "b.mtl", "Kd 1 1 1\nnewmtl b\nKe 3\n");
     let obj = write(
         &dir,
@@ -715,6 +715,7 @@ fn mtllib_with_several_files_and_single_value_colours() {
     let w = report.warnings.join("\n");
     assert!(w.contains("material `b` has no Kd"), "{w}");
     assert!(w.contains("before the first newmtl"), "{w}");
+    assert!(w.contains("material `a` is defined again"), "{w}");
     assert_eq!(scene.emitters().len(), 1);
 }
 
