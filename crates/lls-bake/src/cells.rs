@@ -132,13 +132,13 @@ fn line_hits(
     // wanted count would need at one hit per line.
     let budget = (want as u64).saturating_mul(64).max(1 << 20);
     while out.len() < want && next < budget {
-        let got: Vec<Vec<SidePoint>> = (next..next + batch)
+        let got: Vec<Vec<SidePoint>> = (0..batch.div_ceil(256))
             .into_par_iter()
-            .chunks(256)
-            .map(|idx| {
+            .map(|c| {
                 let mut hits = Vec::new();
                 let mut pts = Vec::new();
-                for i in idx {
+                let lo = next + c * 256;
+                for i in lo..(lo + 256).min(next + batch) {
                     global_line(tracer, center, radius, seed, stream, i, &mut hits, &mut pts);
                 }
                 pts

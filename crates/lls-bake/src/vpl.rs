@@ -18,10 +18,8 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::ray::{SurfacePoint, offset_ray_origin};
 use lls_core::records::{Emitter, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl};
-use lls_core::sampling::{
-    Rng, cosine_hemisphere, halton, orthonormal_basis, sample_emitter, uniform_triangle,
-};
-use lls_core::scene::{Scene, luminance};
+use lls_core::sampling::{Rng, cosine_hemisphere, halton, orthonormal_basis, uniform_triangle};
+use lls_core::scene::{Scene, luminance, sample_emitter};
 use rayon::prelude::*;
 use std::f32::consts::PI;
 

@@ -1,0 +1,359 @@
+//! End-to-end tests of the real `bake` and `render` binaries.
+
+mod common;
+
+use common::*;
+use lls_core::image::{Image, compare};
+
+const CORNELL: &str = "scenes/cornell-box/cornell.obj";
+const CORNELL_CAM: &str = "scenes/cornell-box/camera.json";
+const ROOM: &str = "tests/data/room.obj";
+const ROOM_CAM: &str = "tests/data/room-camera.json";
+
+fn path(rel: &str) -> String {
+    root().join(rel).to_string_lossy().into_owned()
+}
+
+/// A small, quick Cornell bake.
+fn bake_cornell(dir: &std::path::Path, name: &str, extra: &[&str]) -> std::path::PathBuf {
+    let out = dir.join(name);
+    let mut args = vec![
+        path(CORNELL),
+        "-o".into(),
+        s(&out).to_string(),
+        "--light-paths".into(),
+        "256".into(),
+        "--cells".into(),
+        "2048".into(),
+        "--cell-samples".into(),
+        "16".into(),
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    ok(&bake(&a));
+    out
+}
+
+#[test]
+fn bake_is_byte_identical_at_any_thread_count_and_seed_matters() {
+    let d = scratch("determinism");
+    let c1 = bake_cornell(&d, "j1.llsc", &["-j", "1"]);
+    let c2 = bake_cornell(&d, "j2.llsc", &["-j", "2"]);
+    let c8 = bake_cornell(&d, "j8.llsc", &["-j", "8"]);
+    let again = bake_cornell(&d, "j2b.llsc", &["-j", "2"]);
+    let other = bake_cornell(&d, "seed2.llsc", &["--seed", "2"]);
+    let b1 = std::fs::read(&c1).unwrap();
+    assert!(b1 == std::fs::read(&c2).unwrap(), "-j 1 and -j 2 differ");
+    assert!(b1 == std::fs::read(&c8).unwrap(), "-j 1 and -j 8 differ");
+    assert!(b1 == std::fs::read(&again).unwrap(), "two runs differ");
+    assert!(b1 != std::fs::read(&other).unwrap(), "seed has no effect");
+}
+
+#[test]
+fn lls_equals_all_vpls_where_nothing_is_occluded() {
+    let d = scratch("convex");
+    let cache = d.join("room.llsc");
+    ok(&bake(&[
+        &path(ROOM),
+        "-o",
+        s(&cache),
+        "--light-paths",
+        "200",
+        "--cells",
+        "1500",
+    ]));
+    let mut imgs = Vec::new();
+    let mut stats = Vec::new();
+    for mode in ["lls", "all-vpls"] {
+        let exr = d.join(format!("{mode}.exr"));
+        let st = d.join(format!("{mode}.json"));
+        ok(&render(&[
+            s(&cache),
+            "--camera",
+            &path(ROOM_CAM),
+            "-o",
+            s(&exr),
+            "--mode",
+            mode,
+            "--stats",
+            s(&st),
+        ]));
+        imgs.push(read_image(&exr));
+        stats.push(read_json(&st));
+    }
+    let m = compare(&imgs[0], &imgs[1]).unwrap();
+    assert!(m.rel_rmse < 1e-5, "lls differs from all-vpls: {m:?}");
+    // Fully visible VPLs cost no shadow ray: only fallback points shoot any.
+    let lls = &stats[0];
+    let all = &stats[1];
+    assert!(all["shadow_rays"].as_u64().unwrap() > 0);
+    let fallback = lls["fallback_points"].as_u64().unwrap();
+    let vpls = lls["vpls"].as_u64().unwrap();
+    assert!(
+        lls["shadow_rays"].as_u64().unwrap() <= fallback * vpls,
+        "{lls}"
+    );
+    let points = lls["cell_points"].as_u64().unwrap() + fallback;
+    assert!(fallback * 100 <= points, "too many fallbacks: {lls}");
+}
+
+#[test]
+fn lls_is_close_to_all_vpls_on_cornell_with_far_fewer_shadow_rays() {
+    let d = scratch("cornell-lls");
+    let cache = bake_cornell(&d, "c.llsc", &[]);
+    let mut imgs = Vec::new();
+    let mut rays = Vec::new();
+    for mode in ["lls", "all-vpls"] {
+        let exr = d.join(format!("{mode}.exr"));
+        let st = d.join(format!("{mode}.json"));
+        ok(&render(&[
+            s(&cache),
+            "--camera",
+            &path(CORNELL_CAM),
+            "--width",
+            "96",
+            "--height",
+            "96",
+            "-o",
+            s(&exr),
+            "--mode",
+            mode,
+            "--stats",
+            s(&st),
+        ]));
+        imgs.push(read_image(&exr));
+        rays.push(read_json(&st)["shadow_rays"].as_u64().unwrap());
+    }
+    let m = compare(&imgs[0], &imgs[1]).unwrap();
+    assert!(m.rel_rmse < 0.05, "lls vs all-vpls: {m:?}");
+    assert!((m.mean_ratio - 1.0).abs() < 0.01, "lls vs all-vpls: {m:?}");
+    assert!(
+        rays[0] * 5 < rays[1],
+        "shadow rays lls {} all-vpls {}",
+        rays[0],
+        rays[1]
+    );
+}
+
+/// Mean of `b x b` pixel blocks: averages away most of a noisy image's
+/// noise while keeping where the light is.
+fn blocks(img: &Image, b: u32) -> Vec<f64> {
+    let mut out = Vec::new();
+    for by in 0..img.height / b {
+        for bx in 0..img.width / b {
+            let mut sum = 0.0;
+            for y in by * b..(by + 1) * b {
+                for x in bx * b..(bx + 1) * b {
+                    let p = img.pixels[(y * img.width + x) as usize];
+                    sum += f64::from(p[0] + p[1] + p[2]);
+                }
+            }
+            out.push(sum / f64::from(3 * b * b));
+        }
+    }
+    out
+}
+
+#[test]
+fn path_mode_matches_the_mitsuba_reference() {
+    let d = scratch("path-ref");
+    let cache = bake_cornell(&d, "c.llsc", &["--cells", "64", "--light-paths", "16"]);
+    let exr = d.join("path.exr");
+    let st = d.join("path.json");
+    ok(&render(&[
+        s(&cache),
+        "--camera",
+        &path(CORNELL_CAM),
+        "-o",
+        s(&exr),
+        "--mode",
+        "path",
+        "--spp",
+        "24",
+        "--stats",
+        s(&st),
+        "--compare",
+        &path("tests/data/cornell_ref.exr"),
+    ]));
+    let img = read_image(&exr);
+    let reference = Image::read_exr(&root().join("tests/data/cornell_ref.exr")).unwrap();
+    let stats = read_json(&st);
+    let ratio = stats["mean_ratio"].as_f64().unwrap();
+    assert!((ratio - 1.0).abs() < 0.02, "mean ratio {ratio}");
+    // 16x16 blocks: noise of 24 spp averaged over 256 pixels is ~1-2 %.
+    let a = blocks(&img, 16);
+    let b = blocks(&reference, 16);
+    let mut worst = 0.0f64;
+    for (x, y) in a.iter().zip(&b) {
+        if *y > 0.02 {
+            worst = worst.max((x - y).abs() / y);
+        }
+    }
+    assert!(worst < 0.1, "worst block relative error {worst}");
+}
+
+#[test]
+fn path_mode_white_furnace() {
+    let d = scratch("furnace");
+    let cache = d.join("f.llsc");
+    ok(&bake(&[
+        &path("tests/data/furnace.obj"),
+        "-o",
+        s(&cache),
+        "--cells",
+        "64",
+        "--light-paths",
+        "16",
+    ]));
+    let exr = d.join("f.exr");
+    ok(&render(&[
+        s(&cache),
+        "--camera",
+        &path("tests/data/furnace-camera.json"),
+        "-o",
+        s(&exr),
+        "--mode",
+        "path",
+        "--spp",
+        "256",
+    ]));
+    let img = read_image(&exr);
+    let m = img.mean();
+    for c in m {
+        assert!((c - 2.0).abs() < 0.03, "furnace mean {m:?}, expected 2");
+    }
+}
+
+#[test]
+fn walkthrough_shards_equal_the_full_run() {
+    let d = scratch("shards");
+    let cache = bake_cornell(&d, "c.llsc", &[]);
+    let walk = path("scenes/cornell-box/path.json");
+    let full = d.join("full");
+    let part = d.join("part");
+    for (dir, range) in [(&full, None), (&part, Some("0..3")), (&part, Some("3..8"))] {
+        let mut args = vec![
+            s(&cache).to_string(),
+            "--path".into(),
+            walk.clone(),
+            "--out-dir".into(),
+            s(dir).to_string(),
+            "--width".into(),
+            "48".into(),
+            "--height".into(),
+            "32".into(),
+        ];
+        if let Some(r) = range {
+            args.push("--frames".into());
+            args.push(r.into());
+        }
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        ok(&render(&a));
+    }
+    for f in 0..8 {
+        let name = format!("frame_{f:04}.exr");
+        let a = std::fs::read(full.join(&name)).unwrap();
+        let b = std::fs::read(part.join(&name)).unwrap();
+        assert!(a == b, "{name} differs between the full run and the shard");
+        read_image(&full.join(&name));
+    }
+}
+
+#[test]
+fn bad_input_gives_one_clean_error_line() {
+    let d = scratch("bad-input");
+    let cache = bake_cornell(&d, "c.llsc", &["--cells", "256"]);
+    let cam = path(CORNELL_CAM);
+    let out = d.join("o.exr");
+
+    // Caches.
+    let missing = d.join("missing.llsc");
+    fails_with(
+        &render(&[s(&missing), "--camera", &cam, "-o", s(&out)]),
+        "missing.llsc",
+    );
+    let bytes = std::fs::read(&cache).unwrap();
+    let trunc = d.join("trunc.llsc");
+    std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
+    fails_with(
+        &render(&[s(&trunc), "--camera", &cam, "-o", s(&out)]),
+        "trunc",
+    );
+    let mut flipped = bytes.clone();
+    let at = flipped.len() * 3 / 4;
+    flipped[at] ^= 0x40;
+    let flip = d.join("flip.llsc");
+    std::fs::write(&flip, &flipped).unwrap();
+    fails_with(
+        &render(&[s(&flip), "--camera", &cam, "-o", s(&out)]),
+        "checksum",
+    );
+    let empty = d.join("empty.llsc");
+    std::fs::write(&empty, b"").unwrap();
+    fails_with(
+        &render(&[s(&empty), "--camera", &cam, "-o", s(&out)]),
+        "empty",
+    );
+    fails_with(
+        &render(&[&path("tests/data/room.obj"), "--camera", &cam, "-o", s(&out)]),
+        "not an lls cache",
+    );
+    // Stale: the cache was not baked from this scene.
+    fails_with(
+        &render(&[
+            s(&cache),
+            "--camera",
+            &cam,
+            "-o",
+            s(&out),
+            "--scene",
+            &path(ROOM),
+        ]),
+        "stale",
+    );
+
+    // Cameras.
+    let bad_cam = d.join("bad.json");
+    std::fs::write(
+        &bad_cam,
+        r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0],"fov_y_deg":40,"zoom":2}"#,
+    )
+    .unwrap();
+    fails_with(
+        &render(&[s(&cache), "--camera", s(&bad_cam), "-o", s(&out)]),
+        "zoom",
+    );
+    std::fs::write(&bad_cam, r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0]}"#).unwrap();
+    fails_with(
+        &render(&[s(&cache), "--camera", s(&bad_cam), "-o", s(&out)]),
+        "fov_y_deg",
+    );
+    std::fs::write(
+        &bad_cam,
+        r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,0,2],"fov_y_deg":40}"#,
+    )
+    .unwrap();
+    fails_with(
+        &render(&[s(&cache), "--camera", s(&bad_cam), "-o", s(&out)]),
+        "up",
+    );
+    // Unwritable output.
+    let nowhere = d.join("no/such/dir/o.exr");
+    fails_with(
+        &render(&[s(&cache), "--camera", &cam, "-o", s(&nowhere)]),
+        "o.exr",
+    );
+
+    // Scenes.
+    let nan = d.join("nan.obj");
+    std::fs::write(&nan, "v 0 0 0\nv 1 0 0\nv 0 nan 0\nf 1 2 3\n").unwrap();
+    fails_with(&bake(&[s(&nan), "-o", s(&d.join("x.llsc"))]), "nan.obj");
+    let dark = d.join("dark.obj");
+    std::fs::write(&dark, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    fails_with(&bake(&[s(&dark), "-o", s(&d.join("x.llsc"))]), "no light");
+    assert!(!d.join("x.llsc").exists(), "a failed bake left a cache");
+    fails_with(
+        &bake(&[s(&d.join("none.obj")), "-o", s(&d.join("x.llsc"))]),
+        "none.obj",
+    );
+}
