@@ -1,0 +1,580 @@
+//! `sibenik-lights`: the public Sibenik cathedral with emitters added.
+//!
+//! The cathedral has no emitters (every material has `Ke 0`). This edit
+//! copies the original OBJ text unchanged except for its `mtllib` line,
+//! appends two rows of small closed light fixtures hanging in the nave (the
+//! bottom face of each emits downwards), and writes an MTL that is the
+//! original MTL followed by the fixture materials. Every fixture, and every
+//! point of the camera path, is checked against the original triangles.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::geom::{V3, tri_box_overlap};
+use crate::mesh::Mesh;
+use crate::view::{self, View};
+use crate::{GenError, write_file};
+
+/// The OBJ file written.
+pub const OBJ_NAME: &str = "sibenik-lights.obj";
+/// The MTL file written.
+pub const MTL_NAME: &str = "sibenik-lights.mtl";
+
+/// Where the fixtures go (millimetres; the scene's units are metres).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SibenikParams {
+    /// Fixture centres along the nave (x).
+    pub xs: Vec<i64>,
+    /// Fixture rows across the nave (z).
+    pub zs: Vec<i64>,
+    /// Height of the emitting bottom faces.
+    pub y: i64,
+    /// Side of the square fixtures.
+    pub size: i64,
+    /// Height of the fixture boxes.
+    pub depth: i64,
+    /// Emitted radiance of the bottom faces.
+    pub ke: [f64; 3],
+    /// Free space required around each fixture (mm).
+    pub clearance: i64,
+}
+
+impl Default for SibenikParams {
+    fn default() -> Self {
+        SibenikParams {
+            xs: vec![
+                -15_000, -11_000, -7_000, -3_000, 1_000, 5_000, 9_000, 13_000,
+            ],
+            zs: vec![-2_000, 2_000],
+            y: -5_000,
+            size: 600,
+            depth: 100,
+            ke: [22.0, 20.0, 17.0],
+            clearance: 300,
+        }
+    }
+}
+
+/// The parsed original scene.
+#[derive(Clone, Debug)]
+pub struct Source {
+    /// The OBJ file.
+    pub path: PathBuf,
+    /// Its full text.
+    pub text: String,
+    /// Vertex positions (metres).
+    pub positions: Vec<V3>,
+    /// Fan-triangulated faces (0-based vertex indices).
+    pub tris: Vec<[usize; 3]>,
+    /// The `mtllib` file names, in order.
+    pub mtllibs: Vec<String>,
+}
+
+fn parse_err(path: &Path, line: usize, message: String) -> GenError {
+    GenError::Parse {
+        path: path.to_owned(),
+        line,
+        message,
+    }
+}
+
+/// Parses OBJ text: `v` positions, `f` faces (fan-triangulated, negative
+/// indices resolved), `mtllib` names; everything else is kept as text only.
+pub fn parse_obj(path: &Path, text: String) -> Result<Source, GenError> {
+    let mut positions: Vec<V3> = Vec::new();
+    let mut tris = Vec::new();
+    let mut mtllibs = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line_no = n + 1;
+        let mut it = line.split_whitespace();
+        match it.next() {
+            Some("v") => {
+                let mut p = [0.0; 3];
+                for c in &mut p {
+                    let tok = it.next().ok_or_else(|| {
+                        parse_err(path, line_no, "`v` needs three coordinates".into())
+                    })?;
+                    *c = tok
+                        .parse::<f64>()
+                        .ok()
+                        .filter(|x| x.is_finite())
+                        .ok_or_else(|| {
+                            parse_err(path, line_no, format!("bad coordinate `{tok}`"))
+                        })?;
+                }
+                positions.push(p);
+            }
+            Some("f") => {
+                let mut idx = Vec::new();
+                for tok in it {
+                    let first = tok.split('/').next().unwrap_or("");
+                    let i: i64 = first.parse().map_err(|_| {
+                        parse_err(path, line_no, format!("bad vertex index `{tok}`"))
+                    })?;
+                    let n = positions.len() as i64;
+                    let abs = if i < 0 { n + i } else { i - 1 };
+                    if abs < 0 || abs >= n {
+                        return Err(parse_err(
+                            path,
+                            line_no,
+                            format!("vertex index {i} out of range (1..={n})"),
+                        ));
+                    }
+                    idx.push(abs as usize);
+                }
+                if idx.len() < 3 {
+                    return Err(parse_err(
+                        path,
+                        line_no,
+                        "face with fewer than three vertices".into(),
+                    ));
+                }
+                for k in 1..idx.len() - 1 {
+                    tris.push([idx[0], idx[k], idx[k + 1]]);
+                }
+            }
+            Some("mtllib") => mtllibs.extend(it.map(str::to_owned)),
+            _ => {}
+        }
+    }
+    Ok(Source {
+        path: path.to_owned(),
+        text,
+        positions,
+        tris,
+        mtllibs,
+    })
+}
+
+fn read_text(path: &Path) -> Result<String, GenError> {
+    let bytes = std::fs::read(path).map_err(|e| GenError::Read {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })?;
+    String::from_utf8(bytes).map_err(|e| GenError::Read {
+        path: path.to_owned(),
+        message: format!("not UTF-8 (byte {})", e.utf8_error().valid_up_to()),
+    })
+}
+
+/// Reads and parses an OBJ file.
+pub fn read_obj(path: &Path) -> Result<Source, GenError> {
+    parse_obj(path, read_text(path)?)
+}
+
+impl SibenikParams {
+    /// The fixture boxes `(min, max)` in millimetres.
+    pub fn fixtures(&self) -> Vec<([i64; 3], [i64; 3])> {
+        let h = self.size / 2;
+        let mut out = Vec::new();
+        for &z in &self.zs {
+            for &x in &self.xs {
+                out.push(([x - h, self.y, z - h], [x + h, self.y + self.depth, z + h]));
+            }
+        }
+        out
+    }
+
+    /// The fixtures as a mesh: material 0 the housing, 1 the emitter.
+    pub fn mesh(&self) -> Mesh {
+        let mut m = Mesh::default();
+        let housing = m.material("light_housing", [0.8, 0.8, 0.8], [0.0; 3]);
+        let light = m.material("light_nave", [0.8, 0.8, 0.8], self.ke);
+        for (min, max) in self.fixtures() {
+            m.boxed(
+                [housing, housing, light, housing, housing, housing],
+                min,
+                max,
+            );
+        }
+        m
+    }
+}
+
+impl Source {
+    fn tri(&self, t: [usize; 3]) -> [V3; 3] {
+        [
+            self.positions[t[0]],
+            self.positions[t[1]],
+            self.positions[t[2]],
+        ]
+    }
+
+    /// The index of a triangle touching the box (centre, half extents, in
+    /// metres), if any.
+    pub fn touching(&self, c: V3, h: V3) -> Option<usize> {
+        self.tris.iter().position(|&t| {
+            let v = self.tri(t);
+            let outside = (0..3).any(|k| {
+                let lo = v[0][k].min(v[1][k]).min(v[2][k]);
+                let hi = v[0][k].max(v[1][k]).max(v[2][k]);
+                lo > c[k] + h[k] || hi < c[k] - h[k]
+            });
+            !outside && tri_box_overlap(v, c, h)
+        })
+    }
+
+    /// The distance along the ray `o + t d` to the nearest triangle, if any
+    /// (Moller-Trumbore; for checks only).
+    pub fn cast(&self, o: V3, d: V3) -> Option<f64> {
+        let sub = |a: V3, b: V3| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+        let cross = |a: V3, b: V3| {
+            [
+                a[1] * b[2] - a[2] * b[1],
+                a[2] * b[0] - a[0] * b[2],
+                a[0] * b[1] - a[1] * b[0],
+            ]
+        };
+        let dot = |a: V3, b: V3| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let mut best: Option<f64> = None;
+        for &t in &self.tris {
+            let [a, b, c] = self.tri(t);
+            let (e1, e2) = (sub(b, a), sub(c, a));
+            let p = cross(d, e2);
+            let det = dot(e1, p);
+            if det == 0.0 {
+                continue;
+            }
+            let s = sub(o, a);
+            let u = dot(s, p) / det;
+            let q = cross(s, e1);
+            let v = dot(d, q) / det;
+            let dist = dot(e2, q) / det;
+            if (0.0..=1.0).contains(&u)
+                && v >= 0.0
+                && u + v <= 1.0
+                && dist > 0.0
+                && best.is_none_or(|b| dist < b)
+            {
+                best = Some(dist);
+            }
+        }
+        best
+    }
+
+    /// Checks that an eye at `e` (metres) is inside the building with
+    /// `r` metres of free space: nothing within the box of half side `r`,
+    /// a floor below within 2 m, and a roof above.
+    pub fn check_eye(&self, what: &str, e: V3, r: f64) -> Result<(), GenError> {
+        let bad = |message: String| GenError::Placement {
+            what: what.to_owned(),
+            message,
+        };
+        if let Some(k) = self.touching(e, [r; 3]) {
+            return Err(bad(format!("{e:?} is within {r} m of triangle {k}")));
+        }
+        match self.cast(e, [0.0, -1.0, 0.0]) {
+            Some(d) if d < 2.0 => {}
+            other => return Err(bad(format!("{e:?}: no floor within 2 m below ({other:?})"))),
+        }
+        if self.cast(e, [0.0, 1.0, 0.0]).is_none() {
+            return Err(bad(format!("{e:?}: nothing above (outside the building?)")));
+        }
+        Ok(())
+    }
+}
+
+/// The camera: down the nave from its west end towards the altar.
+pub fn camera() -> View {
+    View {
+        eye: [-17.0, -13.7, 0.0],
+        target: [0.0, -11.0, 0.0],
+        fov_y_deg: 60.0,
+    }
+}
+
+/// The walkthrough: along the nave at eye height 1.6 m above the floor
+/// (y -15.3), weaving a little, looking ahead and finally up at the lights.
+pub fn path() -> view::Path {
+    let key = |eye: [f64; 3], target: [f64; 3]| View {
+        eye,
+        target,
+        fov_y_deg: 60.0,
+    };
+    view::Path {
+        frames: 24,
+        width: 320,
+        height: 240,
+        keys: vec![
+            key([-17.5, -13.7, 0.0], [-10.0, -13.2, 0.0]),
+            key([-13.0, -13.7, 1.0], [-5.0, -12.5, 0.5]),
+            key([-8.0, -13.7, -1.0], [0.0, -11.5, -1.0]),
+            key([-3.0, -13.7, 0.5], [5.0, -11.0, 0.0]),
+            key([1.0, -13.7, 0.0], [8.0, -9.0, 0.0]),
+        ],
+    }
+}
+
+/// What [`generate`] wrote.
+#[derive(Clone, Debug)]
+pub struct Report {
+    /// Triangles of the original scene.
+    pub original_tris: usize,
+    /// Triangles added (fixtures).
+    pub added_tris: usize,
+    /// Emitting triangles added.
+    pub emitting_tris: usize,
+    /// Fixtures added.
+    pub fixtures: usize,
+    /// Files written, with their sizes in bytes.
+    pub files: Vec<(PathBuf, usize)>,
+}
+
+/// The combined OBJ text: the original with its `mtllib` line pointing at
+/// [`MTL_NAME`], then the fixtures.
+pub fn merged_obj(src: &Source, lights: &Mesh) -> String {
+    let mut s = String::with_capacity(src.text.len() + 4096);
+    s.push_str("# sibenik-lights: the Sibenik cathedral (see SOURCE.md) with light fixtures added by lls-scenegen.\n");
+    for line in src.text.lines() {
+        if line.split_whitespace().next() == Some("mtllib") {
+            let _ = writeln!(s, "mtllib {MTL_NAME}");
+        } else {
+            s.push_str(line);
+            s.push('\n');
+        }
+    }
+    s.push_str("# Added by lls-scenegen: light fixtures in the nave (bottom faces emit, facing down).\no lights\n");
+    s.push_str(&lights.obj_body(src.positions.len()));
+    s
+}
+
+/// The combined MTL text.
+pub fn merged_mtl(original: &str, lights: &Mesh) -> String {
+    let mut s = String::from(original);
+    if !s.ends_with('\n') {
+        s.push('\n');
+    }
+    s.push_str("\n# Added by lls-scenegen: the light fixtures.\n");
+    s.push_str(&lights.mtl());
+    s
+}
+
+/// The SOURCE.md text of the committed folder.
+pub fn source_md(p: &SibenikParams) -> String {
+    let n = p.fixtures().len();
+    format!(
+        "# sibenik-lights\n\n\
+         The Sibenik cathedral with emitters added: a documented edit of the public scene in\n\
+         `../shared/scenes/sibenik` (present on every machine of this project). The scene files are not\n\
+         committed (the OBJ is ~7 MB); `make scenes` generates them with\n\n\
+         ```\ncargo run -p lls-scenes --release -- sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \\\n\
+         \x20   --out out/sibenik-lights --meta scenes/sibenik-lights\n```\n\n\
+         which writes `out/sibenik-lights/{OBJ_NAME}` and `{MTL_NAME}` (and copies the textures) and\n\
+         rewrites this file, `camera.json` and `path.json`. Same input, same bytes.\n\n\
+         ## The original\n\n\
+         - Sibenik by Marko Dabrovic (www.RNA.HR), with holes corrected by Kenzie Lamar at Vicarious Visions\n\
+         \x20 and high-resolution texture and bump maps painted by Morgan McGuire (`copyright.txt`, which states\n\
+         \x20 no explicit licence; see casual-effects.com/data). Originally from\n\
+         \x20 http://hdri.cgtechniques.com/~sibenik2/download/, via http://igad.nhtv.nl/~bikker/.\n\
+         - `sibenik.obj`: from GitHub `nolmoonen/cuda-lbvh`, `scenes/sibenik.zip`, commit\n\
+         \x20 e9305a237cd5eb38b1800a3e79814c6efc7ab5c0 (a Blender 3.0 re-export, all triangles, 73,564 tris), unmodified\n\
+         \x20 there. `sibenik.mtl` (= `untitled.mtl`), textures and `copyright.txt`: GitHub `ojhunt/rustrt`,\n\
+         \x20 `models/sibenik/`, commit 86087395200bb4276ca5253d5478c8aa101ff3e1 (McGuire's original MTL).\n\
+         \x20 Details in `../shared/scenes/sibenik/SOURCE.md`.\n\n\
+         ## The edit\n\n\
+         - The OBJ text is copied unchanged except that `mtllib untitled.mtl` becomes `mtllib {MTL_NAME}`.\n\
+         - Appended (`o lights`): {n} closed fixture boxes {size} m x {size} m x {depth} m, in rows at z = {zs} and\n\
+         \x20 x = {xs}, their bottom faces at y = {y} (the nave floor is at y = -15.3, the vault above y = 4).\n\
+         \x20 The bottom face (normal -y) has material `light_nave`, Kd 0.8, Ke ({k0}, {k1}, {k2}); the other faces\n\
+         \x20 `light_housing`, Kd 0.8, Ke 0. The generator checks that no original triangle comes within\n\
+         \x20 {clear} m of a fixture.\n\
+         - The MTL is the original `untitled.mtl` followed by those two materials. All original materials keep\n\
+         \x20 Ke 0; the glass (`staklo_*`, Kd 0) stays black.\n\n\
+         ## Views\n\n\
+         - `camera.json`: down the nave from its west end (eye x = -17, 1.6 m above the floor) towards the\n\
+         \x20 altar, vertical fov 60 deg, 320x240.\n\
+         - `path.json`: 24 frames walking along the nave at eye height 1.6 m, weaving a little, looking up\n\
+         \x20 at the end; the generator checks that every point of the renderer's Catmull-Rom curve keeps\n\
+         \x20 0.25 m clear of the geometry and has the floor below and the vault above.\n",
+        size = crate::mesh::metres(p.size),
+        depth = crate::mesh::metres(p.depth),
+        zs =
+            p.zs.iter()
+                .map(|&z| crate::mesh::metres(z))
+                .collect::<Vec<_>>()
+                .join(", "),
+        xs =
+            p.xs.iter()
+                .map(|&x| crate::mesh::metres(x))
+                .collect::<Vec<_>>()
+                .join(", "),
+        y = crate::mesh::metres(p.y),
+        k0 = p.ke[0],
+        k1 = p.ke[1],
+        k2 = p.ke[2],
+        clear = crate::mesh::metres(p.clearance),
+    )
+}
+
+/// Checks the fixtures and the views against the original geometry.
+pub fn check(src: &Source, p: &SibenikParams) -> Result<(), GenError> {
+    let c = p.clearance as f64 / 1000.0;
+    for (k, (min, max)) in p.fixtures().iter().enumerate() {
+        let centre: V3 = std::array::from_fn(|i| (min[i] + max[i]) as f64 / 2000.0);
+        let half: V3 = std::array::from_fn(|i| (max[i] - min[i]) as f64 / 2000.0 + c);
+        if let Some(t) = src.touching(centre, half) {
+            return Err(GenError::Placement {
+                what: format!("sibenik fixture {k} at {centre:?} m"),
+                message: format!("original triangle {t} is within {c} m"),
+            });
+        }
+    }
+    src.check_eye("sibenik camera", camera().eye, 0.25)?;
+    for (k, (eye, _)) in path().samples(200).iter().enumerate() {
+        src.check_eye(&format!("sibenik path sample {k}"), *eye, 0.25)?;
+    }
+    Ok(())
+}
+
+/// Reads the original at `input`, writes the combined OBJ, MTL and the
+/// textures to `out` and `SOURCE.md`, `camera.json`, `path.json` to `meta`.
+pub fn generate(
+    input: &Path,
+    out: &Path,
+    meta: &Path,
+    p: &SibenikParams,
+) -> Result<Report, GenError> {
+    let src = read_obj(input)?;
+    check(&src, p)?;
+    let dir = input.parent().unwrap_or(Path::new("."));
+    let mut original_mtl = String::new();
+    for name in &src.mtllibs {
+        original_mtl.push_str(&read_text(&dir.join(name))?);
+    }
+    let lights = p.mesh();
+    let obj = merged_obj(&src, &lights);
+    let mtl = merged_mtl(&original_mtl, &lights);
+    let mut files = Vec::new();
+    let mut put = |d: &Path, name: &str, bytes: &[u8]| -> Result<(), GenError> {
+        write_file(d, name, bytes)?;
+        files.push((d.join(name), bytes.len()));
+        Ok(())
+    };
+    put(out, OBJ_NAME, obj.as_bytes())?;
+    put(out, MTL_NAME, mtl.as_bytes())?;
+    // Textures named by the MTL, copied so the folder stands alone.
+    let mut textures: Vec<&str> = original_mtl
+        .lines()
+        .filter(|l| {
+            let k = l.split_whitespace().next().unwrap_or("");
+            k.starts_with("map_") || k == "bump"
+        })
+        .filter_map(|l| l.split_whitespace().last())
+        .filter(|n| !n.contains('/') && !n.contains('\\'))
+        .collect();
+    textures.sort_unstable();
+    textures.dedup();
+    for name in textures {
+        let from = dir.join(name);
+        if let Ok(bytes) = std::fs::read(&from) {
+            put(out, name, &bytes)?;
+        }
+    }
+    put(meta, "SOURCE.md", source_md(p).as_bytes())?;
+    put(
+        meta,
+        "camera.json",
+        view::camera_json(&camera(), 320, 240).as_bytes(),
+    )?;
+    put(meta, "path.json", path().json().as_bytes())?;
+    Ok(Report {
+        original_tris: src.tris.len(),
+        added_tris: lights.tris.len(),
+        emitting_tris: lights.tris.iter().filter(|(m, _)| *m == 1).count(),
+        fixtures: p.fixtures().len(),
+        files,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SIBENIK: &str = "../../../shared/scenes/sibenik/sibenik.obj";
+
+    fn tiny() -> Source {
+        let text = "# t\nmtllib untitled.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nusemtl a\nf 1/1/1 2/2/1 3/3/1 4/4/1\nf -4 -3 -2\n";
+        parse_obj(Path::new("t.obj"), text.to_owned()).unwrap()
+    }
+
+    #[test]
+    fn parse_resolves_indices_and_reports_bad_lines() {
+        let s = tiny();
+        assert_eq!(s.positions.len(), 4);
+        assert_eq!(s.tris, vec![[0, 1, 2], [0, 2, 3], [0, 1, 2]]);
+        assert_eq!(s.mtllibs, vec!["untitled.mtl".to_owned()]);
+        let e = parse_obj(Path::new("b.obj"), "v 0 0 0\nf 1 2 3\n".into()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "b.obj:2: vertex index 2 out of range (1..=1)"
+        );
+        let e = parse_obj(Path::new("b.obj"), "v 0 nan 0\n".into()).unwrap_err();
+        assert!(e.to_string().starts_with("b.obj:1: bad coordinate"), "{e}");
+    }
+
+    #[test]
+    fn merged_obj_keeps_the_original_and_appends_valid_faces() {
+        let s = tiny();
+        let lights = SibenikParams::default().mesh();
+        let obj = merged_obj(&s, &lights);
+        assert!(obj.contains(&format!("\nmtllib {MTL_NAME}\n")));
+        assert!(!obj.contains("untitled.mtl"));
+        assert!(obj.contains("f 1/1/1 2/2/1 3/3/1 4/4/1\nf -4 -3 -2\n"));
+        let merged = parse_obj(Path::new("m.obj"), obj).unwrap();
+        assert_eq!(merged.positions.len(), 4 + lights.positions.len());
+        assert_eq!(merged.tris.len(), 3 + lights.tris.len());
+        let mtl = merged_mtl("newmtl a\nKd 1 1 1", &lights);
+        assert!(mtl.starts_with("newmtl a\nKd 1 1 1\n"));
+        assert!(
+            mtl.contains(
+                "newmtl light_nave\nKd 0.8000 0.8000 0.8000\nKe 22.0000 20.0000 17.0000\n"
+            )
+        );
+    }
+
+    #[test]
+    fn fixtures_are_closed_and_emit_downwards() {
+        let p = SibenikParams::default();
+        let m = p.mesh();
+        assert_eq!(p.fixtures().len(), 16);
+        assert!(m.open_edges().is_empty());
+        let mut emitting = 0;
+        for k in 0..m.tris.len() {
+            if m.tris[k].0 == 1 {
+                let n = m.normal(k);
+                assert!(n[0] == 0 && n[2] == 0 && n[1] < 0, "{n:?}");
+                emitting += 1;
+            }
+        }
+        assert_eq!(emitting, 32);
+        for (min, max) in p.fixtures() {
+            assert!(min[1] >= -12_000 && max[1] <= -2_000);
+            assert!(min[0] >= -16_000 && max[0] <= 16_000);
+        }
+    }
+
+    #[test]
+    fn cast_and_overlap_find_a_known_triangle() {
+        let s = tiny();
+        assert_eq!(s.cast([0.2, 0.3, 1.0], [0.0, 0.0, -1.0]), Some(1.0));
+        assert_eq!(s.cast([2.0, 0.3, 1.0], [0.0, 0.0, -1.0]), None);
+        assert!(s.touching([0.5, 0.5, 0.2], [0.25; 3]).is_some());
+        assert!(s.touching([0.5, 0.5, 0.3], [0.25; 3]).is_none());
+    }
+
+    #[test]
+    fn lights_and_views_are_clear_of_the_real_cathedral() {
+        // The shared scene is present on every machine of the project.
+        let src = read_obj(Path::new(SIBENIK)).unwrap();
+        assert_eq!(src.tris.len(), 73_564);
+        check(&src, &SibenikParams::default()).unwrap();
+        // The check can fail: a fixture inside a column is rejected.
+        let bad = SibenikParams {
+            zs: vec![-3_500],
+            ..SibenikParams::default()
+        };
+        assert!(check(&src, &bad).is_err());
+        // An eye outside the building is rejected.
+        assert!(src.check_eye("outside", [0.0, -13.7, 30.0], 0.25).is_err());
+    }
+}
