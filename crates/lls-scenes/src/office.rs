@@ -1132,6 +1132,20 @@ mod tests {
     }
 
     #[test]
+    fn committed_scene_folder_is_the_generator_output() {
+        // scenes/office-floor is generated; it must not drift from the code.
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/office-floor");
+        for (name, text) in office().files() {
+            let committed = std::fs::read_to_string(dir.join(name)).unwrap();
+            assert!(
+                committed == text,
+                "scenes/office-floor/{name} is stale: rerun the generator"
+            );
+        }
+    }
+
+    #[test]
     fn obj_indices_are_in_range_and_counts_match() {
         let o = office();
         let obj = o.obj();

@@ -490,7 +490,10 @@ pub fn generate(
 mod tests {
     use super::*;
 
-    const SIBENIK: &str = "../../../shared/scenes/sibenik/sibenik.obj";
+    const SIBENIK: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/scenes/sibenik/sibenik.obj"
+    );
 
     fn tiny() -> Source {
         let text = "# t\nmtllib untitled.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nusemtl a\nf 1/1/1 2/2/1 3/3/1 4/4/1\nf -4 -3 -2\n";
@@ -563,11 +566,37 @@ mod tests {
     }
 
     #[test]
+    fn committed_metadata_is_the_generator_output() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/sibenik-lights");
+        let p = SibenikParams::default();
+        for (name, text) in [
+            ("SOURCE.md", source_md(&p)),
+            ("camera.json", view::camera_json(&camera(), 320, 240)),
+            ("path.json", path().json()),
+        ] {
+            let committed = std::fs::read_to_string(dir.join(name)).unwrap();
+            assert!(
+                committed == text,
+                "scenes/sibenik-lights/{name} is stale: rerun the generator"
+            );
+        }
+    }
+
+    #[test]
     fn lights_and_views_are_clear_of_the_real_cathedral() {
         // The shared scene is present on every machine of the project.
         let src = read_obj(Path::new(SIBENIK)).unwrap();
         assert_eq!(src.tris.len(), 73_564);
         check(&src, &SibenikParams::default()).unwrap();
+        // The combined file parses with every index in range and the fixtures appended.
+        let lights = SibenikParams::default().mesh();
+        let merged = parse_obj(Path::new("merged.obj"), merged_obj(&src, &lights)).unwrap();
+        assert_eq!(merged.tris.len(), 73_564 + 192);
+        assert_eq!(
+            merged.positions.len(),
+            src.positions.len() + lights.positions.len()
+        );
+        assert_eq!(merged.tris[..73_564], src.tris[..]);
         // The check can fail: a fixture inside a column is rejected.
         let bad = SibenikParams {
             zs: vec![-3_500],
