@@ -4,10 +4,10 @@
 //! The intersection test is the one of Woop, Benthin and Wald, "Watertight
 //! Ray/Triangle Intersection" (JCGT 2013), as written in pbrt-v4's
 //! `Triangle::Intersect`, including its conservative test that the hit lies
-//! in front of the origin. It runs in `f64` (scalar `f64` costs the same as
-//! scalar `f32` on x86-64, and needs no FMA, which the baseline target
-//! lacks), which keeps pbrt's conservative `t > 0` bound from rejecting
-//! real hits near the origin; see `intersect_pre`.
+//! in front of the origin. The edge test runs in `f32`; the distance and
+//! the conservative `t > 0` test of the few candidates run in `f64`, which
+//! keeps pbrt's bound from rejecting real hits near the origin; see
+//! `intersect_pre`.
 //!
 //! Spawning follows pbrt-v4: a point carries a per-axis bound on its
 //! absolute error, and rays leave it from a point offset along the normal
@@ -83,6 +83,10 @@ pub(crate) struct RayPre {
     sx: f64,
     sy: f64,
     sz: f64,
+    /// The same origin and shear in `f32`, for the edge test.
+    o32: [f32; 3],
+    sx32: f32,
+    sy32: f32,
 }
 
 impl RayPre {
@@ -119,6 +123,9 @@ impl RayPre {
             sx: -(d[kx] as f64) * sz,
             sy: -(d[ky] as f64) * sz,
             sz,
+            o32: [o[kx], o[ky], o[kz]],
+            sx32: -d[kx] / d[kz],
+            sy32: -d[ky] / d[kz],
         })
     }
 }
@@ -127,39 +134,56 @@ impl RayPre {
 /// hits with `t <= t_max` (the callers apply their own strict or tie-broken
 /// upper bound) and `t` conservatively greater than zero.
 ///
-/// The arithmetic is pbrt-v4's, carried out in `f64` and rounded to `f32`
-/// at the end. Watertightness does not depend on the precision (a vertex
-/// shared by two triangles is transformed identically for both, and an
-/// edge function evaluated with its two vertices swapped is exactly
-/// negated). The precision matters for pbrt's conservative `t > 0` test:
-/// its bound on the error of `t` scales with the size of the triangle
-/// relative to the origin, and in `f32` it rejects real hits within about
-/// 1e-5 of the triangle's size from the origin (a ray leaving a point near
-/// a corner of a big room then passes through the adjacent wall). In `f64`
-/// that band is 2^29 times narrower, far below what an `f32` origin can
-/// resolve.
+/// The inside/outside decision is pbrt-v4's edge test in `f32` (plain
+/// products and differences, no FMA: the edge function of an edge shared by
+/// two triangles is then exactly negated between them, which is what makes
+/// the test watertight). The distance, the barycentrics and pbrt's
+/// conservative `t > 0` test are then computed for the few candidates in
+/// `f64`. That matters: pbrt's bound on the error of `t` scales with the
+/// size of the triangle relative to the origin, and in `f32` it rejects
+/// real hits within about 1e-5 of the triangle's size from the origin (a
+/// ray leaving a point near a corner of a big room then passes through the
+/// adjacent wall); in `f64` that band is 2^29 times narrower, far below
+/// what an `f32` origin can resolve.
 #[inline(always)]
 pub(crate) fn intersect_pre(tri: &Triangle, r: &RayPre, t_max: f32) -> Option<TriHit> {
     let [v0, v1, v2] = tri.v;
-    // Translate to the ray origin, permute so that the dominant direction
-    // axis is z, and shear so that the direction becomes +z.
-    let p0z = v0[r.kz] as f64 - r.oz;
-    let p1z = v1[r.kz] as f64 - r.oz;
-    let p2z = v2[r.kz] as f64 - r.oz;
-    let p0x = (v0[r.kx] as f64 - r.ox) + r.sx * p0z;
-    let p0y = (v0[r.ky] as f64 - r.oy) + r.sy * p0z;
-    let p1x = (v1[r.kx] as f64 - r.ox) + r.sx * p1z;
-    let p1y = (v1[r.ky] as f64 - r.oy) + r.sy * p1z;
-    let p2x = (v2[r.kx] as f64 - r.ox) + r.sx * p2z;
-    let p2y = (v2[r.ky] as f64 - r.oy) + r.sy * p2z;
+    let (kx, ky, kz) = (r.kx, r.ky, r.kz);
+    {
+        // Translate to the ray origin, permute so that the dominant
+        // direction axis is z, and shear so that the direction becomes +z.
+        let [ox, oy, oz] = r.o32;
+        let (q0z, q1z, q2z) = (v0[kz] - oz, v1[kz] - oz, v2[kz] - oz);
+        let q0x = (v0[kx] - ox) + r.sx32 * q0z;
+        let q0y = (v0[ky] - oy) + r.sy32 * q0z;
+        let q1x = (v1[kx] - ox) + r.sx32 * q1z;
+        let q1y = (v1[ky] - oy) + r.sy32 * q1z;
+        let q2x = (v2[kx] - ox) + r.sx32 * q2z;
+        let q2y = (v2[ky] - oy) + r.sy32 * q2z;
+        let e0 = q1x * q2y - q1y * q2x;
+        let e1 = q2x * q0y - q2y * q0x;
+        let e2 = q0x * q1y - q0y * q1x;
+        if (e0 < 0.0 || e1 < 0.0 || e2 < 0.0) && (e0 > 0.0 || e1 > 0.0 || e2 > 0.0) {
+            return None;
+        }
+        if e0 + e1 + e2 == 0.0 {
+            return None;
+        }
+    }
 
-    // Edge functions.
+    // The candidate, again in f64.
+    let p0z = v0[kz] as f64 - r.oz;
+    let p1z = v1[kz] as f64 - r.oz;
+    let p2z = v2[kz] as f64 - r.oz;
+    let p0x = (v0[kx] as f64 - r.ox) + r.sx * p0z;
+    let p0y = (v0[ky] as f64 - r.oy) + r.sy * p0z;
+    let p1x = (v1[kx] as f64 - r.ox) + r.sx * p1z;
+    let p1y = (v1[ky] as f64 - r.oy) + r.sy * p1z;
+    let p2x = (v2[kx] as f64 - r.ox) + r.sx * p2z;
+    let p2y = (v2[ky] as f64 - r.oy) + r.sy * p2z;
     let e0 = p1x * p2y - p1y * p2x;
     let e1 = p2x * p0y - p2y * p0x;
     let e2 = p0x * p1y - p0y * p1x;
-    if (e0 < 0.0 || e1 < 0.0 || e2 < 0.0) && (e0 > 0.0 || e1 > 0.0 || e2 > 0.0) {
-        return None;
-    }
     let det = e0 + e1 + e2;
     if det == 0.0 {
         return None;
@@ -224,7 +248,9 @@ pub(crate) fn intersect_pre(tri: &Triangle, r: &RayPre, t_max: f32) -> Option<Tr
     // A zero-area triangle has no normal; pbrt rejects it up front. Doing
     // it only for candidate hits keeps the common path lean; the result
     // depends on the triangle alone, so it does not break watertightness.
-    geometric_normal_f64(tri)?;
+    if is_degenerate(tri) {
+        return None;
+    }
     Some(TriHit { t: t32, b0, b1, b2 })
 }
 
@@ -247,18 +273,30 @@ pub fn intersect_triangle(tri: &Triangle, o: Vec3, d: Vec3, t_max: f32) -> Optio
 /// zero-area or non-finite triangle.
 #[inline]
 fn geometric_normal_f64(tri: &Triangle) -> Option<Vec3> {
+    let n = normal_f64(tri);
+    let l2 = n.length_squared();
+    if l2 > 0.0 && l2.is_finite() {
+        // l2 < 2^512 for finite f32 vertices, so this is finite and unit.
+        return Some((n / l2.sqrt()).as_vec3());
+    }
+    None
+}
+
+/// The unnormalised normal in `f64` (exact up to the last subtraction).
+#[inline(always)]
+fn normal_f64(tri: &Triangle) -> DVec3 {
     let [v0, v1, v2] = tri
         .v
         .map(|v| DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64));
-    let n = (v1 - v0).cross(v2 - v0);
-    let l2 = n.length_squared();
-    if l2 > 0.0 && l2.is_finite() {
-        let u = (n / l2.sqrt()).as_vec3();
-        if u.is_finite() && u != Vec3::ZERO {
-            return Some(u);
-        }
-    }
-    None
+    (v1 - v0).cross(v2 - v0)
+}
+
+/// Is the triangle of zero area (or non-finite)? Agrees exactly with
+/// [`geometric_normal_f64`] returning `None`.
+#[inline(always)]
+fn is_degenerate(tri: &Triangle) -> bool {
+    let l2 = normal_f64(tri).length_squared();
+    !(l2 > 0.0 && l2.is_finite())
 }
 
 /// A point on a surface with a bound on its floating-point error.
