@@ -40,6 +40,11 @@ struct Args {
     /// Minimum cosine between a point's normal and its cell's.
     #[arg(long, default_value_t = BakeParams::default().normal_cos)]
     normal_cos: f32,
+    /// Trace every visibility ray through the BVH instead of resolving a
+    /// cell's rays against one shaft query (same cache, slower; for
+    /// measurement).
+    #[arg(long)]
+    no_shafts: bool,
     /// Seed of every random decision.
     #[arg(long, default_value_t = BakeParams::default().seed)]
     seed: u64,
@@ -88,6 +93,7 @@ fn run() -> Result<()> {
         min_cell_samples: args.min_cell_samples,
         normal_cos: args.normal_cos,
         seed: args.seed,
+        shafts: !args.no_shafts,
         ..BakeParams::default()
     };
     let out = bake(&scene, &params, &Bars::new())
@@ -179,9 +185,13 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
         100.0 * g("pairs_culled") / (g("pairs_full") + g("pairs_partial") + g("pairs_invisible")).max(1.0)
     );
     println!(
-        "rays       {} shadow rays ({:.1} per cell per VPL)",
+        "rays       {} shadow rays ({:.1} per cell per VPL): {} traced through the BVH, the rest resolved by {} shaft queries ({} triangle tests; {} shafts too crowded)",
         g("shadow_rays"),
-        g("shadow_rays") / (cells * g("vpls").max(1.0))
+        g("shadow_rays") / (cells * g("vpls").max(1.0)),
+        g("ray_traversals"),
+        g("shaft_queries"),
+        g("shaft_triangle_tests"),
+        g("shaft_overflows")
     );
     println!(
         "time       load {:.2} s, bvh {:.2} s, vpls {:.2} s, cells {:.2} s, light sets {:.2} s, write {:.2} s, total {:.2} s",

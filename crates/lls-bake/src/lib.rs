@@ -22,6 +22,7 @@
 pub mod cells;
 pub mod lightsets;
 pub mod progress;
+pub mod shaft;
 pub mod vpl;
 
 use lls_core::bvh::{BvhData, BvhError, Tracer, build_bvh};
@@ -71,6 +72,11 @@ pub struct BakeParams {
     /// Cell compatibility: maximum distance to the SSP, in multiples of the
     /// mean SSP spacing `sqrt(2 * area / (pi * cells))`.
     pub max_dist_spacings: f32,
+    /// Resolve a cell's rays toward a VPL against the triangles of one
+    /// shaft query instead of tracing each through the BVH. The verdicts
+    /// are the same; only the time differs (`false` measures the
+    /// difference).
+    pub shafts: bool,
 }
 
 impl Default for BakeParams {
@@ -85,6 +91,7 @@ impl Default for BakeParams {
             normal_cos: 0.8,
             plane_slope: 0.5,
             max_dist_spacings: 6.0,
+            shafts: true,
         }
     }
 }
@@ -195,7 +202,17 @@ pub fn bake(
     cellset.add_stats(&mut stats);
 
     let t = Instant::now();
-    let sets = lightsets::classify(scene, &tracer, &vpls, &cellset, radius, params, progress);
+    let shaft = shaft::ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles);
+    let sets = lightsets::classify(
+        scene,
+        &tracer,
+        params.shafts.then_some(&shaft),
+        &vpls,
+        &cellset,
+        radius,
+        params,
+        progress,
+    );
     stats.insert("time_lightsets_s".into(), t.elapsed().as_secs_f64());
     sets.add_stats(&mut stats);
 

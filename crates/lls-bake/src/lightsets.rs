@@ -23,7 +23,9 @@ use crate::cells::{CellSet, SidePoint};
 use crate::{BakeParams, Progress};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
-use lls_core::records::{CellEntry, CellInfo, Vpl};
+use crate::shaft::ShaftQuery;
+use lls_core::ray::{intersect_triangle, shadow_segment};
+use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
 use lls_core::scene::{Scene, luminance};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -41,8 +43,16 @@ pub struct LightSets {
     pub cells: Vec<CellInfo>,
     /// All cells' entries, cell after cell.
     pub entries: Vec<CellEntry>,
-    /// Shadow rays cast.
+    /// Shadow rays resolved (one per facing sample point and VPL).
     pub shadow_rays: u64,
+    /// Of those, rays traced through the BVH one by one.
+    pub traversals: u64,
+    /// Shaft queries that resolved a (cell, VPL) pair's rays.
+    pub shaft_queries: u64,
+    /// Shaft queries that found too many triangles (rays traced instead).
+    pub shaft_overflows: u64,
+    /// Ray–triangle tests against shaft candidates.
+    pub tri_tests: u64,
     /// (cell, VPL) pairs found fully visible.
     pub pairs_full: u64,
     /// (cell, VPL) pairs found partly visible.
@@ -61,6 +71,10 @@ impl LightSets {
         let pairs = (self.pairs_full + self.pairs_partial + self.pairs_occluded + self.pairs_culled)
             .max(1) as f64;
         stats.insert("shadow_rays".into(), self.shadow_rays as f64);
+        stats.insert("ray_traversals".into(), self.traversals as f64);
+        stats.insert("shaft_queries".into(), self.shaft_queries as f64);
+        stats.insert("shaft_overflows".into(), self.shaft_overflows as f64);
+        stats.insert("shaft_triangle_tests".into(), self.tri_tests as f64);
         stats.insert("pairs_full".into(), self.pairs_full as f64);
         stats.insert("pairs_partial".into(), self.pairs_partial as f64);
         stats.insert(
@@ -84,6 +98,10 @@ struct CellResult {
     info: CellInfo,
     entries: Vec<CellEntry>,
     rays: u64,
+    traversals: u64,
+    shaft_queries: u64,
+    shaft_overflows: u64,
+    tri_tests: u64,
     full: u64,
     partial: u64,
     occluded: u64,
@@ -94,6 +112,7 @@ struct CellResult {
 pub fn classify(
     _scene: &Scene,
     tracer: &Tracer,
+    shaft: Option<&ShaftQuery>,
     vpls: &[Vpl],
     cells: &CellSet,
     scene_radius: f32,
@@ -107,7 +126,7 @@ pub fn classify(
     let results: Vec<CellResult> = (0..n)
         .into_par_iter()
         .map(|c| {
-            let r = classify_cell(tracer, vpls, cells, c, dmin2, params);
+            let r = classify_cell(tracer, shaft, vpls, cells, c, dmin2, params);
             progress.tick(1);
             r
         })
@@ -121,6 +140,10 @@ pub fn classify(
         cells: Vec::new(),
         entries: Vec::new(),
         shadow_rays: 0,
+        traversals: 0,
+        shaft_queries: 0,
+        shaft_overflows: 0,
+        tri_tests: 0,
         pairs_full: 0,
         pairs_partial: 0,
         pairs_occluded: 0,
@@ -136,6 +159,10 @@ pub fn classify(
         entries.extend_from_slice(&r.entries);
         infos.push(info);
         sets.shadow_rays += r.rays;
+        sets.traversals += r.traversals;
+        sets.shaft_queries += r.shaft_queries;
+        sets.shaft_overflows += r.shaft_overflows;
+        sets.tri_tests += r.tri_tests;
         sets.pairs_full += r.full;
         sets.pairs_partial += r.partial;
         sets.pairs_occluded += r.occluded;
@@ -146,8 +173,25 @@ pub fn classify(
     sets
 }
 
+/// Most triangles a shaft may collect before the cell's rays go through the
+/// BVH one by one instead.
+const SHAFT_LIMIT: usize = 48;
+
+/// Are all three vertices of `tri` behind or on the plane through `p` with
+/// normal `n`? (Computed in f64: the products of f32 inputs are exact.)
+#[inline]
+fn behind_or_on(tri: &Triangle, p: Vec3, n: Vec3) -> bool {
+    tri.v.iter().all(|v| {
+        let d = (f64::from(v[0]) - f64::from(p.x)) * f64::from(n.x)
+            + (f64::from(v[1]) - f64::from(p.y)) * f64::from(n.y)
+            + (f64::from(v[2]) - f64::from(p.z)) * f64::from(n.z);
+        d <= 0.0
+    })
+}
+
 fn classify_cell(
     tracer: &Tracer,
+    shaft: Option<&ShaftQuery>,
     vpls: &[Vpl],
     cells: &CellSet,
     c: usize,
@@ -177,32 +221,77 @@ fn classify_cell(
     let k = pts.len() as f32;
     let mut full: Vec<(u32, f32)> = Vec::new();
     let mut partial: Vec<CellEntry> = Vec::new();
+    let mut facing_idx: Vec<u32> = Vec::with_capacity(pts.len());
+    let mut cands: Vec<u32> = Vec::new();
+    let tris = tracer.triangles();
+    // Capsule radius: the cell's extent plus what the ray offsets may add.
+    let err_c = pts.iter().map(|x| x.point.p_err.max_element()).fold(0.0f32, f32::max);
     for (j, v) in vpls.iter().enumerate() {
         let pv = Vec3::from(v.pos);
         let nv = Vec3::from(v.normal);
         let ev = Vec3::from(v.pos_err);
         let lum = luminance(v.flux);
-        let mut facing = 0u32;
+        facing_idx.clear();
+        for (i, x) in pts.iter().enumerate() {
+            let w = pv - x.point.p;
+            if x.normal.dot(w) > 0.0 && -nv.dot(w) > 0.0 {
+                facing_idx.push(i as u32);
+            }
+        }
+        if facing_idx.is_empty() {
+            out.culled += 1;
+            continue;
+        }
+        let facing = facing_idx.len() as u32;
+        out.rays += u64::from(facing);
+        // One shaft query for the whole cell, unless the shaft is crowded.
+        let shaft_ok = match shaft {
+            Some(q) => {
+                let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
+                let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
+                if ok {
+                    // Triangles behind or on the VPL's plane cannot block a
+                    // ray that arrives at it from the front.
+                    cands.retain(|&t| !behind_or_on(&tris[t as usize], pv, nv));
+                    out.shaft_queries += 1;
+                } else {
+                    out.shaft_overflows += 1;
+                }
+                ok
+            }
+            None => false,
+        };
         let mut visible = 0u32;
         let mut e = 0.0f32;
-        for x in &pts {
-            let w = pv - x.point.p;
-            let cx = x.normal.dot(w);
-            let cv = -nv.dot(w);
-            if !(cx > 0.0 && cv > 0.0) {
-                continue;
-            }
-            facing += 1;
-            out.rays += 1;
-            if tracer.visible(&x.point, pv, ev, nv) {
+        for &i in &facing_idx {
+            let x = &pts[i as usize];
+            let seen = if shaft_ok {
+                let (o, d, t_max) =
+                    shadow_segment(x.point.p, x.point.p_err, x.point.ng, pv, ev, nv);
+                !cands.iter().any(|&t| {
+                    let tri = &tris[t as usize];
+                    // A triangle behind or on the sample's tangent plane
+                    // cannot block a ray that leaves the point to the front.
+                    !behind_or_on(tri, x.point.p, x.normal)
+                        && {
+                            out.tri_tests += 1;
+                            intersect_triangle(tri, o, d, t_max).is_some_and(|h| h.t < t_max)
+                        }
+                })
+            } else {
+                out.traversals += 1;
+                tracer.visible(&x.point, pv, ev, nv)
+            };
+            if seen {
                 visible += 1;
+                let w = pv - x.point.p;
+                let cx = x.normal.dot(w);
+                let cv = -nv.dot(w);
                 let d2 = w.length_squared();
                 e += lum * cx * cv / (d2 * d2.max(dmin2));
             }
         }
-        if facing == 0 {
-            out.culled += 1;
-        } else if visible == 0 {
+        if visible == 0 {
             out.occluded += 1;
         } else if visible == facing {
             out.full += 1;
