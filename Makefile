@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench tradeoff tradeoff-quick native determinism clean
+.PHONY: build demo test lint unit bench tradeoff tradeoff-quick native determinism scenes clean
 
 build:
 	$(CARGO) build --release --locked
@@ -37,6 +37,12 @@ determinism: build
 	$(BIN)/bake $(SCENE)/cornell.obj -o $(OUT)/det-j2.llsc -j 2 --cells 2048 --light-paths 256
 	@a=$$(sha256sum < $(OUT)/det-j1.llsc); b=$$(sha256sum < $(OUT)/det-j2.llsc); \
 	 echo "j1 $$a"; echo "j2 $$b"; [ "$$a" = "$$b" ] || { echo "determinism: caches differ"; exit 1; }
+
+## Regenerate the project's own scenes, and the Sibenik edit (into out/, from ../shared).
+scenes:
+	$(CARGO) run --release --locked -p lls-scenes -- office-floor --out scenes/office-floor
+	$(CARGO) run --release --locked -p lls-scenes -- sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \
+		--out $(OUT)/sibenik-lights --meta scenes/sibenik-lights
 
 bench:
 	$(CARGO) run --release --locked -p lls-core --example raybench
