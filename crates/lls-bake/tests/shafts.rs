@@ -1,0 +1,58 @@
+//! Shaft-resolved visibility must give exactly the light sets of tracing
+//! every ray through the BVH.
+
+use lls_bake::progress::Silent;
+use lls_bake::{BakeParams, bake};
+use lls_core::obj::load_obj;
+use std::path::Path;
+
+fn check(scene: &str, params: BakeParams) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(scene);
+    let (scene, _) = load_obj(&path).expect("load scene");
+    let a = bake(&scene, &BakeParams { shafts: true, ..params.clone() }, &Silent).unwrap();
+    let b = bake(&scene, &BakeParams { shafts: false, ..params }, &Silent).unwrap();
+    assert_eq!(a.vpls, b.vpls);
+    assert_eq!(a.ssps, b.ssps);
+    assert!(a.stats["shaft_queries"] > 0.0, "shafts were not used");
+    assert_eq!(b.stats["shaft_queries"], 0.0);
+    let mut differ = 0;
+    for (i, (ca, cb)) in a.cells.iter().zip(&b.cells).enumerate() {
+        let ea = &a.cell_entries[ca.first as usize..(ca.first + ca.n_full + ca.n_partial) as usize];
+        let eb = &b.cell_entries[cb.first as usize..(cb.first + cb.n_full + cb.n_partial) as usize];
+        if (ca.n_full, ca.n_partial) != (cb.n_full, cb.n_partial) || ea != eb {
+            differ += 1;
+            if differ < 5 {
+                eprintln!("cell {i}: shafts {ca:?} vs rays {cb:?}");
+            }
+        }
+    }
+    assert_eq!(differ, 0, "{differ} of {} cells differ", a.cells.len());
+    assert_eq!(a.cells, b.cells);
+    assert_eq!(a.cell_entries, b.cell_entries);
+}
+
+#[test]
+fn shafts_equal_rays_on_the_cornell_box() {
+    check(
+        "scenes/cornell-box/cornell.obj",
+        BakeParams {
+            light_paths: 128,
+            cells: 1024,
+            cell_samples: 16,
+            ..BakeParams::default()
+        },
+    );
+}
+
+#[test]
+fn shafts_equal_rays_in_the_office() {
+    check(
+        "scenes/office-floor/office-floor.obj",
+        BakeParams {
+            light_paths: 200,
+            cells: 1500,
+            cell_samples: 12,
+            ..BakeParams::default()
+        },
+    );
+}
