@@ -54,10 +54,11 @@ pub struct BvhData {
 
 /// The build preset.
 ///
-/// Measured with `examples/raybench.rs` (release, one thread): on a
-/// 2M-triangle terrain `medium_build` takes about twice as long as
-/// `fast_build` and traces a few percent faster; on small scenes the
-/// difference is noise. Spatial pre-splits (`slow_build`) are ruled out:
+/// Measured with `examples/raybench.rs` (release, on a shared, loaded
+/// 2-core machine): on a 2M-triangle terrain `medium_build` builds in
+/// 1.5 s against 1.3 s for `fast_build` and 1.0 s for `very_fast_build`,
+/// and traced closest hits at 0.39 Mray/s against 0.29 and 0.34 (one
+/// thread); on the Cornell box the presets are within noise. Spatial pre-splits (`slow_build`) are ruled out:
 /// they clip primitive boxes (so a leaf box need not contain its whole
 /// triangle, which the conservative node test relies on) and put a triangle
 /// in several leaves.
