@@ -53,3 +53,14 @@ native:
 
 clean:
 	rm -rf $(OUT)
+
+## Time/error trade-off (issue 5): sweeps bake and render knobs per scene, writes
+## results/tradeoff/{summary.md,<scene>.csv,<scene>.svg} (about 20 minutes on 2 cores);
+## tradeoff-quick is a small version (about 3 minutes, results/tradeoff-quick/).
+## Bakes and path references are cached under results/<scene>/ and reused by reruns.
+TRADEOFF_FLAGS ?=
+tradeoff: build
+	python3 tools/tradeoff.py --bin $(BIN) $(TRADEOFF_FLAGS)
+
+tradeoff-quick: build
+	python3 tools/tradeoff.py --bin $(BIN) --quick $(TRADEOFF_FLAGS)
