@@ -21,10 +21,10 @@
 
 use crate::cells::{CellSet, SidePoint};
 use crate::{BakeParams, Progress};
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
 use crate::shaft::ShaftQuery;
-use lls_core::ray::{intersect_triangle, shadow_segment};
+use lls_core::ray::Segment;
 use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
 use lls_core::scene::{Scene, luminance};
 use rayon::prelude::*;
@@ -123,10 +123,11 @@ pub fn classify(
     progress.phase("light sets", n as u64);
     let dmin = IMPORTANCE_CLAMP * scene_radius;
     let dmin2 = dmin * dmin;
+    let order = spatial_order(vpls);
     let results: Vec<CellResult> = (0..n)
         .into_par_iter()
         .map(|c| {
-            let r = classify_cell(tracer, shaft, vpls, cells, c, dmin2, params);
+            let r = classify_cell(tracer, shaft, vpls, &order, cells, c, dmin2, params);
             progress.tick(1);
             r
         })
@@ -189,10 +190,129 @@ fn behind_or_on(tri: &Triangle, p: Vec3, n: Vec3) -> bool {
     })
 }
 
+/// A candidate occluder's plane, for a cheap conservative side test.
+struct Plane {
+    tri: u32,
+    n: DVec3,
+    c: f64,
+    /// 1e-5 times the normal's length.
+    margin: f64,
+    /// Largest coordinate magnitude of the triangle.
+    scale: f64,
+}
+
+impl Plane {
+    fn of(tri: u32, t: &Triangle) -> Plane {
+        let v = t.v.map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
+        let n = (v[1] - v[0]).cross(v[2] - v[0]);
+        let scale = v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element();
+        Plane {
+            tri,
+            n,
+            c: n.dot(v[0]),
+            margin: 1e-5 * n.length(),
+            scale,
+        }
+    }
+
+    /// Are `a` and `b` both clearly on the same side of the plane? "Clearly"
+    /// is 1e-5 of the coordinates' magnitude (`scale` bounds those of `a`
+    /// and `b`): far above the offsets that turn the points into a ray's
+    /// ends (a few ulps) and the rounding of these products.
+    #[inline]
+    fn one_side(&self, a: DVec3, b: DVec3, scale: f64) -> bool {
+        let m = self.margin * self.scale.max(scale).max(f64::MIN_POSITIVE);
+        let sa = self.n.dot(a) - self.c;
+        let sb = self.n.dot(b) - self.c;
+        (sa > m && sb > m) || (sa < -m && sb < -m)
+    }
+}
+
+/// The last few triangles that blocked a ray of one cell, most recent
+/// first. Which triangles it holds changes only how fast a verdict is found,
+/// never the verdict: a triangle that crosses a ray blocks it.
+#[derive(Default)]
+struct OccluderCache {
+    tris: [u32; OCCLUDER_CACHE],
+    len: usize,
+}
+
+/// Size of the per-cell occluder cache.
+const OCCLUDER_CACHE: usize = 4;
+
+impl OccluderCache {
+    fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    fn len(&self) -> usize {
+        self.len
+    }
+
+    fn blocks(&mut self, seg: &Segment, tris: &[Triangle]) -> bool {
+        for i in 0..self.len {
+            let t = self.tris[i];
+            if tris.get(t as usize).is_some_and(|tri| seg.blocked_by(tri)) {
+                // Move to the front.
+                self.tris.copy_within(0..i, 1);
+                self.tris[0] = t;
+                return true;
+            }
+        }
+        false
+    }
+
+    fn insert(&mut self, t: u32) {
+        if let Some(i) = self.tris[..self.len].iter().position(|&x| x == t) {
+            self.tris.copy_within(0..i, 1);
+        } else {
+            let n = self.len.min(OCCLUDER_CACHE - 1);
+            self.tris.copy_within(0..n, 1);
+            self.len = (self.len + 1).min(OCCLUDER_CACHE);
+        }
+        self.tris[0] = t;
+    }
+}
+
+/// An order of the VPLs in which consecutive ones are close in space (a
+/// Morton curve over the scene's box), so that a cell's recent occluders
+/// likely block the next VPL too.
+pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
+    let mut lo = Vec3::splat(f32::INFINITY);
+    let mut hi = Vec3::splat(f32::NEG_INFINITY);
+    for v in vpls {
+        lo = lo.min(Vec3::from(v.pos));
+        hi = hi.max(Vec3::from(v.pos));
+    }
+    let ext = (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
+    let spread = |x: u32| {
+        let mut x = u64::from(x) & 0x1f_ffff;
+        x = (x | (x << 32)) & 0x1f_0000_0000_ffff;
+        x = (x | (x << 16)) & 0x1f_0000_ff00_00ff;
+        x = (x | (x << 8)) & 0x100f_00f0_0f00_f00f;
+        x = (x | (x << 4)) & 0x10c3_0c30_c30c_30c3;
+        x = (x | (x << 2)) & 0x1249_2492_4924_9249;
+        x
+    };
+    let mut keyed: Vec<(u64, u32)> = vpls
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let q = ((Vec3::from(v.pos) - lo) / ext * 2_097_151.0).clamp(Vec3::ZERO, Vec3::splat(2_097_151.0));
+            let key = spread(q.x as u32) | (spread(q.y as u32) << 1) | (spread(q.z as u32) << 2);
+            (key, i as u32)
+        })
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
+#[allow(clippy::too_many_arguments, reason = "one cell's whole context, passed once per cell")]
 fn classify_cell(
     tracer: &Tracer,
     shaft: Option<&ShaftQuery>,
     vpls: &[Vpl],
+    order: &[u32],
     cells: &CellSet,
     c: usize,
     dmin2: f32,
@@ -222,15 +342,27 @@ fn classify_cell(
     let mut full: Vec<(u32, f32)> = Vec::new();
     let mut partial: Vec<CellEntry> = Vec::new();
     let mut facing_idx: Vec<u32> = Vec::with_capacity(pts.len());
+    let mut segs: Vec<Option<Option<Segment>>> = Vec::with_capacity(pts.len());
+    let mut blocked: Vec<bool> = Vec::with_capacity(pts.len());
     let mut cands: Vec<u32> = Vec::new();
+    let mut planes: Vec<Plane> = Vec::new();
+    let mut cache = OccluderCache::default();
     let tris = tracer.triangles();
     // Capsule radius: the cell's extent plus what the ray offsets may add.
-    let err_c = pts.iter().map(|x| x.point.p_err.max_element()).fold(0.0f32, f32::max);
-    for (j, v) in vpls.iter().enumerate() {
+    let err_c = pts
+        .iter()
+        .map(|x| x.point.p_err.max_element())
+        .fold(0.0f32, f32::max);
+    let cell_scale = pts
+        .iter()
+        .map(|x| f64::from(x.point.p.abs().max_element()))
+        .fold(0.0f64, f64::max);
+    for &j in order {
+        let v = &vpls[j as usize];
         let pv = Vec3::from(v.pos);
+        let pair_scale = cell_scale.max(f64::from(pv.abs().max_element()));
         let nv = Vec3::from(v.normal);
         let ev = Vec3::from(v.pos_err);
-        let lum = luminance(v.flux);
         facing_idx.clear();
         for (i, x) in pts.iter().enumerate() {
             let w = pv - x.point.p;
@@ -244,67 +376,129 @@ fn classify_cell(
         }
         let facing = facing_idx.len() as u32;
         out.rays += u64::from(facing);
-        // One shaft query for the whole cell, unless the shaft is crowded.
-        let shaft_ok = match shaft {
-            Some(q) => {
-                let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
-                let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
-                if ok {
-                    // Triangles behind or on the VPL's plane cannot block a
-                    // ray that arrives at it from the front.
-                    cands.retain(|&t| !behind_or_on(&tris[t as usize], pv, nv));
-                    out.shaft_queries += 1;
-                } else {
-                    out.shaft_overflows += 1;
-                }
-                ok
-            }
-            None => false,
+        // Segments are made only when a ray is actually tested.
+        segs.clear();
+        segs.resize(facing_idx.len(), None);
+        let seg = |segs: &mut Vec<Option<Option<Segment>>>, r: usize| -> Option<Segment> {
+            *segs[r].get_or_insert_with(|| {
+                Segment::between(&pts[facing_idx[r] as usize].point, pv, ev, nv)
+            })
         };
+        blocked.clear();
+        blocked.resize(facing_idx.len(), false);
+        let mut unknown = facing_idx.len();
+
+        // 1. Recent occluders of this cell: tried on the first ray, and on
+        //    all of them only if they block that one (a cheap bet that
+        //    costs a visible pair at most a few triangle tests).
+        if !cache.is_empty() {
+            for r in 0..facing_idx.len() {
+                let Some(sg) = seg(&mut segs, r) else { continue };
+                out.tri_tests += cache.len() as u64;
+                if cache.blocks(&sg, tris) {
+                    blocked[r] = true;
+                    unknown -= 1;
+                } else if r == 0 {
+                    break;
+                }
+            }
+        }
+
+        // 2. One shaft query for the rest, unless the shaft is crowded.
+        if unknown > 0 {
+            let shaft_ok = match shaft {
+                Some(q) => {
+                    let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
+                    let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
+                    if ok {
+                        // Triangles behind or on the VPL's plane cannot block
+                        // a ray that arrives at it from the front.
+                        cands.retain(|&t| !behind_or_on(&tris[t as usize], pv, nv));
+                        planes.clear();
+                        planes.extend(cands.iter().map(|&t| Plane::of(t, &tris[t as usize])));
+                        out.shaft_queries += 1;
+                    } else {
+                        out.shaft_overflows += 1;
+                    }
+                    ok
+                }
+                None => false,
+            };
+            // An empty shaft: every remaining ray is visible.
+            let rays_needed = !(shaft_ok && planes.is_empty());
+            let pv64 = pv.as_dvec3();
+            for r in 0..facing_idx.len() {
+                if blocked[r] || !rays_needed {
+                    continue;
+                }
+                let x = &pts[facing_idx[r] as usize];
+                let hit = if shaft_ok {
+                    let x64 = x.point.p.as_dvec3();
+                    let mut found = None;
+                    for pl in &planes {
+                        // A ray whose ends stay clearly on one side of the
+                        // triangle's plane cannot cross it (the margin covers
+                        // the ends' offsets); a triangle behind or on the
+                        // sample's tangent plane cannot block a ray that
+                        // leaves the point to the front.
+                        let tri = &tris[pl.tri as usize];
+                        if pl.one_side(x64, pv64, pair_scale)
+                            || behind_or_on(tri, x.point.p, x.normal)
+                        {
+                            continue;
+                        }
+                        let Some(sg) = seg(&mut segs, r) else { break };
+                        out.tri_tests += 1;
+                        if sg.blocked_by(tri) {
+                            found = Some(pl.tri);
+                            break;
+                        }
+                    }
+                    found
+                } else {
+                    let Some(sg) = seg(&mut segs, r) else { continue };
+                    out.traversals += 1;
+                    tracer.occluder(&sg)
+                };
+                if let Some(t) = hit {
+                    blocked[r] = true;
+                    cache.insert(t);
+                }
+            }
+        }
+
         let mut visible = 0u32;
         let mut e = 0.0f32;
-        for &i in &facing_idx {
-            let x = &pts[i as usize];
-            let seen = if shaft_ok {
-                let (o, d, t_max) =
-                    shadow_segment(x.point.p, x.point.p_err, x.point.ng, pv, ev, nv);
-                !cands.iter().any(|&t| {
-                    let tri = &tris[t as usize];
-                    // A triangle behind or on the sample's tangent plane
-                    // cannot block a ray that leaves the point to the front.
-                    !behind_or_on(tri, x.point.p, x.normal)
-                        && {
-                            out.tri_tests += 1;
-                            intersect_triangle(tri, o, d, t_max).is_some_and(|h| h.t < t_max)
-                        }
-                })
-            } else {
-                out.traversals += 1;
-                tracer.visible(&x.point, pv, ev, nv)
-            };
-            if seen {
-                visible += 1;
-                let w = pv - x.point.p;
-                let cx = x.normal.dot(w);
-                let cv = -nv.dot(w);
-                let d2 = w.length_squared();
-                e += lum * cx * cv / (d2 * d2.max(dmin2));
+        let lum = luminance(v.flux);
+        for (r, &i) in facing_idx.iter().enumerate() {
+            if blocked[r] {
+                continue;
             }
+            let x = &pts[i as usize];
+            visible += 1;
+            let w = pv - x.point.p;
+            let cx = x.normal.dot(w);
+            let cv = -nv.dot(w);
+            let d2 = w.length_squared();
+            e += lum * cx * cv / (d2 * d2.max(dmin2));
         }
         if visible == 0 {
             out.occluded += 1;
         } else if visible == facing {
             out.full += 1;
             let e = e / k;
-            full.push((j as u32, if e.is_finite() { e } else { 0.0 }));
+            full.push((j, if e.is_finite() { e } else { 0.0 }));
         } else {
             out.partial += 1;
             partial.push(CellEntry {
-                vpl: j as u32,
+                vpl: j,
                 value: visible as f32 / facing as f32,
             });
         }
     }
+    // The sets are stored in VPL order, whatever order they were found in.
+    full.sort_unstable_by_key(|f| f.0);
+    partial.sort_unstable_by_key(|e| e.vpl);
     let total: f32 = full.iter().map(|f| f.1).sum();
     let mean = if full.is_empty() {
         0.0

@@ -38,7 +38,7 @@ use obvhs::{
     faststack::StackStack,
 };
 
-use crate::ray::{RayPre, SurfacePoint, TriHit, intersect_pre, shadow_segment};
+use crate::ray::{RayPre, Segment, SurfacePoint, TriHit, intersect_pre, shadow_segment};
 use crate::records::Triangle;
 
 /// Owned BVH as produced by the build; stored in the cache as two raw
@@ -608,6 +608,28 @@ impl<'a> Tracer<'a> {
             false
         });
         hit
+    }
+
+    /// The first triangle found that blocks `seg` (not necessarily the
+    /// nearest), or `None` if nothing does: [`Tracer::occluded`] that also
+    /// says which triangle, for callers that cache recent occluders.
+    pub fn occluder(&self, seg: &Segment) -> Option<u32> {
+        if !(seg.t_max > 0.0) {
+            return None;
+        }
+        let nr = NodeRay::new(seg.o, seg.d);
+        let mut limit = seg.t_max;
+        let mut found = None;
+        self.traverse(&nr, &mut limit, |ti, limit| {
+            if let Some(tri) = self.tris.get(ti as usize)
+                && intersect_pre(tri, &seg.pre, *limit).is_some_and(|h| h.t < *limit)
+            {
+                found = Some(ti);
+                return true;
+            }
+            false
+        });
+        found
     }
 
     /// Shadow test between surface point `a` and the point `b_p` (error

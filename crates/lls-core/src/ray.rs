@@ -385,6 +385,44 @@ pub fn shadow_segment(
     (pf, pt - pf, 1.0 - SHADOW_EPSILON)
 }
 
+/// A shadow segment prepared once for many triangle tests: the ray of
+/// [`shadow_segment`] with the watertight test's per-ray setup done, so a
+/// caller that tests it against a few known triangles (a cache of recent
+/// occluders, the triangles of a shaft) gets exactly the verdict the BVH
+/// queries would give for those triangles.
+#[derive(Clone, Copy, Debug)]
+pub struct Segment {
+    pub(crate) pre: RayPre,
+    /// Origin, just off the first surface.
+    pub o: Vec3,
+    /// Direction: the segment runs over `t` in `(0, t_max)`.
+    pub d: Vec3,
+    /// End of the segment, just before the second point.
+    pub t_max: f32,
+}
+
+impl Segment {
+    /// The shadow segment from surface point `from` to the point `to_p`
+    /// (error bound `to_err`, normal `to_n`), both ends offset; `None` when
+    /// the two coincide or are not finite (such a segment meets nothing).
+    #[inline]
+    pub fn between(from: &SurfacePoint, to_p: Vec3, to_err: Vec3, to_n: Vec3) -> Option<Segment> {
+        let (o, d, t_max) = shadow_segment(from.p, from.p_err, from.ng, to_p, to_err, to_n);
+        Some(Segment {
+            pre: RayPre::new(o, d)?,
+            o,
+            d,
+            t_max,
+        })
+    }
+
+    /// Does `tri` cross the segment?
+    #[inline]
+    pub fn blocked_by(&self, tri: &Triangle) -> bool {
+        intersect_pre(tri, &self.pre, self.t_max).is_some_and(|h| h.t < self.t_max)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
