@@ -295,7 +295,13 @@ fn bad_input_gives_one_clean_error_line() {
         "empty",
     );
     fails_with(
-        &render(&[&path("tests/data/room.obj"), "--camera", &cam, "-o", s(&out)]),
+        &render(&[
+            &path("tests/data/room.obj"),
+            "--camera",
+            &cam,
+            "-o",
+            s(&out),
+        ]),
         "not an lls cache",
     );
     // Stale: the cache was not baked from this scene.

@@ -96,8 +96,8 @@ fn run() -> Result<()> {
         shafts: !args.no_shafts,
         ..BakeParams::default()
     };
-    let out = bake(&scene, &params, &Bars::new())
-        .with_context(|| format!("{}", args.scene.display()))?;
+    let out =
+        bake(&scene, &params, &Bars::new()).with_context(|| format!("{}", args.scene.display()))?;
 
     let t = Instant::now();
     let mut stats = out.stats.clone();
@@ -182,7 +182,8 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
         100.0 * g("share_full"),
         100.0 * g("share_partial"),
         100.0 * g("share_invisible"),
-        100.0 * g("pairs_culled") / (g("pairs_full") + g("pairs_partial") + g("pairs_invisible")).max(1.0)
+        100.0 * g("pairs_culled")
+            / (g("pairs_full") + g("pairs_partial") + g("pairs_invisible")).max(1.0)
     );
     println!(
         "rays       {} shadow rays ({:.1} per cell per VPL): {} traced through the BVH, the rest resolved by {} shaft queries ({} triangle tests; {} shafts too crowded)",

@@ -206,7 +206,13 @@ struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    fn frame(&self, desc: &CameraDesc, frame: u64, exr: &Path, png: Option<&Path>) -> Result<Value> {
+    fn frame(
+        &self,
+        desc: &CameraDesc,
+        frame: u64,
+        exr: &Path,
+        png: Option<&Path>,
+    ) -> Result<Value> {
         let width = self.args.width.or(desc.width).unwrap_or(640);
         let height = self.args.height.or(desc.height).unwrap_or(480);
         let camera = Camera::new(desc, width, height)?;
@@ -226,7 +232,11 @@ impl Ctx<'_> {
             let m = compare(&img, r).with_context(|| {
                 format!(
                     "--compare {}",
-                    self.args.compare.as_deref().unwrap_or(Path::new("")).display()
+                    self.args
+                        .compare
+                        .as_deref()
+                        .unwrap_or(Path::new(""))
+                        .display()
                 )
             })?;
             for (k, v) in [
@@ -293,8 +303,14 @@ fn parse_range(r: &str, frames: u32) -> Result<(u32, u32)> {
     let Some((a, b)) = r.split_once("..") else {
         bail!("--frames {r}: expected A..B");
     };
-    let a: u32 = a.trim().parse().with_context(|| format!("--frames {r}: bad start"))?;
-    let b: u32 = b.trim().parse().with_context(|| format!("--frames {r}: bad end"))?;
+    let a: u32 = a
+        .trim()
+        .parse()
+        .with_context(|| format!("--frames {r}: bad start"))?;
+    let b: u32 = b
+        .trim()
+        .parse()
+        .with_context(|| format!("--frames {r}: bad end"))?;
     if a >= b || b > frames {
         bail!("--frames {r}: need A < B <= {frames} (the path's frame count)");
     }

@@ -84,6 +84,10 @@ impl CellSet {
 
 /// All hits of global line `i` of `stream`, each with the side facing the
 /// line's origin.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the line's full key (seed, stream, index) and the scene's sphere"
+)]
 fn global_line(
     tracer: &Tracer,
     center: Vec3,

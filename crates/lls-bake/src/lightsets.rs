@@ -20,10 +20,10 @@
 //! samples under-estimate a VPL.
 
 use crate::cells::{CellSet, SidePoint};
+use crate::shaft::ShaftQuery;
 use crate::{BakeParams, Progress};
 use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
-use crate::shaft::ShaftQuery;
 use lls_core::ray::Segment;
 use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
 use lls_core::scene::{Scene, luminance};
@@ -109,6 +109,10 @@ struct CellResult {
 }
 
 /// Classifies every VPL for every cell.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the bake's shared inputs, passed once"
+)]
 pub fn classify(
     _scene: &Scene,
     tracer: &Tracer,
@@ -203,7 +207,8 @@ struct Plane {
 
 impl Plane {
     fn of(tri: u32, t: &Triangle) -> Plane {
-        let v = t.v.map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
+        let v =
+            t.v.map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
         let n = (v[1] - v[0]).cross(v[2] - v[0]);
         let scale = v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element();
         Plane {
@@ -298,7 +303,8 @@ pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
         .iter()
         .enumerate()
         .map(|(i, v)| {
-            let q = ((Vec3::from(v.pos) - lo) / ext * 2_097_151.0).clamp(Vec3::ZERO, Vec3::splat(2_097_151.0));
+            let q = ((Vec3::from(v.pos) - lo) / ext * 2_097_151.0)
+                .clamp(Vec3::ZERO, Vec3::splat(2_097_151.0));
             let key = spread(q.x as u32) | (spread(q.y as u32) << 1) | (spread(q.z as u32) << 2);
             (key, i as u32)
         })
@@ -307,7 +313,14 @@ pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
     keyed.into_iter().map(|(_, i)| i).collect()
 }
 
-#[allow(clippy::too_many_arguments, reason = "one cell's whole context, passed once per cell")]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one cell's whole context, passed once per cell"
+)]
+#[allow(
+    clippy::needless_range_loop,
+    reason = "a ray's index addresses three parallel arrays and its lazy segment"
+)]
 fn classify_cell(
     tracer: &Tracer,
     shaft: Option<&ShaftQuery>,
@@ -393,7 +406,9 @@ fn classify_cell(
         //    costs a visible pair at most a few triangle tests).
         if !cache.is_empty() {
             for r in 0..facing_idx.len() {
-                let Some(sg) = seg(&mut segs, r) else { continue };
+                let Some(sg) = seg(&mut segs, r) else {
+                    continue;
+                };
                 out.tri_tests += cache.len() as u64;
                 if cache.blocks(&sg, tris) {
                     blocked[r] = true;
@@ -456,7 +471,9 @@ fn classify_cell(
                     }
                     found
                 } else {
-                    let Some(sg) = seg(&mut segs, r) else { continue };
+                    let Some(sg) = seg(&mut segs, r) else {
+                        continue;
+                    };
                     out.traversals += 1;
                     tracer.occluder(&sg)
                 };
@@ -505,7 +522,11 @@ fn classify_cell(
     } else {
         total / full.len() as f32
     };
-    let floor = if mean > 0.0 { UNIFORM_SHARE * mean } else { 1.0 };
+    let floor = if mean > 0.0 {
+        UNIFORM_SHARE * mean
+    } else {
+        1.0
+    };
     let wsum: f64 = full.iter().map(|f| f64::from(f.1 + floor)).sum();
     let mut acc = 0.0f64;
     let nf = full.len();

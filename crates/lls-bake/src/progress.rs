@@ -56,9 +56,9 @@ impl Progress for Bars {
         let bar = ProgressBar::with_draw_target(Some(total), target);
         // The template is a constant, so this cannot fail; fall back to the
         // default style rather than panic if it ever did.
-        if let Ok(style) = ProgressStyle::with_template(
-            "{prefix:>12} [{bar:40}] {pos}/{len} {percent}% eta {eta}",
-        ) {
+        if let Ok(style) =
+            ProgressStyle::with_template("{prefix:>12} [{bar:40}] {pos}/{len} {percent}% eta {eta}")
+        {
             bar.set_style(style.progress_chars("=> "));
         }
         bar.set_prefix(name.to_string());
@@ -68,19 +68,19 @@ impl Progress for Bars {
     }
 
     fn tick(&self, n: u64) {
-        if let Ok(cur) = self.current.lock() {
-            if let Some((bar, _, _)) = cur.as_ref() {
-                bar.inc(n);
-            }
+        if let Ok(cur) = self.current.lock()
+            && let Some((bar, _, _)) = cur.as_ref()
+        {
+            bar.inc(n);
         }
     }
 
     fn done(&self) {
-        if let Ok(mut cur) = self.current.lock() {
-            if let Some((bar, name, t)) = cur.take() {
-                bar.finish_and_clear();
-                eprintln!("{name:>12}: done in {:.2} s", t.elapsed().as_secs_f64());
-            }
+        if let Ok(mut cur) = self.current.lock()
+            && let Some((bar, name, t)) = cur.take()
+        {
+            bar.finish_and_clear();
+            eprintln!("{name:>12}: done in {:.2} s", t.elapsed().as_secs_f64());
         }
     }
 }

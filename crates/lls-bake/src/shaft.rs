@@ -77,7 +77,7 @@ impl<'a> ShaftQuery<'a> {
             let Some(node) = self.nodes.get(ni as usize) else {
                 continue;
             };
-            let p = Vec3::from(node.p);
+            let p = node.p;
             let s = Vec3::new(
                 f32::from_bits(u32::from(node.e[0]) << 23),
                 f32::from_bits(u32::from(node.e[1]) << 23),
@@ -156,7 +156,11 @@ mod tests {
             let c = Vec3::new(splitmix(&mut s), splitmix(&mut s), splitmix(&mut s)) * 10.0;
             let e = |s: &mut u64| Vec3::new(splitmix(s), splitmix(s), splitmix(s)) * 0.4;
             tris.push(Triangle {
-                v: [c.to_array(), (c + e(&mut s)).to_array(), (c + e(&mut s)).to_array()],
+                v: [
+                    c.to_array(),
+                    (c + e(&mut s)).to_array(),
+                    (c + e(&mut s)).to_array(),
+                ],
             });
         }
         let bvh = build_bvh(&tris);
@@ -172,7 +176,12 @@ mod tests {
             let brute: Vec<u32> = (0..tris.len() as u32)
                 .filter(|&i| {
                     let v = tris[i as usize].v.map(Vec3::from);
-                    segment_meets_box(a, b, v[0].min(v[1]).min(v[2]) - rv, v[0].max(v[1]).max(v[2]) + rv)
+                    segment_meets_box(
+                        a,
+                        b,
+                        v[0].min(v[1]).min(v[2]) - rv,
+                        v[0].max(v[1]).max(v[2]) + rv,
+                    )
                 })
                 .collect();
             assert_eq!(out, brute);
@@ -183,14 +192,44 @@ mod tests {
     fn segment_box_cases() {
         let lo = Vec3::ZERO;
         let hi = Vec3::ONE;
-        assert!(segment_meets_box(Vec3::splat(-1.0), Vec3::splat(2.0), lo, hi));
-        assert!(!segment_meets_box(Vec3::new(-1.0, 2.0, 0.5), Vec3::new(2.0, 2.0, 0.5), lo, hi));
+        assert!(segment_meets_box(
+            Vec3::splat(-1.0),
+            Vec3::splat(2.0),
+            lo,
+            hi
+        ));
+        assert!(!segment_meets_box(
+            Vec3::new(-1.0, 2.0, 0.5),
+            Vec3::new(2.0, 2.0, 0.5),
+            lo,
+            hi
+        ));
         // Axis-parallel, inside the slab and outside it.
-        assert!(segment_meets_box(Vec3::new(0.5, -1.0, 0.5), Vec3::new(0.5, 2.0, 0.5), lo, hi));
-        assert!(!segment_meets_box(Vec3::new(1.5, -1.0, 0.5), Vec3::new(1.5, 2.0, 0.5), lo, hi));
+        assert!(segment_meets_box(
+            Vec3::new(0.5, -1.0, 0.5),
+            Vec3::new(0.5, 2.0, 0.5),
+            lo,
+            hi
+        ));
+        assert!(!segment_meets_box(
+            Vec3::new(1.5, -1.0, 0.5),
+            Vec3::new(1.5, 2.0, 0.5),
+            lo,
+            hi
+        ));
         // Short of the box.
-        assert!(!segment_meets_box(Vec3::new(-3.0, 0.5, 0.5), Vec3::new(-0.5, 0.5, 0.5), lo, hi));
+        assert!(!segment_meets_box(
+            Vec3::new(-3.0, 0.5, 0.5),
+            Vec3::new(-0.5, 0.5, 0.5),
+            lo,
+            hi
+        ));
         // A point segment inside.
-        assert!(segment_meets_box(Vec3::splat(0.5), Vec3::splat(0.5), lo, hi));
+        assert!(segment_meets_box(
+            Vec3::splat(0.5),
+            Vec3::splat(0.5),
+            lo,
+            hi
+        ));
     }
 }

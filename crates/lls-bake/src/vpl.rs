@@ -235,7 +235,13 @@ mod tests {
             max_bounces: 64,
             ..BakeParams::default()
         };
-        let vpls = generate(&scene, &emitters, &tracer, &params, &crate::progress::Silent);
+        let vpls = generate(
+            &scene,
+            &emitters,
+            &tracer,
+            &params,
+            &crate::progress::Silent,
+        );
         let emitted: f64 = vpls
             .iter()
             .filter(|v| v.kind == VPL_ON_LIGHT)
@@ -249,6 +255,7 @@ mod tests {
             .filter(|v| v.kind == VPL_ON_REFLECTOR)
             .map(|v| v.flux[0] as f64)
             .sum();
+        let kd = f64::from(kd);
         let expect = power * kd / (1.0 - kd);
         assert!(
             (reflected / expect - 1.0).abs() < 0.03,

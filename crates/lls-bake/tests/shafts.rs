@@ -7,10 +7,28 @@ use lls_core::obj::load_obj;
 use std::path::Path;
 
 fn check(scene: &str, params: BakeParams) {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(scene);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(scene);
     let (scene, _) = load_obj(&path).expect("load scene");
-    let a = bake(&scene, &BakeParams { shafts: true, ..params.clone() }, &Silent).unwrap();
-    let b = bake(&scene, &BakeParams { shafts: false, ..params }, &Silent).unwrap();
+    let a = bake(
+        &scene,
+        &BakeParams {
+            shafts: true,
+            ..params.clone()
+        },
+        &Silent,
+    )
+    .unwrap();
+    let b = bake(
+        &scene,
+        &BakeParams {
+            shafts: false,
+            ..params
+        },
+        &Silent,
+    )
+    .unwrap();
     assert_eq!(a.vpls, b.vpls);
     assert_eq!(a.ssps, b.ssps);
     assert!(a.stats["shaft_queries"] > 0.0, "shafts were not used");

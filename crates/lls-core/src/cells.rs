@@ -215,10 +215,10 @@ impl<'a> KdTree<'a> {
 pub fn nearest_compatible_linear(ssps: &[Ssp], q: Vec3, nq: Vec3, rule: &CellRule) -> Option<u32> {
     let mut best: Option<(f32, u32)> = None;
     for (i, s) in ssps.iter().enumerate() {
-        if let Some(d2) = rule.accepts(q, nq, Vec3::from(s.pos), Vec3::from(s.normal)) {
-            if best.is_none_or(|(bd, _)| d2 < bd) {
-                best = Some((d2, i as u32));
-            }
+        if let Some(d2) = rule.accepts(q, nq, Vec3::from(s.pos), Vec3::from(s.normal))
+            && best.is_none_or(|(bd, _)| d2 < bd)
+        {
+            best = Some((d2, i as u32));
         }
     }
     best.map(|(_, i)| i)
@@ -247,7 +247,7 @@ mod tests {
                 // Normals: one of six axis directions, as on the walls of a box.
                 let k = (splitmix(&mut s) * 6.0) as usize % 6;
                 let mut normal = [0.0; 3];
-                normal[k / 2] = if k % 2 == 0 { 1.0 } else { -1.0 };
+                normal[k / 2] = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
                 Ssp {
                     pos,
                     normal,
@@ -302,7 +302,7 @@ mod tests {
                     let q = Vec3::new(splitmix(&mut s), splitmix(&mut s), splitmix(&mut s));
                     let k = (splitmix(&mut s) * 6.0) as usize % 6;
                     let mut nq = Vec3::ZERO;
-                    nq[k / 2] = if k % 2 == 0 { 1.0 } else { -1.0 };
+                    nq[k / 2] = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
                     let a = tree.nearest_compatible(q, nq, &rule);
                     let b = nearest_compatible_linear(&ssps, q, nq, &rule);
                     // Equal distance ties may resolve to different SSPs only

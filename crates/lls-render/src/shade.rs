@@ -239,8 +239,8 @@ impl Renderer<'_> {
                 l[k] += beta[k] * s.kd[k] * ne[k];
             }
             // Diffuse bounce: f cos / pdf = Kd.
-            for k in 0..3 {
-                beta[k] *= s.kd[k];
+            for (b, kd) in beta.iter_mut().zip(s.kd) {
+                *b *= kd;
             }
             if depth >= 3 {
                 let q = beta[0].max(beta[1]).max(beta[2]).min(0.95);

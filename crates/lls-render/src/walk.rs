@@ -179,10 +179,7 @@ impl CameraPath {
             o
         };
         let lerp = |a: f32, b: f32| a + (b - a) * s;
-        let mut up = [0.0; 3];
-        for j in 0..3 {
-            up[j] = lerp(p1.up[j], p2.up[j]);
-        }
+        let mut up: [f32; 3] = std::array::from_fn(|j| lerp(p1.up[j], p2.up[j]));
         let len = (up[0] * up[0] + up[1] * up[1] + up[2] * up[2]).sqrt();
         if len > 0.0 {
             up = up.map(|x| x / len);
@@ -202,7 +199,10 @@ impl CameraPath {
 fn catmull_rom(a: f32, b: f32, c: f32, d: f32, s: f32) -> f32 {
     let s2 = s * s;
     let s3 = s2 * s;
-    0.5 * (2.0 * b + (c - a) * s + (2.0 * a - 5.0 * b + 4.0 * c - d) * s2 + (3.0 * b - a - 3.0 * c + d) * s3)
+    0.5 * (2.0 * b
+        + (c - a) * s
+        + (2.0 * a - 5.0 * b + 4.0 * c - d) * s2
+        + (3.0 * b - a - 3.0 * c + d) * s3)
 }
 
 #[cfg(test)]
@@ -238,7 +238,10 @@ mod tests {
         let twice = PATH.replace("\"t\": 1", "\"t\": 0");
         let e = CameraPath::from_json(&twice, "p.json").unwrap_err();
         assert!(e.to_string().contains("keyframes[1].t"), "{e}");
-        let bad_up = PATH.replace("\"up\": [0,1,0], \"fov_y_deg\": 60", "\"up\": [0,0,0], \"fov_y_deg\": 60");
+        let bad_up = PATH.replace(
+            "\"up\": [0,1,0], \"fov_y_deg\": 60",
+            "\"up\": [0,0,0], \"fov_y_deg\": 60",
+        );
         assert!(CameraPath::from_json(&bad_up, "p.json").is_err());
     }
 }
