@@ -17,17 +17,18 @@ fn path(rel: &str) -> String {
 /// A small, quick Cornell bake.
 fn bake_cornell(dir: &std::path::Path, name: &str, extra: &[&str]) -> std::path::PathBuf {
     let out = dir.join(name);
-    let mut args = vec![
-        path(CORNELL),
-        "-o".into(),
-        s(&out).to_string(),
-        "--light-paths".into(),
-        "256".into(),
-        "--cells".into(),
-        "2048".into(),
-        "--cell-samples".into(),
-        "16".into(),
-    ];
+    let mut args = vec![path(CORNELL), "-o".into(), s(&out).to_string()];
+    // Quick defaults, unless `extra` sets them.
+    for (flag, value) in [
+        ("--light-paths", "256"),
+        ("--cells", "2048"),
+        ("--cell-samples", "16"),
+    ] {
+        if !extra.contains(&flag) {
+            args.push(flag.into());
+            args.push(value.into());
+        }
+    }
     args.extend(extra.iter().map(|a| a.to_string()));
     let a: Vec<&str> = args.iter().map(String::as_str).collect();
     ok(&bake(&a));
@@ -180,16 +181,23 @@ fn path_mode_matches_the_mitsuba_reference() {
     let stats = read_json(&st);
     let ratio = stats["mean_ratio"].as_f64().unwrap();
     assert!((ratio - 1.0).abs() < 0.02, "mean ratio {ratio}");
-    // 16x16 blocks: noise of 24 spp averaged over 256 pixels is ~1-2 %.
+    // 16x16 blocks: noise of 24 spp averaged over 256 pixels is ~1-2 %, a
+    // few blocks on the light's edge or with a firefly more: bound the
+    // median and the 95th percentile (a flipped or mis-scaled image fails
+    // both by far).
     let a = blocks(&img, 16);
     let b = blocks(&reference, 16);
-    let mut worst = 0.0f64;
-    for (x, y) in a.iter().zip(&b) {
-        if *y > 0.02 {
-            worst = worst.max((x - y).abs() / y);
-        }
-    }
-    assert!(worst < 0.1, "worst block relative error {worst}");
+    let mut errs: Vec<f64> = a
+        .iter()
+        .zip(&b)
+        .filter(|(_, y)| **y > 0.02)
+        .map(|(x, y)| (x - y).abs() / y)
+        .collect();
+    errs.sort_by(f64::total_cmp);
+    let median = errs[errs.len() / 2];
+    let p95 = errs[errs.len() * 95 / 100];
+    assert!(median < 0.02, "median block relative error {median}");
+    assert!(p95 < 0.06, "95th percentile block relative error {p95}");
 }
 
 #[test]

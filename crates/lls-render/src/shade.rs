@@ -96,7 +96,7 @@ impl Renderer<'_> {
         let g = match opts.mode {
             Mode::Lls => self.gather_lls(&s, opts.is_samples, dmin2, rng, c),
             Mode::AllVpls => self.gather_all(&s, dmin2, c),
-            Mode::Path => self.path(&s, -d, opts.max_depth, rng, c),
+            Mode::Path => self.path(&s, opts.max_depth, rng, c),
         };
         for k in 0..3 {
             l[k] += g[k];
@@ -217,14 +217,14 @@ impl Renderer<'_> {
         self.vpls.get(e.vpl as usize)
     }
 
-    /// Unbiased path tracing from shading point `s` seen from direction
-    /// `wo`: next-event estimation on the emitters at every vertex, cosine
-    /// sampling, Russian roulette after three bounces. Emission found by
-    /// bounces is not added (next-event estimation already counted it).
+    /// Unbiased path tracing from shading point `s`: at every vertex,
+    /// next-event estimation on the emitters and a cosine-sampled bounce,
+    /// the two combined by multiple importance sampling (power heuristic) so
+    /// that emitters close to the shading point (corners, a white furnace)
+    /// cost no infinite variance; Russian roulette after three bounces.
     pub(crate) fn path(
         &self,
         s: &Shading,
-        _wo: Vec3,
         max_depth: u32,
         rng: &mut Rng,
         c: &mut Counters,
@@ -233,7 +233,6 @@ impl Renderer<'_> {
         let mut beta = [1.0f32; 3];
         let mut s = *s;
         for depth in 0..max_depth {
-            // Next-event estimation.
             let ne = self.sample_light(&s, rng, c);
             for k in 0..3 {
                 l[k] += beta[k] * s.kd[k] * ne[k];
@@ -262,31 +261,68 @@ impl Renderer<'_> {
                 break;
             };
             let p = hit.point;
-            let (kd, _) = self.material(p.triangle);
-            let n = if p.ng.dot(dir) < 0.0 { p.ng } else { -p.ng };
+            let (kd, ke) = self.material(p.triangle);
+            let cy = -p.ng.dot(dir);
+            if cy > 0.0 && ke.iter().any(|&k| k > 0.0) {
+                // Emission found by the bounce, weighted against the chance
+                // that next-event estimation would have drawn it.
+                let pdf_b = lw.z / PI;
+                let pdf_l = self.light_pdf_area(p.triangle) * hit.t * hit.t / cy;
+                let w = mis(pdf_b, pdf_l);
+                if w.is_finite() {
+                    for k in 0..3 {
+                        l[k] += beta[k] * ke[k] * w;
+                    }
+                }
+            }
+            let n = if cy > 0.0 { p.ng } else { -p.ng };
             s = Shading { point: p, n, kd };
         }
         l
     }
 
+    /// Area density with which [`Renderer::sample_light`] draws points of
+    /// triangle `tri` (0 if it is not an emitter).
+    fn light_pdf_area(&self, tri: u32) -> f32 {
+        let i = self.emitters.partition_point(|e| e.triangle < tri);
+        match self.emitters.get(i) {
+            Some(e) if e.triangle == tri && e.area > 0.0 => self.emitter_prob(i) / e.area,
+            _ => 0.0,
+        }
+    }
+
+    /// Probability that [`sample_emitter`] picks emitter `i`: the step of
+    /// the stored CDF, so densities match the sampling exactly.
+    fn emitter_prob(&self, i: usize) -> f32 {
+        let hi = self.emitters.get(i).map_or(0.0, |e| e.cdf);
+        let lo = if i == 0 {
+            0.0
+        } else {
+            self.emitters[i - 1].cdf
+        };
+        (hi - lo).max(0.0)
+    }
+
     /// Direct light at `s` from one point drawn on the emitters by power,
-    /// without the surface's `Kd` (the caller multiplies it in): the
-    /// estimate of the irradiance / pi.
+    /// MIS-weighted against cosine sampling, without the surface's `Kd`
+    /// (the caller multiplies it in).
     fn sample_light(&self, s: &Shading, rng: &mut Rng, c: &mut Counters) -> [f32; 3] {
+        let u = rng.next_f32();
+        let (b0, b1, b2) = uniform_triangle(rng.next_f32(), rng.next_f32());
         if self.emitters.is_empty() || !(self.emitter_power > 0.0) {
             return [0.0; 3];
         }
-        let u = rng.next_f32();
-        let (b0, b1, b2) = uniform_triangle(rng.next_f32(), rng.next_f32());
-        let e = &self.emitters[sample_emitter(self.emitters, u).min(self.emitters.len() - 1)];
+        let ei = sample_emitter(self.emitters, u).min(self.emitters.len() - 1);
+        let e = &self.emitters[ei];
         let Some(tri) = self.tracer.triangles().get(e.triangle as usize) else {
             return [0.0; 3];
         };
         let y = SurfacePoint::from_barycentric(tri, e.triangle, b0, b1, b2);
         let w = y.p - s.point.p;
         let d2 = w.length_squared();
-        let cx = s.n.dot(w);
-        let cy = -y.ng.dot(w);
+        let d = d2.sqrt();
+        let cx = s.n.dot(w) / d;
+        let cy = -y.ng.dot(w) / d;
         if !(cx > 0.0 && cy > 0.0 && d2 > 0.0) {
             return [0.0; 3];
         }
@@ -295,14 +331,22 @@ impl Renderer<'_> {
             return [0.0; 3];
         }
         let (_, ke) = self.material(e.triangle);
-        let p_e = e.power / self.emitter_power;
-        // Area density of the point: p_e / area.
-        let k = cx * cy / (d2 * d2) * e.area / (p_e * PI);
+        let pdf_l = self.emitter_prob(ei) / e.area * d2 / cy;
+        let pdf_b = cx / PI;
+        let k = cx / PI * mis(pdf_l, pdf_b) / pdf_l;
         if !k.is_finite() {
             return [0.0; 3];
         }
         [ke[0] * k, ke[1] * k, ke[2] * k]
     }
+}
+
+/// The power heuristic's weight of a sample drawn with density `a` against
+/// a second strategy of density `b`.
+#[inline]
+fn mis(a: f32, b: f32) -> f32 {
+    let a2 = a * a;
+    a2 / (a2 + b * b)
 }
 
 /// Draws from a cell's importance table: the first entry whose inclusive CDF
