@@ -40,11 +40,11 @@ struct Args {
     /// Minimum cosine between a point's normal and its cell's.
     #[arg(long, default_value_t = BakeParams::default().normal_cos)]
     normal_cos: f32,
-    /// Trace every visibility ray through the BVH instead of resolving a
-    /// cell's rays against one shaft query (same cache, slower; for
+    /// Trace every visibility ray through the BVH: no shaft queries, no
+    /// occluder cache, no cluster culling (the same light sets, slower; for
     /// measurement).
     #[arg(long)]
-    no_shafts: bool,
+    brute_force: bool,
     /// Seed of every random decision.
     #[arg(long, default_value_t = BakeParams::default().seed)]
     seed: u64,
@@ -93,7 +93,7 @@ fn run() -> Result<()> {
         min_cell_samples: args.min_cell_samples,
         normal_cos: args.normal_cos,
         seed: args.seed,
-        shafts: !args.no_shafts,
+        shafts: !args.brute_force,
         ..BakeParams::default()
     };
     let out =

@@ -76,10 +76,11 @@ pub struct BakeParams {
     /// Cell compatibility: maximum distance to the SSP, in multiples of the
     /// mean SSP spacing `sqrt(2 * area / (pi * cells))`.
     pub max_dist_spacings: f32,
-    /// Resolve a cell's rays toward a VPL against the triangles of one
-    /// shaft query instead of tracing each through the BVH. The verdicts
-    /// are the same; only the time differs (`false` measures the
-    /// difference).
+    /// Accelerate the visibility tests: cull VPL clusters behind a cell,
+    /// try the cell's recent occluders first, and resolve a cell's rays
+    /// toward a VPL against the triangles of one shaft query instead of
+    /// tracing each through the BVH. The light sets are the same either way
+    /// (a test checks it); `false` traces every ray, to measure the gain.
     pub shafts: bool,
 }
 

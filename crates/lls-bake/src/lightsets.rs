@@ -53,6 +53,12 @@ pub struct LightSets {
     pub shaft_overflows: u64,
     /// Ray–triangle tests against shaft candidates.
     pub tri_tests: u64,
+    /// VPL clusters culled whole for a cell (behind all its samples).
+    pub cluster_culls: u64,
+    /// VPL clusters found invisible whole by one cached occluder.
+    pub cluster_blocks: u64,
+    /// VPLs found invisible by one cached occluder, without a ray.
+    pub vpl_blocks: u64,
     /// (cell, VPL) pairs found fully visible.
     pub pairs_full: u64,
     /// (cell, VPL) pairs found partly visible.
@@ -75,6 +81,9 @@ impl LightSets {
         stats.insert("shaft_queries".into(), self.shaft_queries as f64);
         stats.insert("shaft_overflows".into(), self.shaft_overflows as f64);
         stats.insert("shaft_triangle_tests".into(), self.tri_tests as f64);
+        stats.insert("cluster_culls".into(), self.cluster_culls as f64);
+        stats.insert("cluster_blocks".into(), self.cluster_blocks as f64);
+        stats.insert("vpl_blocks".into(), self.vpl_blocks as f64);
         stats.insert("pairs_full".into(), self.pairs_full as f64);
         stats.insert("pairs_partial".into(), self.pairs_partial as f64);
         stats.insert(
@@ -102,6 +111,9 @@ struct CellResult {
     shaft_queries: u64,
     shaft_overflows: u64,
     tri_tests: u64,
+    cluster_culls: u64,
+    cluster_blocks: u64,
+    vpl_blocks: u64,
     full: u64,
     partial: u64,
     occluded: u64,
@@ -128,10 +140,13 @@ pub fn classify(
     let dmin = IMPORTANCE_CLAMP * scene_radius;
     let dmin2 = dmin * dmin;
     let order = spatial_order(vpls);
+    let clusters = clusters(vpls, &order);
     let results: Vec<CellResult> = (0..n)
         .into_par_iter()
         .map(|c| {
-            let r = classify_cell(tracer, shaft, vpls, &order, cells, c, dmin2, params);
+            let r = classify_cell(
+                tracer, shaft, vpls, &order, &clusters, cells, c, dmin2, params,
+            );
             progress.tick(1);
             r
         })
@@ -149,6 +164,9 @@ pub fn classify(
         shaft_queries: 0,
         shaft_overflows: 0,
         tri_tests: 0,
+        cluster_culls: 0,
+        cluster_blocks: 0,
+        vpl_blocks: 0,
         pairs_full: 0,
         pairs_partial: 0,
         pairs_occluded: 0,
@@ -168,6 +186,9 @@ pub fn classify(
         sets.shaft_queries += r.shaft_queries;
         sets.shaft_overflows += r.shaft_overflows;
         sets.tri_tests += r.tri_tests;
+        sets.cluster_culls += r.cluster_culls;
+        sets.cluster_blocks += r.cluster_blocks;
+        sets.vpl_blocks += r.vpl_blocks;
         sets.pairs_full += r.full;
         sets.pairs_partial += r.partial;
         sets.pairs_occluded += r.occluded;
@@ -238,45 +259,198 @@ impl Plane {
 /// never the verdict: a triangle that crosses a ray blocks it.
 #[derive(Default)]
 struct OccluderCache {
-    tris: [u32; OCCLUDER_CACHE],
-    len: usize,
+    items: Vec<Blocker>,
 }
 
 /// Size of the per-cell occluder cache.
-const OCCLUDER_CACHE: usize = 4;
+const OCCLUDER_CACHE: usize = 8;
+
+/// Occluders tried ray by ray (the first few of the cache).
+const RAY_CACHE: usize = 4;
+
+/// A ball: every point within `r` of `c`.
+#[derive(Clone, Copy, Debug)]
+struct Ball {
+    c: DVec3,
+    r: f64,
+}
+
+/// A cached occluder with its plane and edges, for the ball-to-ball test.
+#[derive(Clone, Copy, Debug)]
+struct Blocker {
+    tri: u32,
+    /// Unit normal and offset of the plane.
+    m: DVec3,
+    c: f64,
+    /// Inward unit normals of the edges, in the plane, and their offsets.
+    g: [DVec3; 3],
+    h: [f64; 3],
+    /// Largest coordinate magnitude of the vertices.
+    scale: f64,
+    ok: bool,
+}
+
+impl Blocker {
+    fn new(tri: u32, t: &Triangle) -> Blocker {
+        let v =
+            t.v.map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
+        let n = (v[1] - v[0]).cross(v[2] - v[0]);
+        let len = n.length();
+        let m = n / len;
+        let mut g = [DVec3::ZERO; 3];
+        let mut h = [0.0; 3];
+        let mut ok = len > 0.0 && len.is_finite();
+        for i in 0..3 {
+            let e = v[(i + 1) % 3] - v[i];
+            let gi = m.cross(e);
+            let gl = gi.length();
+            ok &= gl > 0.0;
+            g[i] = gi / gl;
+            h[i] = g[i].dot(v[i]);
+        }
+        Blocker {
+            tri,
+            m,
+            c: m.dot(v[0]),
+            g,
+            h,
+            scale: v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element(),
+            ok,
+        }
+    }
+
+    /// Does the triangle cross every segment from a point of `a` to a point
+    /// of `b`? Conservative: the two balls lie strictly on opposite sides of
+    /// the plane, and the region where such segments can cross it (within
+    /// `max(r_a, r_b)` of the part of the centre line between the extreme
+    /// crossing ratios) lies inside the triangle, every margin 1e-5 of the
+    /// coordinates' magnitude (far above the rounding of the ray tests).
+    fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
+        if !self.ok {
+            return false;
+        }
+        let eps = 1e-5 * self.scale.max(scale).max(f64::MIN_POSITIVE);
+        let fa = self.m.dot(a.c) - self.c;
+        let fb = self.m.dot(b.c) - self.c;
+        // Orient so that `a` is on the positive side.
+        let (fa, fb) = if fa > 0.0 { (fa, -fb) } else { (-fa, fb) };
+        // Now both fa and fb must be positive: a above, b below.
+        let (ra, rb) = (a.r + eps, b.r + eps);
+        if !(fa > ra && fb > rb) {
+            return false;
+        }
+        // Crossing ratio along a -> b for x in a, y in b: fx / (fx + fy).
+        let lmin = (fa - ra) / ((fa - ra) + (fb + rb));
+        let lmax = (fa + ra) / ((fa + ra) + (fb - rb));
+        let r = a.r.max(b.r) + eps;
+        for l in [lmin, lmax] {
+            let q = a.c + (b.c - a.c) * l;
+            let q = q - self.m * (self.m.dot(q) - self.c);
+            for i in 0..3 {
+                if !(self.g[i].dot(q) - self.h[i] >= r) {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+}
 
 impl OccluderCache {
     fn is_empty(&self) -> bool {
-        self.len == 0
+        self.items.is_empty()
     }
 
     fn len(&self) -> usize {
-        self.len
+        self.items.len().min(RAY_CACHE)
     }
 
+    fn bump(&mut self, i: usize) {
+        self.items[..=i].rotate_right(1);
+    }
+
+    /// Does one of the first [`RAY_CACHE`] occluders block `seg`?
     fn blocks(&mut self, seg: &Segment, tris: &[Triangle]) -> bool {
-        for i in 0..self.len {
-            let t = self.tris[i];
+        for i in 0..self.len() {
+            let t = self.items[i].tri;
             if tris.get(t as usize).is_some_and(|tri| seg.blocked_by(tri)) {
-                // Move to the front.
-                self.tris.copy_within(0..i, 1);
-                self.tris[0] = t;
+                self.bump(i);
                 return true;
             }
         }
         false
     }
 
-    fn insert(&mut self, t: u32) {
-        if let Some(i) = self.tris[..self.len].iter().position(|&x| x == t) {
-            self.tris.copy_within(0..i, 1);
-        } else {
-            let n = self.len.min(OCCLUDER_CACHE - 1);
-            self.tris.copy_within(0..n, 1);
-            self.len = (self.len + 1).min(OCCLUDER_CACHE);
+    /// Does one occluder block every segment from `a` to `b`?
+    fn blocks_balls(&mut self, a: &Ball, b: &Ball, scale: f64) -> bool {
+        for i in 0..self.items.len() {
+            if self.items[i].blocks_balls(a, b, scale) {
+                self.bump(i);
+                return true;
+            }
         }
-        self.tris[0] = t;
+        false
     }
+
+    fn insert(&mut self, t: u32, tri: &Triangle) {
+        if let Some(i) = self.items.iter().position(|b| b.tri == t) {
+            self.bump(i);
+            return;
+        }
+        if self.items.len() == OCCLUDER_CACHE {
+            self.items.pop();
+        }
+        self.items.insert(0, Blocker::new(t, tri));
+    }
+}
+
+/// A run of VPLs consecutive in [`spatial_order`], with a ball around them.
+#[derive(Clone, Copy, Debug)]
+pub struct Cluster {
+    /// Range in the spatial order.
+    pub start: u32,
+    /// End of the range (excluded).
+    pub end: u32,
+    /// Centre of the ball holding the VPLs and their error bounds.
+    pub center: [f32; 3],
+    /// Radius of that ball.
+    pub radius: f32,
+}
+
+/// VPLs per cluster.
+const CLUSTER: usize = 16;
+
+/// Groups the spatially ordered VPLs into clusters of [`CLUSTER`].
+pub fn clusters(vpls: &[Vpl], order: &[u32]) -> Vec<Cluster> {
+    order
+        .chunks(CLUSTER)
+        .enumerate()
+        .map(|(i, ch)| {
+            let mut lo = Vec3::splat(f32::INFINITY);
+            let mut hi = Vec3::splat(f32::NEG_INFINITY);
+            for &j in ch {
+                lo = lo.min(Vec3::from(vpls[j as usize].pos));
+                hi = hi.max(Vec3::from(vpls[j as usize].pos));
+            }
+            let c = (lo + hi) * 0.5;
+            let r = ch
+                .iter()
+                .map(|&j| {
+                    let v = &vpls[j as usize];
+                    (Vec3::from(v.pos) - c).length() + 8.0 * Vec3::from(v.pos_err).max_element()
+                })
+                .fold(0.0f32, f32::max);
+            // Round the radius up a little: the f32 sums above are inexact.
+            let r = r * (1.0 + 1e-5) + c.abs().max_element() * 1e-6;
+            let start = (i * CLUSTER) as u32;
+            Cluster {
+                start,
+                end: start + ch.len() as u32,
+                center: c.to_array(),
+                radius: r,
+            }
+        })
+        .collect()
 }
 
 /// An order of the VPLs in which consecutive ones are close in space (a
@@ -326,6 +500,7 @@ fn classify_cell(
     shaft: Option<&ShaftQuery>,
     vpls: &[Vpl],
     order: &[u32],
+    clusters: &[Cluster],
     cells: &CellSet,
     c: usize,
     dmin2: f32,
@@ -361,6 +536,7 @@ fn classify_cell(
     let mut planes: Vec<Plane> = Vec::new();
     let mut cache = OccluderCache::default();
     let tris = tracer.triangles();
+    let accelerate = shaft.is_some();
     // Capsule radius: the cell's extent plus what the ray offsets may add.
     let err_c = pts
         .iter()
@@ -370,147 +546,192 @@ fn classify_cell(
         .iter()
         .map(|x| f64::from(x.point.p.abs().max_element()))
         .fold(0.0f64, f64::max);
-    for &j in order {
-        let v = &vpls[j as usize];
-        let pv = Vec3::from(v.pos);
-        let pair_scale = cell_scale.max(f64::from(pv.abs().max_element()));
-        let nv = Vec3::from(v.normal);
-        let ev = Vec3::from(v.pos_err);
-        facing_idx.clear();
-        for (i, x) in pts.iter().enumerate() {
-            let w = pv - x.point.p;
-            if x.normal.dot(w) > 0.0 && -nv.dot(w) > 0.0 {
-                facing_idx.push(i as u32);
+    // The ball that holds every shadow ray's first end: the samples and
+    // their ray offsets.
+    let ball_a = Ball {
+        c: ssp.as_dvec3(),
+        r: f64::from(radius) + 4.0 * f64::from(err_c) * 3f64.sqrt(),
+    };
+    for cl in clusters {
+        let members = &order[cl.start as usize..cl.end as usize];
+        if accelerate {
+            // A cluster behind every sample's tangent plane: all culled.
+            let cc = Vec3::from(cl.center);
+            if pts
+                .iter()
+                .all(|x| x.normal.dot(cc - x.point.p) + cl.radius <= 0.0)
+            {
+                out.culled += members.len() as u64;
+                out.cluster_culls += 1;
+                continue;
             }
-        }
-        if facing_idx.is_empty() {
-            out.culled += 1;
-            continue;
-        }
-        let facing = facing_idx.len() as u32;
-        out.rays += u64::from(facing);
-        // Segments are made only when a ray is actually tested.
-        segs.clear();
-        segs.resize(facing_idx.len(), None);
-        let seg = |segs: &mut Vec<Option<Option<Segment>>>, r: usize| -> Option<Segment> {
-            *segs[r].get_or_insert_with(|| {
-                Segment::between(&pts[facing_idx[r] as usize].point, pv, ev, nv)
-            })
-        };
-        blocked.clear();
-        blocked.resize(facing_idx.len(), false);
-        let mut unknown = facing_idx.len();
-
-        // 1. Recent occluders of this cell: tried on the first ray, and on
-        //    all of them only if they block that one (a cheap bet that
-        //    costs a visible pair at most a few triangle tests).
-        if !cache.is_empty() {
-            for r in 0..facing_idx.len() {
-                let Some(sg) = seg(&mut segs, r) else {
-                    continue;
-                };
-                out.tri_tests += cache.len() as u64;
-                if cache.blocks(&sg, tris) {
-                    blocked[r] = true;
-                    unknown -= 1;
-                } else if r == 0 {
-                    break;
-                }
-            }
-        }
-
-        // 2. One shaft query for the rest, unless the shaft is crowded.
-        if unknown > 0 {
-            let shaft_ok = match shaft {
-                Some(q) => {
-                    let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
-                    let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
-                    if ok {
-                        // Triangles behind or on the VPL's plane cannot block
-                        // a ray that arrives at it from the front.
-                        cands.retain(|&t| !behind_or_on(&tris[t as usize], pv, nv));
-                        planes.clear();
-                        planes.extend(cands.iter().map(|&t| Plane::of(t, &tris[t as usize])));
-                        out.shaft_queries += 1;
-                    } else {
-                        out.shaft_overflows += 1;
-                    }
-                    ok
-                }
-                None => false,
+            // One recent occluder that blocks every segment from the cell
+            // to the cluster: all invisible.
+            let ball_b = Ball {
+                c: cc.as_dvec3(),
+                r: f64::from(cl.radius),
             };
-            // An empty shaft: every remaining ray is visible.
-            let rays_needed = !(shaft_ok && planes.is_empty());
-            let pv64 = pv.as_dvec3();
-            for r in 0..facing_idx.len() {
-                if blocked[r] || !rays_needed {
+            if cache.blocks_balls(&ball_a, &ball_b, cell_scale) {
+                out.occluded += members.len() as u64;
+                out.cluster_blocks += 1;
+                continue;
+            }
+        }
+        for &j in members {
+            let v = &vpls[j as usize];
+            let pv = Vec3::from(v.pos);
+            let pair_scale = cell_scale.max(f64::from(pv.abs().max_element()));
+            let nv = Vec3::from(v.normal);
+            let ev = Vec3::from(v.pos_err);
+            if accelerate {
+                let ball_v = Ball {
+                    c: pv.as_dvec3(),
+                    r: 4.0 * f64::from(ev.max_element()) * 3f64.sqrt(),
+                };
+                if cache.blocks_balls(&ball_a, &ball_v, pair_scale) {
+                    out.occluded += 1;
+                    out.vpl_blocks += 1;
                     continue;
                 }
-                let x = &pts[facing_idx[r] as usize];
-                let hit = if shaft_ok {
-                    let x64 = x.point.p.as_dvec3();
-                    let mut found = None;
-                    for pl in &planes {
-                        // A ray whose ends stay clearly on one side of the
-                        // triangle's plane cannot cross it (the margin covers
-                        // the ends' offsets); a triangle behind or on the
-                        // sample's tangent plane cannot block a ray that
-                        // leaves the point to the front.
-                        let tri = &tris[pl.tri as usize];
-                        if pl.one_side(x64, pv64, pair_scale)
-                            || behind_or_on(tri, x.point.p, x.normal)
-                        {
-                            continue;
-                        }
-                        let Some(sg) = seg(&mut segs, r) else { break };
-                        out.tri_tests += 1;
-                        if sg.blocked_by(tri) {
-                            found = Some(pl.tri);
-                            break;
-                        }
-                    }
-                    found
-                } else {
+            }
+            facing_idx.clear();
+            for (i, x) in pts.iter().enumerate() {
+                let w = pv - x.point.p;
+                if x.normal.dot(w) > 0.0 && -nv.dot(w) > 0.0 {
+                    facing_idx.push(i as u32);
+                }
+            }
+            if facing_idx.is_empty() {
+                out.culled += 1;
+                continue;
+            }
+            let facing = facing_idx.len() as u32;
+            out.rays += u64::from(facing);
+            // Segments are made only when a ray is actually tested.
+            segs.clear();
+            segs.resize(facing_idx.len(), None);
+            let seg = |segs: &mut Vec<Option<Option<Segment>>>, r: usize| -> Option<Segment> {
+                *segs[r].get_or_insert_with(|| {
+                    Segment::between(&pts[facing_idx[r] as usize].point, pv, ev, nv)
+                })
+            };
+            blocked.clear();
+            blocked.resize(facing_idx.len(), false);
+            let mut unknown = facing_idx.len();
+
+            // 1. Recent occluders of this cell: tried on the first ray, and on
+            //    all of them only if they block that one (a cheap bet that
+            //    costs a visible pair at most a few triangle tests).
+            if accelerate && !cache.is_empty() {
+                for r in 0..facing_idx.len() {
                     let Some(sg) = seg(&mut segs, r) else {
                         continue;
                     };
-                    out.traversals += 1;
-                    tracer.occluder(&sg)
-                };
-                if let Some(t) = hit {
-                    blocked[r] = true;
-                    cache.insert(t);
+                    out.tri_tests += cache.len() as u64;
+                    if cache.blocks(&sg, tris) {
+                        blocked[r] = true;
+                        unknown -= 1;
+                    } else if r == 0 {
+                        break;
+                    }
                 }
             }
-        }
 
-        let mut visible = 0u32;
-        let mut e = 0.0f32;
-        let lum = luminance(v.flux);
-        for (r, &i) in facing_idx.iter().enumerate() {
-            if blocked[r] {
-                continue;
+            // 2. One shaft query for the rest, unless the shaft is crowded.
+            if unknown > 0 {
+                let shaft_ok = match shaft {
+                    Some(q) => {
+                        let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
+                        let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
+                        if ok {
+                            // Triangles behind or on the VPL's plane cannot block
+                            // a ray that arrives at it from the front.
+                            cands.retain(|&t| !behind_or_on(&tris[t as usize], pv, nv));
+                            planes.clear();
+                            planes.extend(cands.iter().map(|&t| Plane::of(t, &tris[t as usize])));
+                            out.shaft_queries += 1;
+                        } else {
+                            out.shaft_overflows += 1;
+                        }
+                        ok
+                    }
+                    None => false,
+                };
+                // An empty shaft: every remaining ray is visible.
+                let rays_needed = !(shaft_ok && planes.is_empty());
+                let pv64 = pv.as_dvec3();
+                for r in 0..facing_idx.len() {
+                    if blocked[r] || !rays_needed {
+                        continue;
+                    }
+                    let x = &pts[facing_idx[r] as usize];
+                    let hit = if shaft_ok {
+                        let x64 = x.point.p.as_dvec3();
+                        let mut found = None;
+                        for pl in &planes {
+                            // A ray whose ends stay clearly on one side of the
+                            // triangle's plane cannot cross it (the margin covers
+                            // the ends' offsets); a triangle behind or on the
+                            // sample's tangent plane cannot block a ray that
+                            // leaves the point to the front.
+                            let tri = &tris[pl.tri as usize];
+                            if pl.one_side(x64, pv64, pair_scale)
+                                || behind_or_on(tri, x.point.p, x.normal)
+                            {
+                                continue;
+                            }
+                            let Some(sg) = seg(&mut segs, r) else { break };
+                            out.tri_tests += 1;
+                            if sg.blocked_by(tri) {
+                                found = Some(pl.tri);
+                                break;
+                            }
+                        }
+                        found
+                    } else {
+                        let Some(sg) = seg(&mut segs, r) else {
+                            continue;
+                        };
+                        out.traversals += 1;
+                        tracer.occluder(&sg)
+                    };
+                    if let Some(t) = hit {
+                        blocked[r] = true;
+                        if accelerate {
+                            cache.insert(t, &tris[t as usize]);
+                        }
+                    }
+                }
             }
-            let x = &pts[i as usize];
-            visible += 1;
-            let w = pv - x.point.p;
-            let cx = x.normal.dot(w);
-            let cv = -nv.dot(w);
-            let d2 = w.length_squared();
-            e += lum * cx * cv / (d2 * d2.max(dmin2));
-        }
-        if visible == 0 {
-            out.occluded += 1;
-        } else if visible == facing {
-            out.full += 1;
-            let e = e / k;
-            full.push((j, if e.is_finite() { e } else { 0.0 }));
-        } else {
-            out.partial += 1;
-            partial.push(CellEntry {
-                vpl: j,
-                value: visible as f32 / facing as f32,
-            });
+
+            let mut visible = 0u32;
+            let mut e = 0.0f32;
+            let lum = luminance(v.flux);
+            for (r, &i) in facing_idx.iter().enumerate() {
+                if blocked[r] {
+                    continue;
+                }
+                let x = &pts[i as usize];
+                visible += 1;
+                let w = pv - x.point.p;
+                let cx = x.normal.dot(w);
+                let cv = -nv.dot(w);
+                let d2 = w.length_squared();
+                e += lum * cx * cv / (d2 * d2.max(dmin2));
+            }
+            if visible == 0 {
+                out.occluded += 1;
+            } else if visible == facing {
+                out.full += 1;
+                let e = e / k;
+                full.push((j, if e.is_finite() { e } else { 0.0 }));
+            } else {
+                out.partial += 1;
+                partial.push(CellEntry {
+                    vpl: j,
+                    value: visible as f32 / facing as f32,
+                });
+            }
         }
     }
     // The sets are stored in VPL order, whatever order they were found in.
