@@ -321,10 +321,12 @@ impl Blocker {
 
     /// Does the triangle cross every segment from a point of `a` to a point
     /// of `b`? Conservative: the two balls lie strictly on opposite sides of
-    /// the plane, and the region where such segments can cross it (within
-    /// `max(r_a, r_b)` of the part of the centre line between the extreme
-    /// crossing ratios) lies inside the triangle, every margin 1e-5 of the
-    /// coordinates' magnitude (far above the rounding of the ray tests).
+    /// the plane, and the region where such segments can cross it lies
+    /// inside the triangle: a segment from `a.c + u` to `b.c + w` crossing at
+    /// ratio `l` does so within `(1-l)|u| + l|w|` of the centre line's point
+    /// at `l`, and `l` is bounded by the balls' distances to the plane.
+    /// Every margin is 1e-5 of the coordinates' magnitude (far above the
+    /// rounding of the ray tests).
     fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
         if !self.ok {
             return false;
@@ -342,8 +344,11 @@ impl Blocker {
         // Crossing ratio along a -> b for x in a, y in b: fx / (fx + fy).
         let lmin = (fa - ra) / ((fa - ra) + (fb + rb));
         let lmax = (fa + ra) / ((fa + ra) + (fb - rb));
-        let r = a.r.max(b.r) + eps;
         for l in [lmin, lmax] {
+            // Segments with crossing ratio l cross within (1-l) r_a + l r_b
+            // of the centre line's point at l; the region is the hull of
+            // the two extreme discs, and the triangle is convex.
+            let r = (1.0 - l) * a.r + l * b.r + eps;
             let q = a.c + (b.c - a.c) * l;
             let q = q - self.m * (self.m.dot(q) - self.c);
             for i in 0..3 {
@@ -537,6 +542,8 @@ fn classify_cell(
     let mut cache = OccluderCache::default();
     let tris = tracer.triangles();
     let accelerate = shaft.is_some();
+    // Consecutive crowded shaft queries of this cell.
+    let mut crowded = 0u32;
     // Capsule radius: the cell's extent plus what the ray offsets may add.
     let err_c = pts
         .iter()
@@ -639,7 +646,10 @@ fn classify_cell(
 
             // 2. One shaft query for the rest, unless the shaft is crowded.
             if unknown > 0 {
-                let shaft_ok = match shaft {
+                // Skip the shaft while this cell's recent shafts were all
+                // crowded (retrying every 16th time).
+                let try_shaft = crowded < 4 || crowded % 16 == 0;
+                let shaft_ok = match shaft.filter(|_| try_shaft) {
                     Some(q) => {
                         let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
                         let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
@@ -650,12 +660,17 @@ fn classify_cell(
                             planes.clear();
                             planes.extend(cands.iter().map(|&t| Plane::of(t, &tris[t as usize])));
                             out.shaft_queries += 1;
+                            crowded = 0;
                         } else {
                             out.shaft_overflows += 1;
+                            crowded += 1;
                         }
                         ok
                     }
-                    None => false,
+                    None => {
+                        crowded += 1;
+                        false
+                    }
                 };
                 // An empty shaft: every remaining ray is visible.
                 let rays_needed = !(shaft_ok && planes.is_empty());
@@ -692,6 +707,13 @@ fn classify_cell(
                         let Some(sg) = seg(&mut segs, r) else {
                             continue;
                         };
+                        // The occluder of this pair's previous ray likely
+                        // blocks this one too.
+                        if accelerate && cache.blocks(&sg, tris) {
+                            out.tri_tests += cache.len() as u64;
+                            blocked[r] = true;
+                            continue;
+                        }
                         out.traversals += 1;
                         tracer.occluder(&sg)
                     };
