@@ -28,6 +28,7 @@ import hashlib
 import json
 import math
 import os
+import resource
 import shlex
 import subprocess
 import sys
@@ -178,12 +179,17 @@ class Runner:
         self.count += 1
         print(f"$ {shlex.join(cmd)}", flush=True)
         t = time.monotonic()
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         dt = time.monotonic() - t
+        # CPU seconds of the whole process (user + system): less sensitive to other load than wall time.
+        p.cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
         if p.returncode != 0:
             raise Failure(f"{tool} failed (exit {p.returncode}) after {dt:.1f} s:\n  $ {shlex.join(cmd)}\n"
                           f"--- stderr ---\n{p.stderr.rstrip()}\n--- stdout ---\n{p.stdout.rstrip()}")
-        print(f"[{self.elapsed():7.1f} s] run {self.count:3d}: {label}: {dt:.2f} s", flush=True)
+        print(f"[{self.elapsed():7.1f} s] run {self.count:3d}: {label}: {dt:.2f} s ({p.cpu_s:.2f} s CPU)",
+              flush=True)
         return p
 
 
@@ -295,8 +301,10 @@ class Scene:
                 "--seed", seed, "--stats", stats_path]
         if compare:
             args += ["--compare", compare]
-        self.r.run("render", args, f"render {self.name} {mode} {label}")
-        return read_json(stats_path)
+        p = self.r.run("render", args, f"render {self.name} {mode} {label}")
+        stats = read_json(stats_path)
+        stats["process_cpu_s"] = p.cpu_s
+        return stats
 
     def reference(self, base):
         spp = self.cfg["ref_spp"]
@@ -350,13 +358,13 @@ class Scene:
                   "share_full": b.get("share_full"), "share_partial": b.get("share_partial")}
         # lls is rendered twice (once per --compare reference); its time is the mean of the two.
         t_lls = 0.5 * (lva["render_seconds"] + lvp["render_seconds"])
-        lls = dict(common, method="lls", render_s=t_lls, shadow_rays_px=lva["shadow_rays"] / px,
+        lls = dict(common, method="lls", render_s=t_lls, cpu_s=0.5 * (lva["process_cpu_s"] + lvp["process_cpu_s"]), shadow_rays_px=lva["shadow_rays"] / px,
                    vpl_evals_px=lva["vpl_evaluations"] / px, fallback_points=lva["fallback_points"],
                    rel_rmse_vs_allvpls=lva["rel_rmse"], relmse_vs_allvpls=lva["relmse"],
                    mean_ratio_vs_allvpls=lva["mean_ratio"],
                    rel_rmse_vs_path=lvp["rel_rmse"], relmse_vs_path=lvp["relmse"],
                    mean_ratio_vs_path=lvp["mean_ratio"])
-        allv = dict(common, method="all-vpls", render_s=a["render_seconds"], shadow_rays_px=a["shadow_rays"] / px,
+        allv = dict(common, method="all-vpls", render_s=a["render_seconds"], cpu_s=a["process_cpu_s"], shadow_rays_px=a["shadow_rays"] / px,
                     vpl_evals_px=a["vpl_evaluations"] / px, fallback_points=a["fallback_points"],
                     rel_rmse_vs_path=a["rel_rmse"], relmse_vs_path=a["relmse"], mean_ratio_vs_path=a["mean_ratio"])
         return [lls, allv]
@@ -369,7 +377,7 @@ class Scene:
             out = os.path.join(self.run_dir, f"path_spp{spp}.exr")
             st = self.render(cache, "path", out, spp, compare=self.ref[0], label=f"{spp} spp")
             rows.append({"scene": self.name, "sweep": "path", "method": "path", "spp": spp, "width": self.w,
-                         "height": self.h, "render_s": st["render_seconds"],
+                         "height": self.h, "render_s": st["render_seconds"], "cpu_s": st["process_cpu_s"],
                          "shadow_rays_px": st["shadow_rays"] / px, "rel_rmse_vs_path": st["rel_rmse"],
                          "relmse_vs_path": st["relmse"], "mean_ratio_vs_path": st["mean_ratio"]})
         return rows
@@ -405,7 +413,7 @@ def apply_quick(cfg):
 
 CSV_COLUMNS = ["scene", "sweep", "method"] + KNOBS + [
     "width", "height", "vpls", "cells_baked", "bake_s", "bake_lightsets_s", "bake_shadow_rays", "cache_bytes",
-    "share_full", "share_partial", "render_s", "shadow_rays_px", "vpl_evals_px", "fallback_points",
+    "share_full", "share_partial", "render_s", "cpu_s", "shadow_rays_px", "vpl_evals_px", "fallback_points",
     "rel_rmse_vs_allvpls", "relmse_vs_allvpls", "mean_ratio_vs_allvpls", "rel_rmse_vs_path", "relmse_vs_path", "mean_ratio_vs_path"]
 
 
@@ -447,18 +455,22 @@ def ratios(base_rows, label):
             "ray_ratio": a["shadow_rays_px"] / l["shadow_rays_px"] if l["shadow_rays_px"] > 0 else math.inf,
             "t_all": a["render_s"], "t_lls": l["render_s"],
             "time_ratio": a["render_s"] / l["render_s"] if l["render_s"] > 0 else math.inf,
+            "cpu_ratio": a["cpu_s"] / l["cpu_s"] if l["cpu_s"] > 0 else math.inf,
             "rel_rmse": l["rel_rmse_vs_allvpls"], "relmse": l["relmse_vs_allvpls"], "bake_s": l["bake_s"],
             "n_star": l["bake_s"] / dt if dt > 0 else math.inf}
 
 
 def ratio_table(rs):
     lines = ["| scene / setting | VPLs | cells | rays/px all-vpls | rays/px lls | ray ratio | t all-vpls (s) "
-             "| t lls (s) | time ratio | lls vs all-vpls rel_rmse | relMSE | bake (s) | n* frames |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| t lls (s) | time ratio | CPU ratio | lls vs all-vpls rel_rmse | relMSE | bake (s) | n* frames |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rs:
+        if "skipped" in r:
+            lines.append(f"| {r['label']} | **SKIPPED**: {r['skipped']} |" + " - |" * 12)
+            continue
         lines.append(f"| {r['label']} | {r['vpls']:.0f} | {r['cells']:.0f} | {r['rays_all']:.1f} | "
                      f"{r['rays_lls']:.1f} | {g(r['ray_ratio'], '.1f')}x | {r['t_all']:.3f} | {r['t_lls']:.3f} | "
-                     f"{g(r['time_ratio'], '.1f')}x | {r['rel_rmse']:.4f} | {r['relmse']:.2e} | "
+                     f"{g(r['time_ratio'], '.1f')}x | {g(r['cpu_ratio'], '.1f')}x | {r['rel_rmse']:.4f} | {r['relmse']:.2e} | "
                      f"{r['bake_s']:.2f} | {g(r['n_star'], '.1f')} |")
     return lines
 
@@ -563,6 +575,7 @@ def main():
     wanted = args.scenes.split(",") if args.scenes else None
     summary, ratio_rows, skipped = [], [], []
     sketch_text = []
+    done = []  # (Scene, rows) per scene run
     for cfg0 in SCENES:
         if wanted and cfg0["name"] not in wanted:
             continue
@@ -572,6 +585,7 @@ def main():
                    + (" (run `make scenes`)" if cfg["name"] == "sibenik-lights" else ""))
             print("\n" + "!" * 78 + f"\n!!! tradeoff: {msg}\n" + "!" * 78 + "\n", flush=True)
             skipped.append(msg)
+            ratio_rows.append({"label": cfg["name"], "skipped": f"no .obj in {' or '.join(cfg['obj_dirs'])}"})
             continue
         print(f"\n=== {cfg['name']} ({'quick' if args.quick else 'full'}) ===", flush=True)
         sc = Scene(cfg, runner, args.quick, args.results, args.fresh_ref, budget)
@@ -590,23 +604,35 @@ def main():
                         print(f"[{runner.elapsed():7.1f} s] !!! {msg}", flush=True)
                         sc.skipped.append(msg)
         ratio_rows.append(ratios([r for r in rows if r["sweep"] == "base"], f"{sc.name} base"))
-        if cfg["name"] == SKETCH_SCENE and not args.quick and args.sketch != "no":
-            for run in SKETCH_RUNS:
-                p, pred, text = sketch_plan(sc, rows, base, run)
-                print(f"[{runner.elapsed():7.1f} s] {text}", flush=True)
-                if args.sketch == "yes" or runner.elapsed() + pred <= budget:
-                    if args.sketch == "yes":
-                        sc.budget = math.inf
+        done.append((sc, rows))
+        write_scene(out, sc, rows)
+
+    # The sketch runs come last, so that they never crowd out the sweeps.
+    for sc, rows in done:
+        if sc.name != SKETCH_SCENE or args.quick or args.sketch == "no":
+            continue
+        print(f"\n=== {sc.name}: sketch runs ===", flush=True)
+        base = sc.cfg["base"]
+        for run in SKETCH_RUNS:
+            p, pred, text = sketch_plan(sc, rows, base, run)
+            print(f"[{runner.elapsed():7.1f} s] {text}", flush=True)
+            if args.sketch == "yes" or runner.elapsed() + pred <= budget:
+                if args.sketch == "yes":
+                    sc.budget = math.inf
+                try:
                     sketch_rows = sc.rows_for("sketch", p)
-                    rows += sketch_rows
-                    ratio_rows.append(ratios(sketch_rows, f"{sc.name} {run['label']}"))
-                    sketch_text.append(f"Run: {text}.")
-                else:
-                    sketch_text.append(f"NOT RUN, it does not fit in the budget: {text}.")
-        write_csv(os.path.join(out, f"{sc.name}.csv"), rows)
-        write_svg(os.path.join(out, f"{sc.name}.svg"), sc.name, rows, cfg["size"])
-        summary += scene_summary(sc, rows, base)
-        print(f"[{runner.elapsed():7.1f} s] wrote {out}/{sc.name}.csv and .svg", flush=True)
+                except OverBudget as e:
+                    sketch_text.append(f"NOT RUN, over budget: {e}.")
+                    continue
+                rows += sketch_rows
+                ratio_rows.append(ratios(sketch_rows, f"{sc.name} {run['label']}"))
+                sketch_text.append(f"Run: {text}.")
+            else:
+                print(f"[{runner.elapsed():7.1f} s] !!! not run: it does not fit in the budget", flush=True)
+                sketch_text.append(f"NOT RUN, it does not fit in the budget: {text}.")
+        write_scene(out, sc, rows)
+    for sc, rows in done:
+        summary += scene_summary(sc, rows, sc.cfg["base"])
 
     total = runner.elapsed()
     head = [f"# lls time/error trade-off ({'quick' if args.quick else 'full'})", "",
@@ -614,7 +640,9 @@ def main():
             f"commit {git_rev()}; bake {sha256_file(os.path.join(args.bin, 'bake'), 12)}, "
             f"render {sha256_file(os.path.join(args.bin, 'render'), 12)}; {os.cpu_count()} CPUs"
             + (f", -j {args.jobs}" if args.jobs else "") + ".", "",
-            "Times are render seconds per frame (cache opening excluded); lls is rendered twice with the same "
+            "Times are wall-clock render seconds per frame (cache opening excluded); the CPU ratio uses the "
+            "processes' CPU seconds (user + system, cache opening and image writing included), which depend "
+            "less on other load on the machine; lls is rendered twice with the same "
             "seed (once per --compare reference) and its time is the mean. relMSE = mean((a-b)^2/(b^2+0.01)). "
             "Errors vs path are against the converged path reference; lls vs all-vpls uses the same cache "
             "(same VPLs). Timings depend on machine load.", ""]
@@ -635,6 +663,12 @@ def main():
     for s in skipped:
         print(f"!!! {s}")
     print(f"\ntradeoff: done in {total:.0f} s ({runner.count} runs): {out}/summary.md, *.csv, *.svg")
+
+
+def write_scene(out, sc, rows):
+    write_csv(os.path.join(out, f"{sc.name}.csv"), rows)
+    write_svg(os.path.join(out, f"{sc.name}.svg"), sc.name, rows, sc.cfg["size"])
+    print(f"[{sc.r.elapsed():7.1f} s] wrote {out}/{sc.name}.csv and .svg", flush=True)
 
 
 def git_rev():
