@@ -58,7 +58,7 @@ struct Args {
 
 fn main() {
     if let Err(e) = run() {
-        eprintln!("bake: error: {e:#}");
+        eprintln!("bake: error: {}", lls_core::report::one_line(e.as_ref()));
         std::process::exit(1);
     }
 }

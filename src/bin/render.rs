@@ -94,7 +94,7 @@ struct Args {
 
 fn main() {
     if let Err(e) = run() {
-        eprintln!("render: error: {e:#}");
+        eprintln!("render: error: {}", lls_core::report::one_line(e.as_ref()));
         std::process::exit(1);
     }
 }

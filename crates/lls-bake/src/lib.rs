@@ -82,6 +82,11 @@ pub struct BakeParams {
     /// tracing each through the BVH. The light sets are the same either way
     /// (a test checks it); `false` traces every ray, to measure the gain.
     pub shafts: bool,
+    /// Widen each cell's sets by its neighbours' (see
+    /// [`lightsets::NEIGHBOURS`]): VPLs a neighbour sees, or does not see
+    /// fully, become partly visible, so that a sampling miss costs shadow
+    /// rays instead of missing light or a leak.
+    pub dilate: bool,
 }
 
 impl Default for BakeParams {
@@ -97,6 +102,7 @@ impl Default for BakeParams {
             plane_slope: 0.5,
             max_dist_spacings: 6.0,
             shafts: true,
+            dilate: true,
         }
     }
 }

@@ -24,6 +24,7 @@ use crate::shaft::ShaftQuery;
 use crate::{BakeParams, Progress};
 use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
+use lls_core::cells::{CellRule, KdTree};
 use lls_core::ray::Segment;
 use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
 use lls_core::scene::{Scene, luminance};
@@ -67,6 +68,10 @@ pub struct LightSets {
     pub pairs_occluded: u64,
     /// (cell, VPL) pairs culled without a ray (facing away at every sample).
     pub pairs_culled: u64,
+    /// Fully visible pairs made partly visible by a neighbour (dilation).
+    pub pairs_demoted: u64,
+    /// Invisible pairs made partly visible by a neighbour (dilation).
+    pub pairs_added: u64,
     /// Cells with too few samples to get a light set.
     pub cells_without_set: u64,
 }
@@ -98,6 +103,8 @@ impl LightSets {
             (self.pairs_occluded + self.pairs_culled) as f64 / pairs,
         );
         stats.insert("cells_without_set".into(), self.cells_without_set as f64);
+        stats.insert("pairs_demoted".into(), self.pairs_demoted as f64);
+        stats.insert("pairs_added".into(), self.pairs_added as f64);
         stats.insert("cell_entries".into(), self.entries.len() as f64);
     }
 }
@@ -105,7 +112,10 @@ impl LightSets {
 #[derive(Default)]
 struct CellResult {
     info: CellInfo,
-    entries: Vec<CellEntry>,
+    /// Fully visible VPLs with their expected contributions, by VPL index.
+    full_set: Vec<(u32, f32)>,
+    /// Partly visible VPLs with their visible fractions, by VPL index.
+    partial_set: Vec<CellEntry>,
     rays: u64,
     traversals: u64,
     shaft_queries: u64,
@@ -153,7 +163,15 @@ pub fn classify(
         .collect();
     progress.done();
 
-    let total: usize = results.iter().map(|r| r.entries.len()).sum();
+    let widened = if params.dilate {
+        dilate(&results, cells)
+    } else {
+        Vec::new()
+    };
+    let total: usize = results
+        .iter()
+        .map(|r| r.full_set.len() + r.partial_set.len())
+        .sum();
     let mut entries = Vec::with_capacity(total);
     let mut infos = Vec::with_capacity(n);
     let mut sets = LightSets {
@@ -171,15 +189,25 @@ pub fn classify(
         pairs_partial: 0,
         pairs_occluded: 0,
         pairs_culled: 0,
+        pairs_demoted: 0,
+        pairs_added: 0,
         cells_without_set: 0,
     };
-    for r in results {
+    for (c, r) in results.into_iter().enumerate() {
         let mut info = r.info;
         info.first = entries.len() as u32;
         if info.n_samples == 0 {
             sets.cells_without_set += 1;
         }
-        entries.extend_from_slice(&r.entries);
+        let cell = match widened.get(c) {
+            Some((full, partial, demoted, added)) => {
+                sets.pairs_demoted += demoted;
+                sets.pairs_added += added;
+                cell_entries(full, partial, &mut info)
+            }
+            None => cell_entries(&r.full_set, &r.partial_set, &mut info),
+        };
+        entries.extend_from_slice(&cell);
         infos.push(info);
         sets.shadow_rays += r.rays;
         sets.traversals += r.traversals;
@@ -648,7 +676,7 @@ fn classify_cell(
             if unknown > 0 {
                 // Skip the shaft while this cell's recent shafts were all
                 // crowded (retrying every 16th time).
-                let try_shaft = crowded < 4 || crowded % 16 == 0;
+                let try_shaft = crowded < 4 || crowded.is_multiple_of(16);
                 let shaft_ok = match shaft.filter(|_| try_shaft) {
                     Some(q) => {
                         let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
@@ -759,6 +787,15 @@ fn classify_cell(
     // The sets are stored in VPL order, whatever order they were found in.
     full.sort_unstable_by_key(|f| f.0);
     partial.sort_unstable_by_key(|e| e.vpl);
+    out.full_set = full;
+    out.partial_set = partial;
+    out.info.n_samples = pts.len() as u32;
+    out
+}
+
+/// Builds a cell's entries from its (VPL-sorted) sets: the fully visible
+/// ones with their importance CDF, then the partly visible ones.
+fn cell_entries(full: &[(u32, f32)], partial: &[CellEntry], info: &mut CellInfo) -> Vec<CellEntry> {
     let total: f32 = full.iter().map(|f| f.1).sum();
     let mean = if full.is_empty() {
         0.0
@@ -773,20 +810,101 @@ fn classify_cell(
     let wsum: f64 = full.iter().map(|f| f64::from(f.1 + floor)).sum();
     let mut acc = 0.0f64;
     let nf = full.len();
-    out.entries.reserve(nf + partial.len());
-    for (i, (vpl, e)) in full.into_iter().enumerate() {
+    let mut entries = Vec::with_capacity(nf + partial.len());
+    for (i, &(vpl, e)) in full.iter().enumerate() {
         acc += f64::from(e + floor);
         let cdf = if i + 1 == nf {
             1.0
         } else {
             (acc / wsum).min(1.0) as f32
         };
-        out.entries.push(CellEntry { vpl, value: cdf });
+        entries.push(CellEntry { vpl, value: cdf });
     }
-    out.entries.extend_from_slice(&partial);
-    out.info.n_full = nf as u32;
-    out.info.n_partial = partial.len() as u32;
-    out.info.n_samples = pts.len() as u32;
-    out.info.full_total = total;
-    out
+    entries.extend_from_slice(partial);
+    info.n_full = nf as u32;
+    info.n_partial = partial.len() as u32;
+    info.full_total = total;
+    entries
+}
+
+/// A cell's sets after [`dilate`]: fully visible (with expected
+/// contributions), partly visible, and how many pairs were demoted from fully
+/// visible and added from invisible.
+type Widened = (Vec<(u32, f32)>, Vec<CellEntry>, u64, u64);
+
+/// Neighbours consulted by [`dilate`].
+pub const NEIGHBOURS: usize = 6;
+
+/// Widens each cell's sets by its neighbours' (the nearest compatible SSPs
+/// that have a set): a VPL a neighbour sees but this cell's samples did not
+/// becomes partly visible here (its light may reach part of this cell that
+/// no sample fell in), and a fully visible VPL that is partly visible from a
+/// neighbour becomes partly visible (a shadow edge may cross this cell). Both
+/// turn a sampling miss into shadow rays instead of missing light or a leak.
+/// Reads only the first-pass sets, so the result does not depend on order.
+fn dilate(results: &[CellResult], cells: &CellSet) -> Vec<Widened> {
+    let tree = KdTree::new(&cells.kd_nodes, &cells.ssps);
+    (0..results.len())
+        .into_par_iter()
+        .map(|c| {
+            let r = &results[c];
+            if r.info.n_samples == 0 {
+                return (Vec::new(), Vec::new(), 0, 0);
+            }
+            let s = &cells.ssps[c];
+            let mut near = Vec::new();
+            let rule = CellRule {
+                max_dist: 2.0 * r.info.radius.max(cells.rule.max_dist * 0.25),
+                ..cells.rule
+            };
+            tree.k_nearest_compatible(
+                Vec3::from(s.pos),
+                Vec3::from(s.normal),
+                &rule,
+                NEIGHBOURS + 1,
+                &mut near,
+            );
+            let mut seen: Vec<u32> = Vec::new(); // VPLs some neighbour sees
+            let mut shadowed: Vec<u32> = Vec::new(); // partly visible from some neighbour
+            for &(_, i) in &near {
+                let o = &results[i as usize];
+                if i as usize == c || o.info.n_samples == 0 {
+                    continue;
+                }
+                seen.extend(o.full_set.iter().map(|f| f.0));
+                seen.extend(o.partial_set.iter().map(|e| e.vpl));
+                shadowed.extend(o.partial_set.iter().map(|e| e.vpl));
+            }
+            seen.sort_unstable();
+            seen.dedup();
+            shadowed.sort_unstable();
+            shadowed.dedup();
+            let not_full = shadowed;
+            let mut full = Vec::with_capacity(r.full_set.len());
+            let mut partial = r.partial_set.clone();
+            let mut demoted = 0u64;
+            for &f in &r.full_set {
+                if not_full.binary_search(&f.0).is_ok() {
+                    partial.push(CellEntry {
+                        vpl: f.0,
+                        value: 1.0,
+                    });
+                    demoted += 1;
+                } else {
+                    full.push(f);
+                }
+            }
+            let mut added = 0u64;
+            for &v in &seen {
+                let known = r.full_set.binary_search_by_key(&v, |x| x.0).is_ok()
+                    || r.partial_set.binary_search_by_key(&v, |e| e.vpl).is_ok();
+                if !known {
+                    partial.push(CellEntry { vpl: v, value: 0.0 });
+                    added += 1;
+                }
+            }
+            partial.sort_unstable_by_key(|e| e.vpl);
+            (full, partial, demoted, added)
+        })
+        .collect()
 }

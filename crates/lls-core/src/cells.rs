@@ -211,6 +211,71 @@ impl<'a> KdTree<'a> {
     }
 }
 
+impl KdTree<'_> {
+    /// The `k` SSPs nearest to `q` among those `rule` accepts for normal
+    /// `nq`, nearest first (ties by index), into `out` (cleared first).
+    pub fn k_nearest_compatible(
+        &self,
+        q: Vec3,
+        nq: Vec3,
+        rule: &CellRule,
+        k: usize,
+        out: &mut Vec<(f32, u32)>,
+    ) {
+        out.clear();
+        let n = self.nodes.len();
+        if n == 0 || k == 0 {
+            return;
+        }
+        let mut worst = rule.max_dist * rule.max_dist;
+        let mut stack: [(u32, f32); 64] = [(0, 0.0); 64];
+        let mut sp = 1usize;
+        while sp > 0 {
+            sp -= 1;
+            let (node, bound) = stack[sp];
+            if bound > worst {
+                continue;
+            }
+            let Some(kd) = self.nodes.get(node as usize) else {
+                continue;
+            };
+            let Some(s) = self.ssps.get(kd.ssp as usize) else {
+                continue;
+            };
+            let sp_pos = Vec3::from(s.pos);
+            if let Some(d2) = rule.accepts(q, nq, sp_pos, Vec3::from(s.normal)) {
+                let item = (d2, kd.ssp);
+                let at = out.partition_point(|&(d, i)| (d, i) < item);
+                if at < k {
+                    out.insert(at, item);
+                    out.truncate(k);
+                    if out.len() == k {
+                        worst = out[k - 1].0;
+                    }
+                }
+            }
+            if kd.axis >= LEAF {
+                continue;
+            }
+            let axis = kd.axis as usize;
+            let diff = q[axis] - sp_pos[axis];
+            let (near, far) = if diff < 0.0 {
+                (2 * node + 1, 2 * node + 2)
+            } else {
+                (2 * node + 2, 2 * node + 1)
+            };
+            if (far as usize) < n && sp < stack.len() {
+                stack[sp] = (far, bound.max(diff * diff));
+                sp += 1;
+            }
+            if (near as usize) < n && sp < stack.len() {
+                stack[sp] = (near, bound);
+                sp += 1;
+            }
+        }
+    }
+}
+
 /// Reference for tests: the same query by a linear scan.
 pub fn nearest_compatible_linear(ssps: &[Ssp], q: Vec3, nq: Vec3, rule: &CellRule) -> Option<u32> {
     let mut best: Option<(f32, u32)> = None;
@@ -321,6 +386,38 @@ mod tests {
     }
 
     #[test]
+    fn k_nearest_matches_a_sorted_linear_scan() {
+        let ssps = random_ssps(3000, 7, true);
+        let nodes = build_kdtree(&ssps);
+        let tree = KdTree::new(&nodes, &ssps);
+        let rule = CellRule {
+            normal_cos: 0.8,
+            plane_slope: 0.5,
+            max_dist: 0.3,
+        };
+        let mut s = 3u64;
+        let mut out = Vec::new();
+        for _ in 0..500 {
+            let q = Vec3::new(splitmix(&mut s), splitmix(&mut s), splitmix(&mut s));
+            let k6 = (splitmix(&mut s) * 6.0) as usize % 6;
+            let mut nq = Vec3::ZERO;
+            nq[k6 / 2] = if k6.is_multiple_of(2) { 1.0 } else { -1.0 };
+            tree.k_nearest_compatible(q, nq, &rule, 7, &mut out);
+            let mut all: Vec<(f32, u32)> = ssps
+                .iter()
+                .enumerate()
+                .filter_map(|(i, sp)| {
+                    rule.accepts(q, nq, Vec3::from(sp.pos), Vec3::from(sp.normal))
+                        .map(|d| (d, i as u32))
+                })
+                .collect();
+            all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            all.truncate(7);
+            assert_eq!(out, all);
+        }
+    }
+
+    #[test]
     fn other_side_of_a_thin_wall_is_never_chosen() {
         // A wall at x = 0.5 with SSPs on both sides, densely on the far side.
         let mut ssps = Vec::new();
@@ -351,8 +448,16 @@ mod tests {
             tree.nearest_compatible(q, Vec3::new(-1.0, 0.0, 0.0), &rule),
             Some(100)
         );
-        // A parallel surface below (offset along the normal) is rejected.
+        // A parallel surface below (offset along the normal) is rejected
+        // within the reach of a cell: at 0.2 off the plane, SSPs closer
+        // than 0.3 are all steeper than the slope allows.
+        let near = CellRule {
+            max_dist: 0.3,
+            ..rule
+        };
         let q2 = Vec3::new(0.3, 0.5, 0.5);
-        assert_eq!(tree.nearest_compatible(q2, Vec3::X, &rule), None);
+        assert_eq!(tree.nearest_compatible(q2, Vec3::X, &near), None);
+        // Farther along the plane the slope is shallow enough.
+        assert!(tree.nearest_compatible(q2, Vec3::X, &rule).is_some());
     }
 }

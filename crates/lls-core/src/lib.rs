@@ -15,6 +15,7 @@
 //! - [`camera`]: the camera JSON format and pinhole ray generation.
 //! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
 //! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
+//! - [`report`]: one-line error reports for the binaries.
 #![deny(missing_docs)]
 
 pub mod bvh;
@@ -24,6 +25,7 @@ pub mod image;
 pub mod obj;
 pub mod ray;
 pub mod records;
+pub mod report;
 pub mod sampling;
 pub mod scene;
 

@@ -127,7 +127,7 @@ impl Counters {
 #[non_exhaustive]
 pub enum RenderError {
     /// The cached BVH does not index its arrays consistently.
-    #[error("cache BVH: {0}")]
+    #[error(transparent)]
     Bvh(#[from] BvhError),
     /// A requested option cannot be honoured.
     #[error("bad option {name}: {why}")]

@@ -54,20 +54,21 @@ pub struct CameraPath {
 #[non_exhaustive]
 pub enum PathError {
     /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read: {cause}")]
     Io {
         /// The path file.
         file: String,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause (part of the message, not a chained source, so that
+        /// the one-line report does not repeat it).
+        cause: std::io::Error,
     },
     /// The JSON is malformed or has a wrong, missing or unknown key.
-    #[error("{file}: {source}")]
+    #[error("{file}: {cause}")]
     Json {
         /// The path file.
         file: String,
         /// The cause (names the key, line and column).
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
     /// A value is out of range.
     #[error("{file}: {why}")]
@@ -78,7 +79,7 @@ pub enum PathError {
         why: String,
     },
     /// A keyframe is not a valid camera.
-    #[error("{0}")]
+    #[error(transparent)]
     Camera(#[from] CameraError),
 }
 
@@ -87,7 +88,7 @@ impl CameraPath {
     pub fn from_json(text: &str, source: &str) -> Result<Self, PathError> {
         let p: CameraPath = serde_json::from_str(text).map_err(|e| PathError::Json {
             file: source.to_string(),
-            source: e,
+            cause: e,
         })?;
         let bad = |why: String| PathError::Invalid {
             file: source.to_string(),
@@ -127,7 +128,7 @@ impl CameraPath {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|e| PathError::Io {
             file: file.clone(),
-            source: e,
+            cause: e,
         })?;
         Self::from_json(&text, &file)
     }
