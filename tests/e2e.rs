@@ -371,3 +371,52 @@ fn bad_input_gives_one_clean_error_line() {
         "none.obj",
     );
 }
+
+#[test]
+fn lls_is_close_to_all_vpls_in_the_occluded_office() {
+    let d = scratch("office-lls");
+    let cache = d.join("o.llsc");
+    ok(&bake(&[
+        &path("scenes/office-floor/office-floor.obj"),
+        "-o",
+        s(&cache),
+        "--light-paths",
+        "200",
+        "--cells",
+        "6000",
+        "--cell-samples",
+        "16",
+    ]));
+    let mut imgs = Vec::new();
+    let mut rays = Vec::new();
+    for mode in ["lls", "all-vpls"] {
+        let exr = d.join(format!("{mode}.exr"));
+        let st = d.join(format!("{mode}.json"));
+        ok(&render(&[
+            s(&cache),
+            "--camera",
+            &path("scenes/office-floor/camera.json"),
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "-o",
+            s(&exr),
+            "--mode",
+            mode,
+            "--stats",
+            s(&st),
+        ]));
+        imgs.push(read_image(&exr));
+        rays.push(read_json(&st)["shadow_rays"].as_u64().unwrap());
+    }
+    let m = compare(&imgs[0], &imgs[1]).unwrap();
+    assert!(m.rel_rmse < 0.05, "lls vs all-vpls: {m:?}");
+    assert!((m.mean_ratio - 1.0).abs() < 0.02, "lls vs all-vpls: {m:?}");
+    assert!(
+        rays[0] * 3 < rays[1],
+        "shadow rays lls {} all-vpls {}",
+        rays[0],
+        rays[1]
+    );
+}
