@@ -83,3 +83,18 @@ pub fn read_json(p: &Path) -> serde_json::Value {
 pub fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
+
+/// The `error:` line of a failed run if it says its cause twice, as in
+/// `a.json: cannot read: No such file (os error 2): No such file (os error
+/// 2)`: some `": "` splits it into a head that ends with the tail (of at
+/// least 8 characters). `None` when the message says it once.
+pub fn repeated_cause(o: &Output) -> Option<String> {
+    let err = String::from_utf8_lossy(&o.stderr);
+    let line = err.lines().find(|l| l.contains("error:"))?;
+    let msg = line.split_once("error: ").map_or(line, |(_, m)| m);
+    let repeated = msg.match_indices(": ").any(|(i, _)| {
+        let (head, tail) = (&msg[..i], &msg[i + 2..]);
+        tail.len() >= 8 && head.ends_with(tail)
+    });
+    repeated.then(|| line.to_string())
+}

@@ -325,8 +325,16 @@ fn mutate(r: &mut Rng, b: &mut Vec<u8>) -> &'static str {
     }
 }
 
+/// The scratch folder: in RAM (`/dev/shm`) where there is one, since the
+/// loop rewrites two files per iteration; else under the target folder.
+/// `LLS_FUZZ_DIR` overrides it.
 fn scratch() -> PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fuzz_obj");
+    let base = match std::env::var_os("LLS_FUZZ_DIR") {
+        Some(d) => PathBuf::from(d),
+        None if Path::new("/dev/shm").is_dir() => PathBuf::from("/dev/shm"),
+        None => PathBuf::from(env!("CARGO_TARGET_TMPDIR")),
+    };
+    let d = base.join(format!("lls_fuzz_obj_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("create the scratch folder");
     d
@@ -354,7 +362,10 @@ fn check_ok(scene: &lls_core::scene::Scene) -> Result<(), String> {
         if m.ke.iter().any(|c| !(c.is_finite() && *c >= 0.0)) {
             return Err(format!("material {i} has Ke {:?}", m.ke));
         }
-        if m.kd.iter().any(|c| !(c.is_finite() && (0.0..=1.0).contains(c))) {
+        if m.kd
+            .iter()
+            .any(|c| !(c.is_finite() && (0.0..=1.0).contains(c)))
+        {
             return Err(format!("material {i} has Kd {:?}", m.kd));
         }
     }
@@ -419,8 +430,10 @@ fn obj_loader_never_panics_on_mutated_cornell() {
                     !msg.contains('\n'),
                     "iteration {it}: error message spans lines: {msg:?}"
                 );
+                // The message names the OBJ or MTL at fault: a file in the
+                // scratch folder, or an absolute `mtllib` path as written.
                 assert!(
-                    msg.contains(dir_text.as_str()),
+                    msg.contains(dir_text.as_str()) || msg.starts_with('/'),
                     "iteration {it}: error does not name the file: {msg}"
                 );
                 errs += 1;
@@ -438,12 +451,16 @@ fn obj_loader_never_panics_on_mutated_cornell() {
         }
     }
     let secs = t0.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
     println!(
         "fuzz_obj: {iters} iterations (seed {seed}) in {secs:.1} s ({:.0}/s, {load_s:.1} s loading): {oks} loaded, {errs} clean errors; mutations {kinds:?}",
         iters as f64 / secs.max(1e-9)
     );
     // The mutations must reach both outcomes, or the fuzzer tests nothing.
     if iters >= 1000 {
-        assert!(oks > 0 && errs > 0, "only one outcome: {oks} ok, {errs} err");
+        assert!(
+            oks > 0 && errs > 0,
+            "only one outcome: {oks} ok, {errs} err"
+        );
     }
 }

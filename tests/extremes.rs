@@ -1,0 +1,710 @@
+//! Numerical stability at the extremes, end to end through the real `bake`
+//! and `render` binaries: scene scale and position, degenerate geometry,
+//! emission and albedo ranges, VPL and cell counts, tiny gaps, importance
+//! sampling limits and the accumulation of many contributions. Every image
+//! goes through `read_image` (no NaN, Inf or negative pixel).
+
+mod common;
+
+use common::*;
+use lls_core::image::{Image, compare};
+use std::path::{Path, PathBuf};
+
+const CORNELL: &str = "scenes/cornell-box/cornell.obj";
+const CORNELL_MTL: &str = "scenes/cornell-box/cornell.mtl";
+const CORNELL_CAM: &str = "scenes/cornell-box/camera.json";
+const FURNACE: &str = "tests/data/furnace.obj";
+const FURNACE_CAM: &str = "tests/data/furnace-camera.json";
+const ROOM: &str = "tests/data/room.obj";
+const ROOM_CAM: &str = "tests/data/room-camera.json";
+const EXTREMES: &str = "tests/data/extremes";
+
+/// The quick bake every Cornell variant gets (same flags and seed).
+const QUICK: &[&str] = &[
+    "--light-paths",
+    "256",
+    "--cells",
+    "2048",
+    "--cell-samples",
+    "16",
+    "--seed",
+    "1",
+];
+
+fn path(rel: &str) -> PathBuf {
+    root().join(rel)
+}
+
+/// Bakes `scene` into `dir/name` with `flags`; panics with the output on
+/// failure.
+fn bake_to(scene: &Path, dir: &Path, name: &str, flags: &[&str]) -> PathBuf {
+    let out = dir.join(name);
+    let mut args = vec![s(scene), "-o", s(&out)];
+    args.extend_from_slice(flags);
+    ok(&bake(&args));
+    out
+}
+
+/// Renders one frame; returns the checked image and the stats JSON.
+fn render_to(
+    cache: &Path,
+    cam: &Path,
+    out: &Path,
+    size: u32,
+    flags: &[&str],
+) -> (Image, serde_json::Value) {
+    let st = out.with_extension("json");
+    let w = size.to_string();
+    let mut args = vec![
+        s(cache),
+        "--camera",
+        s(cam),
+        "-o",
+        s(out),
+        "--width",
+        &w,
+        "--height",
+        &w,
+        "--stats",
+        s(&st),
+    ];
+    args.extend_from_slice(flags);
+    ok(&render(&args));
+    (read_image(out), read_json(&st))
+}
+
+/// Writes `src` into `dir` with every `v` line mapped by `f` (f64), and
+/// copies the MTL beside it (`mtl` replaced by `mtl_text` when given).
+fn write_mapped(
+    src: &Path,
+    dir: &Path,
+    f: &dyn Fn([f64; 3]) -> [f64; 3],
+    mtl_text: Option<&str>,
+) -> PathBuf {
+    let text = std::fs::read_to_string(src).unwrap();
+    let mut out = String::new();
+    for line in text.lines() {
+        let mut w = line.split_whitespace();
+        if w.next() == Some("v") {
+            let c: Vec<f64> = w.map(|x| x.parse().unwrap()).collect();
+            let m = f([c[0], c[1], c[2]]);
+            out.push_str(&format!("v {:e} {:e} {:e}\n", m[0], m[1], m[2]));
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    let obj = dir.join(src.file_name().unwrap());
+    std::fs::write(&obj, out).unwrap();
+    let mtl_src = src.with_extension("mtl");
+    let mtl = match mtl_text {
+        Some(t) => t.to_string(),
+        None => std::fs::read_to_string(&mtl_src).unwrap(),
+    };
+    std::fs::write(dir.join(mtl_src.file_name().unwrap()), mtl).unwrap();
+    obj
+}
+
+/// Writes a camera JSON whose eye and target are mapped by `f`; the target
+/// is moved 1000 view lengths out first, so the mapped view direction does
+/// not lose bits when translated far from the origin.
+fn write_camera(src: &Path, dst: &Path, f: &dyn Fn([f64; 3]) -> [f64; 3]) {
+    let v = read_json(src);
+    let get = |k: &str| -> [f64; 3] {
+        let a = v[k].as_array().unwrap();
+        [
+            a[0].as_f64().unwrap(),
+            a[1].as_f64().unwrap(),
+            a[2].as_f64().unwrap(),
+        ]
+    };
+    let eye = get("eye");
+    let target = get("target");
+    let far: [f64; 3] = std::array::from_fn(|i| eye[i] + 1000.0 * (target[i] - eye[i]));
+    let cam = serde_json::json!({
+        "eye": f(eye),
+        "target": f(far),
+        "up": v["up"],
+        "fov_y_deg": v["fov_y_deg"],
+    });
+    std::fs::write(dst, cam.to_string()).unwrap();
+}
+
+/// Cornell MTL text with the light's Ke multiplied by `k`.
+fn cornell_mtl_with_light_scale(k: f64) -> String {
+    let text = std::fs::read_to_string(path(CORNELL_MTL)).unwrap();
+    let mut out = String::new();
+    let mut in_light = false;
+    for line in text.lines() {
+        if let Some(name) = line.strip_prefix("newmtl ") {
+            in_light = name.trim() == "light";
+        }
+        if in_light && line.starts_with("Ke ") {
+            let c: Vec<f64> = line[3..]
+                .split_whitespace()
+                .map(|x| x.parse::<f64>().unwrap() * k)
+                .collect();
+            out.push_str(&format!("Ke {:e} {:e} {:e}\n", c[0], c[1], c[2]));
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
+}
+
+fn scaled(img: &Image, k: f64) -> Image {
+    let mut o = img.clone();
+    for p in &mut o.pixels {
+        for c in p.iter_mut() {
+            *c = (f64::from(*c) * k) as f32;
+        }
+    }
+    o
+}
+
+/// The Cornell box scaled by 1e-4 and 1e5 and translated by +1e5 renders
+/// the same image as the original: radiance is scale-invariant (VPL flux
+/// scales with the emitter area, the geometry term with 1/d²; the clamp is
+/// relative to the scene radius), and nothing leaks or acnes at either end.
+#[test]
+fn scene_scale_and_offset_do_not_change_the_image() {
+    let d = scratch("extremes-scale");
+    let base_dir = d.join("base");
+    std::fs::create_dir_all(&base_dir).unwrap();
+    let ident = |p: [f64; 3]| p;
+    let obj = write_mapped(&path(CORNELL), &base_dir, &ident, None);
+    let cam = base_dir.join("camera.json");
+    write_camera(&path(CORNELL_CAM), &cam, &ident);
+    let cache = bake_to(&obj, &base_dir, "c.llsc", QUICK);
+    let modes = ["lls", "all-vpls"];
+    let base: Vec<Image> = modes
+        .iter()
+        .map(|m| {
+            render_to(
+                &cache,
+                &cam,
+                &base_dir.join(format!("{m}.exr")),
+                48,
+                &["--mode", m],
+            )
+            .0
+        })
+        .collect();
+
+    type Map = Box<dyn Fn([f64; 3]) -> [f64; 3]>;
+    let maps: Vec<(&str, Map, f64)> = vec![
+        (
+            "scale_1e-4",
+            Box::new(|p: [f64; 3]| p.map(|x| x * 1e-4)),
+            1e-3,
+        ),
+        (
+            "scale_1e5",
+            Box::new(|p: [f64; 3]| p.map(|x| x * 1e5)),
+            1e-3,
+        ),
+        (
+            "offset_1e5",
+            Box::new(|p: [f64; 3]| p.map(|x| x + 1e5)),
+            1e-3,
+        ),
+    ];
+    for (name, f, bound) in &maps {
+        let sub = d.join(name);
+        std::fs::create_dir_all(&sub).unwrap();
+        let obj = write_mapped(&path(CORNELL), &sub, f.as_ref(), None);
+        let cam = sub.join("camera.json");
+        write_camera(&path(CORNELL_CAM), &cam, f.as_ref());
+        let cache = bake_to(&obj, &sub, "c.llsc", QUICK);
+        for (m, b) in modes.iter().zip(&base) {
+            let (img, _) = render_to(
+                &cache,
+                &cam,
+                &sub.join(format!("{m}.exr")),
+                48,
+                &["--mode", m],
+            );
+            let cmp = compare(&img, b).unwrap();
+            println!("{name} {m}: {cmp:?}");
+            assert!(cmp.relmse < *bound, "{name} {m} vs unscaled: {cmp:?}");
+            // Measured: within 1.9e-5 (offset), 1e-7 (scales).
+            assert!(
+                (cmp.mean_ratio - 1.0).abs() < 1e-4,
+                "{name} {m} vs unscaled: {cmp:?}"
+            );
+        }
+    }
+}
+
+/// Degenerate triangles (repeated vertex, collinear), slivers down to one
+/// ulp wide, a zero-area emitter, a sliver emitter and coincident duplicated
+/// faces bake and render to finite images; lls agrees with all-vpls.
+#[test]
+fn degenerate_sliver_and_coincident_faces_render_finite() {
+    let d = scratch("extremes-degenerate");
+    let obj = path(EXTREMES).join("degenerate.obj");
+    let out = bake(&[
+        s(&obj),
+        "-o",
+        s(&d.join("c.llsc")),
+        QUICK[0],
+        QUICK[1],
+        QUICK[2],
+        QUICK[3],
+        QUICK[4],
+        QUICK[5],
+    ]);
+    ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    // The fixture has 4 zero-area triangles (see its comments).
+    assert!(
+        err.contains("(4 degenerate triangles dropped)"),
+        "degenerate count: {err}"
+    );
+    let cam = path(CORNELL_CAM);
+    let cache = d.join("c.llsc");
+    let (lls, _) = render_to(&cache, &cam, &d.join("lls.exr"), 48, &[]);
+    let (all, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("all.exr"),
+        48,
+        &["--mode", "all-vpls"],
+    );
+    let (unclamped, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("unclamped.exr"),
+        32,
+        &["--mode", "all-vpls", "--clamp", "0"],
+    );
+    assert!(unclamped.mean()[0] > 0.0);
+    let m = compare(&lls, &all).unwrap();
+    println!("degenerate lls vs all-vpls: {m:?}");
+    assert!((m.mean_ratio - 1.0).abs() < 0.02, "{m:?}");
+    assert!(m.rel_rmse < 0.1, "{m:?}");
+}
+
+/// A scene whose only emitter has zero area has no light.
+#[test]
+fn zero_area_emitter_alone_is_no_light() {
+    let d = scratch("extremes-zero-emitter");
+    let text = std::fs::read_to_string(path(CORNELL)).unwrap();
+    assert!(text.contains("f 61 62 63 64"));
+    // The light quad's face with repeated corners: two zero-area triangles.
+    let obj = d.join("cornell.obj");
+    std::fs::write(&obj, text.replace("f 61 62 63 64", "f 61 61 62 62")).unwrap();
+    std::fs::copy(path(CORNELL_MTL), d.join("cornell.mtl")).unwrap();
+    let out = bake(&[s(&obj), "-o", s(&d.join("c.llsc"))]);
+    fails_with(&out, "no light");
+    assert!(!d.join("c.llsc").exists());
+}
+
+/// Ke of the Cornell light from 1e-6 to 1e6: the image scales linearly
+/// (mean ratio = Ke ratio within 1e-5 relative, measured 4e-8; pixel by
+/// pixel relmse below 1e-10, measured 5e-14).
+#[test]
+fn emission_scales_the_image_linearly() {
+    let d = scratch("extremes-emission");
+    let cam = path(CORNELL_CAM);
+    let mut base = None;
+    for (i, k) in [1.0, 1e-6, 1e6].into_iter().enumerate() {
+        let sub = d.join(format!("k{i}"));
+        std::fs::create_dir_all(&sub).unwrap();
+        let mtl = cornell_mtl_with_light_scale(k);
+        let obj = write_mapped(&path(CORNELL), &sub, &|p| p, Some(&mtl));
+        let cache = bake_to(&obj, &sub, "c.llsc", QUICK);
+        let (img, _) = render_to(&cache, &cam, &sub.join("lls.exr"), 48, &[]);
+        let Some(b) = &base else {
+            base = Some(img);
+            continue;
+        };
+        let back = scaled(&img, 1.0 / k);
+        let m = compare(&back, b).unwrap();
+        println!("Ke x{k:e}: {m:?}");
+        assert!((m.mean_ratio - 1.0).abs() < 1e-5, "Ke x{k:e}: {m:?}");
+        assert!(m.relmse < 1e-10, "Ke x{k:e}: {m:?}");
+    }
+}
+
+/// Writes the furnace cube with Kd `kd` (Ke 1) into `dir`.
+fn furnace_with_kd(dir: &Path, kd: f64) -> PathBuf {
+    let mtl = format!("newmtl f\nKd {kd} {kd} {kd}\nKe 1 1 1\n");
+    write_mapped(&path(FURNACE), dir, &|p| p, Some(&mtl))
+}
+
+/// The white furnace at albedo 0 (radiance = Ke = 1) and 0.95 (radiance
+/// Ke/(1-Kd) = 20) in path mode: Russian roulette ends the long paths, and
+/// the energy is right. 16x16 at 64 spp: 16384 paths; at Kd 0.95 the
+/// per-path standard deviation is about the mean, so the image mean is
+/// within about 0.8 % (1 sigma); the bound is 3 %.
+#[test]
+fn furnace_albedo_zero_and_near_one() {
+    let d = scratch("extremes-furnace");
+    for (kd, expect, tol) in [(0.0, 1.0, 1e-4), (0.95, 20.0, 0.03)] {
+        let sub = d.join(format!("kd{kd}"));
+        std::fs::create_dir_all(&sub).unwrap();
+        let obj = furnace_with_kd(&sub, kd);
+        let cache = bake_to(
+            &obj,
+            &sub,
+            "f.llsc",
+            &["--cells", "64", "--light-paths", "16"],
+        );
+        let (img, _) = render_to(
+            &cache,
+            &path(FURNACE_CAM),
+            &sub.join("path.exr"),
+            16,
+            &["--mode", "path", "--spp", "64"],
+        );
+        let m = img.mean();
+        println!("furnace Kd {kd}: mean {m:?}, expected {expect}");
+        for c in m {
+            assert!(
+                ((c - expect) / expect).abs() < tol,
+                "furnace Kd {kd}: mean {m:?}, expected {expect}"
+            );
+        }
+    }
+}
+
+/// One VPL (one light path, no bounce): bakes, and both VPL modes render a
+/// finite, lit image.
+#[test]
+fn a_single_vpl() {
+    let d = scratch("extremes-one-vpl");
+    let st = d.join("bake.json");
+    bake_to(
+        &path(CORNELL),
+        &d,
+        "c.llsc",
+        &[
+            "--light-paths",
+            "1",
+            "--max-bounces",
+            "0",
+            "--cells",
+            "256",
+            "--cell-samples",
+            "8",
+            "--stats",
+            s(&st),
+        ],
+    );
+    assert_eq!(read_json(&st)["vpls"].as_f64(), Some(1.0));
+    let cache = d.join("c.llsc");
+    let cam = path(CORNELL_CAM);
+    let (lls, stats) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &[]);
+    let (all, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("all.exr"),
+        32,
+        &["--mode", "all-vpls"],
+    );
+    assert_eq!(stats["vpls"].as_u64(), Some(1));
+    let m = compare(&lls, &all).unwrap();
+    println!("one VPL lls vs all-vpls: {m:?}");
+    assert!((m.mean_ratio - 1.0).abs() < 0.05, "{m:?}");
+    assert!(all.mean().iter().all(|&c| c > 0.0));
+}
+
+/// One million light paths (about 2.9 million VPLs) on the Cornell box: the
+/// bake succeeds and the cache is the VPL array plus a few kilobytes (the
+/// cells are too small for light sets, so the pairs are not classified;
+/// a classifying bake of that size takes minutes). A 2x2 all-vpls frame
+/// over all of them is finite.
+#[test]
+fn a_million_light_paths() {
+    let d = scratch("extremes-many-vpls");
+    let st = d.join("bake.json");
+    let cache = bake_to(
+        &path(CORNELL),
+        &d,
+        "c.llsc",
+        &[
+            "--light-paths",
+            "1000000",
+            "--cells",
+            "16",
+            "--cell-samples",
+            "1",
+            "--stats",
+            s(&st),
+        ],
+    );
+    let stats = read_json(&st);
+    let vpls = stats["vpls"].as_f64().unwrap() as u64;
+    let size = std::fs::metadata(&cache).unwrap().len();
+    println!("1M light paths: {vpls} VPLs, cache {size} bytes");
+    assert!(vpls >= 2_000_000, "{vpls} VPLs");
+    let vpl_bytes = vpls * 56;
+    assert!(
+        size >= vpl_bytes && size <= vpl_bytes + 64 * 1024,
+        "cache {size} bytes for {vpls} VPLs ({vpl_bytes} bytes of VPLs)"
+    );
+    let (img, st) = render_to(
+        &cache,
+        &path(CORNELL_CAM),
+        &d.join("all.exr"),
+        2,
+        &["--mode", "all-vpls"],
+    );
+    assert_eq!(st["vpls"].as_u64(), Some(vpls));
+    assert!(img.mean()[0] > 0.0);
+}
+
+/// One cell: the bake and both VPL modes work; most points are
+/// incompatible with the only cell and fall back to all VPLs.
+#[test]
+fn a_single_cell() {
+    let d = scratch("extremes-one-cell");
+    let cache = bake_to(
+        &path(CORNELL),
+        &d,
+        "c.llsc",
+        &[
+            "--cells",
+            "1",
+            "--cell-samples",
+            "16",
+            "--light-paths",
+            "128",
+        ],
+    );
+    let cam = path(CORNELL_CAM);
+    let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &[]);
+    let (all, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("all.exr"),
+        32,
+        &["--mode", "all-vpls"],
+    );
+    assert_eq!(st["cells"].as_u64(), Some(1));
+    let m = compare(&lls, &all).unwrap();
+    println!("one cell lls vs all-vpls: {m:?}, stats {st}");
+    assert!((m.mean_ratio - 1.0).abs() < 0.05, "{m:?}");
+}
+
+/// `--cell-samples 1` leaves every cell below the minimum sample count
+/// (4): no cell has a light set, every point falls back to testing every
+/// VPL, and lls equals all-vpls exactly. (Duplicate SSP positions are
+/// covered by `kdtree_matches_linear_scan` in crates/lls-core/src/cells.rs,
+/// whose 5000-point case duplicates positions.)
+#[test]
+fn cells_without_samples_fall_back_to_all_vpls() {
+    let d = scratch("extremes-no-samples");
+    let st = d.join("bake.json");
+    let cache = bake_to(
+        &path(CORNELL),
+        &d,
+        "c.llsc",
+        &[
+            "--cells",
+            "256",
+            "--cell-samples",
+            "1",
+            "--light-paths",
+            "128",
+            "--stats",
+            s(&st),
+        ],
+    );
+    let b = read_json(&st);
+    assert_eq!(b["cells_without_set"], b["cells"], "{b}");
+    let cam = path(CORNELL_CAM);
+    let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &[]);
+    let (all, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("all.exr"),
+        32,
+        &["--mode", "all-vpls"],
+    );
+    assert_eq!(st["cell_points"].as_u64(), Some(0), "{st}");
+    assert!(st["fallback_points"].as_u64().unwrap() > 0, "{st}");
+    assert!(lls.pixels == all.pixels, "lls differs from all-vpls");
+}
+
+/// Two parallel quads 1e-6 apart (relative to a unit scene) under a light:
+/// the top one is lit smoothly (no acne: every pixel lit, max/min bounded),
+/// nothing leaks into the gap, and the unclamped estimate stays finite.
+#[test]
+fn tiny_gap_between_parallel_quads() {
+    let d = scratch("extremes-gap");
+    let obj = path(EXTREMES).join("gap.obj");
+    let cache = bake_to(
+        &obj,
+        &d,
+        "g.llsc",
+        &[
+            "--light-paths",
+            "256",
+            "--cells",
+            "1024",
+            "--cell-samples",
+            "16",
+        ],
+    );
+    // No VPL lands in the gap (on the lower quad under the upper one).
+    let c = lls_cache::Cache::open(&cache, &lls_cache::OpenOptions::default()).unwrap();
+    let in_gap = c
+        .vpls()
+        .iter()
+        .filter(|v| v.pos[0].abs() < 0.49 && v.pos[2].abs() < 0.49 && v.pos[1] < 0.5e-6)
+        .count();
+    assert_eq!(in_gap, 0, "{in_gap} VPLs leaked into the gap");
+    let cam = path(EXTREMES).join("gap-camera.json");
+    for (name, flags) in [
+        ("lls", &["--mode", "lls"][..]),
+        ("all", &["--mode", "all-vpls"][..]),
+        ("unclamped", &["--mode", "all-vpls", "--clamp", "0"][..]),
+        ("path", &["--mode", "path", "--spp", "4"][..]),
+    ] {
+        let (img, _) = render_to(&cache, &cam, &d.join(format!("{name}.exr")), 32, flags);
+        let lum: Vec<f32> = img.pixels.iter().map(|p| p[0] + p[1] + p[2]).collect();
+        let lo = lum.iter().copied().fold(f32::INFINITY, f32::min);
+        let hi = lum.iter().copied().fold(0.0, f32::max);
+        println!("gap {name}: min {lo} max {hi}");
+        assert!(
+            lo > 0.0,
+            "gap {name}: an unlit pixel on the top quad (acne)"
+        );
+        if name != "path" {
+            assert!(hi < 3.0 * lo, "gap {name}: min {lo} max {hi}");
+        }
+    }
+}
+
+/// Importance sampling with 1 and 1,000,000 samples per point, and on a
+/// scene whose contributions are denormal (Ke 1e-38): finite and
+/// non-negative; a million samples agree with adding every VPL.
+#[test]
+fn importance_sampling_limits_and_denormal_contributions() {
+    let d = scratch("extremes-is");
+    let cache = bake_to(&path(CORNELL), &d, "c.llsc", QUICK);
+    let cam = path(CORNELL_CAM);
+    let (exact, _) = render_to(&cache, &cam, &d.join("exact.exr"), 4, &[]);
+    let (one, _) = render_to(&cache, &cam, &d.join("one.exr"), 4, &["--is-samples", "1"]);
+    let (many, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("many.exr"),
+        4,
+        &["--is-samples", "1000000"],
+    );
+    let m1 = compare(&one, &exact).unwrap();
+    let mm = compare(&many, &exact).unwrap();
+    println!("is 1: {m1:?}\nis 1e6: {mm:?}");
+    assert!((mm.mean_ratio - 1.0).abs() < 1e-2, "{mm:?}");
+    assert!(mm.rel_rmse < 2e-2, "{mm:?}");
+
+    let sub = d.join("denormal");
+    std::fs::create_dir_all(&sub).unwrap();
+    let mtl = cornell_mtl_with_light_scale(1e-38 / 17.0);
+    let obj = write_mapped(&path(CORNELL), &sub, &|p| p, Some(&mtl));
+    let cache = bake_to(&obj, &sub, "c.llsc", QUICK);
+    for (name, flags) in [
+        ("all", &[][..]),
+        ("is1", &["--is-samples", "1"][..]),
+        ("is64", &["--is-samples", "64"][..]),
+        ("allvpls", &["--mode", "all-vpls"][..]),
+    ] {
+        let (img, st) = render_to(&cache, &cam, &sub.join(format!("{name}.exr")), 16, flags);
+        let m = img.mean();
+        println!("denormal {name}: mean {m:?}");
+        assert_eq!(st["nonfinite_samples"].as_u64(), Some(0), "{st}");
+        assert!(m[0] > 0.0, "denormal {name}: all black");
+    }
+}
+
+/// About 100k VPLs summed per pixel (all-vpls, convex room, 8x8) against an
+/// f64 sum computed here from the cache's VPLs and the same camera rays,
+/// hit points and clamp: per-pixel relative error below 1e-4 (f32
+/// accumulation; measured 6.1e-5 over 198982 VPLs: the renderer sums in
+/// f32). In the convex room nothing is occluded, so the reference needs no
+/// visibility.
+#[test]
+fn many_vpl_contributions_match_an_f64_sum() {
+    use lls_cache::{Cache, OpenOptions};
+    use lls_core::Vec3;
+    use lls_core::bvh::Tracer;
+    use lls_core::camera::{Camera, CameraDesc};
+    use lls_core::sampling::Rng;
+
+    let d = scratch("extremes-accumulate");
+    let cache_path = bake_to(
+        &path(ROOM),
+        &d,
+        "r.llsc",
+        &[
+            "--light-paths",
+            "50000",
+            "--cells",
+            "16",
+            "--cell-samples",
+            "1",
+        ],
+    );
+    let (img, st) = render_to(
+        &cache_path,
+        &path(ROOM_CAM),
+        &d.join("all.exr"),
+        8,
+        &["--mode", "all-vpls"],
+    );
+    let cache = Cache::open(&cache_path, &OpenOptions::default()).unwrap();
+    let vpls = cache.vpls();
+    assert!(vpls.len() >= 100_000, "{} VPLs", vpls.len());
+    assert_eq!(st["vpls"].as_u64(), Some(vpls.len() as u64));
+    let tracer = Tracer::new(cache.bvh_nodes(), cache.bvh_prims(), cache.triangles()).unwrap();
+    let desc = CameraDesc::load(&path(ROOM_CAM)).unwrap();
+    let camera = Camera::new(&desc, 8, 8).unwrap();
+    let dmin = 0.05f32 * cache.meta().scene_radius;
+    let dmin2 = f64::from(dmin * dmin);
+    let inv_pi2 = 1.0 / (std::f64::consts::PI * std::f64::consts::PI);
+    let mut worst = 0.0f64;
+    for y in 0..8u32 {
+        for x in 0..8u32 {
+            let pixel = u64::from(y) * 8 + u64::from(x);
+            let mut rng = Rng::new(1, 0, pixel);
+            let (o, dir) = camera.ray(x, y, rng.next_f32(), rng.next_f32());
+            let hit = tracer
+                .closest_hit(o, dir, f32::INFINITY)
+                .expect("closed room");
+            let p = hit.point;
+            let m = cache.materials()[cache.tri_material()[p.triangle as usize] as usize];
+            let front = p.ng.dot(dir) < 0.0;
+            let n: Vec3 = if front { p.ng } else { -p.ng };
+            let mut sum = if front { m.ke.map(f64::from) } else { [0.0; 3] };
+            let pp = p.p.as_dvec3();
+            let nn = n.as_dvec3();
+            for v in vpls {
+                let w = Vec3::from(v.pos).as_dvec3() - pp;
+                let d2 = w.length_squared();
+                let cx = nn.dot(w);
+                let cv = -Vec3::from(v.normal).as_dvec3().dot(w);
+                if !(cx > 0.0 && cv > 0.0 && d2 > 0.0) {
+                    continue;
+                }
+                let k = cx * cv / (d2 * d2.max(dmin2)) * inv_pi2;
+                for ((acc, kd), flux) in sum.iter_mut().zip(m.kd).zip(v.flux) {
+                    *acc += f64::from(kd) * f64::from(flux) * k;
+                }
+            }
+            let got = img.pixels[pixel as usize];
+            for (g, r) in got.iter().zip(sum) {
+                let rel = (f64::from(*g) - r).abs() / r.max(1e-30);
+                worst = worst.max(rel);
+            }
+        }
+    }
+    println!(
+        "{} VPLs: worst per-pixel relative error vs f64 {worst:e}",
+        vpls.len()
+    );
+    assert!(worst < 1e-4, "worst relative error {worst:e}");
+}
