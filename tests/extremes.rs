@@ -623,9 +623,9 @@ fn importance_sampling_limits_and_denormal_contributions() {
 
 /// About 100k VPLs summed per pixel (all-vpls, convex room, 8x8) against an
 /// f64 sum computed here from the cache's VPLs and the same camera rays,
-/// hit points and clamp: per-pixel relative error below 1e-4 (f32
-/// accumulation; measured 6.1e-5 over 198982 VPLs: the renderer sums in
-/// f32). In the convex room nothing is occluded, so the reference needs no
+/// hit points and clamp: per-pixel relative error below 1e-5 (the renderer
+/// accumulates in f64; with f32 sums it was 6.1e-5 over 198982 VPLs). In
+/// the convex room nothing is occluded, so the reference needs no
 /// visibility.
 #[test]
 fn many_vpl_contributions_match_an_f64_sum() {
@@ -706,5 +706,5 @@ fn many_vpl_contributions_match_an_f64_sum() {
         "{} VPLs: worst per-pixel relative error vs f64 {worst:e}",
         vpls.len()
     );
-    assert!(worst < 1e-4, "worst relative error {worst:e}");
+    assert!(worst < 1e-5, "worst relative error {worst:e}");
 }

@@ -16,6 +16,9 @@ use serde::{Deserialize, Serialize};
 /// The largest accepted image width or height.
 pub const MAX_IMAGE_SIDE: u32 = 65536;
 
+/// Largest image, in pixels (2^28, a 16384 x 16384 frame: 3 GiB of f32 RGB).
+pub const MAX_IMAGE_PIXELS: u64 = 1 << 28;
+
 /// A camera as stored in a JSON file:
 /// `{"eye":[x,y,z],"target":[x,y,z],"up":[x,y,z],"fov_y_deg":f,"width"?:u32,"height"?:u32}`.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -282,6 +285,16 @@ impl Camera {
         let frame = desc.frame("camera")?;
         check_side(Some(width), "width", "camera")?;
         check_side(Some(height), "height", "camera")?;
+        let pixels = u64::from(width) * u64::from(height);
+        if pixels > MAX_IMAGE_PIXELS {
+            return Err(invalid(
+                "camera",
+                "width",
+                format!(
+                    "{width} x {height} = {pixels} pixels exceeds the limit of {MAX_IMAGE_PIXELS}"
+                ),
+            ));
+        }
         let half = (desc.fov_y_deg as f64).to_radians() * 0.5;
         Ok(Camera {
             eye: Vec3::from(desc.eye).as_dvec3(),
@@ -516,5 +529,20 @@ mod tests {
             assert!((y - (py as f64 + v as f64)).abs() < 1e-3, "y {y}");
         }
         assert!(c.project(c.eye() - c.forward()).is_none());
+    }
+
+    #[test]
+    fn too_many_pixels_is_an_error_not_an_allocation() {
+        let d = CameraDesc {
+            eye: [0.0; 3],
+            target: [0.0, 0.0, 1.0],
+            up: [0.0, 1.0, 0.0],
+            fov_y_deg: 40.0,
+            width: None,
+            height: None,
+        };
+        let e = Camera::new(&d, 65536, 65536).unwrap_err().to_string();
+        assert!(e.contains("pixels exceeds"), "{e}");
+        assert!(Camera::new(&d, 16384, 16384).is_ok());
     }
 }

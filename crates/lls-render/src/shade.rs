@@ -55,11 +55,18 @@ pub(crate) fn vpl_contribution(v: &Vpl, s: &Shading, dmin2: f32) -> Option<[f32;
     ])
 }
 
+/// Adds `c * s` to an f64 accumulator: a pixel may sum hundreds of
+/// thousands of VPL contributions, and f32 sums drift by 1e-4 there.
 #[inline]
-fn add(acc: &mut [f32; 3], c: [f32; 3], s: f32) {
-    acc[0] += c[0] * s;
-    acc[1] += c[1] * s;
-    acc[2] += c[2] * s;
+fn add(acc: &mut [f64; 3], c: [f32; 3], s: f32) {
+    acc[0] += f64::from(c[0] * s);
+    acc[1] += f64::from(c[1] * s);
+    acc[2] += f64::from(c[2] * s);
+}
+
+#[inline]
+fn to_f32(acc: [f64; 3]) -> [f32; 3] {
+    acc.map(|x| x as f32)
 }
 
 impl Renderer<'_> {
@@ -106,7 +113,7 @@ impl Renderer<'_> {
 
     /// Every VPL, each shadow-tested (classic instant radiosity).
     pub(crate) fn gather_all(&self, s: &Shading, dmin2: f32, c: &mut Counters) -> [f32; 3] {
-        let mut acc = [0.0f32; 3];
+        let mut acc = [0.0f64; 3];
         for v in self.vpls {
             c.vpl_evaluations += 1;
             if let Some(contrib) = vpl_contribution(v, s, dmin2) {
@@ -121,7 +128,7 @@ impl Renderer<'_> {
                 }
             }
         }
-        acc
+        to_f32(acc)
     }
 
     /// The cell of a shading point, if it has a usable light set.
@@ -168,7 +175,7 @@ impl Renderer<'_> {
             return self.gather_all(s, dmin2, c);
         };
         let (full, partial) = set.split_at(nf);
-        let mut acc = [0.0f32; 3];
+        let mut acc = [0.0f64; 3];
         let m = is_samples as usize;
         if m == 0 || m >= nf {
             for e in full {
@@ -210,7 +217,7 @@ impl Renderer<'_> {
                 }
             }
         }
-        acc
+        to_f32(acc)
     }
 
     fn vpl(&self, e: &CellEntry) -> Option<&Vpl> {
