@@ -45,6 +45,11 @@ struct Args {
     /// measurement).
     #[arg(long)]
     brute_force: bool,
+    /// Keep each cell's sets as its own samples found them, instead of
+    /// widening them by its neighbours' (fewer shadow rays in render, more
+    /// misclassified VPLs: missing light and leaks).
+    #[arg(long)]
+    no_dilate: bool,
     /// Seed of every random decision.
     #[arg(long, default_value_t = BakeParams::default().seed)]
     seed: u64,
@@ -94,6 +99,7 @@ fn run() -> Result<()> {
         normal_cos: args.normal_cos,
         seed: args.seed,
         shafts: !args.brute_force,
+        dilate: !args.no_dilate,
         ..BakeParams::default()
     };
     let out =

@@ -164,7 +164,7 @@ pub fn classify(
     progress.done();
 
     let widened = if params.dilate {
-        dilate(&results, cells)
+        dilate(&results, cells, vpls)
     } else {
         Vec::new()
     };
@@ -837,12 +837,12 @@ pub const NEIGHBOURS: usize = 6;
 
 /// Widens each cell's sets by its neighbours' (the nearest compatible SSPs
 /// that have a set): a VPL a neighbour sees but this cell's samples did not
-/// becomes partly visible here (its light may reach part of this cell that
-/// no sample fell in), and a fully visible VPL that is partly visible from a
+/// (though at least one faces it) becomes partly visible here (its light may
+/// reach part of this cell that no sample fell in), and a fully visible VPL that is partly visible from a
 /// neighbour becomes partly visible (a shadow edge may cross this cell). Both
 /// turn a sampling miss into shadow rays instead of missing light or a leak.
 /// Reads only the first-pass sets, so the result does not depend on order.
-fn dilate(results: &[CellResult], cells: &CellSet) -> Vec<Widened> {
+fn dilate(results: &[CellResult], cells: &CellSet, vpls: &[Vpl]) -> Vec<Widened> {
     let tree = KdTree::new(&cells.kd_nodes, &cells.ssps);
     (0..results.len())
         .into_par_iter()
@@ -895,10 +895,27 @@ fn dilate(results: &[CellResult], cells: &CellSet) -> Vec<Widened> {
                 }
             }
             let mut added = 0u64;
+            // The cell's sample points, to skip VPLs that face none of them
+            // (they cannot light this cell wherever its samples fell).
+            let lo = cells.offsets[c] as usize;
+            let hi = cells.offsets[c + 1] as usize;
+            let faces_cell = |v: u32| {
+                let Some(vpl) = vpls.get(v as usize) else {
+                    return false;
+                };
+                let pv = Vec3::from(vpl.pos);
+                let nv = Vec3::from(vpl.normal);
+                std::iter::once(&cells.ssp_points[c])
+                    .chain(&cells.samples[lo..hi])
+                    .any(|x| {
+                        let w = pv - x.point.p;
+                        x.normal.dot(w) > 0.0 && -nv.dot(w) > 0.0
+                    })
+            };
             for &v in &seen {
                 let known = r.full_set.binary_search_by_key(&v, |x| x.0).is_ok()
                     || r.partial_set.binary_search_by_key(&v, |e| e.vpl).is_ok();
-                if !known {
+                if !known && faces_cell(v) {
                     partial.push(CellEntry { vpl: v, value: 0.0 });
                     added += 1;
                 }
