@@ -44,6 +44,11 @@ scenes:
 	$(CARGO) run --release --locked -p lls-scenes -- sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \
 		--out $(OUT)/sibenik-lights --meta scenes/sibenik-lights
 
+## The Sibenik edit is generated (7 MB) rather than committed.
+$(OUT)/sibenik-lights/sibenik-lights.obj:
+	$(CARGO) run --release --locked -p lls-scenes -- sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \
+		--out $(OUT)/sibenik-lights --meta scenes/sibenik-lights
+
 bench:
 	$(CARGO) run --release --locked -p lls-core --example raybench
 
@@ -59,8 +64,8 @@ clean:
 ## tradeoff-quick is a small version (about 3 minutes, results/tradeoff-quick/).
 ## Bakes and path references are cached under results/<scene>/ and reused by reruns.
 TRADEOFF_FLAGS ?=
-tradeoff: build
+tradeoff: build $(OUT)/sibenik-lights/sibenik-lights.obj
 	python3 tools/tradeoff.py --bin $(BIN) $(TRADEOFF_FLAGS)
 
-tradeoff-quick: build
+tradeoff-quick: build $(OUT)/sibenik-lights/sibenik-lights.obj
 	python3 tools/tradeoff.py --bin $(BIN) --quick $(TRADEOFF_FLAGS)
