@@ -207,6 +207,7 @@ impl<'a> Renderer<'a> {
             .map(|y| {
                 let mut c = Counters::default();
                 let mut row = Vec::with_capacity(w as usize);
+                let mut memo = shade::OccluderMemo::new();
                 for x in 0..w {
                     let pixel = u64::from(y) * u64::from(w) + u64::from(x);
                     let mut rng = Rng::new(opts.seed, frame, pixel);
@@ -214,7 +215,7 @@ impl<'a> Renderer<'a> {
                     for _ in 0..opts.spp {
                         let (o, d) = camera.ray(x, y, rng.next_f32(), rng.next_f32());
                         c.primary_rays += 1;
-                        let l = self.radiance(o, d, opts, &mut rng, &mut c);
+                        let l = self.radiance(o, d, opts, &mut rng, &mut c, &mut memo);
                         if l.iter().all(|v| v.is_finite()) {
                             for k in 0..3 {
                                 sum[k] += f64::from(l[k].max(0.0));

@@ -15,7 +15,8 @@
 
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
-use lls_core::ray::{SurfacePoint, offset_ray_origin};
+use lls_core::bvh::Tracer;
+use lls_core::ray::{Segment, SurfacePoint, offset_ray_origin};
 use lls_core::records::{CellEntry, Vpl};
 use lls_core::sampling::{Rng, cosine_hemisphere, orthonormal_basis, uniform_triangle};
 use lls_core::scene::sample_emitter;
@@ -69,6 +70,55 @@ fn to_f32(acc: [f64; 3]) -> [f32; 3] {
     acc.map(|x| x as f32)
 }
 
+/// The last occluder found for each VPL (direct-mapped), per image row:
+/// neighbouring pixels' shadow rays toward one VPL are usually blocked by
+/// the same triangle, which is tested before a BVH traversal. A hit is a
+/// hit, so the verdicts are those of tracing every ray; and the memo lives
+/// in one row, so images do not depend on how rows are scheduled.
+pub(crate) struct OccluderMemo {
+    slots: Vec<(u32, u32)>,
+}
+
+const MEMO_SLOTS: usize = 1024;
+
+impl OccluderMemo {
+    pub(crate) fn new() -> Self {
+        OccluderMemo {
+            slots: vec![(u32::MAX, 0); MEMO_SLOTS],
+        }
+    }
+
+    /// Is VPL `v` (index `vi`) unblocked from surface point `p`?
+    #[inline]
+    fn visible(&mut self, tracer: &Tracer, p: &SurfacePoint, v: &Vpl, vi: u32) -> bool {
+        let Some(seg) = Segment::between(
+            p,
+            Vec3::from(v.pos),
+            Vec3::from(v.pos_err),
+            Vec3::from(v.normal),
+        ) else {
+            return true;
+        };
+        let slot = vi as usize % MEMO_SLOTS;
+        let (key, t) = self.slots[slot];
+        if key == vi
+            && tracer
+                .triangles()
+                .get(t as usize)
+                .is_some_and(|tri| seg.blocked_by(tri))
+        {
+            return false;
+        }
+        match tracer.occluder(&seg) {
+            Some(t) => {
+                self.slots[slot] = (vi, t);
+                false
+            }
+            None => true,
+        }
+    }
+}
+
 impl Renderer<'_> {
     fn material(&self, tri: u32) -> ([f32; 3], [f32; 3]) {
         let m = self
@@ -88,6 +138,7 @@ impl Renderer<'_> {
         opts: &RenderOptions,
         rng: &mut Rng,
         c: &mut Counters,
+        memo: &mut OccluderMemo,
     ) -> [f32; 3] {
         let Some(hit) = self.tracer.closest_hit(o, d, f32::INFINITY) else {
             return [0.0; 3];
@@ -101,8 +152,8 @@ impl Renderer<'_> {
         let dmin = opts.clamp * self.scene_radius;
         let dmin2 = dmin * dmin;
         let g = match opts.mode {
-            Mode::Lls => self.gather_lls(&s, opts.is_samples, dmin2, rng, c),
-            Mode::AllVpls => self.gather_all(&s, dmin2, c),
+            Mode::Lls => self.gather_lls(&s, opts.is_samples, dmin2, rng, c, memo),
+            Mode::AllVpls => self.gather_all(&s, dmin2, c, memo),
             Mode::Path => self.path(&s, opts.max_depth, rng, c),
         };
         for k in 0..3 {
@@ -112,18 +163,19 @@ impl Renderer<'_> {
     }
 
     /// Every VPL, each shadow-tested (classic instant radiosity).
-    pub(crate) fn gather_all(&self, s: &Shading, dmin2: f32, c: &mut Counters) -> [f32; 3] {
+    pub(crate) fn gather_all(
+        &self,
+        s: &Shading,
+        dmin2: f32,
+        c: &mut Counters,
+        memo: &mut OccluderMemo,
+    ) -> [f32; 3] {
         let mut acc = [0.0f64; 3];
-        for v in self.vpls {
+        for (i, v) in self.vpls.iter().enumerate() {
             c.vpl_evaluations += 1;
             if let Some(contrib) = vpl_contribution(v, s, dmin2) {
                 c.shadow_rays += 1;
-                if self.tracer.visible(
-                    &s.point,
-                    Vec3::from(v.pos),
-                    Vec3::from(v.pos_err),
-                    Vec3::from(v.normal),
-                ) {
+                if memo.visible(&self.tracer, &s.point, v, i as u32) {
                     add(&mut acc, contrib, 1.0);
                 }
             }
@@ -160,10 +212,11 @@ impl Renderer<'_> {
         dmin2: f32,
         rng: &mut Rng,
         c: &mut Counters,
+        memo: &mut OccluderMemo,
     ) -> [f32; 3] {
         let Some(ci) = self.cell_of(s) else {
             c.fallback_points += 1;
-            return self.gather_all(s, dmin2, c);
+            return self.gather_all(s, dmin2, c, memo);
         };
         c.cell_points += 1;
         let cell = self.cells[ci];
@@ -172,7 +225,7 @@ impl Renderer<'_> {
         let np = cell.n_partial as usize;
         let Some(set) = self.entries.get(first..first + nf + np) else {
             c.fallback_points += 1;
-            return self.gather_all(s, dmin2, c);
+            return self.gather_all(s, dmin2, c, memo);
         };
         let (full, partial) = set.split_at(nf);
         let mut acc = [0.0f64; 3];
@@ -207,12 +260,7 @@ impl Renderer<'_> {
             let Some(v) = self.vpl(e) else { continue };
             if let Some(contrib) = vpl_contribution(v, s, dmin2) {
                 c.shadow_rays += 1;
-                if self.tracer.visible(
-                    &s.point,
-                    Vec3::from(v.pos),
-                    Vec3::from(v.pos_err),
-                    Vec3::from(v.normal),
-                ) {
+                if memo.visible(&self.tracer, &s.point, v, e.vpl) {
                     add(&mut acc, contrib, 1.0);
                 }
             }
