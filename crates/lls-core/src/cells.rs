@@ -154,20 +154,33 @@ impl<'a> KdTree<'a> {
     /// unit normal `nq`: its index, or `None` if no SSP within
     /// `rule.max_dist` is compatible. Ties go to the lower SSP index.
     pub fn nearest_compatible(&self, q: Vec3, nq: Vec3, rule: &CellRule) -> Option<u32> {
+        let mut best: Option<(f32, u32)> = None;
+        self.walk(q, nq, rule, |d2, i| {
+            if best.is_none_or(|b| (d2, i) < b) {
+                best = Some((d2, i));
+            }
+            best.map_or(f32::INFINITY, |b| b.0)
+        });
+        best.map(|(_, i)| i)
+    }
+
+    /// Visits every SSP `rule` accepts for `(q, nq)` that may be closer than
+    /// the bound `visit` returns (initially `rule.max_dist^2`), calling
+    /// `visit(squared distance, SSP index)`; the nearest-first order of the
+    /// walk lets the bound prune the rest of the tree.
+    fn walk(&self, q: Vec3, nq: Vec3, rule: &CellRule, mut visit: impl FnMut(f32, u32) -> f32) {
         let n = self.nodes.len();
         if n == 0 {
-            return None;
+            return;
         }
-        let mut best: Option<(f32, u32)> = None;
-        let mut best_d2 = rule.max_dist * rule.max_dist;
+        let mut bound2 = rule.max_dist * rule.max_dist;
         // Stack of (node, squared distance from q to the node's half-space).
         let mut stack: [(u32, f32); 64] = [(0, 0.0); 64];
         let mut sp = 1usize;
-        stack[0] = (0, 0.0);
         while sp > 0 {
             sp -= 1;
-            let (node, bound) = stack[sp];
-            if bound > best_d2 {
+            let (node, lower) = stack[sp];
+            if lower > bound2 {
                 continue;
             }
             let Some(kd) = self.nodes.get(node as usize) else {
@@ -178,14 +191,7 @@ impl<'a> KdTree<'a> {
             };
             let sp_pos = Vec3::from(s.pos);
             if let Some(d2) = rule.accepts(q, nq, sp_pos, Vec3::from(s.normal)) {
-                let better = match best {
-                    None => d2 <= best_d2,
-                    Some((bd, bi)) => d2 < bd || (d2 == bd && kd.ssp < bi),
-                };
-                if better {
-                    best = Some((d2, kd.ssp));
-                    best_d2 = d2;
-                }
+                bound2 = bound2.min(visit(d2, kd.ssp));
             }
             if kd.axis >= LEAF {
                 continue;
@@ -199,19 +205,16 @@ impl<'a> KdTree<'a> {
             };
             // Far child first on the stack, so the near one pops next.
             if (far as usize) < n && sp < stack.len() {
-                stack[sp] = (far, bound.max(diff * diff));
+                stack[sp] = (far, lower.max(diff * diff));
                 sp += 1;
             }
             if (near as usize) < n && sp < stack.len() {
-                stack[sp] = (near, bound);
+                stack[sp] = (near, lower);
                 sp += 1;
             }
         }
-        best.map(|(_, i)| i)
     }
-}
 
-impl KdTree<'_> {
     /// The `k` SSPs nearest to `q` among those `rule` accepts for normal
     /// `nq`, nearest first (ties by index), into `out` (cleared first).
     pub fn k_nearest_compatible(
@@ -223,56 +226,21 @@ impl KdTree<'_> {
         out: &mut Vec<(f32, u32)>,
     ) {
         out.clear();
-        let n = self.nodes.len();
-        if n == 0 || k == 0 {
+        if k == 0 {
             return;
         }
-        let mut worst = rule.max_dist * rule.max_dist;
-        let mut stack: [(u32, f32); 64] = [(0, 0.0); 64];
-        let mut sp = 1usize;
-        while sp > 0 {
-            sp -= 1;
-            let (node, bound) = stack[sp];
-            if bound > worst {
-                continue;
+        self.walk(q, nq, rule, |d2, i| {
+            let at = out.partition_point(|&x| x < (d2, i));
+            if at < k {
+                out.insert(at, (d2, i));
+                out.truncate(k);
             }
-            let Some(kd) = self.nodes.get(node as usize) else {
-                continue;
-            };
-            let Some(s) = self.ssps.get(kd.ssp as usize) else {
-                continue;
-            };
-            let sp_pos = Vec3::from(s.pos);
-            if let Some(d2) = rule.accepts(q, nq, sp_pos, Vec3::from(s.normal)) {
-                let item = (d2, kd.ssp);
-                let at = out.partition_point(|&(d, i)| (d, i) < item);
-                if at < k {
-                    out.insert(at, item);
-                    out.truncate(k);
-                    if out.len() == k {
-                        worst = out[k - 1].0;
-                    }
-                }
-            }
-            if kd.axis >= LEAF {
-                continue;
-            }
-            let axis = kd.axis as usize;
-            let diff = q[axis] - sp_pos[axis];
-            let (near, far) = if diff < 0.0 {
-                (2 * node + 1, 2 * node + 2)
+            if out.len() == k {
+                out[k - 1].0
             } else {
-                (2 * node + 2, 2 * node + 1)
-            };
-            if (far as usize) < n && sp < stack.len() {
-                stack[sp] = (far, bound.max(diff * diff));
-                sp += 1;
+                f32::INFINITY
             }
-            if (near as usize) < n && sp < stack.len() {
-                stack[sp] = (near, bound);
-                sp += 1;
-            }
-        }
+        });
     }
 }
 
