@@ -1,6 +1,6 @@
 //! `bake`: scene in, local-light-set cache out.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Parser;
 use lls_bake::{BakeParams, bake, progress::Bars};
 use lls_cache::{CacheContents, CacheMeta, hash_files, write_cache};
@@ -62,23 +62,12 @@ struct Args {
 }
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("bake: error: {}", lls_core::report::one_line(e.as_ref()));
-        std::process::exit(1);
-    }
+    lls::main_with("bake", run);
 }
 
 fn run() -> Result<()> {
     let args = Args::parse();
-    if let Some(j) = args.threads {
-        if j == 0 {
-            bail!("-j: must be at least 1");
-        }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(j)
-            .build_global()
-            .context("cannot start the thread pool")?;
-    }
+    lls::set_threads(args.threads)?;
     let t0 = Instant::now();
     let (scene, report) = load_obj(&args.scene)?;
     for w in &report.warnings {

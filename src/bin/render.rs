@@ -93,23 +93,12 @@ struct Args {
 }
 
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("render: error: {}", lls_core::report::one_line(e.as_ref()));
-        std::process::exit(1);
-    }
+    lls::main_with("render", run);
 }
 
 fn run() -> Result<()> {
     let args = Args::parse();
-    if let Some(j) = args.threads {
-        if j == 0 {
-            bail!("-j: must be at least 1");
-        }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(j)
-            .build_global()
-            .context("cannot start the thread pool")?;
-    }
+    lls::set_threads(args.threads)?;
     if args.spp == 0 {
         bail!("--spp: must be at least 1");
     }

@@ -1,0 +1,29 @@
+//! Shared start-up of the `bake` and `render` binaries: the thread pool and
+//! the one-line error exit. All the real work is in the library crates
+//! (`lls-core`, `lls-cache`, `lls-bake`, `lls-render`).
+#![deny(missing_docs)]
+
+use anyhow::{Context, Result, bail};
+
+/// Runs `run`; on error prints `NAME: error: <one line>` to stderr and exits
+/// with status 1 (a panic would exit 101: bad input must never get there).
+pub fn main_with(name: &str, run: impl FnOnce() -> Result<()>) {
+    if let Err(e) = run() {
+        eprintln!("{name}: error: {}", lls_core::report::one_line(e.as_ref()));
+        std::process::exit(1);
+    }
+}
+
+/// Sizes the global thread pool for `-j THREADS` (all cores when `None`).
+pub fn set_threads(threads: Option<usize>) -> Result<()> {
+    if let Some(j) = threads {
+        if j == 0 {
+            bail!("-j: must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(j)
+            .build_global()
+            .context("cannot start the thread pool")?;
+    }
+    Ok(())
+}
