@@ -3,6 +3,7 @@
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 /// Receives the bake's progress. Implementations must be cheap to `tick`
@@ -25,10 +26,14 @@ impl Progress for Silent {
     fn done(&self) {}
 }
 
-/// A progress bar per phase on stderr when it is a terminal, and one line
-/// per finished phase (with its time) either way.
+/// A progress bar per phase on stderr when it is a terminal; otherwise (a
+/// log, CI) a line at every tenth of a long phase. One line per finished
+/// phase, with its time, either way.
 pub struct Bars {
     current: Mutex<Option<(ProgressBar, String, Instant)>>,
+    tty: bool,
+    total: AtomicU64,
+    done: AtomicU64,
 }
 
 impl Bars {
@@ -36,6 +41,9 @@ impl Bars {
     pub fn new() -> Self {
         Bars {
             current: Mutex::new(None),
+            tty: std::io::stderr().is_terminal(),
+            total: AtomicU64::new(0),
+            done: AtomicU64::new(0),
         }
     }
 }
@@ -48,7 +56,9 @@ impl Default for Bars {
 
 impl Progress for Bars {
     fn phase(&self, name: &str, total: u64) {
-        let target = if std::io::stderr().is_terminal() {
+        self.total.store(total, Ordering::Relaxed);
+        self.done.store(0, Ordering::Relaxed);
+        let target = if self.tty {
             ProgressDrawTarget::stderr()
         } else {
             ProgressDrawTarget::hidden()
@@ -68,6 +78,23 @@ impl Progress for Bars {
     }
 
     fn tick(&self, n: u64) {
+        if !self.tty {
+            let total = self.total.load(Ordering::Relaxed).max(1);
+            let before = self.done.fetch_add(n, Ordering::Relaxed);
+            let (a, b) = (before * 10 / total, (before + n) * 10 / total);
+            if b > a
+                && b < 10
+                && let Ok(cur) = self.current.lock()
+                && let Some((_, name, t)) = cur.as_ref()
+            {
+                eprintln!(
+                    "{name:>12}: {}0% after {:.1} s",
+                    b,
+                    t.elapsed().as_secs_f64()
+                );
+            }
+            return;
+        }
         if let Ok(cur) = self.current.lock()
             && let Some((bar, _, _)) = cur.as_ref()
         {
