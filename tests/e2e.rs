@@ -35,6 +35,38 @@ fn bake_cornell(dir: &std::path::Path, name: &str, extra: &[&str]) -> std::path:
     out
 }
 
+/// Renders `cache` with `camera` in lls and all-vpls mode (with `extra`
+/// flags), returning both images and both stats objects, lls first.
+fn render_lls_and_all(
+    d: &std::path::Path,
+    cache: &std::path::Path,
+    camera: &str,
+    extra: &[&str],
+) -> (Vec<Image>, Vec<serde_json::Value>) {
+    let mut imgs = Vec::new();
+    let mut stats = Vec::new();
+    for mode in ["lls", "all-vpls"] {
+        let exr = d.join(format!("{mode}.exr"));
+        let st = d.join(format!("{mode}.json"));
+        let mut args = vec![
+            s(cache),
+            "--camera",
+            camera,
+            "-o",
+            s(&exr),
+            "--mode",
+            mode,
+            "--stats",
+            s(&st),
+        ];
+        args.extend_from_slice(extra);
+        ok(&render(&args));
+        imgs.push(read_image(&exr));
+        stats.push(read_json(&st));
+    }
+    (imgs, stats)
+}
+
 #[test]
 fn bake_is_byte_identical_at_any_thread_count_and_seed_matters() {
     let d = scratch("determinism");
@@ -63,25 +95,7 @@ fn lls_equals_all_vpls_where_nothing_is_occluded() {
         "--cells",
         "1500",
     ]));
-    let mut imgs = Vec::new();
-    let mut stats = Vec::new();
-    for mode in ["lls", "all-vpls"] {
-        let exr = d.join(format!("{mode}.exr"));
-        let st = d.join(format!("{mode}.json"));
-        ok(&render(&[
-            s(&cache),
-            "--camera",
-            &path(ROOM_CAM),
-            "-o",
-            s(&exr),
-            "--mode",
-            mode,
-            "--stats",
-            s(&st),
-        ]));
-        imgs.push(read_image(&exr));
-        stats.push(read_json(&st));
-    }
+    let (imgs, stats) = render_lls_and_all(&d, &cache, &path(ROOM_CAM), &[]);
     let m = compare(&imgs[0], &imgs[1]).unwrap();
     assert!(m.rel_rmse < 1e-5, "lls differs from all-vpls: {m:?}");
     // Fully visible VPLs cost no shadow ray: only fallback points shoot any.
@@ -102,29 +116,16 @@ fn lls_equals_all_vpls_where_nothing_is_occluded() {
 fn lls_is_close_to_all_vpls_on_cornell_with_far_fewer_shadow_rays() {
     let d = scratch("cornell-lls");
     let cache = bake_cornell(&d, "c.llsc", &[]);
-    let mut imgs = Vec::new();
-    let mut rays = Vec::new();
-    for mode in ["lls", "all-vpls"] {
-        let exr = d.join(format!("{mode}.exr"));
-        let st = d.join(format!("{mode}.json"));
-        ok(&render(&[
-            s(&cache),
-            "--camera",
-            &path(CORNELL_CAM),
-            "--width",
-            "96",
-            "--height",
-            "96",
-            "-o",
-            s(&exr),
-            "--mode",
-            mode,
-            "--stats",
-            s(&st),
-        ]));
-        imgs.push(read_image(&exr));
-        rays.push(read_json(&st)["shadow_rays"].as_u64().unwrap());
-    }
+    let (imgs, stats) = render_lls_and_all(
+        &d,
+        &cache,
+        &path(CORNELL_CAM),
+        &["--width", "96", "--height", "96"],
+    );
+    let rays: Vec<u64> = stats
+        .iter()
+        .map(|st| st["shadow_rays"].as_u64().unwrap())
+        .collect();
     let m = compare(&imgs[0], &imgs[1]).unwrap();
     assert!(m.rel_rmse < 0.05, "lls vs all-vpls: {m:?}");
     assert!((m.mean_ratio - 1.0).abs() < 0.01, "lls vs all-vpls: {m:?}");
@@ -387,29 +388,16 @@ fn lls_is_close_to_all_vpls_in_the_occluded_office() {
         "--cell-samples",
         "16",
     ]));
-    let mut imgs = Vec::new();
-    let mut rays = Vec::new();
-    for mode in ["lls", "all-vpls"] {
-        let exr = d.join(format!("{mode}.exr"));
-        let st = d.join(format!("{mode}.json"));
-        ok(&render(&[
-            s(&cache),
-            "--camera",
-            &path("scenes/office-floor/camera.json"),
-            "--width",
-            "64",
-            "--height",
-            "48",
-            "-o",
-            s(&exr),
-            "--mode",
-            mode,
-            "--stats",
-            s(&st),
-        ]));
-        imgs.push(read_image(&exr));
-        rays.push(read_json(&st)["shadow_rays"].as_u64().unwrap());
-    }
+    let (imgs, stats) = render_lls_and_all(
+        &d,
+        &cache,
+        &path("scenes/office-floor/camera.json"),
+        &["--width", "64", "--height", "48"],
+    );
+    let rays: Vec<u64> = stats
+        .iter()
+        .map(|st| st["shadow_rays"].as_u64().unwrap())
+        .collect();
     let m = compare(&imgs[0], &imgs[1]).unwrap();
     assert!(m.rel_rmse < 0.05, "lls vs all-vpls: {m:?}");
     assert!((m.mean_ratio - 1.0).abs() < 0.02, "lls vs all-vpls: {m:?}");
