@@ -215,7 +215,6 @@ pub fn bake(
     let t = Instant::now();
     let shaft = shaft::ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles);
     let sets = lightsets::classify(
-        scene,
         &tracer,
         params.shafts.then_some(&shaft),
         &vpls,

@@ -27,7 +27,7 @@ use lls_core::bvh::Tracer;
 use lls_core::cells::{CellRule, KdTree};
 use lls_core::ray::Segment;
 use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
-use lls_core::scene::{Scene, luminance};
+use lls_core::scene::luminance;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
@@ -131,12 +131,7 @@ struct CellResult {
 }
 
 /// Classifies every VPL for every cell.
-#[allow(
-    clippy::too_many_arguments,
-    reason = "the bake's shared inputs, passed once"
-)]
 pub fn classify(
-    _scene: &Scene,
     tracer: &Tracer,
     shaft: Option<&ShaftQuery>,
     vpls: &[Vpl],
@@ -737,10 +732,12 @@ fn classify_cell(
                         };
                         // The occluder of this pair's previous ray likely
                         // blocks this one too.
-                        if accelerate && cache.blocks(&sg, tris) {
+                        if accelerate {
                             out.tri_tests += cache.len() as u64;
-                            blocked[r] = true;
-                            continue;
+                            if cache.blocks(&sg, tris) {
+                                blocked[r] = true;
+                                continue;
+                            }
                         }
                         out.traversals += 1;
                         tracer.occluder(&sg)

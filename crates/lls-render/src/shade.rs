@@ -191,15 +191,11 @@ impl Renderer<'_> {
             return None;
         }
         // Beyond the cell's sampled extent the sets say nothing.
-        let ssp = Vec3::from(self.kd_ssp_pos(i)?);
+        let ssp = Vec3::from(self.kd.ssp(i)?.pos);
         if (s.point.p - ssp).length() > 1.5 * cell.radius {
             return None;
         }
         Some(i)
-    }
-
-    fn kd_ssp_pos(&self, i: usize) -> Option<[f32; 3]> {
-        self.kd.ssp(i).map(|s| s.pos)
     }
 
     /// Local light sets: fully visible VPLs without shadow rays (all, or
