@@ -708,3 +708,47 @@ fn many_vpl_contributions_match_an_f64_sum() {
     );
     assert!(worst < 1e-5, "worst relative error {worst:e}");
 }
+
+/// The sampled estimators (`--shadow-rays` toward partly visible VPLs,
+/// `--is-samples` among fully visible ones) are unbiased: averaged over
+/// more samples per pixel they approach the exact lls image (the error
+/// falling about as 1/sqrt(spp)) with its mean kept, while tracing a
+/// fraction of its shadow rays.
+#[test]
+fn sampled_estimators_converge_to_exact_lls() {
+    let d = scratch("extremes-budget");
+    let cache = bake_to(&path(CORNELL), &d, "c.llsc", QUICK);
+    let cam = path(CORNELL_CAM);
+    let mut errs = Vec::new();
+    for spp in ["4", "64"] {
+        // The same pixel positions (camera jitter) with and without sampling.
+        let (exact, exact_st) = render_to(
+            &cache,
+            &cam,
+            &d.join(format!("e{spp}.exr")),
+            24,
+            &["--spp", spp],
+        );
+        let flags = ["--spp", spp, "--shadow-rays", "8", "--is-samples", "32"];
+        let (img, st) = render_to(&cache, &cam, &d.join(format!("s{spp}.exr")), 24, &flags);
+        let m = compare(&img, &exact).unwrap();
+        println!(
+            "spp {spp}: {m:?}, shadow rays {} vs {}",
+            st["shadow_rays"], exact_st["shadow_rays"]
+        );
+        assert_eq!(st["nonfinite_samples"].as_u64(), Some(0), "{st}");
+        let rays = st["shadow_rays"].as_f64().unwrap();
+        assert!(
+            rays < exact_st["shadow_rays"].as_f64().unwrap() / 4.0,
+            "{st}"
+        );
+        if spp == "64" {
+            assert!((m.mean_ratio - 1.0).abs() < 0.01, "{m:?}");
+        }
+        errs.push(m.rel_rmse);
+    }
+    assert!(
+        errs[1] < errs[0] / 2.5,
+        "error did not fall with spp: {errs:?}"
+    );
+}

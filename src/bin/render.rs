@@ -60,6 +60,10 @@ struct Args {
     /// Importance samples from each cell's fully visible VPLs (0: add all).
     #[arg(long, default_value_t = 0)]
     is_samples: u32,
+    /// Expected shadow rays per shading point toward partly visible VPLs,
+    /// drawn by contribution, unbiased (0: test every one).
+    #[arg(long, default_value_t = 0)]
+    shadow_rays: u32,
     /// Singularity clamp, relative to the scene radius (0: off).
     #[arg(long, default_value_t = DEFAULT_CLAMP)]
     clamp: f32,
@@ -114,6 +118,7 @@ fn run() -> Result<()> {
         spp: args.spp,
         seed: args.seed,
         is_samples: args.is_samples,
+        shadow_rays: args.shadow_rays,
         clamp: args.clamp,
         max_depth: args.max_depth,
     };
@@ -262,6 +267,7 @@ impl Ctx<'_> {
             "spp": self.opts.spp,
             "mode": self.opts.mode.name(),
             "is_samples": self.opts.is_samples,
+            "shadow_rays_budget": self.opts.shadow_rays,
             "clamp": self.opts.clamp,
             "seconds": self.open_s + render_s,
             "cache_open_seconds": self.open_s,
@@ -271,6 +277,7 @@ impl Ctx<'_> {
             "vpl_evaluations": c.vpl_evaluations,
             "fallback_points": c.fallback_points,
             "cell_points": c.cell_points,
+            "borrowed_cells": c.borrowed_cells,
             "nonfinite_samples": c.nonfinite_samples,
             "vpls": self.renderer.vpl_count(),
             "cells": self.renderer.cell_count(),

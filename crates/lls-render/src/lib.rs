@@ -69,6 +69,10 @@ pub struct RenderOptions {
     /// Importance samples drawn from a cell's fully visible VPLs; 0 adds
     /// them all.
     pub is_samples: u32,
+    /// Expected shadow rays per shading point toward partly visible VPLs
+    /// (and toward all VPLs where no cell fits), drawn by contribution and
+    /// weighted to stay unbiased; 0 tests every one.
+    pub shadow_rays: u32,
     /// Singularity clamp of the VPL modes: the geometry term uses
     /// `max(d^2, (clamp * scene_radius)^2)`; 0 switches it off.
     pub clamp: f32,
@@ -84,6 +88,7 @@ impl Default for RenderOptions {
             spp: 1,
             seed: 1,
             is_samples: 0,
+            shadow_rays: 0,
             clamp: DEFAULT_CLAMP,
             max_depth: 1000,
         }
@@ -107,6 +112,9 @@ pub struct Counters {
     pub fallback_points: u64,
     /// Shading points that found a cell.
     pub cell_points: u64,
+    /// Of those, points whose own cell had no usable light set and which
+    /// borrowed a neighbouring cell's.
+    pub borrowed_cells: u64,
     /// Samples dropped because they were not finite (should stay 0).
     pub nonfinite_samples: u64,
 }
@@ -118,6 +126,7 @@ impl Counters {
         self.vpl_evaluations += o.vpl_evaluations;
         self.fallback_points += o.fallback_points;
         self.cell_points += o.cell_points;
+        self.borrowed_cells += o.borrowed_cells;
         self.nonfinite_samples += o.nonfinite_samples;
     }
 }
@@ -138,6 +147,9 @@ pub enum RenderError {
         why: String,
     },
 }
+
+/// Marks the random stream of shading (the camera's is the frame number).
+const SHADING_STREAM: u64 = 1 << 63;
 
 /// A renderer over the arrays of one mapped cache.
 pub struct Renderer<'a> {
@@ -204,18 +216,23 @@ impl<'a> Renderer<'a> {
         let done = AtomicU64::new(0);
         let rows: Vec<(Vec<[f32; 3]>, Counters)> = (0..h)
             .into_par_iter()
-            .map(|y| {
+            // The gatherers' state (occluder memo, tables) only makes them
+            // faster, never changes a result, so it may be per thread.
+            .map_init(shade::GatherState::new, |st, y| {
                 let mut c = Counters::default();
                 let mut row = Vec::with_capacity(w as usize);
-                let mut memo = shade::OccluderMemo::new();
                 for x in 0..w {
                     let pixel = u64::from(y) * u64::from(w) + u64::from(x);
-                    let mut rng = Rng::new(opts.seed, frame, pixel);
+                    // Camera jitter and shading draw from separate streams,
+                    // so that settings which draw more or fewer shading
+                    // numbers still see the same pixel positions.
+                    let mut cam_rng = Rng::new(opts.seed, frame, pixel);
+                    let mut rng = Rng::new(opts.seed, frame | SHADING_STREAM, pixel);
                     let mut sum = [0.0f64; 3];
                     for _ in 0..opts.spp {
-                        let (o, d) = camera.ray(x, y, rng.next_f32(), rng.next_f32());
+                        let (o, d) = camera.ray(x, y, cam_rng.next_f32(), cam_rng.next_f32());
                         c.primary_rays += 1;
-                        let l = self.radiance(o, d, opts, &mut rng, &mut c, &mut memo);
+                        let l = self.radiance(o, d, opts, &mut rng, &mut c, st);
                         if l.iter().all(|v| v.is_finite()) {
                             for k in 0..3 {
                                 sum[k] += f64::from(l[k].max(0.0));

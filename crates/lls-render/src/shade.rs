@@ -70,21 +70,66 @@ fn to_f32(acc: [f64; 3]) -> [f32; 3] {
     acc.map(|x| x as f32)
 }
 
-/// The last occluder found for each VPL (direct-mapped), per image row:
-/// neighbouring pixels' shadow rays toward one VPL are usually blocked by
+/// Working state of the VPL gatherers, one per worker thread: the last
+/// occluder found for each VPL (direct-mapped), the scratch lists of
+/// shadow-ray candidates, and recent cells' sampling tables.
+///
+/// Neighbouring pixels' shadow rays toward one VPL are usually blocked by
 /// the same triangle, which is tested before a BVH traversal. A hit is a
-/// hit, so the verdicts are those of tracing every ray; and the memo lives
-/// in one row, so images do not depend on how rows are scheduled.
-pub(crate) struct OccluderMemo {
+/// hit, so the verdicts are those of tracing every ray, and a table is a
+/// function of its cell: the state changes how fast a pixel is shaded,
+/// never its value, so images do not depend on how rows are scheduled.
+pub(crate) struct GatherState {
     slots: Vec<(u32, u32)>,
+    cands: Vec<Candidate>,
+    weights: Vec<f32>,
+    probs: Vec<f32>,
+    /// Inclusion probabilities of recently sampled cells' fully visible
+    /// VPLs, direct-mapped by cell: neighbouring pixels mostly share a cell.
+    tables: Vec<Table>,
+}
+
+/// Inclusion probabilities of one cell's fully visible VPLs for a number of
+/// draws.
+#[derive(Default)]
+struct Table {
+    key: Option<(usize, u32)>,
+    p: Vec<f32>,
+}
+
+/// Slots of [`GatherState`]'s table cache.
+const TABLE_SLOTS: usize = 64;
+
+/// Added to `f (1 - f)`, the spread of a partly visible VPL's visibility
+/// over its cell, when choosing which to shadow-test: the bake's fraction
+/// comes from a few samples (and is 0 or 1 for VPLs widened in by
+/// dilation), so no candidate is treated as certain. The value had the
+/// lowest error of 0–0.25 on the office and Cornell box (BENCHMARKS.md).
+const VISIBILITY_SPREAD: f32 = 0.05;
+
+/// A VPL that needs a shadow ray: its index, unshadowed contribution and
+/// the visibility the bake measured for it (0 where none is known).
+#[derive(Clone, Copy, Debug)]
+struct Candidate {
+    vpl: u32,
+    c: [f32; 3],
+    f: f32,
 }
 
 const MEMO_SLOTS: usize = 1024;
 
-impl OccluderMemo {
+/// Compatible cells a point without a usable cell of its own may borrow
+/// a light set from (the nearest first).
+const BORROW_CELLS: usize = 4;
+
+impl GatherState {
     pub(crate) fn new() -> Self {
-        OccluderMemo {
+        GatherState {
             slots: vec![(u32::MAX, 0); MEMO_SLOTS],
+            cands: Vec::new(),
+            weights: Vec::new(),
+            probs: Vec::new(),
+            tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
         }
     }
 
@@ -119,6 +164,72 @@ impl OccluderMemo {
     }
 }
 
+/// Inclusion probabilities for at most `budget` expected draws among
+/// weights `w` (proportional to weight, capped at 1, the cap's excess
+/// handed on to the rest: "water filling"), written into `p`. Every
+/// positive weight gets a positive probability.
+pub(crate) fn inclusion_probabilities(w: &[f32], budget: u32, p: &mut Vec<f32>) {
+    p.clear();
+    let n = budget as usize;
+    if n == 0 || w.len() <= n {
+        p.resize(w.len(), 1.0);
+        return;
+    }
+    // -1 marks an item not (yet) at probability 1.
+    p.resize(w.len(), -1.0);
+    let mut left = n as f64;
+    let mut rest: f64 = w.iter().map(|&x| f64::from(x.max(0.0))).sum();
+    for _ in 0..16 {
+        if !(rest > 0.0) || !(left > 0.0) {
+            break;
+        }
+        let scale = left / rest;
+        let mut changed = false;
+        for (pi, &x) in p.iter_mut().zip(w) {
+            let x = f64::from(x.max(0.0));
+            if *pi < 0.0 && x * scale >= 1.0 {
+                *pi = 1.0;
+                left -= 1.0;
+                rest -= x;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    let scale = if rest > 0.0 && left > 0.0 {
+        left / rest
+    } else {
+        0.0
+    };
+    for (pi, &x) in p.iter_mut().zip(w) {
+        if *pi < 0.0 {
+            *pi = (f64::from(x.max(0.0)) * scale).min(1.0) as f32;
+        }
+    }
+}
+
+/// Systematic sampling: calls `take(i, p_i)` for the items whose share of
+/// the line `[0, sum p)` holds one of the points `u, u + 1, u + 2, ...`, so
+/// that item `i` is taken with probability exactly `p_i` (each at most 1)
+/// from a single uniform `u` in `[0, 1)`, and the number taken is within
+/// one of `sum p`.
+pub(crate) fn systematic(p: &[f32], u: f32, mut take: impl FnMut(usize, f32)) {
+    let mut next = f64::from(u);
+    let mut cum = 0.0f64;
+    for (i, &pi) in p.iter().enumerate() {
+        if !(pi > 0.0) {
+            continue;
+        }
+        cum += f64::from(pi.min(1.0));
+        if next < cum {
+            take(i, pi.min(1.0));
+            next += 1.0;
+        }
+    }
+}
+
 impl Renderer<'_> {
     fn material(&self, tri: u32) -> ([f32; 3], [f32; 3]) {
         let m = self
@@ -138,7 +249,7 @@ impl Renderer<'_> {
         opts: &RenderOptions,
         rng: &mut Rng,
         c: &mut Counters,
-        memo: &mut OccluderMemo,
+        st: &mut GatherState,
     ) -> [f32; 3] {
         let Some(hit) = self.tracer.closest_hit(o, d, f32::INFINITY) else {
             return [0.0; 3];
@@ -152,8 +263,8 @@ impl Renderer<'_> {
         let dmin = opts.clamp * self.scene_radius;
         let dmin2 = dmin * dmin;
         let g = match opts.mode {
-            Mode::Lls => self.gather_lls(&s, opts.is_samples, dmin2, rng, c, memo),
-            Mode::AllVpls => self.gather_all(&s, dmin2, c, memo),
+            Mode::Lls => self.gather_lls(&s, opts, dmin2, rng, c, st),
+            Mode::AllVpls => self.gather_all(&s, 0, dmin2, rng, c, st),
             Mode::Path => self.path(&s, opts.max_depth, rng, c),
         };
         for k in 0..3 {
@@ -162,57 +273,132 @@ impl Renderer<'_> {
         l
     }
 
-    /// Every VPL, each shadow-tested (classic instant radiosity).
+    /// Every VPL, each shadow-tested (classic instant radiosity); with a
+    /// `budget`, about that many of them, drawn by contribution.
     pub(crate) fn gather_all(
         &self,
         s: &Shading,
+        budget: u32,
         dmin2: f32,
+        rng: &mut Rng,
         c: &mut Counters,
-        memo: &mut OccluderMemo,
+        st: &mut GatherState,
     ) -> [f32; 3] {
         let mut acc = [0.0f64; 3];
+        st.cands.clear();
         for (i, v) in self.vpls.iter().enumerate() {
             c.vpl_evaluations += 1;
             if let Some(contrib) = vpl_contribution(v, s, dmin2) {
-                c.shadow_rays += 1;
-                if memo.visible(&self.tracer, &s.point, v, i as u32) {
-                    add(&mut acc, contrib, 1.0);
-                }
+                st.cands.push(Candidate {
+                    vpl: i as u32,
+                    c: contrib,
+                    f: 0.0,
+                });
             }
         }
+        self.shadow_test(s, budget, rng, c, st, &mut acc);
         to_f32(acc)
     }
 
-    /// The cell of a shading point, if it has a usable light set.
-    pub(crate) fn cell_of(&self, s: &Shading) -> Option<usize> {
-        let i = self.kd.nearest_compatible(s.point.p, s.n, &self.rule)? as usize;
-        let cell = self.cells.get(i)?;
-        if cell.n_samples == 0 {
-            return None;
+    /// Adds the shadowed contributions of `st.cands` to `acc`: each one
+    /// tested, or with a `budget` about that many tested, each with
+    /// probability `p` proportional to its contribution (capped at 1) and
+    /// weighted by `1/p`, chosen by systematic sampling. The estimate is
+    /// unbiased with respect to testing them all, and it uses the bake's
+    /// visibility `f` as a control variate: `c f` is added for every
+    /// candidate and `c (V - f) / p` for each tested one, so that where the
+    /// bake's fraction is right, the untested ones cost no noise.
+    fn shadow_test(
+        &self,
+        s: &Shading,
+        budget: u32,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+        acc: &mut [f64; 3],
+    ) {
+        let cands = std::mem::take(&mut st.cands);
+        if budget == 0 || cands.len() <= budget as usize {
+            for k in &cands {
+                c.shadow_rays += 1;
+                if st.visible(&self.tracer, &s.point, &self.vpls[k.vpl as usize], k.vpl) {
+                    add(acc, k.c, 1.0);
+                }
+            }
+        } else {
+            let mut weights = std::mem::take(&mut st.weights);
+            let mut probs = std::mem::take(&mut st.probs);
+            weights.clear();
+            weights.extend(cands.iter().map(|k| {
+                (k.c[0] + k.c[1] + k.c[2]) * (k.f * (1.0 - k.f) + VISIBILITY_SPREAD).sqrt()
+            }));
+            inclusion_probabilities(&weights, budget, &mut probs);
+            for k in &cands {
+                add(acc, k.c, k.f);
+            }
+            systematic(&probs, rng.next_f32(), |i, p| {
+                let k = &cands[i];
+                c.shadow_rays += 1;
+                let vis = st.visible(&self.tracer, &s.point, &self.vpls[k.vpl as usize], k.vpl);
+                let v = if vis { 1.0 } else { 0.0 };
+                add(acc, k.c, (v - k.f) / p);
+            });
+            st.weights = weights;
+            st.probs = probs;
         }
-        // Beyond the cell's sampled extent the sets say nothing.
-        let ssp = Vec3::from(self.kd.ssp(i)?.pos);
-        if (s.point.p - ssp).length() > 1.5 * cell.radius {
-            return None;
+        st.cands = cands;
+    }
+
+    /// Can cell `i` shade a point at distance `d` from its SSP: it has a
+    /// light set, and the point lies within its sampled extent (beyond it
+    /// the sets say nothing)?
+    fn usable(&self, i: u32, d: f32) -> bool {
+        self.cells
+            .get(i as usize)
+            .is_some_and(|cell| cell.n_samples > 0 && d <= 1.5 * cell.radius)
+    }
+
+    /// The cell of a shading point: its own (the nearest compatible SSP's)
+    /// if usable, else the nearest of the next few compatible cells that is
+    /// (a cell too small to hold a light set borrows its neighbour's); `None`
+    /// where none is.
+    pub(crate) fn cell_of(&self, s: &Shading, c: &mut Counters) -> Option<usize> {
+        let i = self.kd.nearest_compatible(s.point.p, s.n, &self.rule)?;
+        let d = |i: u32| {
+            self.kd
+                .ssp(i as usize)
+                .map_or(f32::INFINITY, |x| (s.point.p - Vec3::from(x.pos)).length())
+        };
+        if self.usable(i, d(i)) {
+            return Some(i as usize);
         }
-        Some(i)
+        let mut near = Vec::with_capacity(BORROW_CELLS);
+        self.kd
+            .k_nearest_compatible(s.point.p, s.n, &self.rule, BORROW_CELLS, &mut near);
+        let j = near
+            .iter()
+            .map(|&(_, j)| j)
+            .find(|&j| self.usable(j, d(j)))?;
+        c.borrowed_cells += 1;
+        Some(j as usize)
     }
 
     /// Local light sets: fully visible VPLs without shadow rays (all, or
     /// `is_samples` drawn by expected contribution), partly visible ones
-    /// shadow-tested, invisible ones skipped; all VPLs where no cell fits.
+    /// shadow-tested (all, or `shadow_rays` of them by contribution),
+    /// invisible ones skipped; all VPLs where no cell fits.
     pub(crate) fn gather_lls(
         &self,
         s: &Shading,
-        is_samples: u32,
+        opts: &RenderOptions,
         dmin2: f32,
         rng: &mut Rng,
         c: &mut Counters,
-        memo: &mut OccluderMemo,
+        st: &mut GatherState,
     ) -> [f32; 3] {
-        let Some(ci) = self.cell_of(s) else {
+        let Some(ci) = self.cell_of(s, c) else {
             c.fallback_points += 1;
-            return self.gather_all(s, dmin2, c, memo);
+            return self.gather_all(s, opts.shadow_rays, dmin2, rng, c, st);
         };
         c.cell_points += 1;
         let cell = self.cells[ci];
@@ -221,47 +407,150 @@ impl Renderer<'_> {
         let np = cell.n_partial as usize;
         let Some(set) = self.entries.get(first..first + nf + np) else {
             c.fallback_points += 1;
-            return self.gather_all(s, dmin2, c, memo);
+            return self.gather_all(s, opts.shadow_rays, dmin2, rng, c, st);
         };
         let (full, partial) = set.split_at(nf);
         let mut acc = [0.0f64; 3];
-        let m = is_samples as usize;
+        let m = opts.is_samples as usize;
         if m == 0 || m >= nf {
-            for e in full {
-                c.vpl_evaluations += 1;
-                if let Some(contrib) = self.vpl(e).and_then(|v| vpl_contribution(v, s, dmin2)) {
-                    add(&mut acc, contrib, 1.0);
-                }
-            }
+            c.vpl_evaluations += full.len() as u64;
+            self.sum_unshadowed(s, full, dmin2, &mut acc);
         } else {
-            // Stratified draws from the cell's importance table.
-            let inv_m = 1.0 / m as f32;
-            for j in 0..m {
-                let u = (j as f32 + rng.next_f32()) * inv_m;
-                let (i, p) = sample_cdf(full, u);
-                if !(p > 0.0) {
-                    continue;
-                }
-                c.vpl_evaluations += 1;
-                if let Some(contrib) = self
-                    .vpl(&full[i])
-                    .and_then(|v| vpl_contribution(v, s, dmin2))
-                {
-                    add(&mut acc, contrib, inv_m / p);
-                }
-            }
+            self.sample_full(s, ci, full, opts.is_samples, dmin2, rng, c, st, &mut acc);
         }
+        st.cands.clear();
         for e in partial {
             c.vpl_evaluations += 1;
             let Some(v) = self.vpl(e) else { continue };
             if let Some(contrib) = vpl_contribution(v, s, dmin2) {
-                c.shadow_rays += 1;
-                if memo.visible(&self.tracer, &s.point, v, e.vpl) {
-                    add(&mut acc, contrib, 1.0);
+                st.cands.push(Candidate {
+                    vpl: e.vpl,
+                    c: contrib,
+                    f: e.value,
+                });
+            }
+        }
+        self.shadow_test(s, opts.shadow_rays, rng, c, st, &mut acc);
+        to_f32(acc)
+    }
+
+    /// Adds the unshadowed contributions of `entries` at `s` to `acc`,
+    /// summed in f32 over short runs and in f64 across them.
+    fn sum_unshadowed(&self, s: &Shading, entries: &[CellEntry], dmin2: f32, acc: &mut [f64; 3]) {
+        let p = s.point.p;
+        let n = s.n;
+        let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
+        for run in entries.chunks(64) {
+            // Four independent lanes, so that the sums do not wait on each
+            // other and the arithmetic vectorises.
+            let mut lanes = [[0.0f32; 4]; 3];
+            let mut quads = run.chunks_exact(4);
+            for q in &mut quads {
+                let mut w = [[0.0f32; 4]; 3];
+                let mut nv = [[0.0f32; 4]; 3];
+                let mut fl = [[0.0f32; 4]; 3];
+                for l in 0..4 {
+                    let v = self
+                        .vpls
+                        .get(q[l].vpl as usize)
+                        .copied()
+                        .unwrap_or_default();
+                    for j in 0..3 {
+                        w[j][l] = v.pos[j] - p[j];
+                        nv[j][l] = v.normal[j];
+                        fl[j][l] = v.flux[j];
+                    }
+                }
+                for l in 0..4 {
+                    let d2 = w[0][l] * w[0][l] + w[1][l] * w[1][l] + w[2][l] * w[2][l];
+                    let cx = n.x * w[0][l] + n.y * w[1][l] + n.z * w[2][l];
+                    let cv = -(nv[0][l] * w[0][l] + nv[1][l] * w[1][l] + nv[2][l] * w[2][l]);
+                    let den = d2 * d2.max(dmin2);
+                    let ok = cx > 0.0 && cv > 0.0 && den > 0.0;
+                    let g = if ok { cx * cv / den } else { 0.0 };
+                    for j in 0..3 {
+                        lanes[j][l] += fl[j][l] * g;
+                    }
+                }
+            }
+            let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
+            for e in quads.remainder() {
+                let Some(v) = self.vpls.get(e.vpl as usize) else {
+                    continue;
+                };
+                let w = Vec3::from(v.pos) - p;
+                let d2 = w.length_squared();
+                let cx = n.dot(w);
+                let cv = -Vec3::from(v.normal).dot(w);
+                let den = d2 * d2.max(dmin2);
+                let g = if cx > 0.0 && cv > 0.0 && den > 0.0 {
+                    cx * cv / den
+                } else {
+                    0.0
+                };
+                sum[0] += v.flux[0] * g;
+                sum[1] += v.flux[1] * g;
+                sum[2] += v.flux[2] * g;
+            }
+            if sum.iter().all(|x| x.is_finite()) {
+                for j in 0..3 {
+                    acc[j] += f64::from(sum[j] * k[j]);
+                }
+            } else {
+                // An overflowing run: add its finite terms one by one.
+                for e in run {
+                    if let Some(contrib) = self.vpl(e).and_then(|v| vpl_contribution(v, s, dmin2)) {
+                        add(acc, contrib, 1.0);
+                    }
                 }
             }
         }
-        to_f32(acc)
+    }
+
+    /// Adds an unbiased estimate of the fully visible VPLs' sum from about
+    /// `m` of them: each is taken with a probability proportional to its
+    /// expected contribution in the cell (capped at 1, so the strongest are
+    /// always taken and cost no noise) and weighted by its inverse; the
+    /// draws are systematic (one random offset, evenly spaced).
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    fn sample_full(
+        &self,
+        s: &Shading,
+        cell: usize,
+        full: &[CellEntry],
+        m: u32,
+        dmin2: f32,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+        acc: &mut [f64; 3],
+    ) {
+        let mut weights = std::mem::take(&mut st.weights);
+        let table = &mut st.tables[cell % TABLE_SLOTS];
+        if table.key != Some((cell, m)) {
+            weights.clear();
+            let mut lo = 0.0f32;
+            for e in full {
+                weights.push((e.value - lo).max(0.0));
+                lo = e.value;
+            }
+            inclusion_probabilities(&weights, m, &mut table.p);
+            table.key = Some((cell, m));
+        }
+        st.weights = weights;
+        let table = &st.tables[cell % TABLE_SLOTS];
+        systematic(&table.p, rng.next_f32(), |i, p| {
+            c.vpl_evaluations += 1;
+            if let Some(contrib) = self
+                .vpl(&full[i])
+                .and_then(|v| vpl_contribution(v, s, dmin2))
+            {
+                add(acc, contrib, 1.0 / p);
+            }
+        });
     }
 
     fn vpl(&self, e: &CellEntry) -> Option<&Vpl> {
@@ -400,64 +689,101 @@ fn mis(a: f32, b: f32) -> f32 {
     a2 / (a2 + b * b)
 }
 
-/// Draws from a cell's importance table: the first entry whose inclusive CDF
-/// exceeds `u`, and that entry's probability.
-pub(crate) fn sample_cdf(full: &[CellEntry], u: f32) -> (usize, f32) {
-    let n = full.len();
-    let i = full.partition_point(|e| e.value <= u).min(n - 1);
-    let lo = if i == 0 { 0.0 } else { full[i - 1].value };
-    (i, full[i].value - lo)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn table(w: &[f32]) -> Vec<CellEntry> {
-        let total: f32 = w.iter().sum();
-        let mut acc = 0.0;
-        w.iter()
-            .enumerate()
-            .map(|(i, x)| {
-                acc += x;
-                CellEntry {
-                    vpl: i as u32,
-                    value: if i + 1 == w.len() { 1.0 } else { acc / total },
-                }
+    /// Deterministic pseudo-random weights in (0, 1], a few of them huge.
+    fn weights(n: usize) -> Vec<f32> {
+        let mut rng = Rng::new(7, 0, n as u64);
+        (0..n)
+            .map(|i| {
+                let w = rng.next_f32().max(1e-6);
+                if i % 17 == 3 { w * 1e4 } else { w }
             })
             .collect()
     }
 
     #[test]
-    fn cdf_sampling_is_unbiased_for_a_sum() {
-        // Estimating sum(f) with draws from the table: E[f(i)/p(i)] = sum(f).
-        let w = [1.0, 3.0, 0.5, 5.5];
-        let f = [2.0f64, 1.0, 7.0, 0.25];
-        let t = table(&w);
-        let n = 100_000;
-        let mut est = 0.0f64;
-        for j in 0..n {
-            let u = (j as f32 + 0.5) / n as f32;
-            let (i, p) = sample_cdf(&t, u);
-            est += f[i] / f64::from(p);
+    fn inclusion_probabilities_spend_the_budget_and_cap_at_one() {
+        let mut p = Vec::new();
+        for (n, budget) in [(100, 10u32), (1000, 64), (50, 49), (7, 3)] {
+            let w = weights(n);
+            inclusion_probabilities(&w, budget, &mut p);
+            assert_eq!(p.len(), n);
+            let sum: f64 = p.iter().map(|&x| f64::from(x)).sum();
+            assert!(
+                (sum - f64::from(budget)).abs() < 1e-3,
+                "n {n} budget {budget}: sum {sum}"
+            );
+            assert!(p.iter().all(|&x| x > 0.0 && x <= 1.0), "{p:?}");
+            // The huge weights are certain; the rest proportional.
+            if n >= 100 {
+                for i in (3..n).step_by(17) {
+                    assert_eq!(p[i], 1.0, "item {i}");
+                }
+            }
+            let free: Vec<(f32, f32)> = p
+                .iter()
+                .zip(&w)
+                .filter(|x| *x.0 < 1.0)
+                .map(|(&a, &b)| (a, b))
+                .collect();
+            if let Some(&(p0, w0)) = free.first() {
+                for &(pi, wi) in &free {
+                    assert!(
+                        (pi / wi - p0 / w0).abs() <= 1e-4 * (p0 / w0),
+                        "not proportional"
+                    );
+                }
+            }
         }
-        est /= n as f64;
-        let sum: f64 = f.iter().sum();
-        assert!((est / sum - 1.0).abs() < 1e-3, "{est} vs {sum}");
+        // No budget, or a budget above the count: everything, certainly.
+        for budget in [0u32, 100, 1000] {
+            inclusion_probabilities(&weights(100), budget, &mut p);
+            assert!(p.iter().all(|&x| x == 1.0));
+        }
+        // Zero weights are never drawn; all-zero weights draw nothing.
+        inclusion_probabilities(&[0.0, 1.0, 0.0, 1.0, 2.0], 2, &mut p);
+        assert_eq!(p[0], 0.0);
+        assert_eq!(p[2], 0.0);
+        inclusion_probabilities(&[0.0; 8], 2, &mut p);
+        assert!(p.iter().all(|&x| x == 0.0));
     }
 
     #[test]
-    fn cdf_edges_stay_in_range() {
-        let t = table(&[1.0, 0.0, 1.0]);
-        assert_eq!(sample_cdf(&t, 0.0).0, 0);
-        let (i, p) = sample_cdf(&t, 0.999_999_9);
-        assert_eq!(i, 2);
-        assert!(p > 0.0);
-        // A zero-weight entry is never drawn.
-        for j in 0..1000 {
-            let (i, _) = sample_cdf(&t, j as f32 / 1000.0);
-            assert_ne!(i, 1);
+    fn systematic_sampling_takes_each_item_with_its_probability() {
+        let mut p = Vec::new();
+        inclusion_probabilities(&weights(40), 9, &mut p);
+        let n = 200_000;
+        let mut hits = vec![0u32; p.len()];
+        for j in 0..n {
+            let u = (j as f32 + 0.5) / n as f32;
+            let mut taken = 0;
+            systematic(&p, u, |i, pi| {
+                assert_eq!(pi, p[i]);
+                hits[i] += 1;
+                taken += 1;
+            });
+            assert!((8..=10).contains(&taken), "{taken} draws for a budget of 9");
         }
+        for (i, &h) in hits.iter().enumerate() {
+            let f = f64::from(h) / f64::from(n);
+            assert!(
+                (f - f64::from(p[i])).abs() < 1e-4,
+                "item {i}: {f} vs {}",
+                p[i]
+            );
+        }
+        // Unbiased: the mean of sum_taken x_i / p_i is sum x_i.
+        let x: Vec<f64> = (0..p.len()).map(|i| (i as f64).sin().abs() + 0.1).collect();
+        let mut est = 0.0f64;
+        for j in 0..n {
+            let u = (j as f32 + 0.5) / n as f32;
+            systematic(&p, u, |i, pi| est += x[i] / f64::from(pi));
+        }
+        let sum: f64 = x.iter().sum();
+        assert!((est / f64::from(n) / sum - 1.0).abs() < 1e-3);
     }
 
     #[test]
