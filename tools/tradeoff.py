@@ -42,7 +42,7 @@ import svgplot  # noqa: E402
 # Sweep lists hold the values tried for one knob, the others at `base`.
 # ---------------------------------------------------------------------------
 
-KNOBS = ["light_paths", "cells", "cell_samples", "is_samples", "clamp", "spp"]
+KNOBS = ["light_paths", "cells", "cell_samples", "is_samples", "shadow_rays", "clamp", "spp"]
 BAKE_KNOBS = ["light_paths", "cells", "cell_samples"]
 
 # Sizes are chosen so that `make tradeoff` takes about 20 minutes and
@@ -58,23 +58,27 @@ SCENES = [
         "ref_spp": 1024,
         "path_spp": [1, 4, 16, 64],
         "base": {"light_paths": 1024, "cells": 8192, "cell_samples": 25,
-                 "is_samples": 0, "clamp": 0.05, "spp": 1},
+                 "is_samples": 0, "shadow_rays": 0, "clamp": 0.05, "spp": 1},
         "sweep": {
             "light_paths": [256, 512, 2048],
             "cells": [2048, 4096, 16384],
             "cell_samples": [9, 16],
             "is_samples": [16, 64, 256],
+            "shadow_rays": [4, 16, 64],
             "clamp": [0.0, 0.01, 0.2],
             "spp": [4],
         },
+        # Settings that change several render knobs at once (same bake).
+        "combos": [{"is_samples": 256, "shadow_rays": 16}, {"is_samples": 512, "shadow_rays": 32}],
         "quick": {
             "size": (96, 96),
             "ref_spp": 256,
             "path_spp": [1, 8],
             "base": {"light_paths": 512, "cells": 4096, "cell_samples": 25,
-                     "is_samples": 0, "clamp": 0.05, "spp": 1},
+                     "is_samples": 0, "shadow_rays": 0, "clamp": 0.05, "spp": 1},
             "sweep": {"light_paths": [128, 1024], "cells": [1024], "is_samples": [64],
-                      "clamp": [0.2], "spp": [4]},
+                      "shadow_rays": [16], "clamp": [0.2], "spp": [4]},
+            "combos": [{"is_samples": 256, "shadow_rays": 16}],
         },
     },
     {
@@ -86,22 +90,25 @@ SCENES = [
         "ref_spp": 1024,  # path tracing is noisy here (small lights behind doorways)
         "path_spp": [1, 4, 16],
         "base": {"light_paths": 400, "cells": 12500, "cell_samples": 25,
-                 "is_samples": 0, "clamp": 0.05, "spp": 1},
+                 "is_samples": 0, "shadow_rays": 0, "clamp": 0.05, "spp": 1},
         "sweep": {
             "light_paths": [100, 200],
             "cells": [3125, 6250],
             "cell_samples": [9],
             "is_samples": [16],
+            "shadow_rays": [8, 32, 128],
             "clamp": [0.01],
             "spp": [4],
         },
+        "combos": [{"is_samples": 256, "shadow_rays": 32}],
         "quick": {
             "size": (80, 60),
             "ref_spp": 128,
             "path_spp": [1, 8],
             "base": {"light_paths": 100, "cells": 5000, "cell_samples": 25,
-                     "is_samples": 0, "clamp": 0.05, "spp": 1},
-            "sweep": {"light_paths": [200], "cells": [2500]},
+                     "is_samples": 0, "shadow_rays": 0, "clamp": 0.05, "spp": 1},
+            "sweep": {"light_paths": [200], "cells": [2500], "shadow_rays": [32]},
+            "combos": [],
         },
     },
     {
@@ -113,20 +120,23 @@ SCENES = [
         "ref_spp": 256,
         "path_spp": [1, 4, 16],
         "base": {"light_paths": 200, "cells": 10000, "cell_samples": 25,
-                 "is_samples": 0, "clamp": 0.05, "spp": 1},
+                 "is_samples": 0, "shadow_rays": 0, "clamp": 0.05, "spp": 1},
         "sweep": {
             "light_paths": [100],
             "cells": [5000],
             "is_samples": [16],
+            "shadow_rays": [16, 64],
             "clamp": [0.01],
         },
+        "combos": [],
         "quick": {
             "size": (80, 60),
             "ref_spp": 64,
             "path_spp": [1, 8],
             "base": {"light_paths": 50, "cells": 2500, "cell_samples": 25,
-                     "is_samples": 0, "clamp": 0.05, "spp": 1},
-            "sweep": {"is_samples": [16]},
+                     "is_samples": 0, "shadow_rays": 0, "clamp": 0.05, "spp": 1},
+            "sweep": {"is_samples": [16], "shadow_rays": [32]},
+            "combos": [],
         },
     },
 ]
@@ -294,10 +304,12 @@ class Scene:
         return key
 
     # -- render -------------------------------------------------------------
-    def render(self, cache, mode, out, spp, clamp=0.05, is_samples=0, compare=None, seed=RENDER_SEED, label=""):
+    def render(self, cache, mode, out, spp, clamp=0.05, is_samples=0, compare=None, seed=RENDER_SEED, label="",
+               shadow_rays=0):
         stats_path = out[:-4] + ".stats.json"
         args = [cache, "--camera", self.camera, "-o", out, "--width", self.w, "--height", self.h,
                 "--spp", spp, "--mode", mode, "--clamp", fmt_num(clamp), "--is-samples", is_samples,
+                "--shadow-rays", shadow_rays,
                 "--seed", seed, "--stats", stats_path]
         if compare:
             args += ["--compare", compare]
@@ -337,14 +349,14 @@ class Scene:
             st = self.render(cache, "all-vpls", exr, s["spp"], s["clamp"], 0, compare=self.ref[0], label=tag)
             self.allvpls[akey] = (exr, st)
         a_exr, a_st = self.allvpls[akey]
-        lkey = akey + (s["is_samples"],)
+        lkey = akey + (s["is_samples"], s["shadow_rays"])
         if lkey not in self.lls:
-            out = os.path.join(self.run_dir, f"lls_{tag}_is{s['is_samples']}.exr")
-            lab = f"{tag} is={s['is_samples']}"
+            out = os.path.join(self.run_dir, f"lls_{tag}_is{s['is_samples']}_sr{s['shadow_rays']}.exr")
+            lab = f"{tag} is={s['is_samples']} sr={s['shadow_rays']}"
             l_vs_a = self.render(cache, "lls", out, s["spp"], s["clamp"], s["is_samples"], compare=a_exr,
-                                 label=lab + " (vs all-vpls)")
+                                 label=lab + " (vs all-vpls)", shadow_rays=s["shadow_rays"])
             l_vs_p = self.render(cache, "lls", out, s["spp"], s["clamp"], s["is_samples"], compare=self.ref[0],
-                                 label=lab + " (vs reference)")
+                                 label=lab + " (vs reference)", shadow_rays=s["shadow_rays"])
             self.lls[lkey] = (l_vs_a, l_vs_p)
         return a_st, self.lls[lkey][0], self.lls[lkey][1], bstats
 
@@ -498,26 +510,33 @@ def scene_summary(sc, rows, base):
            "rays/px lls | rays/px all | fallback pts | lls vs all rel_rmse | lls vs all relMSE | lls/all mean | "
            "lls vs path relMSE | all vs path relMSE |")
     sep = "|" + "---|" * (hdr.count("|") - 1)
+    def row(label, s):
+        sel = [r for r in rows if r["method"] in ("lls", "all-vpls") and all(r[k] == s[k] for k in KNOBS)]
+        if len(sel) < 2:
+            return []
+        l = next(r for r in sel if r["method"] == "lls")
+        a = next(r for r in sel if r["method"] == "all-vpls")
+        return [
+            f"| {label} | {l['vpls']:.0f} | {l['bake_s']:.2f} | {l['bake_shadow_rays']:.3g} | "
+            f"{l['cache_bytes'] / 2**20:.2f} | {100 * l['share_full']:.1f}/{100 * l['share_partial']:.1f} | "
+            f"{l['render_s']:.3f} | {a['render_s']:.3f} | {l['shadow_rays_px']:.1f} | {a['shadow_rays_px']:.1f} | "
+            f"{l['fallback_points']} | {l['rel_rmse_vs_allvpls']:.4f} | {l['relmse_vs_allvpls']:.2e} | "
+            f"{l['mean_ratio_vs_allvpls']:.4f} | "
+            f"{l['relmse_vs_path']:.2e} | {a['relmse_vs_path']:.2e} |"]
+
     for knob in KNOBS:
         vals = sorted(set([base[knob]] + list(cfg["sweep"].get(knob, []))))
         if len(vals) < 2:
             continue
         lines += [f"### {knob}", "", hdr, sep]
         for v in vals:
-            s = dict(base, **{knob: v})
-            sel = [r for r in rows if r["method"] in ("lls", "all-vpls") and all(r[k] == s[k] for k in KNOBS)]
-            if len(sel) < 2:
-                continue
-            l = next(r for r in sel if r["method"] == "lls")
-            a = next(r for r in sel if r["method"] == "all-vpls")
             mark = " (base)" if v == base[knob] else ""
-            lines.append(
-                f"| {fmt_num(v)}{mark} | {l['vpls']:.0f} | {l['bake_s']:.2f} | {l['bake_shadow_rays']:.3g} | "
-                f"{l['cache_bytes'] / 2**20:.2f} | {100 * l['share_full']:.1f}/{100 * l['share_partial']:.1f} | "
-                f"{l['render_s']:.3f} | {a['render_s']:.3f} | {l['shadow_rays_px']:.1f} | {a['shadow_rays_px']:.1f} | "
-                f"{l['fallback_points']} | {l['rel_rmse_vs_allvpls']:.4f} | {l['relmse_vs_allvpls']:.2e} | "
-                f"{l['mean_ratio_vs_allvpls']:.4f} | "
-                f"{l['relmse_vs_path']:.2e} | {a['relmse_vs_path']:.2e} |")
+            lines += row(f"{fmt_num(v)}{mark}", dict(base, **{knob: v}))
+        lines.append("")
+    if cfg.get("combos"):
+        lines += ["### render knobs combined", "", hdr, sep]
+        for combo in cfg["combos"]:
+            lines += row(", ".join(f"{k} {fmt_num(v)}" for k, v in combo.items()), dict(base, **combo))
         lines.append("")
     if path:
         lines += ["### path tracing", "", "| spp | t (s) | rays/px | rel_rmse vs ref | relMSE vs ref |",
@@ -603,6 +622,8 @@ def main():
                         msg = f"{knob} = {fmt_num(v)} NOT RUN (over budget): {e}"
                         print(f"[{runner.elapsed():7.1f} s] !!! {msg}", flush=True)
                         sc.skipped.append(msg)
+        for combo in cfg.get("combos", []):
+            rows += sc.rows_for("combo", dict(base, **combo))
         ratio_rows.append(ratios([r for r in rows if r["sweep"] == "base"], f"{sc.name} base"))
         done.append((sc, rows))
         write_scene(out, sc, rows)

@@ -98,7 +98,7 @@ struct Table {
 }
 
 /// Slots of [`GatherState`]'s table cache.
-const TABLE_SLOTS: usize = 64;
+const TABLE_SLOTS: usize = 256;
 
 /// Added to `f (1 - f)`, the spread of a partly visible VPL's visibility
 /// over its cell, when choosing which to shadow-test: the bake's fraction
