@@ -198,6 +198,13 @@ pub fn bake(
 
     let t = Instant::now();
     let vpls = vpl::generate(scene, &emitters, &tracer, params, progress);
+    // Stored in Morton order: consecutive VPLs are close in space, and so
+    // are consecutive entries of every light set (sorted by VPL index),
+    // which lets render's systematic sampling stratify them over space.
+    let vpls: Vec<_> = lightsets::spatial_order(&vpls)
+        .into_iter()
+        .map(|i| vpls[i as usize])
+        .collect();
     stats.insert("time_vpls_s".into(), t.elapsed().as_secs_f64());
     let on_light = vpls
         .iter()

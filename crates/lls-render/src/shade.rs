@@ -90,11 +90,12 @@ pub(crate) struct GatherState {
 }
 
 /// Inclusion probabilities of one cell's fully visible VPLs for a number of
-/// draws.
+/// draws, and their running sums.
 #[derive(Default)]
 struct Table {
     key: Option<(usize, u32)>,
     p: Vec<f32>,
+    cum: Vec<f64>,
 }
 
 /// Slots of [`GatherState`]'s table cache.
@@ -227,6 +228,38 @@ pub(crate) fn systematic(p: &[f32], u: f32, mut take: impl FnMut(usize, f32)) {
             take(i, pi.min(1.0));
             next += 1.0;
         }
+    }
+}
+
+/// The running sums of `p` (each clamped to `[0, 1]`, NaN as 0), as
+/// [`systematic`] accumulates them.
+pub(crate) fn running_sums(p: &[f32], cum: &mut Vec<f64>) {
+    cum.clear();
+    let mut acc = 0.0f64;
+    for &pi in p {
+        if pi > 0.0 {
+            acc += f64::from(pi.min(1.0));
+        }
+        cum.push(acc);
+    }
+}
+
+/// [`systematic`] with the running sums precomputed ([`running_sums`]):
+/// the same items, found by stepping from one point to the next instead of
+/// adding up every probability.
+pub(crate) fn systematic_in(p: &[f32], cum: &[f64], u: f32, mut take: impl FnMut(usize, f32)) {
+    let total = cum.last().copied().unwrap_or(0.0);
+    let mut next = f64::from(u);
+    let mut i = 0usize;
+    while next < total {
+        // The first item whose running sum passes `next`; the points
+        // increase, so the search walks on from the last one.
+        while cum.get(i).is_some_and(|&c| c <= next) {
+            i += 1;
+        }
+        let Some(&pi) = p.get(i) else { break };
+        take(i, pi.min(1.0));
+        next += 1.0;
     }
 }
 
@@ -538,19 +571,30 @@ impl Renderer<'_> {
                 lo = e.value;
             }
             inclusion_probabilities(&weights, m, &mut table.p);
+            running_sums(&table.p, &mut table.cum);
             table.key = Some((cell, m));
         }
         st.weights = weights;
         let table = &st.tables[cell % TABLE_SLOTS];
-        systematic(&table.p, rng.next_f32(), |i, p| {
-            c.vpl_evaluations += 1;
+        // Summed locally (in registers), then added to the pixel's total.
+        let mut sum = [0.0f32; 3];
+        let mut evals = 0u64;
+        systematic_in(&table.p, &table.cum, rng.next_f32(), |i, p| {
+            evals += 1;
             if let Some(contrib) = self
                 .vpl(&full[i])
                 .and_then(|v| vpl_contribution(v, s, dmin2))
             {
-                add(acc, contrib, 1.0 / p);
+                let w = 1.0 / p;
+                for k in 0..3 {
+                    sum[k] += contrib[k] * w;
+                }
             }
         });
+        c.vpl_evaluations += evals;
+        if sum.iter().all(|x| x.is_finite()) {
+            add(acc, sum, 1.0);
+        }
     }
 
     fn vpl(&self, e: &CellEntry) -> Option<&Vpl> {
@@ -774,6 +818,16 @@ mod tests {
                 "item {i}: {f} vs {}",
                 p[i]
             );
+        }
+        // The precomputed-sums variant takes the same items.
+        let mut cum = Vec::new();
+        running_sums(&p, &mut cum);
+        for j in 0..1000 {
+            let u = (j as f32 + 0.25) / 1000.0;
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            systematic(&p, u, |i, _| a.push(i));
+            systematic_in(&p, &cum, u, |i, _| b.push(i));
+            assert_eq!(a, b, "u {u}");
         }
         // Unbiased: the mean of sum_taken x_i / p_i is sum x_i.
         let x: Vec<f64> = (0..p.len()).map(|i| (i as f64).sin().abs() + 0.1).collect();
