@@ -490,8 +490,8 @@ fn a_single_cell() {
 }
 
 /// `--cell-samples 1` leaves every cell below the minimum sample count
-/// (4): no cell has a light set, every point falls back to testing every
-/// VPL, and lls equals all-vpls exactly. (Duplicate SSP positions are
+/// (4): no cell has a light set (none to borrow either), every point falls
+/// back to testing every VPL, and exact lls equals all-vpls exactly. (Duplicate SSP positions are
 /// covered by `kdtree_matches_linear_scan` in crates/lls-core/src/cells.rs,
 /// whose 5000-point case duplicates positions.)
 #[test]
@@ -516,7 +516,14 @@ fn cells_without_samples_fall_back_to_all_vpls() {
     let b = read_json(&st);
     assert_eq!(b["cells_without_set"], b["cells"], "{b}");
     let cam = path(CORNELL_CAM);
-    let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &[]);
+    // Exact lls (`--shadow-rays 0`): the fallback tests every VPL.
+    let (lls, st) = render_to(
+        &cache,
+        &cam,
+        &d.join("lls.exr"),
+        32,
+        &["--shadow-rays", "0"],
+    );
     let (all, _) = render_to(
         &cache,
         &cam,
@@ -751,4 +758,38 @@ fn sampled_estimators_converge_to_exact_lls() {
         errs[1] < errs[0] / 2.5,
         "error did not fall with spp: {errs:?}"
     );
+}
+
+/// Cells left without a light set (here: fewer than 14 of ~16 samples)
+/// lend their points to the nearest compatible cell that has one and
+/// covers them: most such points borrow a set instead of falling back to
+/// testing every VPL, and the image stays close to all-vpls.
+#[test]
+fn points_of_cells_without_a_set_borrow_a_neighbours() {
+    let d = scratch("extremes-borrow");
+    let st = d.join("bake.json");
+    let mut flags = QUICK.to_vec();
+    flags.extend(["--min-cell-samples", "14", "--stats", s(&st)]);
+    let cache = bake_to(&path(CORNELL), &d, "c.llsc", &flags);
+    let b = read_json(&st);
+    let without = b["cells_without_set"].as_f64().unwrap();
+    assert!(without > 0.1 * b["cells"].as_f64().unwrap(), "{b}");
+    let cam = path(CORNELL_CAM);
+    let exact = ["--shadow-rays", "0"];
+    let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 48, &exact);
+    let (all, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("all.exr"),
+        48,
+        &["--mode", "all-vpls"],
+    );
+    let borrowed = st["borrowed_cells"].as_u64().unwrap();
+    let fallback = st["fallback_points"].as_u64().unwrap();
+    println!("borrowed {borrowed}, fallback {fallback}");
+    // Without borrowing, all of them would fall back.
+    assert!(borrowed > 2 * fallback, "{st}");
+    let m = compare(&lls, &all).unwrap();
+    println!("{m:?}");
+    assert!(m.rel_rmse < 0.05, "{m:?}");
 }

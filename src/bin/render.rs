@@ -6,7 +6,7 @@ use lls_cache::{Cache, OpenOptions, hash_files};
 use lls_core::camera::{Camera, CameraDesc};
 use lls_core::image::{Image, compare};
 use lls_render::walk::CameraPath;
-use lls_render::{Counters, DEFAULT_CLAMP, Mode, RenderOptions, Renderer};
+use lls_render::{Counters, DEFAULT_CLAMP, DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -62,7 +62,7 @@ struct Args {
     is_samples: u32,
     /// Expected shadow rays per shading point toward partly visible VPLs,
     /// drawn by contribution, unbiased (0: test every one).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DEFAULT_SHADOW_RAYS)]
     shadow_rays: u32,
     /// Singularity clamp, relative to the scene radius (0: off).
     #[arg(long, default_value_t = DEFAULT_CLAMP)]

@@ -88,12 +88,16 @@ impl Default for RenderOptions {
             spp: 1,
             seed: 1,
             is_samples: 0,
-            shadow_rays: 0,
+            shadow_rays: DEFAULT_SHADOW_RAYS,
             clamp: DEFAULT_CLAMP,
             max_depth: 1000,
         }
     }
 }
+
+/// Default expected shadow rays per shading point toward partly visible
+/// VPLs (chosen from the measured time/error front; see BENCHMARKS.md).
+pub const DEFAULT_SHADOW_RAYS: u32 = 64;
 
 /// Default singularity clamp, relative to the scene radius (chosen by the
 /// error against `path`; see BENCHMARKS.md).
