@@ -456,8 +456,10 @@ fn a_million_light_paths() {
     assert!(img.mean()[0] > 0.0);
 }
 
-/// One cell: the bake and both VPL modes work; most points are
-/// incompatible with the only cell and fall back to all VPLs.
+/// One requested cell: the bake and both VPL modes work. The one SSP covers
+/// one wall; the bake adds a few cells (at most 1/8 of the request + 16) for
+/// the surfaces it cannot cover, and points beyond those fall back to all
+/// VPLs.
 #[test]
 fn a_single_cell() {
     let d = scratch("extremes-one-cell");
@@ -483,7 +485,8 @@ fn a_single_cell() {
         32,
         &["--mode", "all-vpls"],
     );
-    assert_eq!(st["cells"].as_u64(), Some(1));
+    let cells = st["cells"].as_u64().unwrap();
+    assert!((1..=17).contains(&cells), "{st}");
     let m = compare(&lls, &all).unwrap();
     println!("one cell lls vs all-vpls: {m:?}, stats {st}");
     assert!((m.mean_ratio - 1.0).abs() < 0.05, "{m:?}");

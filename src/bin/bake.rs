@@ -164,8 +164,9 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
         g("vpls_bounced")
     );
     println!(
-        "cells      {} ({} without a light set), samples per cell mean {:.1} min {} max {}, {} unassigned",
+        "cells      {} ({} added to cover missed surfaces, {} without a light set), samples per cell mean {:.1} min {} max {}, {} unassigned",
         g("cells"),
+        g("cells_for_coverage"),
         g("cells_without_set"),
         g("samples_per_cell_mean"),
         g("samples_per_cell_min"),

@@ -11,7 +11,9 @@
 //! over them; further hits, drawn from an independent stream of lines, are
 //! assigned to their nearest compatible SSP by the same lookup render uses
 //! ([`lls_core::cells::KdTree::nearest_compatible`]) and become the cell's
-//! sample points, with the SSP itself.
+//! sample points, with the SSP itself. Sample hits that no SSP accepts
+//! (surfaces the SSP lines missed) make extra SSPs, so every sampled
+//! surface has a cell.
 
 use crate::{BakeParams, Progress, streams};
 use glam::Vec3;
@@ -51,6 +53,9 @@ pub struct CellSet {
     pub samples: Vec<SidePoint>,
     /// Sample hits no compatible SSP accepted.
     pub unassigned: u64,
+    /// SSPs added (beyond the requested count) on surfaces the first SSPs
+    /// missed; they are the last cells.
+    pub coverage_cells: u64,
     /// Global lines cast for SSPs and for samples.
     pub lines: u64,
 }
@@ -77,6 +82,7 @@ impl CellSet {
             counts.iter().copied().max().unwrap_or(0) as f64,
         );
         stats.insert("samples_unassigned".into(), self.unassigned as f64);
+        stats.insert("cells_for_coverage".into(), self.coverage_cells as f64);
         stats.insert("global_lines".into(), self.lines as f64);
         stats.insert("cell_max_dist".into(), f64::from(self.rule.max_dist));
     }
@@ -218,10 +224,57 @@ pub fn build(
         progress,
     );
     let tree = KdTree::new(&kd_nodes, &ssps);
-    let owner: Vec<Option<u32>> = raw
+    let mut owner: Vec<Option<u32>> = raw
         .par_iter()
         .map(|s| tree.nearest_compatible(s.point.p, s.normal, &rule))
         .collect();
+    // Surfaces no SSP covers (a narrow face that no SSP line happened to
+    // hit, such as a door jamb or a table leg at high cell counts) still
+    // get sample hits, which no cell accepts: such hits, in line order,
+    // become extra SSPs wherever none of the extra ones accepts them yet,
+    // and the samples are assigned again, so that every sampled surface has
+    // a cell and render does not fall back to testing every VPL there.
+    let mut ssps = ssps;
+    let mut ssp_points = ssp_points;
+    let mut kd_nodes = kd_nodes;
+    let mut is_ssp = vec![false; raw.len()];
+    let first_extra = ssps.len();
+    let cap = ssps.len() / 8 + 16;
+    for (i, s) in raw.iter().enumerate() {
+        if owner[i].is_some() || ssps.len() - first_extra >= cap {
+            continue;
+        }
+        let covered = ssps[first_extra..].iter().any(|x| {
+            rule.accepts(s.point.p, s.normal, Vec3::from(x.pos), Vec3::from(x.normal))
+                .is_some()
+        });
+        if !covered {
+            is_ssp[i] = true;
+            ssps.push(Ssp {
+                pos: s.point.p.to_array(),
+                normal: s.normal.to_array(),
+                triangle: s.point.triangle,
+                cell: ssps.len() as u32,
+            });
+            ssp_points.push(*s);
+        }
+    }
+    let coverage_cells = (ssps.len() - first_extra) as u64;
+    if coverage_cells > 0 {
+        kd_nodes = build_kdtree(&ssps);
+        let tree = KdTree::new(&kd_nodes, &ssps);
+        owner = raw
+            .par_iter()
+            .zip(&is_ssp)
+            .map(|(s, &own)| {
+                if own {
+                    None
+                } else {
+                    tree.nearest_compatible(s.point.p, s.normal, &rule)
+                }
+            })
+            .collect();
+    }
     progress.done();
     // Counting sort by cell, keeping line order within a cell.
     let mut offsets = vec![0u32; ssps.len() + 1];
@@ -238,7 +291,7 @@ pub fn build(
         .collect();
     order.sort_unstable();
     let samples: Vec<SidePoint> = order.iter().map(|&(_, i)| raw[i]).collect();
-    let unassigned = (raw.len() - samples.len()) as u64;
+    let unassigned = (raw.len() - samples.len()) as u64 - coverage_cells;
     CellSet {
         ssps,
         ssp_points,
@@ -247,6 +300,7 @@ pub fn build(
         offsets,
         samples,
         unassigned,
+        coverage_cells,
         lines: lines_a + lines_b,
     }
 }
