@@ -423,6 +423,309 @@ impl Segment {
     }
 }
 
+/// The unit roundoff of `f32` arithmetic, `2^-24`.
+const U32: f64 = f32::EPSILON as f64 * 0.5;
+
+/// A bound on how far [`offset_ray_origin`]`(p, p_err, n, w)` can move `p`
+/// (Euclidean distance, any `w`): the offset `dot(|n|, p_err) * |n_i|` per
+/// axis, its rounding, the rounding of `p + offset` and the one-ulp step
+/// away from `p`, each bounded with room to spare. Infinite or NaN for
+/// non-finite input.
+#[inline]
+fn offset_bound(p: Vec3, p_err: Vec3, n: Vec3) -> f64 {
+    let na = n.as_dvec3().abs();
+    let dist = na.dot(p_err.as_dvec3()) * (1.0 + 8.0 * U32);
+    let off = dist * na.max_element() * (1.0 + 4.0 * U32);
+    let per_axis = off + 4.0 * U32 * (p.as_dvec3().abs().max_element() + off) + 1e-44;
+    3f64.sqrt() * per_axis * (1.0 + 1e-9)
+}
+
+/// The first end of shadow rays toward a [`Fan`]: a surface point with a
+/// bound on how far its ray origin lies from it once offset.
+#[derive(Clone, Copy, Debug)]
+pub struct FanOrigin {
+    p: DVec3,
+    bound: f64,
+}
+
+impl FanOrigin {
+    /// The origin data of the shadow rays [`Segment::between`] makes from
+    /// `from`.
+    #[inline]
+    pub fn new(from: &SurfacePoint) -> FanOrigin {
+        let ok = from.p.is_finite() && from.p_err.is_finite() && from.ng.is_finite();
+        FanOrigin {
+            p: from.p.as_dvec3(),
+            bound: if ok {
+                offset_bound(from.p, from.p_err, from.ng)
+            } else {
+                f64::INFINITY
+            },
+        }
+    }
+
+    /// A bound on the distance between the point and the origin of any
+    /// shadow ray leaving it (infinite for non-finite input).
+    #[inline]
+    pub fn offset_bound(&self) -> f64 {
+        self.bound
+    }
+}
+
+/// Shadow rays that all end at one point (the *apex*, a VPL), for deciding
+/// most of their triangle tests without building the rays.
+///
+/// Every ray [`Segment::between`]`(from, to_p, to_err, to_n)` from a point
+/// whose offset origin lies within `r_o` of it and whose distance to `to_p`
+/// is at most `d_hi` runs, up to its end offsets, along the line from
+/// the point to the apex. Per triangle, [`Fan::triangle`] precomputes the
+/// planes through the apex and each edge, and the triangle's plane; a ray
+/// then needs four dot products ([`FanTriangle::blocks`]), and a verdict is
+/// returned only where the exact test provably agrees (see there).
+#[derive(Clone, Copy, Debug)]
+pub struct Fan {
+    /// The apex, `to_p`.
+    a: DVec3,
+    /// Bound on the distance from the apex to `o + d`, the line point the
+    /// ray's (rounded) direction `d` reaches from its origin `o`: the end's
+    /// offset and the rounding of `d`.
+    rho_q: f64,
+    /// Bound on the origins' offsets.
+    r_o: f64,
+    /// Bound on the distance from a ray's point to the apex, and the
+    /// squares of the shortest and longest distances admitted.
+    d_hi: f64,
+    d_lo2: f64,
+    d_hi2: f64,
+    /// Bound on the coordinates' magnitude of the apex and the points.
+    scale: f64,
+    ok: bool,
+}
+
+/// A ray of a [`Fan`]: the vector from its point to the apex.
+#[derive(Clone, Copy, Debug)]
+pub struct FanRay {
+    d: DVec3,
+    /// `|d|^2`.
+    l2: f64,
+}
+
+/// A triangle prepared for the rays of one [`Fan`].
+#[derive(Clone, Copy, Debug)]
+pub struct FanTriangle {
+    /// A zero-area (or non-finite) triangle: the exact test never hits.
+    never: bool,
+    /// Whether the apex lies clearly on one side of the plane (no plane
+    /// verdict otherwise).
+    a_clear: bool,
+    /// Unit normal oriented so that the apex is on its negative side, and
+    /// the apex's signed distance (`<= 0`).
+    hm: DVec3,
+    ga: f64,
+    /// A ray's point is clearly beyond the plane when its signed distance
+    /// exceeds `sx_lo`, clearly on the apex's side below `-sx_lo`, and the
+    /// plane is crossed before the segment's end (`t < t_max`) when it is
+    /// at most `sx_hi` and the ray's squared length at least `hit_l2`.
+    sx_lo: f64,
+    sx_hi: f64,
+    hit_l2: f64,
+    /// Edge-plane normals `(v_k - apex) x (v_{k+1} - v_k)` and their bounds.
+    n: [DVec3; 3],
+    b: [f64; 3],
+}
+
+/// Bound factor of the `f32` edge functions' rounding: `44 * 2^-24 =
+/// 2.6e-6` suffices (see [`FanTriangle::blocks`]); this is four times that.
+const FAN_EDGE_K: f64 = 1e-5;
+
+/// Plane margin relative to the coordinates' magnitude (the one of the
+/// bake's side tests): far above any `f64` rounding of the plane values and
+/// of the distance along the ray.
+const FAN_PLANE_REL: f64 = 1e-5;
+
+impl Fan {
+    /// The rays toward `to_p` (error bound `to_err`, normal `to_n`) from
+    /// points whose offset origins lie within `r_o` of them
+    /// ([`FanOrigin::offset_bound`]) and whose distance to `to_p` is at
+    /// most `d_hi`. Points outside those bounds, or too close to `to_p`,
+    /// get no [`FanRay`].
+    pub fn new(to_p: Vec3, to_err: Vec3, to_n: Vec3, r_o: f64, d_hi: f64) -> Fan {
+        let a = to_p.as_dvec3();
+        let rho_v = offset_bound(to_p, to_err, to_n);
+        let d_hi = d_hi * (1.0 + 1e-9);
+        // The direction d = fl(end - o) misses the true end by half an ulp
+        // per axis.
+        let rho_q = rho_v + 2.0 * U32 * (d_hi + r_o + rho_v);
+        let scale = a.abs().max_element() + d_hi + r_o;
+        // A ray must be longer than both offsets together, so that its
+        // direction cannot be zero (nor the ray spawn fail).
+        let d_lo = 2.0 * (r_o + rho_q) + 1e-30;
+        let ok = to_p.is_finite()
+            && rho_v.is_finite()
+            && r_o >= 0.0
+            && r_o.is_finite()
+            && d_lo <= d_hi
+            && scale <= 1e15;
+        Fan {
+            a,
+            rho_q,
+            r_o,
+            d_hi,
+            d_lo2: d_lo * d_lo,
+            d_hi2: d_hi * d_hi,
+            scale,
+            ok,
+        }
+    }
+
+    /// The ray from `from` to the apex, or `None` when `from` is outside the
+    /// fan's bounds (such rays must be tested exactly). When it is `Some`,
+    /// `Segment::between` for the same point and end is `Some` too.
+    #[inline]
+    pub fn ray(&self, from: &FanOrigin) -> Option<FanRay> {
+        let d = self.a - from.p;
+        let l2 = d.length_squared();
+        (self.ok && from.bound <= self.r_o && l2 >= self.d_lo2 && l2 <= self.d_hi2)
+            .then_some(FanRay { d, l2 })
+    }
+
+    /// `tri` prepared for this fan's rays; `None` when the bounds cannot be
+    /// guaranteed (huge coordinates, or a fan without valid bounds).
+    pub fn triangle(&self, tri: &Triangle) -> Option<FanTriangle> {
+        if !self.ok {
+            return None;
+        }
+        let never = FanTriangle {
+            never: true,
+            a_clear: false,
+            hm: DVec3::ZERO,
+            ga: 0.0,
+            sx_lo: 0.0,
+            sx_hi: 0.0,
+            hit_l2: 0.0,
+            n: [DVec3::ZERO; 3],
+            b: [0.0; 3],
+        };
+        if is_degenerate(tri) {
+            return Some(never);
+        }
+        let v = tri
+            .v
+            .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+        let scale = v[0]
+            .abs()
+            .max(v[1].abs())
+            .max(v[2].abs())
+            .max_element()
+            .max(self.scale);
+        if !(scale <= 1e15) {
+            return None;
+        }
+        let (r_o, rho_q) = (self.r_o, self.rho_q);
+        let mu = FAN_PLANE_REL * scale;
+        let nrm = (v[1] - v[0]).cross(v[2] - v[0]);
+        let m = nrm / nrm.length();
+        let g = m.dot(self.a - v[0]);
+        let (hm, ga) = if g > 0.0 { (-m, -g) } else { (m, g) };
+        let a_clear = ga < -(rho_q + mu);
+        // Bounds on |d - (apex - point)| and on |d|.
+        let dd = rho_q + r_o;
+        let dmax = self.d_hi + dd;
+        let w = v.map(|vk| vk - self.a);
+        let lw = w.map(|wk| wk.length());
+        // |v_k - o|.
+        let l = lw.map(|x| x + self.d_hi + r_o);
+        let mut n = [DVec3::ZERO; 3];
+        let mut b = [0.0; 3];
+        for k in 0..3 {
+            let e = v[(k + 1) % 3] - v[k];
+            let le = e.length();
+            n[k] = w[k].cross(e);
+            b[k] = (le * (rho_q * dmax + lw[k] * dd)
+                + dmax * (FAN_EDGE_K * l[k] * l[(k + 1) % 3] + 1e-37)
+                + 1e-14 * lw[k] * le * dmax)
+                * (1.0 + 1e-6);
+        }
+        // The crossing must come before t_max = 1 - SHADOW_EPSILON with room
+        // for the f64 rounding of t. That t is the barycentric interpolation
+        // of the vertices' depths |z'_k| <= sqrt(3) l_k / |d|, with weights
+        // e_k / sum(e) whose relative error is below 2e-9 (the f64 edge
+        // functions' error, about 6e-15 l_k l_{k+1}, against the margin
+        // |E_k| >= 1e-5 l_k l_{k+1}): below 3.5e-9 lmax / |d|. Hits are
+        // decided only for rays at least 2e-3 lmax long, where that is below
+        // 1.75e-6, and t must stay below t_max - 4e-6.
+        let lmax = l[0].max(l[1]).max(l[2]);
+        let hit_len = dd + 2e-3 * lmax;
+        let tau = f64::from(1.0 - SHADOW_EPSILON) - 4e-6;
+        let kappa = (1.0 - tau) / tau * (1.0 + 1e-6);
+        let sx_lo = r_o + mu;
+        let sx_hi = (-ga - rho_q - mu) / kappa - r_o - mu;
+        Some(FanTriangle {
+            never: false,
+            a_clear,
+            hm,
+            ga,
+            sx_lo,
+            sx_hi,
+            hit_l2: hit_len * hit_len,
+            n,
+            b,
+        })
+    }
+}
+
+impl FanTriangle {
+    /// The verdict of `Segment::between(from, ..).blocked_by(tri)` for the
+    /// fan's ray from `from` where it is certain, else `None`.
+    ///
+    /// Why it is certain. Let `o` be the ray's origin, `d` its direction and
+    /// `q = o + d`; `|o - x| <= r_o` and `|q - apex| <= rho_q`. The
+    /// watertight test's edge function for the edge `v_k v_{k+1}` is, in
+    /// exact arithmetic, `E_k = det[v_k - q, v_{k+1} - v_k, d] / d_z` (the
+    /// shear has determinant one; `d_z` is the dominant component), and its
+    /// `f32` evaluation differs from it by at most `44 u |v_k - o| |v_{k+1}
+    /// - o|` (`u = 2^-24`; four roundings in each sheared coordinate, three
+    /// in the products and the difference). Here `F_k = n_k . (apex - x)`
+    /// with `n_k = (v_k - apex) x (v_{k+1} - v_k)` differs from `E_k d_z` by
+    /// at most `|e_k| (rho_q |d| + |v_k - apex| |d - (apex - x)|)`; `b_k`
+    /// adds both bounds (and the `f64` rounding of `F_k`). So `F_k > b_k`
+    /// for all `k` (or `< -b_k` for all) makes the `f32` edge test pass,
+    /// and the `f64` one too, whose rounding is `2^29` times smaller; one
+    /// `F_k > b_k` with another `F_j < -b_j` makes it fail.
+    ///
+    /// The plane: the point `x` and the apex lie clearly (by the offsets
+    /// plus `1e-5` of the coordinates' magnitude) on opposite sides, so the
+    /// line crosses the plane between `o` and `q`, far from `o` compared to
+    /// the `f64` error bound of `t` of the `t > 0` test, and (`sx_hi`) at
+    /// `t <= t_max - eta`, where `eta` exceeds the `f64` error of `t`; with
+    /// the edge test passed, the hit is reported. Both clearly on the same
+    /// side: the segment cannot cross the plane and no hit is reported.
+    /// Zero-area triangles never hit.
+    #[inline]
+    pub fn blocks(&self, r: &FanRay) -> Option<bool> {
+        if self.never {
+            return Some(false);
+        }
+        let f = self.n.map(|n| n.dot(r.d));
+        let b = self.b;
+        let pos = [f[0] > b[0], f[1] > b[1], f[2] > b[2]];
+        let neg = [f[0] < -b[0], f[1] < -b[1], f[2] < -b[2]];
+        if (pos[0] || pos[1] || pos[2]) && (neg[0] || neg[1] || neg[2]) {
+            return Some(false);
+        }
+        if !self.a_clear {
+            return None;
+        }
+        // The point's signed distance: g(x) = g(apex) - m . (apex - x).
+        let sx = self.ga - self.hm.dot(r.d);
+        if sx < -self.sx_lo {
+            return Some(false);
+        }
+        let inside = (pos[0] && pos[1] && pos[2]) || (neg[0] && neg[1] && neg[2]);
+        (inside && sx > self.sx_lo && sx <= self.sx_hi && r.l2 >= self.hit_l2).then_some(true)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -600,5 +903,247 @@ mod tests {
         assert!(o.y > a.y, "origin offset toward b along +y");
         assert!((o + d).x > b.x, "end offset toward a along +x");
         assert!((o - a).length() < 1e-4 && (o + d - b).length() < 1e-4);
+    }
+
+    /// A random unit vector.
+    fn unit(rng: &mut SplitMix) -> Vec3 {
+        loop {
+            let v = Vec3::new(
+                rng.f() * 2.0 - 1.0,
+                rng.f() * 2.0 - 1.0,
+                rng.f() * 2.0 - 1.0,
+            );
+            if v.length_squared() > 0.05 && v.length_squared() <= 1.0 {
+                return v.normalize();
+            }
+        }
+    }
+
+    /// A point on a random small triangle around `c` (so that it carries
+    /// the error bound and normal of a real surface point).
+    fn surface_point(rng: &mut SplitMix, c: Vec3, size: f32) -> SurfacePoint {
+        let e1 = unit(rng) * size;
+        let e2 = unit(rng) * size;
+        let t = Triangle {
+            v: [
+                (c - e1 - e2).to_array(),
+                (c + e1).to_array(),
+                (c + e2).to_array(),
+            ],
+        };
+        let (u, w) = (rng.f(), rng.f());
+        let (b1, b2) = if u + w > 1.0 {
+            (1.0 - u, 1.0 - w)
+        } else {
+            (u, w)
+        };
+        SurfacePoint::from_barycentric(&t, 0, 1.0 - b1 - b2, b1, b2)
+    }
+
+    /// Checks every decided verdict of the fan against the exact test and
+    /// returns (decided, total).
+    fn check_fan(origins: &[SurfacePoint], apex: &SurfacePoint, tris: &[Triangle]) -> (u64, u64) {
+        let fo: Vec<FanOrigin> = origins.iter().map(FanOrigin::new).collect();
+        let r_o = fo.iter().map(|o| o.offset_bound()).fold(0.0, f64::max);
+        let a = apex.p.as_dvec3();
+        let d_hi = origins
+            .iter()
+            .map(|o| (o.p.as_dvec3() - a).length())
+            .fold(0.0, f64::max);
+        let fan = Fan::new(apex.p, apex.p_err, apex.ng, r_o, d_hi);
+        let (mut decided, mut total) = (0, 0);
+        for t in tris {
+            let Some(ft) = fan.triangle(t) else {
+                continue;
+            };
+            for (o, f) in origins.iter().zip(&fo) {
+                let Some(r) = fan.ray(f) else {
+                    continue;
+                };
+                let seg = Segment::between(o, apex.p, apex.p_err, apex.ng)
+                    .expect("a fan ray's segment exists");
+                total += 1;
+                if let Some(v) = ft.blocks(&r) {
+                    decided += 1;
+                    assert_eq!(
+                        v,
+                        seg.blocked_by(t),
+                        "fan verdict differs: {t:?} from {:?} to {:?}",
+                        o.p,
+                        apex.p
+                    );
+                }
+            }
+        }
+        (decided, total)
+    }
+
+    #[test]
+    fn fan_verdicts_agree_with_the_exact_test_on_random_rays() {
+        let mut rng = SplitMix(21);
+        let (mut decided, mut total) = (0, 0);
+        for _ in 0..400 {
+            let s = 10f32.powi((rng.next_u64() % 7) as i32 - 3);
+            let off = Vec3::splat(10f32.powi((rng.next_u64() % 5) as i32) * (rng.f() - 0.5));
+            let ac = off + unit(&mut rng) * s;
+            let apex = surface_point(&mut rng, ac, s * 0.1);
+            let cell = off + unit(&mut rng) * s;
+            let origins: Vec<SurfacePoint> = (0..24)
+                .map(|_| {
+                    let c = cell + unit(&mut rng) * s * 0.1 * rng.f();
+                    surface_point(&mut rng, c, s * 0.05)
+                })
+                .collect();
+            let tris: Vec<Triangle> = (0..40)
+                .map(|_| {
+                    // Between the cell and the apex, of random size.
+                    let c = cell.lerp(apex.p, rng.f()) + unit(&mut rng) * s * 0.2 * rng.f();
+                    let r = s * 0.5 * rng.f();
+                    Triangle {
+                        v: [
+                            (c + unit(&mut rng) * r).to_array(),
+                            (c + unit(&mut rng) * r).to_array(),
+                            (c + unit(&mut rng) * r).to_array(),
+                        ],
+                    }
+                })
+                .collect();
+            let (d, t) = check_fan(&origins, &apex, &tris);
+            // Where the geometry is not much smaller than its coordinates,
+            // nearly every test is decided.
+            if s >= 1e-2 * off.x.abs() {
+                decided += d;
+                total += t;
+            }
+        }
+        assert!(total > 100_000, "{total} rays tested");
+        assert!(
+            decided as f64 > 0.98 * total as f64,
+            "{decided} of {total} decided"
+        );
+    }
+
+    #[test]
+    fn fan_verdicts_agree_with_the_exact_test_near_edges_planes_and_ends() {
+        let mut rng = SplitMix(5);
+        let (mut decided, mut total) = (0, 0);
+        for trial in 0..4000 {
+            let s = 10f32.powi((rng.next_u64() % 5) as i32 - 2);
+            let off = Vec3::splat(10f32.powi((rng.next_u64() % 4) as i32) * (rng.f() - 0.5));
+            // Every other trial with exact points (no error bound, so no
+            // offsets): then only the margins for rounding separate the
+            // verdicts from the exact test's.
+            let exact = |mut p: SurfacePoint| {
+                if trial % 2 == 1 {
+                    p.p_err = Vec3::ZERO;
+                }
+                p
+            };
+            let ac = off + unit(&mut rng) * s;
+            let apex = exact(surface_point(&mut rng, ac, s * 0.1));
+            let cell = off + unit(&mut rng) * s;
+            let origins: Vec<SurfacePoint> = (0..8)
+                .map(|_| {
+                    let c = cell + unit(&mut rng) * s * 0.05 * rng.f();
+                    exact(surface_point(&mut rng, c, s * 0.05))
+                })
+                .collect();
+            let mut tris = Vec::new();
+            for o in &origins {
+                let (x, a) = (o.p, apex.p);
+                let len = (a - x).length();
+                let side = unit(&mut rng).cross(a - x).normalize_or_zero();
+                let side2 = side.cross(a - x).normalize_or_zero();
+                let eps = len * 10f32.powi(-((rng.next_u64() % 12) as i32));
+                let sgn = if rng.f() < 0.5 { -1.0 } else { 1.0 };
+                // An edge passing at eps from the line, a vertex at eps from
+                // it, and shared edges through a point of the line.
+                let lam = rng.f();
+                let p = x.lerp(a, lam);
+                let big = len * (0.01 + rng.f());
+                let q = p + side * eps * sgn;
+                tris.push(Triangle {
+                    v: [
+                        (q - side2 * big).to_array(),
+                        (q + side2 * big).to_array(),
+                        (q + side * big + (a - x) * 0.1 * rng.f()).to_array(),
+                    ],
+                });
+                tris.push(Triangle {
+                    v: [
+                        q.to_array(),
+                        (q + side * big + side2 * big).to_array(),
+                        (q + side * big - side2 * big).to_array(),
+                    ],
+                });
+                tris.push(Triangle {
+                    v: [
+                        p.to_array(),
+                        (p + side * big).to_array(),
+                        (p + side2 * big).to_array(),
+                    ],
+                });
+                tris.push(Triangle {
+                    v: [
+                        p.to_array(),
+                        (p + side2 * big).to_array(),
+                        (p - side * big).to_array(),
+                    ],
+                });
+                // A plane through (or eps from) either end, and a crossing
+                // near the segment's end (t_max = 1 - 1e-4).
+                for end in [x, a, x.lerp(a, 1.0 - 1e-4), x.lerp(a, 1.0 - 1e-4 * rng.f())] {
+                    let c = end + (a - x).normalize() * eps * sgn;
+                    tris.push(Triangle {
+                        v: [
+                            (c + side * big * 3.0).to_array(),
+                            (c - side * big + side2 * big * 2.0).to_array(),
+                            (c - side * big - side2 * big * 2.0).to_array(),
+                        ],
+                    });
+                }
+            }
+            // Degenerate ones never hit.
+            let p = cell.lerp(apex.p, 0.5);
+            tris.push(Triangle {
+                v: [
+                    p.to_array(),
+                    (p + Vec3::X).to_array(),
+                    (p + 2.0 * Vec3::X).to_array(),
+                ],
+            });
+            let (d, t) = check_fan(&origins, &apex, &tris);
+            decided += d;
+            total += t;
+        }
+        assert!(total > 50_000, "{total} rays tested");
+        assert!(decided > total / 2, "{decided} of {total} decided");
+    }
+
+    #[test]
+    fn fan_rays_outside_the_bounds_are_refused() {
+        let mut rng = SplitMix(9);
+        let apex = surface_point(&mut rng, Vec3::new(1.0, 2.0, 3.0), 0.1);
+        let o = surface_point(&mut rng, Vec3::new(-1.0, 0.0, 0.5), 0.1);
+        let fo = FanOrigin::new(&o);
+        let dist = (o.p.as_dvec3() - apex.p.as_dvec3()).length();
+        let fan = |r_o: f64, d_hi: f64| Fan::new(apex.p, apex.p_err, apex.ng, r_o, d_hi);
+        assert!(fan(fo.offset_bound(), dist).ray(&fo).is_some());
+        assert!(fan(fo.offset_bound() * 0.5, dist).ray(&fo).is_none());
+        assert!(fan(fo.offset_bound(), dist * 0.99).ray(&fo).is_none());
+        // A point at the apex: no ray.
+        let at = FanOrigin::new(&apex);
+        assert!(fan(at.offset_bound(), dist).ray(&at).is_none());
+        // Non-finite input.
+        let bad = SurfacePoint {
+            p: Vec3::new(f32::NAN, 0.0, 0.0),
+            ..o
+        };
+        assert!(fan(1.0, 1e9).ray(&FanOrigin::new(&bad)).is_none());
+        assert!(
+            Fan::new(Vec3::splat(f32::INFINITY), apex.p_err, apex.ng, 1.0, 1e9)
+                .triangle(&tri([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+                .is_none()
+        );
     }
 }
