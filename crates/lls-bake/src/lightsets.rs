@@ -25,7 +25,7 @@ use crate::{BakeParams, Progress};
 use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
 use lls_core::cells::{CellRule, KdTree};
-use lls_core::ray::Segment;
+use lls_core::ray::{Fan, FanOrigin, FanRay, FanTriangle, Segment};
 use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
 use lls_core::scene::luminance;
 use rayon::prelude::*;
@@ -311,6 +311,9 @@ struct Blocker {
     /// Largest coordinate magnitude of the vertices.
     scale: f64,
     ok: bool,
+    /// The triangle prepared for the rays of pair `fan_pair` (0: none yet).
+    fan: Option<FanTriangle>,
+    fan_pair: u64,
 }
 
 impl Blocker {
@@ -339,6 +342,8 @@ impl Blocker {
             h,
             scale: v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element(),
             ok,
+            fan: None,
+            fan_pair: 0,
         }
     }
 
@@ -402,6 +407,39 @@ impl OccluderCache {
         for i in 0..self.len() {
             let t = self.items[i].tri;
             if tris.get(t as usize).is_some_and(|tri| seg.blocked_by(tri)) {
+                self.bump(i);
+                return true;
+            }
+        }
+        false
+    }
+
+    /// [`OccluderCache::blocks`] for a ray of the fan of pair `pair` (a
+    /// number no other pair of the cell uses): the same verdicts, in the
+    /// same order, with the same reordering, decided by the fan's test
+    /// where it is certain and by the exact test on `seg()` elsewhere.
+    fn blocks_fan(
+        &mut self,
+        ray: &FanRay,
+        fan: &Fan,
+        pair: u64,
+        tris: &[Triangle],
+        seg: &mut dyn FnMut() -> Option<Segment>,
+    ) -> bool {
+        for i in 0..self.len() {
+            let b = &mut self.items[i];
+            let Some(tri) = tris.get(b.tri as usize) else {
+                continue;
+            };
+            if b.fan_pair != pair {
+                b.fan = fan.triangle(tri);
+                b.fan_pair = pair;
+            }
+            let hit = match b.fan.and_then(|f| f.blocks(ray)) {
+                Some(hit) => hit,
+                None => seg().is_some_and(|sg| sg.blocked_by(tri)),
+            };
+            if hit {
                 self.bump(i);
                 return true;
             }
@@ -582,6 +620,22 @@ fn classify_cell(
         c: ssp.as_dvec3(),
         r: f64::from(radius) + 4.0 * f64::from(err_c) * 3f64.sqrt(),
     };
+    // For the fans of shadow rays toward each VPL: every sample point with
+    // the bound on its rays' offset origins, and the cell's extent.
+    let origins: Vec<FanOrigin> = pts.iter().map(|x| FanOrigin::new(&x.point)).collect();
+    let r_o = origins
+        .iter()
+        .map(FanOrigin::offset_bound)
+        .fold(0.0f64, f64::max);
+    let ssp64 = ssp.as_dvec3();
+    let extent = pts
+        .iter()
+        .map(|x| (x.point.p.as_dvec3() - ssp64).length())
+        .fold(0.0f64, f64::max);
+    let mut fan_rays: Vec<Option<FanRay>> = Vec::with_capacity(pts.len());
+    let mut fan_tris: Vec<Option<Option<FanTriangle>>> = Vec::new();
+    // Numbers the (cell, VPL) pairs whose fans the occluder cache prepared.
+    let mut pair = 0u64;
     for cl in clusters {
         let members = &order[cl.start as usize..cl.end as usize];
         if accelerate {
@@ -648,17 +702,40 @@ fn classify_cell(
             blocked.clear();
             blocked.resize(facing_idx.len(), false);
             let mut unknown = facing_idx.len();
+            // The pair's rays as a fan toward the VPL: most triangle tests
+            // are decided without building the ray (the same verdicts).
+            fan_rays.clear();
+            let fan = if accelerate {
+                let reach = (pv.as_dvec3() - ssp64).length() + extent;
+                let fan = Fan::new(pv, ev, nv, r_o, reach);
+                fan_rays.extend(facing_idx.iter().map(|&i| fan.ray(&origins[i as usize])));
+                pair += 1;
+                Some(fan)
+            } else {
+                fan_rays.resize(facing_idx.len(), None);
+                None
+            };
 
             // 1. Recent occluders of this cell: tried on the first ray, and on
             //    all of them only if they block that one (a cheap bet that
             //    costs a visible pair at most a few triangle tests).
             if accelerate && !cache.is_empty() {
                 for r in 0..facing_idx.len() {
-                    let Some(sg) = seg(&mut segs, r) else {
-                        continue;
+                    let hit = match (fan_rays[r], &fan) {
+                        // A fan ray's segment exists, so it is counted alike.
+                        (Some(fr), Some(fan)) => {
+                            out.tri_tests += cache.len() as u64;
+                            cache.blocks_fan(&fr, fan, pair, tris, &mut || seg(&mut segs, r))
+                        }
+                        _ => {
+                            let Some(sg) = seg(&mut segs, r) else {
+                                continue;
+                            };
+                            out.tri_tests += cache.len() as u64;
+                            cache.blocks(&sg, tris)
+                        }
                     };
-                    out.tri_tests += cache.len() as u64;
-                    if cache.blocks(&sg, tris) {
+                    if hit {
                         blocked[r] = true;
                         unknown -= 1;
                     } else if r == 0 {
@@ -682,6 +759,8 @@ fn classify_cell(
                             cands.retain(|&t| !behind_or_on(&tris[t as usize], pv, nv));
                             planes.clear();
                             planes.extend(cands.iter().map(|&t| Plane::of(t, &tris[t as usize])));
+                            fan_tris.clear();
+                            fan_tris.resize(planes.len(), None);
                             out.shaft_queries += 1;
                             crowded = 0;
                         } else {
@@ -706,7 +785,7 @@ fn classify_cell(
                     let hit = if shaft_ok {
                         let x64 = x.point.p.as_dvec3();
                         let mut found = None;
-                        for pl in &planes {
+                        for (pl, ft) in planes.iter().zip(fan_tris.iter_mut()) {
                             // A ray whose ends stay clearly on one side of the
                             // triangle's plane cannot cross it (the margin covers
                             // the ends' offsets); a triangle behind or on the
@@ -718,21 +797,44 @@ fn classify_cell(
                             {
                                 continue;
                             }
-                            let Some(sg) = seg(&mut segs, r) else { break };
-                            out.tri_tests += 1;
-                            if sg.blocked_by(tri) {
+                            let hit = match (fan_rays[r], &fan) {
+                                (Some(fr), Some(fan)) => {
+                                    out.tri_tests += 1;
+                                    match ft.get_or_insert_with(|| fan.triangle(tri)) {
+                                        Some(f) => f.blocks(&fr),
+                                        None => None,
+                                    }
+                                    .unwrap_or_else(|| {
+                                        seg(&mut segs, r).is_some_and(|sg| sg.blocked_by(tri))
+                                    })
+                                }
+                                _ => {
+                                    let Some(sg) = seg(&mut segs, r) else { break };
+                                    out.tri_tests += 1;
+                                    sg.blocked_by(tri)
+                                }
+                            };
+                            if hit {
                                 found = Some(pl.tri);
                                 break;
                             }
                         }
                         found
                     } else {
+                        // The occluder of this pair's previous ray likely
+                        // blocks this one too.
+                        if let (Some(fr), Some(fan)) = (fan_rays[r], &fan) {
+                            // A fan ray's segment exists: counted alike.
+                            out.tri_tests += cache.len() as u64;
+                            if cache.blocks_fan(&fr, fan, pair, tris, &mut || seg(&mut segs, r)) {
+                                blocked[r] = true;
+                                continue;
+                            }
+                        }
                         let Some(sg) = seg(&mut segs, r) else {
                             continue;
                         };
-                        // The occluder of this pair's previous ray likely
-                        // blocks this one too.
-                        if accelerate {
+                        if accelerate && fan_rays[r].is_none() {
                             out.tri_tests += cache.len() as u64;
                             if cache.blocks(&sg, tris) {
                                 blocked[r] = true;
