@@ -25,7 +25,7 @@ use crate::{BakeParams, Progress};
 use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
 use lls_core::cells::{CellRule, KdTree};
-use lls_core::ray::{Fan, FanOrigin, FanRay, FanTriangle, Segment};
+use lls_core::ray::{Fan, FanBase, FanOrigins, FanRay, FanTriangle, Segment};
 use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
 use lls_core::scene::luminance;
 use rayon::prelude::*;
@@ -282,7 +282,10 @@ impl Plane {
 /// never the verdict: a triangle that crosses a ray blocks it.
 #[derive(Default)]
 struct OccluderCache {
-    items: Vec<Blocker>,
+    /// The occluders, in no particular order (they stay in place).
+    slots: Vec<Blocker>,
+    /// Indices into `slots`, most recent first.
+    order: Vec<u8>,
 }
 
 /// Size of the per-cell occluder cache.
@@ -302,22 +305,28 @@ struct Ball {
 #[derive(Clone, Copy, Debug)]
 struct Blocker {
     tri: u32,
-    /// Unit normal and offset of the plane.
+    /// Unit normal and offset of the plane, and the signed distance of the
+    /// cell's ball's centre.
     m: DVec3,
     c: f64,
+    fa: f64,
     /// Inward unit normals of the edges, in the plane, and their offsets.
     g: [DVec3; 3],
     h: [f64; 3],
     /// Largest coordinate magnitude of the vertices.
     scale: f64,
     ok: bool,
-    /// The triangle prepared for the rays of pair `fan_pair` (0: none yet).
+    /// The triangle prepared for the cell's fans, and for the rays of pair
+    /// `fan_pair` (0: none yet).
+    base: FanBase,
     fan: Option<FanTriangle>,
     fan_pair: u64,
 }
 
 impl Blocker {
-    fn new(tri: u32, t: &Triangle) -> Blocker {
+    /// The occluder `tri` (triangle `t`) of the cell whose shadow rays
+    /// start in `ball_a`, from `origins`.
+    fn new(tri: u32, t: &Triangle, ball_a: &Ball, origins: &FanOrigins) -> Blocker {
         let v =
             t.v.map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
         let n = (v[1] - v[0]).cross(v[2] - v[0]);
@@ -334,14 +343,17 @@ impl Blocker {
             g[i] = gi / gl;
             h[i] = g[i].dot(v[i]);
         }
+        let c = m.dot(v[0]);
         Blocker {
             tri,
             m,
-            c: m.dot(v[0]),
+            c,
+            fa: m.dot(ball_a.c) - c,
             g,
             h,
             scale: v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element(),
             ok,
+            base: origins.triangle(t),
             fan: None,
             fan_pair: 0,
         }
@@ -355,12 +367,13 @@ impl Blocker {
     /// at `l`, and `l` is bounded by the balls' distances to the plane.
     /// Every margin is 1e-5 of the coordinates' magnitude (far above the
     /// rounding of the ray tests).
+    /// `a` is the cell's ball the occluder was made for.
     fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
         if !self.ok {
             return false;
         }
         let eps = 1e-5 * self.scale.max(scale).max(f64::MIN_POSITIVE);
-        let fa = self.m.dot(a.c) - self.c;
+        let fa = self.fa;
         let fb = self.m.dot(b.c) - self.c;
         // Orient so that `a` is on the positive side.
         let (fa, fb) = if fa > 0.0 { (fa, -fb) } else { (-fa, fb) };
@@ -391,21 +404,27 @@ impl Blocker {
 
 impl OccluderCache {
     fn is_empty(&self) -> bool {
-        self.items.is_empty()
+        self.order.is_empty()
     }
 
     fn len(&self) -> usize {
-        self.items.len().min(RAY_CACHE)
+        self.order.len().min(RAY_CACHE)
+    }
+
+    /// The `i`-th most recent occluder.
+    #[inline]
+    fn item(&mut self, i: usize) -> &mut Blocker {
+        &mut self.slots[usize::from(self.order[i])]
     }
 
     fn bump(&mut self, i: usize) {
-        self.items[..=i].rotate_right(1);
+        self.order[..=i].rotate_right(1);
     }
 
     /// Does one of the first [`RAY_CACHE`] occluders block `seg`?
     fn blocks(&mut self, seg: &Segment, tris: &[Triangle]) -> bool {
         for i in 0..self.len() {
-            let t = self.items[i].tri;
+            let t = self.item(i).tri;
             if tris.get(t as usize).is_some_and(|tri| seg.blocked_by(tri)) {
                 self.bump(i);
                 return true;
@@ -427,15 +446,15 @@ impl OccluderCache {
         seg: &mut dyn FnMut() -> Option<Segment>,
     ) -> bool {
         for i in 0..self.len() {
-            let b = &mut self.items[i];
+            let b = self.item(i);
             let Some(tri) = tris.get(b.tri as usize) else {
                 continue;
             };
             if b.fan_pair != pair {
-                b.fan = fan.triangle(tri);
+                b.fan = fan.prepare(&b.base);
                 b.fan_pair = pair;
             }
-            let hit = match b.fan.and_then(|f| f.blocks(ray)) {
+            let hit = match b.fan.as_ref().and_then(|f| f.blocks(ray)) {
                 Some(hit) => hit,
                 None => seg().is_some_and(|sg| sg.blocked_by(tri)),
             };
@@ -449,8 +468,8 @@ impl OccluderCache {
 
     /// Does one occluder block every segment from `a` to `b`?
     fn blocks_balls(&mut self, a: &Ball, b: &Ball, scale: f64) -> bool {
-        for i in 0..self.items.len() {
-            if self.items[i].blocks_balls(a, b, scale) {
+        for i in 0..self.order.len() {
+            if self.item(i).blocks_balls(a, b, scale) {
                 self.bump(i);
                 return true;
             }
@@ -458,15 +477,28 @@ impl OccluderCache {
         false
     }
 
-    fn insert(&mut self, t: u32, tri: &Triangle) {
-        if let Some(i) = self.items.iter().position(|b| b.tri == t) {
+    /// Makes `t` (triangle `tri`) the most recent occluder of the cell
+    /// whose rays start in `ball_a`, from `origins`.
+    fn insert(&mut self, t: u32, tri: &Triangle, ball_a: &Ball, origins: &FanOrigins) {
+        if let Some(i) =
+            (0..self.order.len()).position(|i| self.slots[usize::from(self.order[i])].tri == t)
+        {
             self.bump(i);
             return;
         }
-        if self.items.len() == OCCLUDER_CACHE {
-            self.items.pop();
-        }
-        self.items.insert(0, Blocker::new(t, tri));
+        let b = Blocker::new(t, tri, ball_a, origins);
+        // When full, the least recent one makes room.
+        let slot = match self.order.pop_if(|_| self.slots.len() == OCCLUDER_CACHE) {
+            Some(slot) => {
+                self.slots[usize::from(slot)] = b;
+                slot
+            }
+            None => {
+                self.slots.push(b);
+                (self.slots.len() - 1) as u8
+            }
+        };
+        self.order.insert(0, slot);
     }
 }
 
@@ -620,18 +652,9 @@ fn classify_cell(
         c: ssp.as_dvec3(),
         r: f64::from(radius) + 4.0 * f64::from(err_c) * 3f64.sqrt(),
     };
-    // For the fans of shadow rays toward each VPL: every sample point with
-    // the bound on its rays' offset origins, and the cell's extent.
-    let origins: Vec<FanOrigin> = pts.iter().map(|x| FanOrigin::new(&x.point)).collect();
-    let r_o = origins
-        .iter()
-        .map(FanOrigin::offset_bound)
-        .fold(0.0f64, f64::max);
-    let ssp64 = ssp.as_dvec3();
-    let extent = pts
-        .iter()
-        .map(|x| (x.point.p.as_dvec3() - ssp64).length())
-        .fold(0.0f64, f64::max);
+    // The sample points as the origins of the fans of shadow rays toward
+    // each VPL.
+    let origins = FanOrigins::new(pts.iter().map(|x| &x.point));
     let mut fan_rays: Vec<Option<FanRay>> = Vec::with_capacity(pts.len());
     let mut fan_tris: Vec<Option<Option<FanTriangle>>> = Vec::new();
     // Numbers the (cell, VPL) pairs whose fans the occluder cache prepared.
@@ -706,9 +729,8 @@ fn classify_cell(
             // are decided without building the ray (the same verdicts).
             fan_rays.clear();
             let fan = if accelerate {
-                let reach = (pv.as_dvec3() - ssp64).length() + extent;
-                let fan = Fan::new(pv, ev, nv, r_o, reach);
-                fan_rays.extend(facing_idx.iter().map(|&i| fan.ray(&origins[i as usize])));
+                let fan = Fan::new(&origins, pv, ev, nv);
+                fan_rays.extend(facing_idx.iter().map(|&i| fan.ray(i as usize)));
                 pair += 1;
                 Some(fan)
             } else {
@@ -847,7 +869,7 @@ fn classify_cell(
                     if let Some(t) = hit {
                         blocked[r] = true;
                         if accelerate {
-                            cache.insert(t, &tris[t as usize]);
+                            cache.insert(t, &tris[t as usize], &ball_a, &origins);
                         }
                     }
                 }

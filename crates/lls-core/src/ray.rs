@@ -440,63 +440,87 @@ fn offset_bound(p: Vec3, p_err: Vec3, n: Vec3) -> f64 {
     3f64.sqrt() * per_axis * (1.0 + 1e-9)
 }
 
-/// The first end of shadow rays toward a [`Fan`]: a surface point with a
-/// bound on how far its ray origin lies from it once offset.
-#[derive(Clone, Copy, Debug)]
-pub struct FanOrigin {
-    p: DVec3,
-    bound: f64,
+/// The first ends of shadow rays toward [`Fan`]s: a set of surface points
+/// (a cell's samples), with a ball that holds them and a bound on how far
+/// their rays' offset origins lie from them.
+#[derive(Clone, Debug, Default)]
+pub struct FanOrigins {
+    p: Vec<DVec3>,
+    center: DVec3,
+    /// Radius of the ball around `center` that holds every point.
+    radius: f64,
+    /// Bound on every point's ray-origin offset.
+    r_o: f64,
+    ok: bool,
 }
 
-impl FanOrigin {
+impl FanOrigins {
     /// The origin data of the shadow rays [`Segment::between`] makes from
-    /// `from`.
-    #[inline]
-    pub fn new(from: &SurfacePoint) -> FanOrigin {
-        let ok = from.p.is_finite() && from.p_err.is_finite() && from.ng.is_finite();
-        FanOrigin {
-            p: from.p.as_dvec3(),
-            bound: if ok {
-                offset_bound(from.p, from.p_err, from.ng)
-            } else {
-                f64::INFINITY
-            },
+    /// `points` (index `i` of a [`Fan::ray`] is the `i`-th point).
+    pub fn new<'p>(points: impl IntoIterator<Item = &'p SurfacePoint>) -> FanOrigins {
+        let mut p = Vec::new();
+        let mut r_o = 0.0f64;
+        let mut ok = true;
+        for x in points {
+            ok &= x.p.is_finite() && x.p_err.is_finite() && x.ng.is_finite();
+            r_o = r_o.max(offset_bound(x.p, x.p_err, x.ng));
+            p.push(x.p.as_dvec3());
+        }
+        let center = p.first().copied().unwrap_or(DVec3::ZERO);
+        let radius = p
+            .iter()
+            .map(|x| (*x - center).length())
+            .fold(0.0f64, f64::max)
+            * (1.0 + 1e-9);
+        FanOrigins {
+            p,
+            center,
+            radius,
+            r_o,
+            ok: ok && r_o.is_finite() && radius.is_finite(),
         }
     }
 
-    /// A bound on the distance between the point and the origin of any
-    /// shadow ray leaving it (infinite for non-finite input).
-    #[inline]
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.p.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.p.is_empty()
+    }
+
+    /// The bound on the distance between any of the points and the origin
+    /// of a shadow ray leaving it (infinite for non-finite input).
     pub fn offset_bound(&self) -> f64 {
-        self.bound
+        if self.ok { self.r_o } else { f64::INFINITY }
     }
 }
 
-/// Shadow rays that all end at one point (the *apex*, a VPL), for deciding
-/// most of their triangle tests without building the rays.
+/// Shadow rays from a set of [`FanOrigins`] that all end at one point (the
+/// *apex*, a VPL), for deciding most of their triangle tests without
+/// building the rays.
 ///
-/// Every ray [`Segment::between`]`(from, to_p, to_err, to_n)` from a point
-/// whose offset origin lies within `r_o` of it and whose distance to `to_p`
-/// is at most `d_hi` runs, up to its end offsets, along the line from
-/// the point to the apex. Per triangle, [`Fan::triangle`] precomputes the
-/// planes through the apex and each edge, and the triangle's plane; a ray
-/// then needs four dot products ([`FanTriangle::blocks`]), and a verdict is
-/// returned only where the exact test provably agrees (see there).
+/// Every ray [`Segment::between`]`(from, to_p, to_err, to_n)` from one of
+/// the origins runs, up to its end offsets, along the line from the point to
+/// the apex. Per triangle, [`Fan::triangle`] precomputes the planes through
+/// the apex and each edge, and the triangle's plane; a ray then needs four
+/// dot products ([`FanTriangle::blocks`]), and a verdict is returned only
+/// where the exact test provably agrees (see there).
 #[derive(Clone, Copy, Debug)]
-pub struct Fan {
+pub struct Fan<'a> {
+    origins: &'a FanOrigins,
     /// The apex, `to_p`.
     a: DVec3,
     /// Bound on the distance from the apex to `o + d`, the line point the
     /// ray's (rounded) direction `d` reaches from its origin `o`: the end's
     /// offset and the rounding of `d`.
     rho_q: f64,
-    /// Bound on the origins' offsets.
-    r_o: f64,
-    /// Bound on the distance from a ray's point to the apex, and the
-    /// squares of the shortest and longest distances admitted.
+    /// Bound on the distance from a ray's point to the apex, and the square
+    /// of the shortest distance admitted.
     d_hi: f64,
     d_lo2: f64,
-    d_hi2: f64,
     /// Bound on the coordinates' magnitude of the apex and the points.
     scale: f64,
     ok: bool,
@@ -513,11 +537,9 @@ pub struct FanRay {
 /// A triangle prepared for the rays of one [`Fan`].
 #[derive(Clone, Copy, Debug)]
 pub struct FanTriangle {
-    /// A zero-area (or non-finite) triangle: the exact test never hits.
-    never: bool,
-    /// Whether the apex lies clearly on one side of the plane (no plane
-    /// verdict otherwise).
-    a_clear: bool,
+    /// Edge-plane normals `(v_k - apex) x (v_{k+1} - v_k)` and their bounds.
+    n: [DVec3; 3],
+    b: [f64; 3],
     /// Unit normal oriented so that the apex is on its negative side, and
     /// the apex's signed distance (`<= 0`).
     hm: DVec3,
@@ -529,30 +551,30 @@ pub struct FanTriangle {
     sx_lo: f64,
     sx_hi: f64,
     hit_l2: f64,
-    /// Edge-plane normals `(v_k - apex) x (v_{k+1} - v_k)` and their bounds.
-    n: [DVec3; 3],
-    b: [f64; 3],
+    /// A zero-area (or non-finite) triangle: the exact test never hits.
+    never: bool,
+    /// Whether the apex lies clearly on one side of the plane (no plane
+    /// verdict otherwise).
+    a_clear: bool,
 }
 
-/// Bound factor of the `f32` edge functions' rounding: `44 * 2^-24 =
-/// 2.6e-6` suffices (see [`FanTriangle::blocks`]); this is four times that.
-const FAN_EDGE_K: f64 = 1e-5;
+/// Bound factor of the `f32` edge functions' rounding: `40 * 2^-24 =
+/// 2.4e-6` suffices (see [`FanTriangle::blocks`]); this is 2.6 times that.
+const FAN_EDGE_K: f64 = 6.25e-6;
 
 /// Plane margin relative to the coordinates' magnitude (the one of the
 /// bake's side tests): far above any `f64` rounding of the plane values and
 /// of the distance along the ray.
 const FAN_PLANE_REL: f64 = 1e-5;
 
-impl Fan {
-    /// The rays toward `to_p` (error bound `to_err`, normal `to_n`) from
-    /// points whose offset origins lie within `r_o` of them
-    /// ([`FanOrigin::offset_bound`]) and whose distance to `to_p` is at
-    /// most `d_hi`. Points outside those bounds, or too close to `to_p`,
-    /// get no [`FanRay`].
-    pub fn new(to_p: Vec3, to_err: Vec3, to_n: Vec3, r_o: f64, d_hi: f64) -> Fan {
+impl<'a> Fan<'a> {
+    /// The rays from `origins` toward `to_p` (error bound `to_err`, normal
+    /// `to_n`). Points too close to `to_p` get no [`FanRay`].
+    pub fn new(origins: &'a FanOrigins, to_p: Vec3, to_err: Vec3, to_n: Vec3) -> Fan<'a> {
         let a = to_p.as_dvec3();
+        let r_o = origins.r_o;
         let rho_v = offset_bound(to_p, to_err, to_n);
-        let d_hi = d_hi * (1.0 + 1e-9);
+        let d_hi = ((a - origins.center).length() + origins.radius) * (1.0 + 1e-9);
         // The direction d = fl(end - o) misses the true end by half an ulp
         // per axis.
         let rho_q = rho_v + 2.0 * U32 * (d_hi + r_o + rho_v);
@@ -560,90 +582,77 @@ impl Fan {
         // A ray must be longer than both offsets together, so that its
         // direction cannot be zero (nor the ray spawn fail).
         let d_lo = 2.0 * (r_o + rho_q) + 1e-30;
-        let ok = to_p.is_finite()
-            && rho_v.is_finite()
-            && r_o >= 0.0
-            && r_o.is_finite()
-            && d_lo <= d_hi
-            && scale <= 1e15;
+        let ok = origins.ok && to_p.is_finite() && rho_v.is_finite() && scale <= 1e15;
         Fan {
+            origins,
             a,
             rho_q,
-            r_o,
             d_hi,
             d_lo2: d_lo * d_lo,
-            d_hi2: d_hi * d_hi,
             scale,
             ok,
         }
     }
 
-    /// The ray from `from` to the apex, or `None` when `from` is outside the
-    /// fan's bounds (such rays must be tested exactly). When it is `Some`,
-    /// `Segment::between` for the same point and end is `Some` too.
+    /// The ray from origin `i` to the apex, or `None` when it cannot be
+    /// decided here (the point is too close to the apex, or the bounds are
+    /// not valid). When it is `Some`, `Segment::between` for the same point
+    /// and end is `Some` too.
     #[inline]
-    pub fn ray(&self, from: &FanOrigin) -> Option<FanRay> {
-        let d = self.a - from.p;
+    pub fn ray(&self, i: usize) -> Option<FanRay> {
+        let d = self.a - *self.origins.p.get(i)?;
         let l2 = d.length_squared();
-        (self.ok && from.bound <= self.r_o && l2 >= self.d_lo2 && l2 <= self.d_hi2)
-            .then_some(FanRay { d, l2 })
+        (self.ok && l2 >= self.d_lo2).then_some(FanRay { d, l2 })
     }
 
     /// `tri` prepared for this fan's rays; `None` when the bounds cannot be
     /// guaranteed (huge coordinates, or a fan without valid bounds).
     pub fn triangle(&self, tri: &Triangle) -> Option<FanTriangle> {
-        if !self.ok {
+        self.prepare(&self.origins.triangle(tri))
+    }
+
+    /// [`Fan::triangle`] from the part that depends on the origins only.
+    /// `None` also when `base` was made for other origins than this fan's.
+    pub fn prepare(&self, base: &FanBase) -> Option<FanTriangle> {
+        if !(self.ok && base.ok) || base.ball != (self.origins.center, self.origins.radius) {
             return None;
         }
-        let never = FanTriangle {
-            never: true,
-            a_clear: false,
-            hm: DVec3::ZERO,
-            ga: 0.0,
-            sx_lo: 0.0,
-            sx_hi: 0.0,
-            hit_l2: 0.0,
-            n: [DVec3::ZERO; 3],
-            b: [0.0; 3],
-        };
-        if is_degenerate(tri) {
-            return Some(never);
+        if base.never {
+            return Some(FanTriangle {
+                n: [DVec3::ZERO; 3],
+                b: [0.0; 3],
+                hm: DVec3::ZERO,
+                ga: 0.0,
+                sx_lo: 0.0,
+                sx_hi: 0.0,
+                hit_l2: 0.0,
+                never: true,
+                a_clear: false,
+            });
         }
-        let v = tri
-            .v
-            .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-        let scale = v[0]
-            .abs()
-            .max(v[1].abs())
-            .max(v[2].abs())
-            .max_element()
-            .max(self.scale);
+        let scale = base.scale.max(self.scale);
         if !(scale <= 1e15) {
             return None;
         }
-        let (r_o, rho_q) = (self.r_o, self.rho_q);
+        let (v, l) = (&base.v, &base.l);
+        let (r_o, rho_q) = (self.origins.r_o, self.rho_q);
         let mu = FAN_PLANE_REL * scale;
-        let nrm = (v[1] - v[0]).cross(v[2] - v[0]);
-        let m = nrm / nrm.length();
-        let g = m.dot(self.a - v[0]);
-        let (hm, ga) = if g > 0.0 { (-m, -g) } else { (m, g) };
+        let g = base.m.dot(self.a - v[0]);
+        let (hm, ga) = if g > 0.0 { (-base.m, -g) } else { (base.m, g) };
         let a_clear = ga < -(rho_q + mu);
         // Bounds on |d - (apex - point)| and on |d|.
         let dd = rho_q + r_o;
         let dmax = self.d_hi + dd;
-        let w = v.map(|vk| vk - self.a);
-        let lw = w.map(|wk| wk.length());
-        // |v_k - o|.
-        let l = lw.map(|x| x + self.d_hi + r_o);
         let mut n = [DVec3::ZERO; 3];
         let mut b = [0.0; 3];
         for k in 0..3 {
-            let e = v[(k + 1) % 3] - v[k];
-            let le = e.length();
-            n[k] = w[k].cross(e);
-            b[k] = (le * (rho_q * dmax + lw[k] * dd)
+            let w = v[k] - self.a;
+            let lw = w.length();
+            let (e, le) = (base.e[k], base.le[k]);
+            n[k] = w.cross(e);
+            b[k] = (le * (rho_q * dmax + lw * dd)
                 + dmax * (FAN_EDGE_K * l[k] * l[(k + 1) % 3] + 1e-37)
-                + 1e-14 * lw[k] * le * dmax)
+                + 1e-14 * lw * le * dmax)
                 * (1.0 + 1e-6);
         }
         // The crossing must come before t_max = 1 - SHADOW_EPSILON with room
@@ -651,7 +660,7 @@ impl Fan {
         // of the vertices' depths |z'_k| <= sqrt(3) l_k / |d|, with weights
         // e_k / sum(e) whose relative error is below 2e-9 (the f64 edge
         // functions' error, about 6e-15 l_k l_{k+1}, against the margin
-        // |E_k| >= 1e-5 l_k l_{k+1}): below 3.5e-9 lmax / |d|. Hits are
+        // |E_k| >= 6e-6 l_k l_{k+1}): below 3.5e-9 lmax / |d|. Hits are
         // decided only for rays at least 2e-3 lmax long, where that is below
         // 1.75e-6, and t must stay below t_max - 4e-6.
         let lmax = l[0].max(l[1]).max(l[2]);
@@ -661,16 +670,63 @@ impl Fan {
         let sx_lo = r_o + mu;
         let sx_hi = (-ga - rho_q - mu) / kappa - r_o - mu;
         Some(FanTriangle {
-            never: false,
-            a_clear,
+            n,
+            b,
             hm,
             ga,
             sx_lo,
             sx_hi,
             hit_l2: hit_len * hit_len,
-            n,
-            b,
+            never: false,
+            a_clear,
         })
+    }
+}
+
+/// The part of a [`FanTriangle`] that depends on the triangle and the
+/// [`FanOrigins`] only, made once for all the fans from those origins
+/// ([`FanOrigins::triangle`]).
+#[derive(Clone, Copy, Debug)]
+pub struct FanBase {
+    /// Vertices, edges `v_{k+1} - v_k` and their lengths.
+    v: [DVec3; 3],
+    e: [DVec3; 3],
+    le: [f64; 3],
+    /// Unit normal.
+    m: DVec3,
+    /// Bounds on the distance from each vertex to any ray origin.
+    l: [f64; 3],
+    /// Largest coordinate magnitude of the vertices.
+    scale: f64,
+    /// The origins' ball the bounds are for.
+    ball: (DVec3, f64),
+    never: bool,
+    ok: bool,
+}
+
+impl FanOrigins {
+    /// The part of `tri`'s preparation for fans from these origins that
+    /// does not depend on the apex.
+    pub fn triangle(&self, tri: &Triangle) -> FanBase {
+        let v = tri
+            .v
+            .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+        let never = is_degenerate(tri);
+        let e = [v[1] - v[0], v[2] - v[1], v[0] - v[2]];
+        let nrm = (v[1] - v[0]).cross(v[2] - v[0]);
+        // Bounds on |v_k - o|: the origins lie in the ball.
+        let l = v.map(|vk| ((vk - self.center).length() + self.radius + self.r_o) * (1.0 + 1e-9));
+        FanBase {
+            v,
+            e,
+            le: e.map(|x| x.length()),
+            m: nrm / nrm.length(),
+            l,
+            scale: v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element(),
+            ball: (self.center, self.radius),
+            never,
+            ok: self.ok,
+        }
     }
 }
 
@@ -683,24 +739,27 @@ impl FanTriangle {
     /// watertight test's edge function for the edge `v_k v_{k+1}` is, in
     /// exact arithmetic, `E_k = det[v_k - q, v_{k+1} - v_k, d] / d_z` (the
     /// shear has determinant one; `d_z` is the dominant component), and its
-    /// `f32` evaluation differs from it by at most `44 u |v_k - o| |v_{k+1}
-    /// - o|` (`u = 2^-24`; four roundings in each sheared coordinate, three
-    /// in the products and the difference). Here `F_k = n_k . (apex - x)`
-    /// with `n_k = (v_k - apex) x (v_{k+1} - v_k)` differs from `E_k d_z` by
-    /// at most `|e_k| (rho_q |d| + |v_k - apex| |d - (apex - x)|)`; `b_k`
-    /// adds both bounds (and the `f64` rounding of `F_k`). So `F_k > b_k`
-    /// for all `k` (or `< -b_k` for all) makes the `f32` edge test pass,
-    /// and the `f64` one too, whose rounding is `2^29` times smaller; one
+    /// `f32` evaluation differs from it by at most
+    /// `40 u |v_k - o| |v_{k+1} - o|` with `u = 2^-24`: with
+    /// `M = |v_x - o_x| + |v_z - o_z| <= sqrt(2) |v - o|`, each sheared
+    /// coordinate is off by `gamma(4) M`, and the products and the
+    /// difference add `gamma(2)`, so the error is below
+    /// `10 u (M_1x M_2y + M_1y M_2x)`. Here `F_k = n_k . (apex - x)` with
+    /// `n_k = (v_k - apex) x (v_{k+1} - v_k)` differs from `E_k d_z` by at
+    /// most `|e_k| (rho_q |d| + |v_k - apex| |d - (apex - x)|)`; `b_k` adds
+    /// both bounds (and the `f64` rounding of `F_k`). So `F_k > b_k` for all
+    /// `k` (or `< -b_k` for all) makes the `f32` edge test pass, and the
+    /// `f64` one too, whose rounding is `2^29` times smaller; one
     /// `F_k > b_k` with another `F_j < -b_j` makes it fail.
     ///
     /// The plane: the point `x` and the apex lie clearly (by the offsets
     /// plus `1e-5` of the coordinates' magnitude) on opposite sides, so the
     /// line crosses the plane between `o` and `q`, far from `o` compared to
     /// the `f64` error bound of `t` of the `t > 0` test, and (`sx_hi`) at
-    /// `t <= t_max - eta`, where `eta` exceeds the `f64` error of `t`; with
-    /// the edge test passed, the hit is reported. Both clearly on the same
-    /// side: the segment cannot cross the plane and no hit is reported.
-    /// Zero-area triangles never hit.
+    /// `t <= t_max - 4e-6`, which is more than the `f64` error of `t`
+    /// below `t_max`; with the edge test passed, the hit is reported. Both
+    /// clearly on the same side: the segment cannot cross the plane and no
+    /// hit is reported. Zero-area triangles never hit.
     #[inline]
     pub fn blocks(&self, r: &FanRay) -> Option<bool> {
         if self.never {
@@ -943,21 +1002,15 @@ mod tests {
     /// Checks every decided verdict of the fan against the exact test and
     /// returns (decided, total).
     fn check_fan(origins: &[SurfacePoint], apex: &SurfacePoint, tris: &[Triangle]) -> (u64, u64) {
-        let fo: Vec<FanOrigin> = origins.iter().map(FanOrigin::new).collect();
-        let r_o = fo.iter().map(|o| o.offset_bound()).fold(0.0, f64::max);
-        let a = apex.p.as_dvec3();
-        let d_hi = origins
-            .iter()
-            .map(|o| (o.p.as_dvec3() - a).length())
-            .fold(0.0, f64::max);
-        let fan = Fan::new(apex.p, apex.p_err, apex.ng, r_o, d_hi);
+        let fo = FanOrigins::new(origins);
+        let fan = Fan::new(&fo, apex.p, apex.p_err, apex.ng);
         let (mut decided, mut total) = (0, 0);
         for t in tris {
             let Some(ft) = fan.triangle(t) else {
                 continue;
             };
-            for (o, f) in origins.iter().zip(&fo) {
-                let Some(r) = fan.ray(f) else {
+            for (i, o) in origins.iter().enumerate() {
+                let Some(r) = fan.ray(i) else {
                     continue;
                 };
                 let seg = Segment::between(o, apex.p, apex.p_err, apex.ng)
@@ -1125,25 +1178,34 @@ mod tests {
         let mut rng = SplitMix(9);
         let apex = surface_point(&mut rng, Vec3::new(1.0, 2.0, 3.0), 0.1);
         let o = surface_point(&mut rng, Vec3::new(-1.0, 0.0, 0.5), 0.1);
-        let fo = FanOrigin::new(&o);
-        let dist = (o.p.as_dvec3() - apex.p.as_dvec3()).length();
-        let fan = |r_o: f64, d_hi: f64| Fan::new(apex.p, apex.p_err, apex.ng, r_o, d_hi);
-        assert!(fan(fo.offset_bound(), dist).ray(&fo).is_some());
-        assert!(fan(fo.offset_bound() * 0.5, dist).ray(&fo).is_none());
-        assert!(fan(fo.offset_bound(), dist * 0.99).ray(&fo).is_none());
-        // A point at the apex: no ray.
-        let at = FanOrigin::new(&apex);
-        assert!(fan(at.offset_bound(), dist).ray(&at).is_none());
-        // Non-finite input.
+        let fo = FanOrigins::new([&o, &apex]);
+        assert_eq!(fo.len(), 2);
+        assert!(fo.offset_bound() > 0.0 && fo.offset_bound() < 1e-5);
+        let fan = Fan::new(&fo, apex.p, apex.p_err, apex.ng);
+        assert!(fan.ray(0).is_some());
+        // The point at the apex, and one that does not exist: no ray.
+        assert!(fan.ray(1).is_none());
+        assert!(fan.ray(2).is_none());
+        // Non-finite input: no rays, no triangles.
         let bad = SurfacePoint {
             p: Vec3::new(f32::NAN, 0.0, 0.0),
             ..o
         };
-        assert!(fan(1.0, 1e9).ray(&FanOrigin::new(&bad)).is_none());
+        let fb = FanOrigins::new([&o, &bad]);
+        assert_eq!(fb.offset_bound(), f64::INFINITY);
+        assert!(Fan::new(&fb, apex.p, apex.p_err, apex.ng).ray(0).is_none());
+        let t = tri([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
         assert!(
-            Fan::new(Vec3::splat(f32::INFINITY), apex.p_err, apex.ng, 1.0, 1e9)
-                .triangle(&tri([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+            Fan::new(&fb, apex.p, apex.p_err, apex.ng)
+                .triangle(&t)
                 .is_none()
         );
+        let inf = Vec3::splat(f32::INFINITY);
+        assert!(
+            Fan::new(&fo, inf, apex.p_err, apex.ng)
+                .triangle(&t)
+                .is_none()
+        );
+        assert!(FanOrigins::new([]).is_empty());
     }
 }
