@@ -368,6 +368,7 @@ impl Blocker {
     /// Every margin is 1e-5 of the coordinates' magnitude (far above the
     /// rounding of the ray tests).
     /// `a` is the cell's ball the occluder was made for.
+    #[inline]
     fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
         if !self.ok {
             return false;
@@ -382,6 +383,17 @@ impl Blocker {
         if !(fa > ra && fb > rb) {
             return false;
         }
+        self.covers(a, b, fa, fb, ra, rb, eps)
+    }
+
+    /// The rest of [`Blocker::blocks_balls`], for balls on opposite sides
+    /// (most occluders fail before, cheaply, so this is kept out of line).
+    #[inline(never)]
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the values blocks_balls already computed"
+    )]
+    fn covers(&self, a: &Ball, b: &Ball, fa: f64, fb: f64, ra: f64, rb: f64, eps: f64) -> bool {
         // Crossing ratio along a -> b for x in a, y in b: fx / (fx + fy).
         let lmin = (fa - ra) / ((fa - ra) + (fb + rb));
         let lmax = (fa + ra) / ((fa + ra) + (fb - rb));
@@ -417,8 +429,15 @@ impl OccluderCache {
         &mut self.slots[usize::from(self.order[i])]
     }
 
+    /// Makes the `i`-th most recent occluder the most recent.
+    #[inline]
     fn bump(&mut self, i: usize) {
-        self.order[..=i].rotate_right(1);
+        // `rotate_right` on a few bytes, without its call and memmove.
+        let x = self.order[i];
+        for j in (0..i).rev() {
+            self.order[j + 1] = self.order[j];
+        }
+        self.order[0] = x;
     }
 
     /// Does one of the first [`RAY_CACHE`] occluders block `seg`?
@@ -743,11 +762,11 @@ fn classify_cell(
             //    costs a visible pair at most a few triangle tests).
             if accelerate && !cache.is_empty() {
                 for r in 0..facing_idx.len() {
-                    let hit = match (fan_rays[r], &fan) {
+                    let hit = match (fan_rays[r].as_ref(), &fan) {
                         // A fan ray's segment exists, so it is counted alike.
                         (Some(fr), Some(fan)) => {
                             out.tri_tests += cache.len() as u64;
-                            cache.blocks_fan(&fr, fan, pair, tris, &mut || seg(&mut segs, r))
+                            cache.blocks_fan(fr, fan, pair, tris, &mut || seg(&mut segs, r))
                         }
                         _ => {
                             let Some(sg) = seg(&mut segs, r) else {
@@ -819,11 +838,11 @@ fn classify_cell(
                             {
                                 continue;
                             }
-                            let hit = match (fan_rays[r], &fan) {
+                            let hit = match (fan_rays[r].as_ref(), &fan) {
                                 (Some(fr), Some(fan)) => {
                                     out.tri_tests += 1;
                                     match ft.get_or_insert_with(|| fan.triangle(tri)) {
-                                        Some(f) => f.blocks(&fr),
+                                        Some(f) => f.blocks(fr),
                                         None => None,
                                     }
                                     .unwrap_or_else(|| {
@@ -845,10 +864,10 @@ fn classify_cell(
                     } else {
                         // The occluder of this pair's previous ray likely
                         // blocks this one too.
-                        if let (Some(fr), Some(fan)) = (fan_rays[r], &fan) {
+                        if let (Some(fr), Some(fan)) = (fan_rays[r].as_ref(), &fan) {
                             // A fan ray's segment exists: counted alike.
                             out.tri_tests += cache.len() as u64;
-                            if cache.blocks_fan(&fr, fan, pair, tris, &mut || seg(&mut segs, r)) {
+                            if cache.blocks_fan(fr, fan, pair, tris, &mut || seg(&mut segs, r)) {
                                 blocked[r] = true;
                                 continue;
                             }

@@ -762,28 +762,41 @@ impl FanTriangle {
     /// hit is reported. Zero-area triangles never hit.
     #[inline]
     pub fn blocks(&self, r: &FanRay) -> Option<bool> {
-        if self.never {
-            return Some(false);
+        match self.code(r.d.x, r.d.y, r.d.z, r.l2) {
+            FAN_MISS => Some(false),
+            FAN_HIT => Some(true),
+            _ => None,
         }
-        let f = self.n.map(|n| n.dot(r.d));
-        let b = self.b;
-        let pos = [f[0] > b[0], f[1] > b[1], f[2] > b[2]];
-        let neg = [f[0] < -b[0], f[1] < -b[1], f[2] < -b[2]];
-        if (pos[0] || pos[1] || pos[2]) && (neg[0] || neg[1] || neg[2]) {
-            return Some(false);
-        }
-        if !self.a_clear {
-            return None;
-        }
+    }
+
+    /// The verdict code for the ray `d = apex - x` with `l2 = |d|^2`.
+    #[inline(always)]
+    fn code(&self, dx: f64, dy: f64, dz: f64, l2: f64) -> u8 {
+        let [n0, n1, n2] = self.n;
+        let [b0, b1, b2] = self.b;
+        let f0 = n0.x * dx + n0.y * dy + n0.z * dz;
+        let f1 = n1.x * dx + n1.y * dy + n1.z * dz;
+        let f2 = n2.x * dx + n2.y * dy + n2.z * dz;
+        let (p0, p1, p2) = (f0 > b0, f1 > b1, f2 > b2);
+        let (m0, m1, m2) = (f0 < -b0, f1 < -b1, f2 < -b2);
         // The point's signed distance: g(x) = g(apex) - m . (apex - x).
-        let sx = self.ga - self.hm.dot(r.d);
-        if sx < -self.sx_lo {
-            return Some(false);
-        }
-        let inside = (pos[0] && pos[1] && pos[2]) || (neg[0] && neg[1] && neg[2]);
-        (inside && sx > self.sx_lo && sx <= self.sx_hi && r.l2 >= self.hit_l2).then_some(true)
+        let sx = self.ga - (self.hm.x * dx + self.hm.y * dy + self.hm.z * dz);
+        let miss =
+            self.never | ((p0 | p1 | p2) & (m0 | m1 | m2)) | (self.a_clear & (sx < -self.sx_lo));
+        let inside = (p0 & p1 & p2) | (m0 & m1 & m2);
+        let hit =
+            self.a_clear & inside & (sx > self.sx_lo) & (sx <= self.sx_hi) & (l2 >= self.hit_l2);
+        // A miss is never a hit: a miss has mixed edge signs (so it is not
+        // inside), or sx < -sx_lo <= sx_lo; a zero-area triangle has
+        // a_clear false.
+        FAN_UNKNOWN - 2 * u8::from(miss) - u8::from(hit)
     }
 }
+
+/// Verdict codes of [`FanTriangle::blocks`]: no hit, a hit, undecided.
+const FAN_MISS: u8 = 0;
+const FAN_HIT: u8 = 1;
+const FAN_UNKNOWN: u8 = 2;
 
 #[cfg(test)]
 mod tests {
