@@ -146,11 +146,13 @@ pub fn classify(
     let dmin2 = dmin * dmin;
     let order = spatial_order(vpls);
     let clusters = clusters(vpls, &order);
+    // The VPLs in that order, so that each cell reads them front to back.
+    let sorted: Vec<Vpl> = order.iter().map(|&j| vpls[j as usize]).collect();
     let results: Vec<CellResult> = (0..n)
         .into_par_iter()
         .map(|c| {
             let r = classify_cell(
-                tracer, shaft, vpls, &order, &clusters, cells, c, dmin2, params,
+                tracer, shaft, &sorted, &order, &clusters, cells, c, dmin2, params,
             );
             progress.tick(1);
             r
@@ -612,10 +614,11 @@ pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
     clippy::needless_range_loop,
     reason = "a ray's index addresses three parallel arrays and its lazy segment"
 )]
+/// Classifies the VPLs for cell `c`; `sorted[k]` is VPL `order[k]`.
 fn classify_cell(
     tracer: &Tracer,
     shaft: Option<&ShaftQuery>,
-    vpls: &[Vpl],
+    sorted: &[Vpl],
     order: &[u32],
     clusters: &[Cluster],
     cells: &CellSet,
@@ -647,9 +650,19 @@ fn classify_cell(
     let mut full: Vec<(u32, f32)> = Vec::new();
     let mut partial: Vec<CellEntry> = Vec::new();
     let mut facing_idx: Vec<u32> = Vec::with_capacity(pts.len());
+    // The samples' positions and side normals, for the facing test.
+    let cols: Vec<(f32, f32, f32, f32, f32, f32)> = pts
+        .iter()
+        .map(|x| {
+            let (p, n) = (x.point.p, x.normal);
+            (p.x, p.y, p.z, n.x, n.y, n.z)
+        })
+        .collect();
+    let mut facing: Vec<bool> = Vec::with_capacity(pts.len());
     let mut segs: Vec<Option<Option<Segment>>> = Vec::with_capacity(pts.len());
     let mut blocked: Vec<bool> = Vec::with_capacity(pts.len());
     let mut cands: Vec<u32> = Vec::new();
+    let mut shaft_stack: Vec<u32> = Vec::new();
     let mut planes: Vec<Plane> = Vec::new();
     let mut cache = OccluderCache::default();
     let tris = tracer.triangles();
@@ -703,8 +716,8 @@ fn classify_cell(
                 continue;
             }
         }
-        for &j in members {
-            let v = &vpls[j as usize];
+        let in_order = &sorted[cl.start as usize..cl.end as usize];
+        for (&j, v) in members.iter().zip(in_order) {
             let pv = Vec3::from(v.pos);
             let pair_scale = cell_scale.max(f64::from(pv.abs().max_element()));
             let nv = Vec3::from(v.normal);
@@ -720,13 +733,24 @@ fn classify_cell(
                     continue;
                 }
             }
+            // Which samples face the VPL and it them: the side test
+            // `n . w > 0 && -nv . w > 0` with `w = pv - p`, column by column
+            // and without branches (so that it vectorises), then gathered.
+            facing.clear();
+            facing.extend(cols.iter().map(|&(px, py, pz, nx, ny, nz)| {
+                let w = Vec3::new(pv.x - px, pv.y - py, pv.z - pz);
+                let a = nx * w.x + ny * w.y + nz * w.z;
+                let b = nv.x * w.x + nv.y * w.y + nv.z * w.z;
+                a > 0.0 && -b > 0.0
+            }));
             facing_idx.clear();
-            for (i, x) in pts.iter().enumerate() {
-                let w = pv - x.point.p;
-                if x.normal.dot(w) > 0.0 && -nv.dot(w) > 0.0 {
-                    facing_idx.push(i as u32);
-                }
-            }
+            facing_idx.extend(
+                facing
+                    .iter()
+                    .enumerate()
+                    .filter(|&(_, &f)| f)
+                    .map(|(i, _)| i as u32),
+            );
             if facing_idx.is_empty() {
                 out.culled += 1;
                 continue;
@@ -793,7 +817,14 @@ fn classify_cell(
                 let shaft_ok = match shaft.filter(|_| try_shaft) {
                     Some(q) => {
                         let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
-                        let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
+                        let ok = q.collect_with(
+                            ssp,
+                            pv,
+                            radius + margin,
+                            SHAFT_LIMIT,
+                            &mut cands,
+                            &mut shaft_stack,
+                        );
                         if ok {
                             // Triangles behind or on the VPL's plane cannot block
                             // a ray that arrives at it from the front.

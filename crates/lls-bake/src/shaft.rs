@@ -29,31 +29,57 @@ pub struct ShaftQuery<'a> {
 /// `[lo, hi]`? Written so that an axis-parallel segment and NaN are safe:
 /// comparisons with NaN fail toward "meets" only where the segment lies in
 /// the slab.
-#[inline]
+#[cfg(test)]
 fn segment_meets_box(a: Vec3, b: Vec3, lo: Vec3, hi: Vec3) -> bool {
-    let d = b - a;
-    let mut t0 = 0.0f32;
-    let mut t1 = 1.0f32;
-    for k in 0..3 {
-        if d[k] == 0.0 {
-            if a[k] < lo[k] || a[k] > hi[k] {
-                return false;
-            }
-            continue;
-        }
-        let inv = 1.0 / d[k];
-        let (mut ta, mut tb) = ((lo[k] - a[k]) * inv, (hi[k] - a[k]) * inv);
-        if ta > tb {
-            std::mem::swap(&mut ta, &mut tb);
-        }
-        // Widen by a few ulps: the box test must never cut a touching box.
-        t0 = t0.max(ta - ta.abs() * 1e-6);
-        t1 = t1.min(tb + tb.abs() * 1e-6);
-        if !(t0 <= t1) {
-            return false;
+    Segment3::new(a, b).meets_box(lo, hi)
+}
+
+/// A segment with its direction's reciprocals, for many box tests.
+#[derive(Clone, Copy)]
+struct Segment3 {
+    a: Vec3,
+    d: Vec3,
+    inv: Vec3,
+}
+
+impl Segment3 {
+    #[inline]
+    fn new(a: Vec3, b: Vec3) -> Segment3 {
+        let d = b - a;
+        Segment3 {
+            a,
+            d,
+            inv: Vec3::ONE / d,
         }
     }
-    true
+
+    /// [`segment_meets_box`], with the reciprocals computed once.
+    #[inline]
+    fn meets_box(&self, lo: Vec3, hi: Vec3) -> bool {
+        let (a, d) = (self.a, self.d);
+        let mut t0 = 0.0f32;
+        let mut t1 = 1.0f32;
+        for k in 0..3 {
+            if d[k] == 0.0 {
+                if a[k] < lo[k] || a[k] > hi[k] {
+                    return false;
+                }
+                continue;
+            }
+            let inv = self.inv[k];
+            let (mut ta, mut tb) = ((lo[k] - a[k]) * inv, (hi[k] - a[k]) * inv);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            // Widen by a few ulps: the box test must never cut a touching box.
+            t0 = t0.max(ta - ta.abs() * 1e-6);
+            t1 = t1.min(tb + tb.abs() * 1e-6);
+            if !(t0 <= t1) {
+                return false;
+            }
+        }
+        true
+    }
 }
 
 impl<'a> ShaftQuery<'a> {
@@ -66,12 +92,27 @@ impl<'a> ShaftQuery<'a> {
     /// `radius` (per axis) of the segment `a`–`b`. Returns false, with `out`
     /// incomplete, as soon as more than `limit` are found.
     pub fn collect(&self, a: Vec3, b: Vec3, radius: f32, limit: usize, out: &mut Vec<u32>) -> bool {
+        self.collect_with(a, b, radius, limit, out, &mut Vec::new())
+    }
+
+    /// [`ShaftQuery::collect`] with the caller's traversal stack (cleared
+    /// first), so that many queries allocate nothing.
+    pub fn collect_with(
+        &self,
+        a: Vec3,
+        b: Vec3,
+        radius: f32,
+        limit: usize,
+        out: &mut Vec<u32>,
+        stack: &mut Vec<u32>,
+    ) -> bool {
         out.clear();
+        stack.clear();
         if self.nodes.is_empty() {
             return true;
         }
         let r = Vec3::splat(radius);
-        let mut stack: Vec<u32> = Vec::with_capacity(64);
+        let seg = Segment3::new(a, b);
         stack.push(0);
         while let Some(ni) = stack.pop() {
             let Some(node) = self.nodes.get(ni as usize) else {
@@ -102,7 +143,7 @@ impl<'a> ShaftQuery<'a> {
                 let hi = p + s * qhi;
                 // Pad by the rounding of p + s q (a relative ulp or two).
                 let pad = (lo.abs().max(hi.abs())) * 2e-7;
-                if !segment_meets_box(a, b, lo - r - pad, hi + r + pad) {
+                if !seg.meets_box(lo - r - pad, hi + r + pad) {
                     continue;
                 }
                 if node.imask & (1 << slot) != 0 {
@@ -121,7 +162,7 @@ impl<'a> ShaftQuery<'a> {
                         let v = tri.v.map(Vec3::from);
                         let tlo = v[0].min(v[1]).min(v[2]);
                         let thi = v[0].max(v[1]).max(v[2]);
-                        if segment_meets_box(a, b, tlo - r, thi + r) {
+                        if seg.meets_box(tlo - r, thi + r) {
                             out.push(t);
                             if out.len() > limit {
                                 return false;

@@ -511,8 +511,9 @@ impl FanOrigins {
 #[derive(Clone, Copy, Debug)]
 pub struct Fan<'a> {
     origins: &'a FanOrigins,
-    /// The apex, `to_p`.
+    /// The apex, `to_p`, and a bound on its distance to the origins' centre.
     a: DVec3,
+    a_c: f64,
     /// Bound on the distance from the apex to `o + d`, the line point the
     /// ray's (rounded) direction `d` reaches from its origin `o`: the end's
     /// offset and the rounding of `d`.
@@ -574,7 +575,8 @@ impl<'a> Fan<'a> {
         let a = to_p.as_dvec3();
         let r_o = origins.r_o;
         let rho_v = offset_bound(to_p, to_err, to_n);
-        let d_hi = ((a - origins.center).length() + origins.radius) * (1.0 + 1e-9);
+        let a_c = (a - origins.center).length() * (1.0 + 1e-9);
+        let d_hi = (a_c + origins.radius) * (1.0 + 1e-9);
         // The direction d = fl(end - o) misses the true end by half an ulp
         // per axis.
         let rho_q = rho_v + 2.0 * U32 * (d_hi + r_o + rho_v);
@@ -586,6 +588,7 @@ impl<'a> Fan<'a> {
         Fan {
             origins,
             a,
+            a_c,
             rho_q,
             d_hi,
             d_lo2: d_lo * d_lo,
@@ -647,7 +650,8 @@ impl<'a> Fan<'a> {
         let mut b = [0.0; 3];
         for k in 0..3 {
             let w = v[k] - self.a;
-            let lw = w.length();
+            // A bound on |w| without a square root.
+            let lw = (base.lc[k] + self.a_c) * (1.0 + 1e-9);
             let (e, le) = (base.e[k], base.le[k]);
             n[k] = w.cross(e);
             b[k] = (le * (rho_q * dmax + lw * dd)
@@ -694,7 +698,9 @@ pub struct FanBase {
     le: [f64; 3],
     /// Unit normal.
     m: DVec3,
-    /// Bounds on the distance from each vertex to any ray origin.
+    /// Bounds on the distance from each vertex to the origins' centre and
+    /// to any ray origin.
+    lc: [f64; 3],
     l: [f64; 3],
     /// Largest coordinate magnitude of the vertices.
     scale: f64,
@@ -715,9 +721,11 @@ impl FanOrigins {
         let e = [v[1] - v[0], v[2] - v[1], v[0] - v[2]];
         let nrm = (v[1] - v[0]).cross(v[2] - v[0]);
         // Bounds on |v_k - o|: the origins lie in the ball.
-        let l = v.map(|vk| ((vk - self.center).length() + self.radius + self.r_o) * (1.0 + 1e-9));
+        let lc = v.map(|vk| (vk - self.center).length() * (1.0 + 1e-9));
+        let l = lc.map(|x| (x + self.radius + self.r_o) * (1.0 + 1e-9));
         FanBase {
             v,
+            lc,
             e,
             le: e.map(|x| x.length()),
             m: nrm / nrm.length(),
