@@ -560,8 +560,9 @@ pub struct FanTriangle {
 }
 
 /// Bound factor of the `f32` edge functions' rounding: `40 * 2^-24 =
-/// 2.4e-6` suffices (see [`FanTriangle::blocks`]); this is 2.6 times that.
-const FAN_EDGE_K: f64 = 6.25e-6;
+/// 2.4e-6` suffices (see [`FanTriangle::blocks`]); this is ten times that
+/// (the rays it leaves undecided cost no measurable time).
+const FAN_EDGE_K: f64 = 2.4e-5;
 
 /// Plane margin relative to the coordinates' magnitude (the one of the
 /// bake's side tests): far above any `f64` rounding of the plane values and
@@ -664,7 +665,7 @@ impl<'a> Fan<'a> {
         // of the vertices' depths |z'_k| <= sqrt(3) l_k / |d|, with weights
         // e_k / sum(e) whose relative error is below 2e-9 (the f64 edge
         // functions' error, about 6e-15 l_k l_{k+1}, against the margin
-        // |E_k| >= 6e-6 l_k l_{k+1}): below 3.5e-9 lmax / |d|. Hits are
+        // |E_k| >= 2.4e-5 l_k l_{k+1}): below 3.5e-9 lmax / |d|. Hits are
         // decided only for rays at least 2e-3 lmax long, where that is below
         // 1.75e-6, and t must stay below t_max - 4e-6.
         let lmax = l[0].max(l[1]).max(l[2]);
