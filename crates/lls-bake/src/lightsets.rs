@@ -25,7 +25,7 @@ use crate::{BakeParams, Progress};
 use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
 use lls_core::cells::{CellRule, KdTree};
-use lls_core::ray::Segment;
+use lls_core::ray::{Fan, FanBase, FanOrigins, FanRay, FanTriangle, Segment};
 use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
 use lls_core::scene::luminance;
 use rayon::prelude::*;
@@ -146,11 +146,13 @@ pub fn classify(
     let dmin2 = dmin * dmin;
     let order = spatial_order(vpls);
     let clusters = clusters(vpls, &order);
+    // The VPLs in that order, so that each cell reads them front to back.
+    let sorted: Vec<Vpl> = order.iter().map(|&j| vpls[j as usize]).collect();
     let results: Vec<CellResult> = (0..n)
         .into_par_iter()
         .map(|c| {
             let r = classify_cell(
-                tracer, shaft, vpls, &order, &clusters, cells, c, dmin2, params,
+                tracer, shaft, &sorted, &order, &clusters, cells, c, dmin2, params,
             );
             progress.tick(1);
             r
@@ -282,7 +284,10 @@ impl Plane {
 /// never the verdict: a triangle that crosses a ray blocks it.
 #[derive(Default)]
 struct OccluderCache {
-    items: Vec<Blocker>,
+    /// The occluders, in no particular order (they stay in place).
+    slots: Vec<Blocker>,
+    /// Indices into `slots`, most recent first.
+    order: Vec<u8>,
 }
 
 /// Size of the per-cell occluder cache.
@@ -302,19 +307,28 @@ struct Ball {
 #[derive(Clone, Copy, Debug)]
 struct Blocker {
     tri: u32,
-    /// Unit normal and offset of the plane.
+    /// Unit normal and offset of the plane, and the signed distance of the
+    /// cell's ball's centre.
     m: DVec3,
     c: f64,
+    fa: f64,
     /// Inward unit normals of the edges, in the plane, and their offsets.
     g: [DVec3; 3],
     h: [f64; 3],
     /// Largest coordinate magnitude of the vertices.
     scale: f64,
     ok: bool,
+    /// The triangle prepared for the cell's fans, and for the rays of pair
+    /// `fan_pair` (0: none yet).
+    base: FanBase,
+    fan: Option<FanTriangle>,
+    fan_pair: u64,
 }
 
 impl Blocker {
-    fn new(tri: u32, t: &Triangle) -> Blocker {
+    /// The occluder `tri` (triangle `t`) of the cell whose shadow rays
+    /// start in `ball_a`, from `origins`.
+    fn new(tri: u32, t: &Triangle, ball_a: &Ball, origins: &FanOrigins) -> Blocker {
         let v =
             t.v.map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
         let n = (v[1] - v[0]).cross(v[2] - v[0]);
@@ -331,14 +345,19 @@ impl Blocker {
             g[i] = gi / gl;
             h[i] = g[i].dot(v[i]);
         }
+        let c = m.dot(v[0]);
         Blocker {
             tri,
             m,
-            c: m.dot(v[0]),
+            c,
+            fa: m.dot(ball_a.c) - c,
             g,
             h,
             scale: v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element(),
             ok,
+            base: origins.triangle(t),
+            fan: None,
+            fan_pair: 0,
         }
     }
 
@@ -350,12 +369,14 @@ impl Blocker {
     /// at `l`, and `l` is bounded by the balls' distances to the plane.
     /// Every margin is 1e-5 of the coordinates' magnitude (far above the
     /// rounding of the ray tests).
+    /// `a` is the cell's ball the occluder was made for.
+    #[inline]
     fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
         if !self.ok {
             return false;
         }
         let eps = 1e-5 * self.scale.max(scale).max(f64::MIN_POSITIVE);
-        let fa = self.m.dot(a.c) - self.c;
+        let fa = self.fa;
         let fb = self.m.dot(b.c) - self.c;
         // Orient so that `a` is on the positive side.
         let (fa, fb) = if fa > 0.0 { (fa, -fb) } else { (-fa, fb) };
@@ -364,6 +385,17 @@ impl Blocker {
         if !(fa > ra && fb > rb) {
             return false;
         }
+        self.covers(a, b, fa, fb, ra, rb, eps)
+    }
+
+    /// The rest of [`Blocker::blocks_balls`], for balls on opposite sides
+    /// (most occluders fail before, cheaply, so this is kept out of line).
+    #[inline(never)]
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the values blocks_balls already computed"
+    )]
+    fn covers(&self, a: &Ball, b: &Ball, fa: f64, fb: f64, ra: f64, rb: f64, eps: f64) -> bool {
         // Crossing ratio along a -> b for x in a, y in b: fx / (fx + fy).
         let lmin = (fa - ra) / ((fa - ra) + (fb + rb));
         let lmax = (fa + ra) / ((fa + ra) + (fb - rb));
@@ -386,22 +418,68 @@ impl Blocker {
 
 impl OccluderCache {
     fn is_empty(&self) -> bool {
-        self.items.is_empty()
+        self.order.is_empty()
     }
 
     fn len(&self) -> usize {
-        self.items.len().min(RAY_CACHE)
+        self.order.len().min(RAY_CACHE)
     }
 
+    /// The `i`-th most recent occluder.
+    #[inline]
+    fn item(&mut self, i: usize) -> &mut Blocker {
+        &mut self.slots[usize::from(self.order[i])]
+    }
+
+    /// Makes the `i`-th most recent occluder the most recent.
+    #[inline]
     fn bump(&mut self, i: usize) {
-        self.items[..=i].rotate_right(1);
+        // `rotate_right` on a few bytes, without its call and memmove.
+        let x = self.order[i];
+        for j in (0..i).rev() {
+            self.order[j + 1] = self.order[j];
+        }
+        self.order[0] = x;
     }
 
     /// Does one of the first [`RAY_CACHE`] occluders block `seg`?
     fn blocks(&mut self, seg: &Segment, tris: &[Triangle]) -> bool {
         for i in 0..self.len() {
-            let t = self.items[i].tri;
+            let t = self.item(i).tri;
             if tris.get(t as usize).is_some_and(|tri| seg.blocked_by(tri)) {
+                self.bump(i);
+                return true;
+            }
+        }
+        false
+    }
+
+    /// [`OccluderCache::blocks`] for a ray of the fan of pair `pair` (a
+    /// number no other pair of the cell uses): the same verdicts, in the
+    /// same order, with the same reordering, decided by the fan's test
+    /// where it is certain and by the exact test on `seg()` elsewhere.
+    fn blocks_fan(
+        &mut self,
+        ray: &FanRay,
+        fan: &Fan,
+        pair: u64,
+        tris: &[Triangle],
+        seg: &mut dyn FnMut() -> Option<Segment>,
+    ) -> bool {
+        for i in 0..self.len() {
+            let b = self.item(i);
+            let Some(tri) = tris.get(b.tri as usize) else {
+                continue;
+            };
+            if b.fan_pair != pair {
+                b.fan = fan.prepare(&b.base);
+                b.fan_pair = pair;
+            }
+            let hit = match b.fan.as_ref().and_then(|f| f.blocks(ray)) {
+                Some(hit) => hit,
+                None => seg().is_some_and(|sg| sg.blocked_by(tri)),
+            };
+            if hit {
                 self.bump(i);
                 return true;
             }
@@ -411,8 +489,8 @@ impl OccluderCache {
 
     /// Does one occluder block every segment from `a` to `b`?
     fn blocks_balls(&mut self, a: &Ball, b: &Ball, scale: f64) -> bool {
-        for i in 0..self.items.len() {
-            if self.items[i].blocks_balls(a, b, scale) {
+        for i in 0..self.order.len() {
+            if self.item(i).blocks_balls(a, b, scale) {
                 self.bump(i);
                 return true;
             }
@@ -420,15 +498,28 @@ impl OccluderCache {
         false
     }
 
-    fn insert(&mut self, t: u32, tri: &Triangle) {
-        if let Some(i) = self.items.iter().position(|b| b.tri == t) {
+    /// Makes `t` (triangle `tri`) the most recent occluder of the cell
+    /// whose rays start in `ball_a`, from `origins`.
+    fn insert(&mut self, t: u32, tri: &Triangle, ball_a: &Ball, origins: &FanOrigins) {
+        if let Some(i) =
+            (0..self.order.len()).position(|i| self.slots[usize::from(self.order[i])].tri == t)
+        {
             self.bump(i);
             return;
         }
-        if self.items.len() == OCCLUDER_CACHE {
-            self.items.pop();
-        }
-        self.items.insert(0, Blocker::new(t, tri));
+        let b = Blocker::new(t, tri, ball_a, origins);
+        // When full, the least recent one makes room.
+        let slot = match self.order.pop_if(|_| self.slots.len() == OCCLUDER_CACHE) {
+            Some(slot) => {
+                self.slots[usize::from(slot)] = b;
+                slot
+            }
+            None => {
+                self.slots.push(b);
+                (self.slots.len() - 1) as u8
+            }
+        };
+        self.order.insert(0, slot);
     }
 }
 
@@ -523,10 +614,11 @@ pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
     clippy::needless_range_loop,
     reason = "a ray's index addresses three parallel arrays and its lazy segment"
 )]
+/// Classifies the VPLs for cell `c`; `sorted[k]` is VPL `order[k]`.
 fn classify_cell(
     tracer: &Tracer,
     shaft: Option<&ShaftQuery>,
-    vpls: &[Vpl],
+    sorted: &[Vpl],
     order: &[u32],
     clusters: &[Cluster],
     cells: &CellSet,
@@ -558,9 +650,19 @@ fn classify_cell(
     let mut full: Vec<(u32, f32)> = Vec::new();
     let mut partial: Vec<CellEntry> = Vec::new();
     let mut facing_idx: Vec<u32> = Vec::with_capacity(pts.len());
+    // The samples' positions and side normals, for the facing test.
+    let cols: Vec<(f32, f32, f32, f32, f32, f32)> = pts
+        .iter()
+        .map(|x| {
+            let (p, n) = (x.point.p, x.normal);
+            (p.x, p.y, p.z, n.x, n.y, n.z)
+        })
+        .collect();
+    let mut facing: Vec<bool> = Vec::with_capacity(pts.len());
     let mut segs: Vec<Option<Option<Segment>>> = Vec::with_capacity(pts.len());
     let mut blocked: Vec<bool> = Vec::with_capacity(pts.len());
     let mut cands: Vec<u32> = Vec::new();
+    let mut shaft_stack: Vec<u32> = Vec::new();
     let mut planes: Vec<Plane> = Vec::new();
     let mut cache = OccluderCache::default();
     let tris = tracer.triangles();
@@ -582,6 +684,13 @@ fn classify_cell(
         c: ssp.as_dvec3(),
         r: f64::from(radius) + 4.0 * f64::from(err_c) * 3f64.sqrt(),
     };
+    // The sample points as the origins of the fans of shadow rays toward
+    // each VPL.
+    let origins = FanOrigins::new(pts.iter().map(|x| &x.point));
+    let mut fan_rays: Vec<Option<FanRay>> = Vec::with_capacity(pts.len());
+    let mut fan_tris: Vec<Option<Option<FanTriangle>>> = Vec::new();
+    // Numbers the (cell, VPL) pairs whose fans the occluder cache prepared.
+    let mut pair = 0u64;
     for cl in clusters {
         let members = &order[cl.start as usize..cl.end as usize];
         if accelerate {
@@ -607,8 +716,8 @@ fn classify_cell(
                 continue;
             }
         }
-        for &j in members {
-            let v = &vpls[j as usize];
+        let in_order = &sorted[cl.start as usize..cl.end as usize];
+        for (&j, v) in members.iter().zip(in_order) {
             let pv = Vec3::from(v.pos);
             let pair_scale = cell_scale.max(f64::from(pv.abs().max_element()));
             let nv = Vec3::from(v.normal);
@@ -624,13 +733,24 @@ fn classify_cell(
                     continue;
                 }
             }
+            // Which samples face the VPL and it them: the side test
+            // `n . w > 0 && -nv . w > 0` with `w = pv - p`, column by column
+            // and without branches (so that it vectorises), then gathered.
+            facing.clear();
+            facing.extend(cols.iter().map(|&(px, py, pz, nx, ny, nz)| {
+                let w = Vec3::new(pv.x - px, pv.y - py, pv.z - pz);
+                let a = nx * w.x + ny * w.y + nz * w.z;
+                let b = nv.x * w.x + nv.y * w.y + nv.z * w.z;
+                a > 0.0 && -b > 0.0
+            }));
             facing_idx.clear();
-            for (i, x) in pts.iter().enumerate() {
-                let w = pv - x.point.p;
-                if x.normal.dot(w) > 0.0 && -nv.dot(w) > 0.0 {
-                    facing_idx.push(i as u32);
-                }
-            }
+            facing_idx.extend(
+                facing
+                    .iter()
+                    .enumerate()
+                    .filter(|&(_, &f)| f)
+                    .map(|(i, _)| i as u32),
+            );
             if facing_idx.is_empty() {
                 out.culled += 1;
                 continue;
@@ -648,17 +768,39 @@ fn classify_cell(
             blocked.clear();
             blocked.resize(facing_idx.len(), false);
             let mut unknown = facing_idx.len();
+            // The pair's rays as a fan toward the VPL: most triangle tests
+            // are decided without building the ray (the same verdicts).
+            fan_rays.clear();
+            let fan = if accelerate {
+                let fan = Fan::new(&origins, pv, ev, nv);
+                fan_rays.extend(facing_idx.iter().map(|&i| fan.ray(i as usize)));
+                pair += 1;
+                Some(fan)
+            } else {
+                fan_rays.resize(facing_idx.len(), None);
+                None
+            };
 
             // 1. Recent occluders of this cell: tried on the first ray, and on
             //    all of them only if they block that one (a cheap bet that
             //    costs a visible pair at most a few triangle tests).
             if accelerate && !cache.is_empty() {
                 for r in 0..facing_idx.len() {
-                    let Some(sg) = seg(&mut segs, r) else {
-                        continue;
+                    let hit = match (fan_rays[r].as_ref(), &fan) {
+                        // A fan ray's segment exists, so it is counted alike.
+                        (Some(fr), Some(fan)) => {
+                            out.tri_tests += cache.len() as u64;
+                            cache.blocks_fan(fr, fan, pair, tris, &mut || seg(&mut segs, r))
+                        }
+                        _ => {
+                            let Some(sg) = seg(&mut segs, r) else {
+                                continue;
+                            };
+                            out.tri_tests += cache.len() as u64;
+                            cache.blocks(&sg, tris)
+                        }
                     };
-                    out.tri_tests += cache.len() as u64;
-                    if cache.blocks(&sg, tris) {
+                    if hit {
                         blocked[r] = true;
                         unknown -= 1;
                     } else if r == 0 {
@@ -675,13 +817,22 @@ fn classify_cell(
                 let shaft_ok = match shaft.filter(|_| try_shaft) {
                     Some(q) => {
                         let margin = 4.0 * (err_c + ev.max_element()) + radius * 1e-4;
-                        let ok = q.collect(ssp, pv, radius + margin, SHAFT_LIMIT, &mut cands);
+                        let ok = q.collect_with(
+                            ssp,
+                            pv,
+                            radius + margin,
+                            SHAFT_LIMIT,
+                            &mut cands,
+                            &mut shaft_stack,
+                        );
                         if ok {
                             // Triangles behind or on the VPL's plane cannot block
                             // a ray that arrives at it from the front.
                             cands.retain(|&t| !behind_or_on(&tris[t as usize], pv, nv));
                             planes.clear();
                             planes.extend(cands.iter().map(|&t| Plane::of(t, &tris[t as usize])));
+                            fan_tris.clear();
+                            fan_tris.resize(planes.len(), None);
                             out.shaft_queries += 1;
                             crowded = 0;
                         } else {
@@ -706,7 +857,7 @@ fn classify_cell(
                     let hit = if shaft_ok {
                         let x64 = x.point.p.as_dvec3();
                         let mut found = None;
-                        for pl in &planes {
+                        for (pl, ft) in planes.iter().zip(fan_tris.iter_mut()) {
                             // A ray whose ends stay clearly on one side of the
                             // triangle's plane cannot cross it (the margin covers
                             // the ends' offsets); a triangle behind or on the
@@ -718,21 +869,44 @@ fn classify_cell(
                             {
                                 continue;
                             }
-                            let Some(sg) = seg(&mut segs, r) else { break };
-                            out.tri_tests += 1;
-                            if sg.blocked_by(tri) {
+                            let hit = match (fan_rays[r].as_ref(), &fan) {
+                                (Some(fr), Some(fan)) => {
+                                    out.tri_tests += 1;
+                                    match ft.get_or_insert_with(|| fan.triangle(tri)) {
+                                        Some(f) => f.blocks(fr),
+                                        None => None,
+                                    }
+                                    .unwrap_or_else(|| {
+                                        seg(&mut segs, r).is_some_and(|sg| sg.blocked_by(tri))
+                                    })
+                                }
+                                _ => {
+                                    let Some(sg) = seg(&mut segs, r) else { break };
+                                    out.tri_tests += 1;
+                                    sg.blocked_by(tri)
+                                }
+                            };
+                            if hit {
                                 found = Some(pl.tri);
                                 break;
                             }
                         }
                         found
                     } else {
+                        // The occluder of this pair's previous ray likely
+                        // blocks this one too.
+                        if let (Some(fr), Some(fan)) = (fan_rays[r].as_ref(), &fan) {
+                            // A fan ray's segment exists: counted alike.
+                            out.tri_tests += cache.len() as u64;
+                            if cache.blocks_fan(fr, fan, pair, tris, &mut || seg(&mut segs, r)) {
+                                blocked[r] = true;
+                                continue;
+                            }
+                        }
                         let Some(sg) = seg(&mut segs, r) else {
                             continue;
                         };
-                        // The occluder of this pair's previous ray likely
-                        // blocks this one too.
-                        if accelerate {
+                        if accelerate && fan_rays[r].is_none() {
                             out.tri_tests += cache.len() as u64;
                             if cache.blocks(&sg, tris) {
                                 blocked[r] = true;
@@ -745,7 +919,7 @@ fn classify_cell(
                     if let Some(t) = hit {
                         blocked[r] = true;
                         if accelerate {
-                            cache.insert(t, &tris[t as usize]);
+                            cache.insert(t, &tris[t as usize], &ball_a, &origins);
                         }
                     }
                 }

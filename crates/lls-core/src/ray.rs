@@ -423,6 +423,390 @@ impl Segment {
     }
 }
 
+/// The unit roundoff of `f32` arithmetic, `2^-24`.
+const U32: f64 = f32::EPSILON as f64 * 0.5;
+
+/// A bound on how far [`offset_ray_origin`]`(p, p_err, n, w)` can move `p`
+/// (Euclidean distance, any `w`): the offset `dot(|n|, p_err) * |n_i|` per
+/// axis, its rounding, the rounding of `p + offset` and the one-ulp step
+/// away from `p`, each bounded with room to spare. Infinite or NaN for
+/// non-finite input.
+#[inline]
+fn offset_bound(p: Vec3, p_err: Vec3, n: Vec3) -> f64 {
+    let na = n.as_dvec3().abs();
+    let dist = na.dot(p_err.as_dvec3()) * (1.0 + 8.0 * U32);
+    let off = dist * na.max_element() * (1.0 + 4.0 * U32);
+    let per_axis = off + 4.0 * U32 * (p.as_dvec3().abs().max_element() + off) + 1e-44;
+    3f64.sqrt() * per_axis * (1.0 + 1e-9)
+}
+
+/// The first ends of shadow rays toward [`Fan`]s: a set of surface points
+/// (a cell's samples), with a ball that holds them and a bound on how far
+/// their rays' offset origins lie from them.
+#[derive(Clone, Debug, Default)]
+pub struct FanOrigins {
+    p: Vec<DVec3>,
+    center: DVec3,
+    /// Radius of the ball around `center` that holds every point.
+    radius: f64,
+    /// Bound on every point's ray-origin offset.
+    r_o: f64,
+    ok: bool,
+}
+
+impl FanOrigins {
+    /// The origin data of the shadow rays [`Segment::between`] makes from
+    /// `points` (index `i` of a [`Fan::ray`] is the `i`-th point).
+    pub fn new<'p>(points: impl IntoIterator<Item = &'p SurfacePoint>) -> FanOrigins {
+        let mut p = Vec::new();
+        let mut r_o = 0.0f64;
+        let mut ok = true;
+        for x in points {
+            ok &= x.p.is_finite() && x.p_err.is_finite() && x.ng.is_finite();
+            r_o = r_o.max(offset_bound(x.p, x.p_err, x.ng));
+            p.push(x.p.as_dvec3());
+        }
+        let center = p.first().copied().unwrap_or(DVec3::ZERO);
+        let radius = p
+            .iter()
+            .map(|x| (*x - center).length())
+            .fold(0.0f64, f64::max)
+            * (1.0 + 1e-9);
+        FanOrigins {
+            p,
+            center,
+            radius,
+            r_o,
+            ok: ok && r_o.is_finite() && radius.is_finite(),
+        }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.p.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.p.is_empty()
+    }
+
+    /// The bound on the distance between any of the points and the origin
+    /// of a shadow ray leaving it (infinite for non-finite input).
+    pub fn offset_bound(&self) -> f64 {
+        if self.ok { self.r_o } else { f64::INFINITY }
+    }
+}
+
+/// Shadow rays from a set of [`FanOrigins`] that all end at one point (the
+/// *apex*, a VPL), for deciding most of their triangle tests without
+/// building the rays.
+///
+/// Every ray [`Segment::between`]`(from, to_p, to_err, to_n)` from one of
+/// the origins runs, up to its end offsets, along the line from the point to
+/// the apex. Per triangle, [`Fan::triangle`] precomputes the planes through
+/// the apex and each edge, and the triangle's plane; a ray then needs four
+/// dot products ([`FanTriangle::blocks`]), and a verdict is returned only
+/// where the exact test provably agrees (see there).
+#[derive(Clone, Copy, Debug)]
+pub struct Fan<'a> {
+    origins: &'a FanOrigins,
+    /// The apex, `to_p`, and a bound on its distance to the origins' centre.
+    a: DVec3,
+    a_c: f64,
+    /// Bound on the distance from the apex to `o + d`, the line point the
+    /// ray's (rounded) direction `d` reaches from its origin `o`: the end's
+    /// offset and the rounding of `d`.
+    rho_q: f64,
+    /// Bound on the distance from a ray's point to the apex, and the square
+    /// of the shortest distance admitted.
+    d_hi: f64,
+    d_lo2: f64,
+    /// Bound on the coordinates' magnitude of the apex and the points.
+    scale: f64,
+    ok: bool,
+}
+
+/// A ray of a [`Fan`]: the vector from its point to the apex.
+#[derive(Clone, Copy, Debug)]
+pub struct FanRay {
+    d: DVec3,
+    /// `|d|^2`.
+    l2: f64,
+}
+
+/// A triangle prepared for the rays of one [`Fan`].
+#[derive(Clone, Copy, Debug)]
+pub struct FanTriangle {
+    /// Edge-plane normals `(v_k - apex) x (v_{k+1} - v_k)` and their bounds.
+    n: [DVec3; 3],
+    b: [f64; 3],
+    /// Unit normal oriented so that the apex is on its negative side, and
+    /// the apex's signed distance (`<= 0`).
+    hm: DVec3,
+    ga: f64,
+    /// A ray's point is clearly beyond the plane when its signed distance
+    /// exceeds `sx_lo`, clearly on the apex's side below `-sx_lo`, and the
+    /// plane is crossed before the segment's end (`t < t_max`) when it is
+    /// at most `sx_hi` and the ray's squared length at least `hit_l2`.
+    sx_lo: f64,
+    sx_hi: f64,
+    hit_l2: f64,
+    /// A zero-area (or non-finite) triangle: the exact test never hits.
+    never: bool,
+    /// Whether the apex lies clearly on one side of the plane (no plane
+    /// verdict otherwise).
+    a_clear: bool,
+}
+
+/// Bound factor of the `f32` edge functions' rounding: `40 * 2^-24 =
+/// 2.4e-6` suffices (see [`FanTriangle::blocks`]); this is ten times that
+/// (the rays it leaves undecided cost no measurable time).
+const FAN_EDGE_K: f64 = 2.4e-5;
+
+/// Plane margin relative to the coordinates' magnitude (the one of the
+/// bake's side tests): far above any `f64` rounding of the plane values and
+/// of the distance along the ray.
+const FAN_PLANE_REL: f64 = 1e-5;
+
+impl<'a> Fan<'a> {
+    /// The rays from `origins` toward `to_p` (error bound `to_err`, normal
+    /// `to_n`). Points too close to `to_p` get no [`FanRay`].
+    pub fn new(origins: &'a FanOrigins, to_p: Vec3, to_err: Vec3, to_n: Vec3) -> Fan<'a> {
+        let a = to_p.as_dvec3();
+        let r_o = origins.r_o;
+        let rho_v = offset_bound(to_p, to_err, to_n);
+        let a_c = (a - origins.center).length() * (1.0 + 1e-9);
+        let d_hi = (a_c + origins.radius) * (1.0 + 1e-9);
+        // The direction d = fl(end - o) misses the true end by half an ulp
+        // per axis.
+        let rho_q = rho_v + 2.0 * U32 * (d_hi + r_o + rho_v);
+        let scale = a.abs().max_element() + d_hi + r_o;
+        // A ray must be longer than both offsets together, so that its
+        // direction cannot be zero (nor the ray spawn fail).
+        let d_lo = 2.0 * (r_o + rho_q) + 1e-30;
+        let ok = origins.ok && to_p.is_finite() && rho_v.is_finite() && scale <= 1e15;
+        Fan {
+            origins,
+            a,
+            a_c,
+            rho_q,
+            d_hi,
+            d_lo2: d_lo * d_lo,
+            scale,
+            ok,
+        }
+    }
+
+    /// The ray from origin `i` to the apex, or `None` when it cannot be
+    /// decided here (the point is too close to the apex, or the bounds are
+    /// not valid). When it is `Some`, `Segment::between` for the same point
+    /// and end is `Some` too.
+    #[inline]
+    pub fn ray(&self, i: usize) -> Option<FanRay> {
+        let d = self.a - *self.origins.p.get(i)?;
+        let l2 = d.length_squared();
+        (self.ok && l2 >= self.d_lo2).then_some(FanRay { d, l2 })
+    }
+
+    /// `tri` prepared for this fan's rays; `None` when the bounds cannot be
+    /// guaranteed (huge coordinates, or a fan without valid bounds).
+    pub fn triangle(&self, tri: &Triangle) -> Option<FanTriangle> {
+        self.prepare(&self.origins.triangle(tri))
+    }
+
+    /// [`Fan::triangle`] from the part that depends on the origins only.
+    /// `None` also when `base` was made for other origins than this fan's.
+    pub fn prepare(&self, base: &FanBase) -> Option<FanTriangle> {
+        if !(self.ok && base.ok) || base.ball != (self.origins.center, self.origins.radius) {
+            return None;
+        }
+        if base.never {
+            return Some(FanTriangle {
+                n: [DVec3::ZERO; 3],
+                b: [0.0; 3],
+                hm: DVec3::ZERO,
+                ga: 0.0,
+                sx_lo: 0.0,
+                sx_hi: 0.0,
+                hit_l2: 0.0,
+                never: true,
+                a_clear: false,
+            });
+        }
+        let scale = base.scale.max(self.scale);
+        if !(scale <= 1e15) {
+            return None;
+        }
+        let (v, l) = (&base.v, &base.l);
+        let (r_o, rho_q) = (self.origins.r_o, self.rho_q);
+        let mu = FAN_PLANE_REL * scale;
+        let g = base.m.dot(self.a - v[0]);
+        let (hm, ga) = if g > 0.0 { (-base.m, -g) } else { (base.m, g) };
+        let a_clear = ga < -(rho_q + mu);
+        // Bounds on |d - (apex - point)| and on |d|.
+        let dd = rho_q + r_o;
+        let dmax = self.d_hi + dd;
+        let mut n = [DVec3::ZERO; 3];
+        let mut b = [0.0; 3];
+        for k in 0..3 {
+            let w = v[k] - self.a;
+            // A bound on |w| without a square root.
+            let lw = (base.lc[k] + self.a_c) * (1.0 + 1e-9);
+            let (e, le) = (base.e[k], base.le[k]);
+            n[k] = w.cross(e);
+            b[k] = (le * (rho_q * dmax + lw * dd)
+                + dmax * (FAN_EDGE_K * l[k] * l[(k + 1) % 3] + 1e-37)
+                + 1e-14 * lw * le * dmax)
+                * (1.0 + 1e-6);
+        }
+        // The crossing must come before t_max = 1 - SHADOW_EPSILON with room
+        // for the f64 rounding of t. That t is the barycentric interpolation
+        // of the vertices' depths |z'_k| <= sqrt(3) l_k / |d|, with weights
+        // e_k / sum(e) whose relative error is below 2e-9 (the f64 edge
+        // functions' error, about 6e-15 l_k l_{k+1}, against the margin
+        // |E_k| >= 2.4e-5 l_k l_{k+1}): below 3.5e-9 lmax / |d|. Hits are
+        // decided only for rays at least 2e-3 lmax long, where that is below
+        // 1.75e-6, and t must stay below t_max - 4e-6.
+        let lmax = l[0].max(l[1]).max(l[2]);
+        let hit_len = dd + 2e-3 * lmax;
+        let tau = f64::from(1.0 - SHADOW_EPSILON) - 4e-6;
+        let kappa = (1.0 - tau) / tau * (1.0 + 1e-6);
+        let sx_lo = r_o + mu;
+        let sx_hi = (-ga - rho_q - mu) / kappa - r_o - mu;
+        Some(FanTriangle {
+            n,
+            b,
+            hm,
+            ga,
+            sx_lo,
+            sx_hi,
+            hit_l2: hit_len * hit_len,
+            never: false,
+            a_clear,
+        })
+    }
+}
+
+/// The part of a [`FanTriangle`] that depends on the triangle and the
+/// [`FanOrigins`] only, made once for all the fans from those origins
+/// ([`FanOrigins::triangle`]).
+#[derive(Clone, Copy, Debug)]
+pub struct FanBase {
+    /// Vertices, edges `v_{k+1} - v_k` and their lengths.
+    v: [DVec3; 3],
+    e: [DVec3; 3],
+    le: [f64; 3],
+    /// Unit normal.
+    m: DVec3,
+    /// Bounds on the distance from each vertex to the origins' centre and
+    /// to any ray origin.
+    lc: [f64; 3],
+    l: [f64; 3],
+    /// Largest coordinate magnitude of the vertices.
+    scale: f64,
+    /// The origins' ball the bounds are for.
+    ball: (DVec3, f64),
+    never: bool,
+    ok: bool,
+}
+
+impl FanOrigins {
+    /// The part of `tri`'s preparation for fans from these origins that
+    /// does not depend on the apex.
+    pub fn triangle(&self, tri: &Triangle) -> FanBase {
+        let v = tri
+            .v
+            .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+        let never = is_degenerate(tri);
+        let e = [v[1] - v[0], v[2] - v[1], v[0] - v[2]];
+        let nrm = (v[1] - v[0]).cross(v[2] - v[0]);
+        // Bounds on |v_k - o|: the origins lie in the ball.
+        let lc = v.map(|vk| (vk - self.center).length() * (1.0 + 1e-9));
+        let l = lc.map(|x| (x + self.radius + self.r_o) * (1.0 + 1e-9));
+        FanBase {
+            v,
+            lc,
+            e,
+            le: e.map(|x| x.length()),
+            m: nrm / nrm.length(),
+            l,
+            scale: v[0].abs().max(v[1].abs()).max(v[2].abs()).max_element(),
+            ball: (self.center, self.radius),
+            never,
+            ok: self.ok,
+        }
+    }
+}
+
+impl FanTriangle {
+    /// The verdict of `Segment::between(from, ..).blocked_by(tri)` for the
+    /// fan's ray from `from` where it is certain, else `None`.
+    ///
+    /// Why it is certain. Let `o` be the ray's origin, `d` its direction and
+    /// `q = o + d`; `|o - x| <= r_o` and `|q - apex| <= rho_q`. The
+    /// watertight test's edge function for the edge `v_k v_{k+1}` is, in
+    /// exact arithmetic, `E_k = det[v_k - q, v_{k+1} - v_k, d] / d_z` (the
+    /// shear has determinant one; `d_z` is the dominant component), and its
+    /// `f32` evaluation differs from it by at most
+    /// `40 u |v_k - o| |v_{k+1} - o|` with `u = 2^-24`: with
+    /// `M = |v_x - o_x| + |v_z - o_z| <= sqrt(2) |v - o|`, each sheared
+    /// coordinate is off by `gamma(4) M`, and the products and the
+    /// difference add `gamma(2)`, so the error is below
+    /// `10 u (M_1x M_2y + M_1y M_2x)`. Here `F_k = n_k . (apex - x)` with
+    /// `n_k = (v_k - apex) x (v_{k+1} - v_k)` differs from `E_k d_z` by at
+    /// most `|e_k| (rho_q |d| + |v_k - apex| |d - (apex - x)|)`; `b_k` adds
+    /// both bounds (and the `f64` rounding of `F_k`). So `F_k > b_k` for all
+    /// `k` (or `< -b_k` for all) makes the `f32` edge test pass, and the
+    /// `f64` one too, whose rounding is `2^29` times smaller; one
+    /// `F_k > b_k` with another `F_j < -b_j` makes it fail.
+    ///
+    /// The plane: the point `x` and the apex lie clearly (by the offsets
+    /// plus `1e-5` of the coordinates' magnitude) on opposite sides, so the
+    /// line crosses the plane between `o` and `q`, far from `o` compared to
+    /// the `f64` error bound of `t` of the `t > 0` test, and (`sx_hi`) at
+    /// `t <= t_max - 4e-6`, which is more than the `f64` error of `t`
+    /// below `t_max`; with the edge test passed, the hit is reported. Both
+    /// clearly on the same side: the segment cannot cross the plane and no
+    /// hit is reported. Zero-area triangles never hit.
+    #[inline]
+    pub fn blocks(&self, r: &FanRay) -> Option<bool> {
+        match self.code(r.d.x, r.d.y, r.d.z, r.l2) {
+            FAN_MISS => Some(false),
+            FAN_HIT => Some(true),
+            _ => None,
+        }
+    }
+
+    /// The verdict code for the ray `d = apex - x` with `l2 = |d|^2`.
+    #[inline(always)]
+    fn code(&self, dx: f64, dy: f64, dz: f64, l2: f64) -> u8 {
+        let [n0, n1, n2] = self.n;
+        let [b0, b1, b2] = self.b;
+        let f0 = n0.x * dx + n0.y * dy + n0.z * dz;
+        let f1 = n1.x * dx + n1.y * dy + n1.z * dz;
+        let f2 = n2.x * dx + n2.y * dy + n2.z * dz;
+        let (p0, p1, p2) = (f0 > b0, f1 > b1, f2 > b2);
+        let (m0, m1, m2) = (f0 < -b0, f1 < -b1, f2 < -b2);
+        // The point's signed distance: g(x) = g(apex) - m . (apex - x).
+        let sx = self.ga - (self.hm.x * dx + self.hm.y * dy + self.hm.z * dz);
+        let miss =
+            self.never | ((p0 | p1 | p2) & (m0 | m1 | m2)) | (self.a_clear & (sx < -self.sx_lo));
+        let inside = (p0 & p1 & p2) | (m0 & m1 & m2);
+        let hit =
+            self.a_clear & inside & (sx > self.sx_lo) & (sx <= self.sx_hi) & (l2 >= self.hit_l2);
+        // A miss is never a hit: a miss has mixed edge signs (so it is not
+        // inside), or sx < -sx_lo <= sx_lo; a zero-area triangle has
+        // a_clear false.
+        FAN_UNKNOWN - 2 * u8::from(miss) - u8::from(hit)
+    }
+}
+
+/// Verdict codes of [`FanTriangle::blocks`]: no hit, a hit, undecided.
+const FAN_MISS: u8 = 0;
+const FAN_HIT: u8 = 1;
+const FAN_UNKNOWN: u8 = 2;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -600,5 +984,250 @@ mod tests {
         assert!(o.y > a.y, "origin offset toward b along +y");
         assert!((o + d).x > b.x, "end offset toward a along +x");
         assert!((o - a).length() < 1e-4 && (o + d - b).length() < 1e-4);
+    }
+
+    /// A random unit vector.
+    fn unit(rng: &mut SplitMix) -> Vec3 {
+        loop {
+            let v = Vec3::new(
+                rng.f() * 2.0 - 1.0,
+                rng.f() * 2.0 - 1.0,
+                rng.f() * 2.0 - 1.0,
+            );
+            if v.length_squared() > 0.05 && v.length_squared() <= 1.0 {
+                return v.normalize();
+            }
+        }
+    }
+
+    /// A point on a random small triangle around `c` (so that it carries
+    /// the error bound and normal of a real surface point).
+    fn surface_point(rng: &mut SplitMix, c: Vec3, size: f32) -> SurfacePoint {
+        let e1 = unit(rng) * size;
+        let e2 = unit(rng) * size;
+        let t = Triangle {
+            v: [
+                (c - e1 - e2).to_array(),
+                (c + e1).to_array(),
+                (c + e2).to_array(),
+            ],
+        };
+        let (u, w) = (rng.f(), rng.f());
+        let (b1, b2) = if u + w > 1.0 {
+            (1.0 - u, 1.0 - w)
+        } else {
+            (u, w)
+        };
+        SurfacePoint::from_barycentric(&t, 0, 1.0 - b1 - b2, b1, b2)
+    }
+
+    /// Checks every decided verdict of the fan against the exact test and
+    /// returns (decided, total).
+    fn check_fan(origins: &[SurfacePoint], apex: &SurfacePoint, tris: &[Triangle]) -> (u64, u64) {
+        let fo = FanOrigins::new(origins);
+        let fan = Fan::new(&fo, apex.p, apex.p_err, apex.ng);
+        let (mut decided, mut total) = (0, 0);
+        for t in tris {
+            let Some(ft) = fan.triangle(t) else {
+                continue;
+            };
+            for (i, o) in origins.iter().enumerate() {
+                let Some(r) = fan.ray(i) else {
+                    continue;
+                };
+                let seg = Segment::between(o, apex.p, apex.p_err, apex.ng)
+                    .expect("a fan ray's segment exists");
+                total += 1;
+                if let Some(v) = ft.blocks(&r) {
+                    decided += 1;
+                    assert_eq!(
+                        v,
+                        seg.blocked_by(t),
+                        "fan verdict differs: {t:?} from {:?} to {:?}",
+                        o.p,
+                        apex.p
+                    );
+                }
+            }
+        }
+        (decided, total)
+    }
+
+    #[test]
+    fn fan_verdicts_agree_with_the_exact_test_on_random_rays() {
+        let mut rng = SplitMix(21);
+        let (mut decided, mut total) = (0, 0);
+        for _ in 0..400 {
+            let s = 10f32.powi((rng.next_u64() % 7) as i32 - 3);
+            let off = Vec3::splat(10f32.powi((rng.next_u64() % 5) as i32) * (rng.f() - 0.5));
+            let ac = off + unit(&mut rng) * s;
+            let apex = surface_point(&mut rng, ac, s * 0.1);
+            let cell = off + unit(&mut rng) * s;
+            let origins: Vec<SurfacePoint> = (0..24)
+                .map(|_| {
+                    let c = cell + unit(&mut rng) * s * 0.1 * rng.f();
+                    surface_point(&mut rng, c, s * 0.05)
+                })
+                .collect();
+            let tris: Vec<Triangle> = (0..40)
+                .map(|_| {
+                    // Between the cell and the apex, of random size.
+                    let c = cell.lerp(apex.p, rng.f()) + unit(&mut rng) * s * 0.2 * rng.f();
+                    let r = s * 0.5 * rng.f();
+                    Triangle {
+                        v: [
+                            (c + unit(&mut rng) * r).to_array(),
+                            (c + unit(&mut rng) * r).to_array(),
+                            (c + unit(&mut rng) * r).to_array(),
+                        ],
+                    }
+                })
+                .collect();
+            let (d, t) = check_fan(&origins, &apex, &tris);
+            // Where the geometry is not much smaller than its coordinates,
+            // nearly every test is decided.
+            if s >= 1e-2 * off.x.abs() {
+                decided += d;
+                total += t;
+            }
+        }
+        assert!(total > 100_000, "{total} rays tested");
+        assert!(
+            decided as f64 > 0.98 * total as f64,
+            "{decided} of {total} decided"
+        );
+    }
+
+    #[test]
+    fn fan_verdicts_agree_with_the_exact_test_near_edges_planes_and_ends() {
+        let mut rng = SplitMix(5);
+        let (mut decided, mut total) = (0, 0);
+        for trial in 0..4000 {
+            let s = 10f32.powi((rng.next_u64() % 5) as i32 - 2);
+            let off = Vec3::splat(10f32.powi((rng.next_u64() % 4) as i32) * (rng.f() - 0.5));
+            // Every other trial with exact points (no error bound, so no
+            // offsets): then only the margins for rounding separate the
+            // verdicts from the exact test's.
+            let exact = |mut p: SurfacePoint| {
+                if trial % 2 == 1 {
+                    p.p_err = Vec3::ZERO;
+                }
+                p
+            };
+            let ac = off + unit(&mut rng) * s;
+            let apex = exact(surface_point(&mut rng, ac, s * 0.1));
+            let cell = off + unit(&mut rng) * s;
+            let origins: Vec<SurfacePoint> = (0..8)
+                .map(|_| {
+                    let c = cell + unit(&mut rng) * s * 0.05 * rng.f();
+                    exact(surface_point(&mut rng, c, s * 0.05))
+                })
+                .collect();
+            let mut tris = Vec::new();
+            for o in &origins {
+                let (x, a) = (o.p, apex.p);
+                let len = (a - x).length();
+                let side = unit(&mut rng).cross(a - x).normalize_or_zero();
+                let side2 = side.cross(a - x).normalize_or_zero();
+                let eps = len * 10f32.powi(-((rng.next_u64() % 12) as i32));
+                let sgn = if rng.f() < 0.5 { -1.0 } else { 1.0 };
+                // An edge passing at eps from the line, a vertex at eps from
+                // it, and shared edges through a point of the line.
+                let lam = rng.f();
+                let p = x.lerp(a, lam);
+                let big = len * (0.01 + rng.f());
+                let q = p + side * eps * sgn;
+                tris.push(Triangle {
+                    v: [
+                        (q - side2 * big).to_array(),
+                        (q + side2 * big).to_array(),
+                        (q + side * big + (a - x) * 0.1 * rng.f()).to_array(),
+                    ],
+                });
+                tris.push(Triangle {
+                    v: [
+                        q.to_array(),
+                        (q + side * big + side2 * big).to_array(),
+                        (q + side * big - side2 * big).to_array(),
+                    ],
+                });
+                tris.push(Triangle {
+                    v: [
+                        p.to_array(),
+                        (p + side * big).to_array(),
+                        (p + side2 * big).to_array(),
+                    ],
+                });
+                tris.push(Triangle {
+                    v: [
+                        p.to_array(),
+                        (p + side2 * big).to_array(),
+                        (p - side * big).to_array(),
+                    ],
+                });
+                // A plane through (or eps from) either end, and a crossing
+                // near the segment's end (t_max = 1 - 1e-4).
+                for end in [x, a, x.lerp(a, 1.0 - 1e-4), x.lerp(a, 1.0 - 1e-4 * rng.f())] {
+                    let c = end + (a - x).normalize() * eps * sgn;
+                    tris.push(Triangle {
+                        v: [
+                            (c + side * big * 3.0).to_array(),
+                            (c - side * big + side2 * big * 2.0).to_array(),
+                            (c - side * big - side2 * big * 2.0).to_array(),
+                        ],
+                    });
+                }
+            }
+            // Degenerate ones never hit.
+            let p = cell.lerp(apex.p, 0.5);
+            tris.push(Triangle {
+                v: [
+                    p.to_array(),
+                    (p + Vec3::X).to_array(),
+                    (p + 2.0 * Vec3::X).to_array(),
+                ],
+            });
+            let (d, t) = check_fan(&origins, &apex, &tris);
+            decided += d;
+            total += t;
+        }
+        assert!(total > 50_000, "{total} rays tested");
+        assert!(decided > total / 2, "{decided} of {total} decided");
+    }
+
+    #[test]
+    fn fan_rays_outside_the_bounds_are_refused() {
+        let mut rng = SplitMix(9);
+        let apex = surface_point(&mut rng, Vec3::new(1.0, 2.0, 3.0), 0.1);
+        let o = surface_point(&mut rng, Vec3::new(-1.0, 0.0, 0.5), 0.1);
+        let fo = FanOrigins::new([&o, &apex]);
+        assert_eq!(fo.len(), 2);
+        assert!(fo.offset_bound() > 0.0 && fo.offset_bound() < 1e-5);
+        let fan = Fan::new(&fo, apex.p, apex.p_err, apex.ng);
+        assert!(fan.ray(0).is_some());
+        // The point at the apex, and one that does not exist: no ray.
+        assert!(fan.ray(1).is_none());
+        assert!(fan.ray(2).is_none());
+        // Non-finite input: no rays, no triangles.
+        let bad = SurfacePoint {
+            p: Vec3::new(f32::NAN, 0.0, 0.0),
+            ..o
+        };
+        let fb = FanOrigins::new([&o, &bad]);
+        assert_eq!(fb.offset_bound(), f64::INFINITY);
+        assert!(Fan::new(&fb, apex.p, apex.p_err, apex.ng).ray(0).is_none());
+        let t = tri([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        assert!(
+            Fan::new(&fb, apex.p, apex.p_err, apex.ng)
+                .triangle(&t)
+                .is_none()
+        );
+        let inf = Vec3::splat(f32::INFINITY);
+        assert!(
+            Fan::new(&fo, inf, apex.p_err, apex.ng)
+                .triangle(&t)
+                .is_none()
+        );
+        assert!(FanOrigins::new([]).is_empty());
     }
 }
