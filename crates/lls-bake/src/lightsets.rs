@@ -368,8 +368,8 @@ impl Blocker {
     /// ratio `l` does so within `(1-l)|u| + l|w|` of the centre line's point
     /// at `l`, and `l` is bounded by the balls' distances to the plane.
     /// Every margin is 1e-5 of the coordinates' magnitude (far above the
-    /// rounding of the ray tests).
-    /// `a` is the cell's ball the occluder was made for.
+    /// rounding of the ray tests). `a` must be the cell's ball the occluder
+    /// was made for.
     #[inline]
     fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
         if !self.ok {
@@ -606,6 +606,7 @@ pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
     keyed.into_iter().map(|(_, i)| i).collect()
 }
 
+/// Classifies the VPLs for cell `c`; `sorted[k]` is VPL `order[k]`.
 #[allow(
     clippy::too_many_arguments,
     reason = "one cell's whole context, passed once per cell"
@@ -614,7 +615,6 @@ pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
     clippy::needless_range_loop,
     reason = "a ray's index addresses three parallel arrays and its lazy segment"
 )]
-/// Classifies the VPLs for cell `c`; `sorted[k]` is VPL `order[k]`.
 fn classify_cell(
     tracer: &Tracer,
     shaft: Option<&ShaftQuery>,
