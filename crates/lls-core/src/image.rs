@@ -211,7 +211,21 @@ impl Image {
             let p = self.pixels[y * w + x];
             (p[0], p[1], p[2])
         });
-        let image = Image::from_channels((w, self.height as usize), channels);
+        // Chunks compress in parallel; `Increasing` line order makes the
+        // writer put them in the file in order, so the same pixels always
+        // give the same bytes (the default leaves the order to whichever
+        // thread finishes first).
+        let encoding = Encoding {
+            line_order: LineOrder::Increasing,
+            ..Encoding::FAST_LOSSLESS
+        };
+        let layer = Layer::new(
+            (w, self.height as usize),
+            LayerAttributes::default(),
+            encoding,
+            channels,
+        );
+        let image = Image::from_layer(layer);
         write_atomically(path, |out| {
             image
                 .write()

@@ -12,6 +12,8 @@
 //!   queries over an obvhs CWBVH that can live in borrowed (mapped) memory.
 //! - [`cells`]: the flat kd-tree over surface sampling points and the side-
 //!   and normal-aware cell lookup shared by bake and render.
+//! - [`light`]: the VPL geometry term and facing test, one definition for
+//!   bake and render.
 //! - [`camera`]: the camera JSON format and pinhole ray generation.
 //! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
 //! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
@@ -22,6 +24,7 @@ pub mod bvh;
 pub mod camera;
 pub mod cells;
 pub mod image;
+pub mod light;
 pub mod obj;
 pub mod ray;
 pub mod records;

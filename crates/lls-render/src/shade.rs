@@ -16,6 +16,7 @@
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
+use lls_core::light::Coupling;
 use lls_core::ray::{Segment, SurfacePoint, offset_ray_origin};
 use lls_core::records::{CellEntry, Vpl};
 use lls_core::sampling::{Rng, cosine_hemisphere, orthonormal_basis, uniform_triangle};
@@ -37,14 +38,8 @@ pub(crate) struct Shading {
 /// where the two do not face each other.
 #[inline]
 pub(crate) fn vpl_contribution(v: &Vpl, s: &Shading, dmin2: f32) -> Option<[f32; 3]> {
-    let w = Vec3::from(v.pos) - s.point.p;
-    let d2 = w.length_squared();
-    let cx = s.n.dot(w);
-    let cv = -Vec3::from(v.normal).dot(w);
-    if !(cx > 0.0 && cv > 0.0 && d2 > 0.0) {
-        return None;
-    }
-    let g = cx * cv / (d2 * d2.max(dmin2));
+    let g = Coupling::new(s.point.p, s.n, Vec3::from(v.pos), Vec3::from(v.normal))
+        .geometry(dmin2)?;
     if !g.is_finite() {
         return None;
     }
@@ -54,6 +49,15 @@ pub(crate) fn vpl_contribution(v: &Vpl, s: &Shading, dmin2: f32) -> Option<[f32;
         s.kd[1] * v.flux[1] * k,
         s.kd[2] * v.flux[2] * k,
     ])
+}
+
+/// The clamped geometry term between VPL `v` and the receiver `(p, n)`, 0
+/// where they do not face each other.
+#[inline(always)]
+fn geometry_at(v: &Vpl, p: Vec3, n: Vec3, dmin2: f32) -> f32 {
+    Coupling::new(p, n, Vec3::from(v.pos), Vec3::from(v.normal))
+        .geometry(dmin2)
+        .unwrap_or(0.0)
 }
 
 /// Adds `c * s` to an f64 accumulator: a pixel may sum hundreds of
@@ -479,51 +483,34 @@ impl Renderer<'_> {
             let mut lanes = [[0.0f32; 4]; 3];
             let mut quads = run.chunks_exact(4);
             for q in &mut quads {
-                let mut w = [[0.0f32; 4]; 3];
+                // Gathered into lanes (structure of arrays), so that the four
+                // geometry terms are computed side by side.
+                let mut pos = [[0.0f32; 4]; 3];
                 let mut nv = [[0.0f32; 4]; 3];
                 let mut fl = [[0.0f32; 4]; 3];
                 for l in 0..4 {
-                    let v = self
-                        .vpls
-                        .get(q[l].vpl as usize)
-                        .copied()
-                        .unwrap_or_default();
+                    let v = self.vpl(&q[l]).copied().unwrap_or_default();
                     for j in 0..3 {
-                        w[j][l] = v.pos[j] - p[j];
+                        pos[j][l] = v.pos[j];
                         nv[j][l] = v.normal[j];
                         fl[j][l] = v.flux[j];
                     }
                 }
                 for l in 0..4 {
-                    let d2 = w[0][l] * w[0][l] + w[1][l] * w[1][l] + w[2][l] * w[2][l];
-                    let cx = n.x * w[0][l] + n.y * w[1][l] + n.z * w[2][l];
-                    let cv = -(nv[0][l] * w[0][l] + nv[1][l] * w[1][l] + nv[2][l] * w[2][l]);
-                    let den = d2 * d2.max(dmin2);
-                    let ok = cx > 0.0 && cv > 0.0 && den > 0.0;
-                    let g = if ok { cx * cv / den } else { 0.0 };
+                    let y = Vec3::new(pos[0][l], pos[1][l], pos[2][l]);
+                    let ny = Vec3::new(nv[0][l], nv[1][l], nv[2][l]);
+                    let g = Coupling::new(p, n, y, ny).geometry(dmin2).unwrap_or(0.0);
                     for j in 0..3 {
                         lanes[j][l] += fl[j][l] * g;
                     }
                 }
             }
             let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
-            for e in quads.remainder() {
-                let Some(v) = self.vpls.get(e.vpl as usize) else {
-                    continue;
-                };
-                let w = Vec3::from(v.pos) - p;
-                let d2 = w.length_squared();
-                let cx = n.dot(w);
-                let cv = -Vec3::from(v.normal).dot(w);
-                let den = d2 * d2.max(dmin2);
-                let g = if cx > 0.0 && cv > 0.0 && den > 0.0 {
-                    cx * cv / den
-                } else {
-                    0.0
-                };
-                sum[0] += v.flux[0] * g;
-                sum[1] += v.flux[1] * g;
-                sum[2] += v.flux[2] * g;
+            for v in quads.remainder().iter().filter_map(|e| self.vpl(e)) {
+                let g = geometry_at(v, p, n, dmin2);
+                for j in 0..3 {
+                    sum[j] += v.flux[j] * g;
+                }
             }
             if sum.iter().all(|x| x.is_finite()) {
                 for j in 0..3 {

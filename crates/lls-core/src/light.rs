@@ -1,0 +1,121 @@
+//! The light transport between a receiving surface point and a virtual point
+//! light: the facing test and the (clamped) geometry term, written once for
+//! bake (expected contributions, culling) and render (shading).
+//!
+//! A VPL at `y` with unit normal `n_v` lights a point `x` with unit normal
+//! `n_x` through
+//!
+//! ```text
+//! G = cos_x cos_v / d^2,   cos_x = n_x . w / d,   cos_v = -n_v . w / d,   w = y - x
+//! ```
+//!
+//! and the two face each other when both cosines are positive. The
+//! singularity clamp bounds `G` by replacing one `d^2` with
+//! `max(d^2, d_min^2)`; `d_min = 0` switches it off.
+
+use glam::Vec3;
+
+/// The unnormalised cosines and the squared distance between a receiver
+/// and a VPL: `cos_x = n_x . w`, `cos_v = -n_v . w`, `d2 = w . w` with
+/// `w = y - x` (so `G = cos_x cos_v / d2^2`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Coupling {
+    /// `n_x . w`: positive where the VPL is in front of the receiver.
+    pub cos_x: f32,
+    /// `-n_v . w`: positive where the receiver is in front of the VPL.
+    pub cos_v: f32,
+    /// `w . w`.
+    pub d2: f32,
+}
+
+impl Coupling {
+    /// The coupling of receiver `(x, n_x)` and VPL `(y, n_v)`.
+    #[inline(always)]
+    pub fn new(x: Vec3, n_x: Vec3, y: Vec3, n_v: Vec3) -> Coupling {
+        let w = y - x;
+        Coupling {
+            cos_x: n_x.dot(w),
+            cos_v: -n_v.dot(w),
+            d2: w.length_squared(),
+        }
+    }
+
+    /// Do the two face each other (NaN: no)?
+    #[inline(always)]
+    pub fn facing(&self) -> bool {
+        facing(self.cos_x, self.cos_v)
+    }
+
+    /// The denominator of the clamped geometry term, `d2 * max(d2, dmin2)`.
+    #[inline(always)]
+    pub fn clamped_den(&self, dmin2: f32) -> f32 {
+        self.d2 * self.d2.max(dmin2)
+    }
+
+    /// The clamped geometry term `cos_x cos_v / (d2 max(d2, dmin2))` where
+    /// the two face each other and the denominator is positive, else
+    /// `None`. It can overflow to infinity only where the denominator is
+    /// denormal (a VPL all but on the receiver, with no clamp).
+    #[inline(always)]
+    pub fn geometry(&self, dmin2: f32) -> Option<f32> {
+        let den = self.clamped_den(dmin2);
+        if self.facing() && den > 0.0 {
+            Some(self.cos_x * self.cos_v / den)
+        } else {
+            None
+        }
+    }
+}
+
+/// The facing test on the unnormalised cosines (see [`Coupling`]): both
+/// positive, NaN rejected. Branch-free, so that loops over many VPLs or
+/// sample points vectorise.
+#[inline(always)]
+pub fn facing(cos_x: f32, cos_v: f32) -> bool {
+    (cos_x > 0.0) & (cos_v > 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn geometry_is_the_cosine_law_and_the_clamp_bounds_it() {
+        // Two parallel unit-normal points facing each other at distance 2.
+        let c = Coupling::new(Vec3::ZERO, Vec3::Y, Vec3::new(0.0, 2.0, 0.0), -Vec3::Y);
+        assert!(c.facing());
+        assert_eq!(c.d2, 4.0);
+        assert_eq!(c.geometry(0.0), Some(0.25)); // cos cos / d^2 = 1 / 4
+        assert_eq!(c.geometry(1.0), Some(0.25)); // clamp below the distance: no effect
+        assert_eq!(c.geometry(16.0), Some(4.0 * 4.0 / (4.0 * 16.0))); // clamped at d_min = 4
+        // Tilted by 60 degrees at the receiver: cos_x = 1/2.
+        let y = Vec3::new(3f32.sqrt(), 1.0, 0.0);
+        let c = Coupling::new(Vec3::ZERO, Vec3::Y, y, -y.normalize());
+        let g = c.geometry(0.0).unwrap();
+        assert!((g - 0.5 / 4.0).abs() < 1e-6, "{g}");
+    }
+
+    #[test]
+    fn facing_rejects_backs_edges_and_nan() {
+        let y = Vec3::new(0.0, 1.0, 0.0);
+        // The VPL behind the receiver, the receiver behind the VPL, edge-on.
+        assert!(!Coupling::new(Vec3::ZERO, -Vec3::Y, y, -Vec3::Y).facing());
+        assert!(!Coupling::new(Vec3::ZERO, Vec3::Y, y, Vec3::Y).facing());
+        assert!(!Coupling::new(Vec3::ZERO, Vec3::X, y, -Vec3::Y).facing());
+        assert!(!facing(f32::NAN, 1.0));
+        assert!(!facing(1.0, f32::NAN));
+        // Not facing, or coincident points: no contribution, never NaN.
+        assert_eq!(Coupling::new(Vec3::ZERO, -Vec3::Y, y, -Vec3::Y).geometry(0.0), None);
+        assert_eq!(Coupling::new(y, Vec3::Y, y, -Vec3::Y).geometry(0.0), None);
+    }
+
+    #[test]
+    fn clamped_geometry_is_finite_at_any_distance() {
+        for d in [1.0f32, 1e-3, 1e-10, 1e-20, 1e-30, 0.0] {
+            let c = Coupling::new(Vec3::ZERO, Vec3::Y, Vec3::new(0.0, d, 0.0), -Vec3::Y);
+            let g = c.geometry(1e-4).unwrap_or(0.0);
+            assert!(g.is_finite() && g >= 0.0, "d {d}: {g}");
+            assert!(g <= 1e4 * 1.0001, "d {d}: {g} above 1 / dmin2");
+        }
+    }
+}
