@@ -1,7 +1,10 @@
-//! Shared start-up of the `bake` and `render` binaries: the thread pool and
-//! the one-line error exit. All the real work is in the library crates
-//! (`lls-core`, `lls-cache`, `lls-bake`, `lls-render`).
+//! What the `bake` and `render` binaries share: the thread pool, the
+//! one-line error exit, progress bars and the resident-memory figure. All
+//! the real work is in the library crates (`lls-core`, `lls-cache`,
+//! `lls-bake`, `lls-render`).
 #![deny(missing_docs)]
+
+pub mod progress;
 
 use anyhow::{Context, Result, bail};
 
@@ -26,4 +29,18 @@ pub fn set_threads(threads: Option<usize>) -> Result<()> {
             .context("cannot start the thread pool")?;
     }
     Ok(())
+}
+
+/// The process's resident set size in bytes (Linux `/proc/self/status`),
+/// or 0 where it cannot be read.
+pub fn resident_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
 }

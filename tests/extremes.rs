@@ -562,7 +562,8 @@ fn tiny_gap_between_parallel_quads() {
     // No VPL lands in the gap (on the lower quad under the upper one).
     let c = lls_cache::Cache::open(&cache, &lls_cache::OpenOptions::default()).unwrap();
     let in_gap = c
-        .vpls()
+        .baked()
+        .vpls
         .iter()
         .filter(|v| v.pos[0].abs() < 0.49 && v.pos[2].abs() < 0.49 && v.pos[1] < 0.5e-6)
         .count();
@@ -667,13 +668,14 @@ fn many_vpl_contributions_match_an_f64_sum() {
         &["--mode", "all-vpls"],
     );
     let cache = Cache::open(&cache_path, &OpenOptions::default()).unwrap();
-    let vpls = cache.vpls();
+    let baked = cache.baked();
+    let vpls = baked.vpls;
     assert!(vpls.len() >= 100_000, "{} VPLs", vpls.len());
     assert_eq!(st["vpls"].as_u64(), Some(vpls.len() as u64));
-    let tracer = Tracer::new(cache.bvh_nodes(), cache.bvh_prims(), cache.triangles()).unwrap();
+    let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_prims, baked.triangles).unwrap();
     let desc = CameraDesc::load(&path(ROOM_CAM)).unwrap();
     let camera = Camera::new(&desc, 8, 8).unwrap();
-    let dmin = 0.05f32 * cache.meta().scene_radius;
+    let dmin = 0.05f32 * baked.frame.scene_radius;
     let dmin2 = f64::from(dmin * dmin);
     let inv_pi2 = 1.0 / (std::f64::consts::PI * std::f64::consts::PI);
     let mut worst = 0.0f64;
@@ -686,7 +688,7 @@ fn many_vpl_contributions_match_an_f64_sum() {
                 .closest_hit(o, dir, f32::INFINITY)
                 .expect("closed room");
             let p = hit.point;
-            let m = cache.materials()[cache.tri_material()[p.triangle as usize] as usize];
+            let m = baked.materials[baked.tri_material[p.triangle as usize] as usize];
             let front = p.ng.dot(dir) < 0.0;
             let n: Vec3 = if front { p.ng } else { -p.ng };
             let mut sum = if front { m.ke.map(f64::from) } else { [0.0; 3] };

@@ -2,8 +2,9 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use lls_bake::{BakeParams, bake, progress::Bars};
-use lls_cache::{CacheContents, CacheMeta, hash_files, write_cache};
+use lls::progress::Bars;
+use lls_bake::{BakeParams, bake};
+use lls_cache::{CacheMeta, hash_files, write_cache};
 use lls_core::obj::load_obj;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -15,7 +16,7 @@ use std::time::Instant;
 /// (BENCHMARKS.md): on the Cornell box they give about 3000 VPLs and 8192
 /// cells of about 25 samples.
 #[derive(Parser, Debug)]
-#[command(version, about, long_about = None)]
+#[command(version)]
 struct Args {
     /// The scene: a Wavefront OBJ (with its MTL files beside it).
     scene: PathBuf,
@@ -91,26 +92,15 @@ fn run() -> Result<()> {
         dilate: !args.no_dilate,
         ..BakeParams::default()
     };
-    let out =
-        bake(&scene, &params, &Bars::new()).with_context(|| format!("{}", args.scene.display()))?;
+    let out = bake(&scene, &params, &Bars::phases())
+        .with_context(|| format!("{}", args.scene.display()))?;
 
     let t = Instant::now();
-    let mut stats = out.stats.clone();
-    stats.insert("time_load_s".into(), load_s);
     let scene_name = args
         .scene
         .file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
-    // Timings vary run to run: they are printed and written to --stats but
-    // kept out of the cache, whose bytes must not depend on anything but the
-    // inputs.
-    let cached_stats = out
-        .stats
-        .iter()
-        .filter(|(k, _)| !k.starts_with("time_"))
-        .map(|(k, v)| (k.clone(), *v))
-        .collect();
     let meta = CacheMeta {
         producer: format!("lls {}", env!("CARGO_PKG_VERSION")),
         scene_name,
@@ -120,29 +110,20 @@ fn run() -> Result<()> {
         max_bounces: params.max_bounces,
         cells: params.cells,
         cell_samples: params.cell_samples,
-        normal_cos: out.rule.normal_cos,
-        plane_slope: out.rule.plane_slope,
-        cell_max_dist: out.rule.max_dist,
-        scene_center: out.scene_center,
-        scene_radius: out.scene_radius,
-        stats: cached_stats,
+        stats: out.figures.clone(),
     };
-    let contents = CacheContents {
-        meta: &meta,
-        triangles: &scene.triangles,
-        tri_material: &scene.tri_material,
-        materials: &scene.materials,
-        bvh_nodes: &out.bvh.nodes,
-        bvh_prims: &out.bvh.prim_indices,
-        emitters: &out.emitters,
-        vpls: &out.vpls,
-        ssps: &out.ssps,
-        kd_nodes: &out.kd_nodes,
-        cells: &out.cells,
-        cell_entries: &out.cell_entries,
-    };
-    let size = write_cache(&args.output, &contents)?;
-    stats.insert("time_write_s".into(), t.elapsed().as_secs_f64());
+    let size = write_cache(&args.output, &meta, &out.baked(&scene))?;
+    // The figures, then the timings (which stay out of the cache) as
+    // `time_<phase>_s`.
+    let mut stats = out.figures.clone();
+    let timings = out
+        .timings
+        .iter()
+        .map(|(k, v)| (*k, *v))
+        .chain([("load", load_s), ("write", t.elapsed().as_secs_f64())]);
+    for (phase, s) in timings {
+        stats.insert(format!("time_{phase}_s"), s);
+    }
     stats.insert("cache_bytes".into(), size as f64);
     stats.insert("time_total_s".into(), t0.elapsed().as_secs_f64());
     print_summary(&args.output, &stats);

@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, ValueEnum};
+use lls::progress::Bars;
 use lls_cache::{Cache, OpenOptions, hash_files};
 use lls_core::camera::{Camera, CameraDesc};
 use lls_core::image::{Image, compare};
@@ -21,12 +22,12 @@ enum ModeArg {
     Path,
 }
 
-/// Render frames from a cache made by `bake`.
+/// Render frames (one camera, or a walkthrough) from a cache made by `bake`.
 ///
 /// One frame: `render CACHE --camera CAM.json -o OUT.exr`.
 /// A walkthrough: `render CACHE --path PATH.json --out-dir DIR [--frames A..B]`.
 #[derive(Parser, Debug)]
-#[command(version, about, long_about = None)]
+#[command(version)]
 struct Args {
     /// The cache file written by `bake`.
     cache: PathBuf,
@@ -142,7 +143,8 @@ fn run() -> Result<()> {
             expected_scene_hash,
         },
     )?;
-    let renderer = Renderer::new(&cache).with_context(|| args.cache.display().to_string())?;
+    let renderer =
+        Renderer::new(cache.baked()).with_context(|| args.cache.display().to_string())?;
     let open_s = t_open.elapsed().as_secs_f64();
 
     let ctx = Ctx {
@@ -211,11 +213,9 @@ impl Ctx<'_> {
         let height = self.args.height.or(desc.height).unwrap_or(480);
         let camera = Camera::new(desc, width, height)?;
         let t = Instant::now();
-        let bar = progress_bar(u64::from(height));
         let (img, c) = self
             .renderer
-            .render(&camera, self.opts, frame, &|n| bar.set_position(n));
-        bar.finish_and_clear();
+            .render(&camera, self.opts, frame, &Bars::frames());
         let render_s = t.elapsed().as_secs_f64();
         img.write_exr(exr)?;
         if let Some(p) = png {
@@ -281,17 +281,8 @@ impl Ctx<'_> {
             "nonfinite_samples": c.nonfinite_samples,
             "vpls": self.renderer.vpl_count(),
             "cells": self.renderer.cell_count(),
-            "resident_bytes": lls_render::resident_bytes(),
+            "resident_bytes": lls::resident_bytes(),
         })
-    }
-}
-
-fn progress_bar(len: u64) -> indicatif::ProgressBar {
-    use std::io::IsTerminal;
-    if std::io::stderr().is_terminal() {
-        indicatif::ProgressBar::new(len)
-    } else {
-        indicatif::ProgressBar::hidden()
     }
 }
 

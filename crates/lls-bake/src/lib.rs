@@ -25,18 +25,17 @@
 
 pub mod cells;
 pub mod lightsets;
-pub mod progress;
 pub mod shaft;
 pub mod vpl;
 
+use lls_core::baked::{Baked, BakedFrame};
 use lls_core::bvh::{BvhData, BvhError, Tracer, build_bvh};
-use lls_core::cells::CellRule;
 use lls_core::records::{CellEntry, CellInfo, Emitter, KdNode, Ssp, Vpl};
 use lls_core::scene::Scene;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-pub use progress::Progress;
+pub use lls_core::progress::{self, Progress};
 
 /// Streams of the counter-based generator, one per kind of random decision,
 /// so that changing one phase's sample count never shifts another's numbers.
@@ -130,14 +129,14 @@ pub enum BakeError {
     Bvh(#[from] BvhError),
 }
 
-/// Everything a bake produces: the arrays the cache stores, and figures.
+/// Everything a bake produces: the arrays the cache stores (beside the
+/// scene's own, see [`BakeOutput::baked`]), and figures.
 pub struct BakeOutput {
     /// The BVH over the scene's triangles.
     pub bvh: BvhData,
     /// Emitting triangles with their power CDF.
     pub emitters: Vec<Emitter>,
-    /// Virtual point lights in path order, each path's VPLs together (the
-    /// on-light one first).
+    /// Virtual point lights, in Morton order of position.
     pub vpls: Vec<Vpl>,
     /// Surface sampling points, one per cell.
     pub ssps: Vec<Ssp>,
@@ -147,14 +146,35 @@ pub struct BakeOutput {
     pub cells: Vec<CellInfo>,
     /// The cells' local light sets.
     pub cell_entries: Vec<CellEntry>,
-    /// The rule that assigns points to cells (render must use the same).
-    pub rule: CellRule,
-    /// Bounding-sphere centre.
-    pub scene_center: [f32; 3],
-    /// Bounding-sphere radius.
-    pub scene_radius: f32,
-    /// Summary figures, by name (deterministic order).
-    pub stats: BTreeMap<String, f64>,
+    /// The cell rule (render must use the same) and the bounding sphere.
+    pub frame: BakedFrame,
+    /// Summary figures by name: counts and shares, which depend only on the
+    /// inputs (they go into the cache).
+    pub figures: BTreeMap<String, f64>,
+    /// Seconds per phase, by phase name (`bvh`, `vpls`, `cells`,
+    /// `lightsets`): they vary run to run, so they stay out of the cache.
+    pub timings: BTreeMap<&'static str, f64>,
+}
+
+impl BakeOutput {
+    /// The bake's arrays with those of `scene` (which it was baked from), as
+    /// the one view the cache writes and render reads.
+    pub fn baked<'a>(&'a self, scene: &'a Scene) -> Baked<'a> {
+        Baked {
+            triangles: &scene.triangles,
+            tri_material: &scene.tri_material,
+            materials: &scene.materials,
+            bvh_nodes: &self.bvh.nodes,
+            bvh_prims: &self.bvh.prim_indices,
+            emitters: &self.emitters,
+            vpls: &self.vpls,
+            ssps: &self.ssps,
+            kd_nodes: &self.kd_nodes,
+            cells: &self.cells,
+            cell_entries: &self.cell_entries,
+            frame: self.frame,
+        }
+    }
 }
 
 /// The scene's bounding sphere (centre of the box, half its diagonal), never
@@ -187,12 +207,13 @@ pub fn bake(
         return Err(BakeError::NoLight);
     }
     let mut stats = BTreeMap::new();
+    let mut timings = BTreeMap::new();
 
     let t = Instant::now();
     progress.phase("bvh", 1);
     let bvh = build_bvh(&scene.triangles);
     progress.done();
-    stats.insert("time_bvh_s".into(), t.elapsed().as_secs_f64());
+    timings.insert("bvh", t.elapsed().as_secs_f64());
     let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles)?;
     let (center, radius) = bounding_sphere(scene);
 
@@ -205,7 +226,7 @@ pub fn bake(
         .into_iter()
         .map(|i| vpls[i as usize])
         .collect();
-    stats.insert("time_vpls_s".into(), t.elapsed().as_secs_f64());
+    timings.insert("vpls", t.elapsed().as_secs_f64());
     let on_light = vpls
         .iter()
         .filter(|v| v.kind == lls_core::records::VPL_ON_LIGHT)
@@ -216,7 +237,7 @@ pub fn bake(
 
     let t = Instant::now();
     let cellset = cells::build(scene, &tracer, center, radius, params, progress);
-    stats.insert("time_cells_s".into(), t.elapsed().as_secs_f64());
+    timings.insert("cells", t.elapsed().as_secs_f64());
     cellset.add_stats(&mut stats);
 
     let t = Instant::now();
@@ -230,7 +251,7 @@ pub fn bake(
         params,
         progress,
     );
-    stats.insert("time_lightsets_s".into(), t.elapsed().as_secs_f64());
+    timings.insert("lightsets", t.elapsed().as_secs_f64());
     sets.add_stats(&mut stats);
 
     Ok(BakeOutput {
@@ -241,10 +262,13 @@ pub fn bake(
         kd_nodes: cellset.kd_nodes,
         cells: sets.cells,
         cell_entries: sets.entries,
-        rule: cellset.rule,
-        scene_center: center.to_array(),
-        scene_radius: radius,
-        stats,
+        frame: BakedFrame {
+            rule: cellset.rule,
+            scene_center: center.to_array(),
+            scene_radius: radius,
+        },
+        figures: stats,
+        timings,
     })
 }
 

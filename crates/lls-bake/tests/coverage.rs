@@ -20,18 +20,18 @@ fn every_sampled_surface_has_a_cell() {
         ..BakeParams::default()
     };
     let out = bake(&scene, &params, &Silent).unwrap();
-    let added = out.stats["cells_for_coverage"];
+    let added = out.figures["cells_for_coverage"];
     println!(
         "added {added}, unassigned {}",
-        out.stats["samples_unassigned"]
+        out.figures["samples_unassigned"]
     );
     // Narrow faces (door jambs, table legs) are missed at this density.
-    assert!(added > 0.0, "no coverage cells: {:?}", out.stats);
-    assert_eq!(out.stats["samples_unassigned"], 0.0);
+    assert!(added > 0.0, "no coverage cells: {:?}", out.figures);
+    assert_eq!(out.figures["samples_unassigned"], 0.0);
     assert_eq!(out.ssps.len(), params.cells as usize + added as usize);
     assert_eq!(out.cells.len(), out.ssps.len());
     // The added SSPs are indexed like the others and found by the lookup.
-    let rule: CellRule = out.rule;
+    let rule: CellRule = out.frame.rule;
     let tree = KdTree::new(&out.kd_nodes, &out.ssps);
     for (i, s) in out.ssps.iter().enumerate().skip(params.cells as usize) {
         assert_eq!(s.cell as usize, i);

@@ -31,8 +31,8 @@ fn check(scene: &str, params: BakeParams) {
     .unwrap();
     assert_eq!(a.vpls, b.vpls);
     assert_eq!(a.ssps, b.ssps);
-    assert!(a.stats["shaft_queries"] > 0.0, "shafts were not used");
-    assert_eq!(b.stats["shaft_queries"], 0.0);
+    assert!(a.figures["shaft_queries"] > 0.0, "shafts were not used");
+    assert_eq!(b.figures["shaft_queries"], 0.0);
     let mut differ = 0;
     for (i, (ca, cb)) in a.cells.iter().zip(&b.cells).enumerate() {
         let ea = &a.cell_entries[ca.first as usize..(ca.first + ca.n_full + ca.n_partial) as usize];

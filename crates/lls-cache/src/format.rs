@@ -4,6 +4,9 @@
 //! its transcription. Every offset here is relative to the start of the file
 //! (or of a header / table entry) and every integer is little-endian.
 
+use lls_core::baked::{Baked, BakedFrame};
+use lls_core::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
+use obvhs::cwbvh::node::CwBvhNode;
 use xxhash_rust::xxh3::Xxh3;
 
 /// The eight bytes every cache starts with.
@@ -70,47 +73,70 @@ pub(crate) mod ent {
     pub const RESERVED: usize = 56;
 }
 
-/// The sections of format version 1, in the order the writer lays them out.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Sec {
-    Meta = 0,
-    Triangles,
-    TriMaterial,
-    Materials,
-    BvhNodes,
-    BvhPrims,
-    Emitters,
-    Vpls,
-    Ssps,
-    KdNodes,
-    Cells,
-    CellEntries,
+/// Declares the array sections once, in file order (after `meta`): the
+/// [`Sec`] variants, the name and record type of each, how the writer takes
+/// their bytes from a [`Baked`] and how the reader borrows them back. Adding
+/// a section is one line here (plus its record checks in `validate.rs` and
+/// its row in `cache-format.md`).
+macro_rules! array_sections {
+    ($($variant:ident $field:ident: $ty:ty),* $(,)?) => {
+        /// The sections of format version 1, in the order the writer lays
+        /// them out.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        pub(crate) enum Sec {
+            Meta = 0,
+            $($variant),*
+        }
+
+        /// Number of sections in format version 1.
+        pub(crate) const N_SECTIONS: usize = 1 $(+ { let _ = stringify!($field); 1 })*;
+
+        /// Name and element size of each section, indexed by [`Sec`].
+        pub(crate) const SECTIONS: [(&str, u32); N_SECTIONS] = [
+            ("meta", 1),
+            $((stringify!($field), size_of::<$ty>() as u32)),*
+        ];
+
+        /// The bytes of every array section of `b`, in file order.
+        pub(crate) fn array_bytes<'a>(b: &Baked<'a>) -> [&'a [u8]; N_SECTIONS - 1] {
+            [$(bytemuck::cast_slice::<$ty, u8>(b.$field)),*]
+        }
+
+        /// Borrows every array section in place through `src` and pairs
+        /// them with `frame`.
+        pub(crate) fn borrow_arrays<'a, S: SectionSource<'a>>(
+            frame: BakedFrame,
+            src: &S,
+        ) -> Result<Baked<'a>, S::Error> {
+            Ok(Baked {
+                $($field: src.view::<$ty>(Sec::$variant)?,)*
+                frame,
+            })
+        }
+    };
 }
 
-/// Number of sections in format version 1.
-pub(crate) const N_SECTIONS: usize = 12;
+/// Where [`borrow_arrays`] finds a section's records.
+pub(crate) trait SectionSource<'a> {
+    /// Why a section cannot be borrowed.
+    type Error;
+    /// The records of section `s`.
+    fn view<T: bytemuck::Pod>(&self, s: Sec) -> Result<&'a [T], Self::Error>;
+}
 
-/// Name and element size of each section, indexed by [`Sec`].
-pub(crate) const SECTIONS: [(&str, u32); N_SECTIONS] = [
-    ("meta", 1),
-    ("triangles", size_of::<lls_core::records::Triangle>() as u32),
-    ("tri_material", size_of::<u32>() as u32),
-    ("materials", size_of::<lls_core::records::Material>() as u32),
-    (
-        "bvh_nodes",
-        size_of::<obvhs::cwbvh::node::CwBvhNode>() as u32,
-    ),
-    ("bvh_prims", size_of::<u32>() as u32),
-    ("emitters", size_of::<lls_core::records::Emitter>() as u32),
-    ("vpls", size_of::<lls_core::records::Vpl>() as u32),
-    ("ssps", size_of::<lls_core::records::Ssp>() as u32),
-    ("kd_nodes", size_of::<lls_core::records::KdNode>() as u32),
-    ("cells", size_of::<lls_core::records::CellInfo>() as u32),
-    (
-        "cell_entries",
-        size_of::<lls_core::records::CellEntry>() as u32,
-    ),
-];
+array_sections! {
+    Triangles triangles: Triangle,
+    TriMaterial tri_material: u32,
+    Materials materials: Material,
+    BvhNodes bvh_nodes: CwBvhNode,
+    BvhPrims bvh_prims: u32,
+    Emitters emitters: Emitter,
+    Vpls vpls: Vpl,
+    Ssps ssps: Ssp,
+    KdNodes kd_nodes: KdNode,
+    Cells cells: CellInfo,
+    CellEntries cell_entries: CellEntry,
+}
 
 const _: () = {
     // The format document promises these sizes; a change is a format change.

@@ -4,12 +4,14 @@
 //! that knows its byte layout (the contract is `cache-format.md` at the
 //! repository root).
 //!
-//! - [`write_cache`] lays the records of a [`CacheContents`] out as 64-byte
-//!   aligned little-endian arrays behind a checksummed header and section
-//!   table, and writes the file atomically.
+//! - [`write_cache`] lays the arrays of a [`Baked`] view out as 64-byte
+//!   aligned little-endian sections behind a checksummed header and section
+//!   table, with the [`CacheMeta`] beside them, and writes the file
+//!   atomically.
 //! - [`Cache::open`] memory-maps a cache, validates everything a later
 //!   consumer indexes with (structure, checksums, counts, every stored index),
-//!   and then hands out the arrays in place, without copying.
+//!   and then hands the arrays back in place as a [`Baked`] view
+//!   ([`Cache::baked`]), without copying.
 //!
 //! After a successful open, indexing one array with an index stored in
 //! another (for example `vpls[cell_entries[i].vpl]`) cannot go out of range;
@@ -23,6 +25,7 @@ compile_error!(
 );
 
 mod format;
+mod meta;
 mod mmap;
 mod read;
 mod validate;
@@ -35,14 +38,15 @@ use std::path::{Path, PathBuf};
 pub use read::Cache;
 pub use write::write_cache;
 
-use lls_core::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
-use obvhs::cwbvh::node::CwBvhNode;
+pub use lls_core::baked::{Baked, BakedFrame};
 
 /// The cache format version this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 
-/// Bake parameters and facts render needs, stored bincode-2 encoded (serde)
-/// in the `meta` section.
+/// Where a cache comes from: the program, scene and bake parameters that
+/// made it, and the bake's deterministic summary figures. Stored, together
+/// with the [`Baked::frame`], bincode-2 encoded (serde) in the `meta`
+/// section (its field order is in `cache-format.md`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CacheMeta {
     /// The program that wrote the cache, e.g. `"lls 0.1.0"`.
@@ -61,49 +65,9 @@ pub struct CacheMeta {
     pub cells: u32,
     /// Visibility sample points per cell.
     pub cell_samples: u32,
-    /// Cell/normal compatibility threshold used by the cell lookup.
-    pub normal_cos: f32,
-    /// Cell compatibility: maximum ratio between a query's offset from the
-    /// SSP's tangent plane and its distance to the SSP.
-    pub plane_slope: f32,
-    /// Cell compatibility: maximum distance between a query and the SSP.
-    pub cell_max_dist: f32,
-    /// Centre of the scene's bounding sphere.
-    pub scene_center: [f32; 3],
-    /// Radius of the scene's bounding sphere.
-    pub scene_radius: f32,
-    /// Bake summary figures (a `BTreeMap`, so the encoding is deterministic).
+    /// Bake summary figures: counts and shares, never timings (a
+    /// `BTreeMap`, so the encoding is deterministic).
     pub stats: BTreeMap<String, f64>,
-}
-
-/// Everything a cache holds, borrowed (for writing); the field order is the
-/// section order in the file.
-#[derive(Clone, Copy, Debug)]
-pub struct CacheContents<'a> {
-    /// Bake parameters and summary.
-    pub meta: &'a CacheMeta,
-    /// Scene triangles.
-    pub triangles: &'a [Triangle],
-    /// Material index of each triangle (same length as `triangles`).
-    pub tri_material: &'a [u32],
-    /// Materials.
-    pub materials: &'a [Material],
-    /// CWBVH nodes over the triangles.
-    pub bvh_nodes: &'a [CwBvhNode],
-    /// CWBVH primitive indices (triangle indices).
-    pub bvh_prims: &'a [u32],
-    /// Emitting triangles with their power distribution.
-    pub emitters: &'a [Emitter],
-    /// Virtual point lights.
-    pub vpls: &'a [Vpl],
-    /// Surface sampling points, one per cell.
-    pub ssps: &'a [Ssp],
-    /// Flat kd-tree over the SSPs, one node per SSP.
-    pub kd_nodes: &'a [KdNode],
-    /// Cell headers, one per SSP.
-    pub cells: &'a [CellInfo],
-    /// The cells' local light sets.
-    pub cell_entries: &'a [CellEntry],
 }
 
 /// How [`Cache::open`] validates.
@@ -127,7 +91,8 @@ impl Default for OpenOptions {
     }
 }
 
-/// One entry of the section table, for `--info` style printing.
+/// One entry of the section table (see [`Cache::sections`] and
+/// [`Cache::describe`]).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SectionInfo {
     /// Section name, e.g. `"vpls"`.

@@ -5,24 +5,24 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use bytemuck::Pod;
-use lls_core::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
-use obvhs::cwbvh::node::CwBvhNode;
 
 use crate::format::{
-    ALIGN, ENDIAN_MARKER, ENTRY_SIZE, HEADER_SIZE, MAGIC, MAX_SECTIONS, META_LIMIT, N_SECTIONS,
-    NAME_LEN, SECTIONS, Sec, ent, hdr, header_checksum, le_u32, le_u64, section_checksum,
+    ALIGN, ENDIAN_MARKER, ENTRY_SIZE, HEADER_SIZE, MAGIC, MAX_SECTIONS, N_SECTIONS, NAME_LEN,
+    SECTIONS, Sec, SectionSource, borrow_arrays, ent, hdr, header_checksum, le_u32, le_u64,
+    section_checksum,
 };
 use crate::mmap::Map;
 use crate::validate::validate_contents;
-use crate::{CacheContents, CacheError, CacheMeta, FORMAT_VERSION, OpenOptions, SectionInfo};
+use crate::{Baked, BakedFrame, CacheError, CacheMeta, FORMAT_VERSION, OpenOptions, SectionInfo};
 
-/// A memory-mapped, validated cache. The record accessors borrow the mapped
+/// A memory-mapped, validated cache. [`Cache::baked`] borrows the mapped
 /// bytes in place; nothing is copied. `Cache` is `Send + Sync`.
 #[derive(Debug)]
 pub struct Cache {
     path: PathBuf,
     backing: Backing,
     meta: CacheMeta,
+    frame: BakedFrame,
     sections: Vec<SectionInfo>,
     /// Byte range of each format-1 section, indexed by [`Sec`].
     ranges: [Range<usize>; N_SECTIONS],
@@ -116,19 +116,10 @@ impl Cache {
             path,
             backing,
             meta: p.meta,
+            frame: p.frame,
             sections: p.sections,
             ranges: p.ranges,
         }
-    }
-
-    fn slice<T: Pod>(&self, s: Sec) -> &[T] {
-        let bytes = self
-            .backing
-            .bytes()
-            .get(self.ranges[s as usize].clone())
-            .unwrap_or(&[]);
-        // `parse` checked that this cast succeeds (alignment and length).
-        bytemuck::try_cast_slice(bytes).unwrap_or(&[])
     }
 
     /// The file this cache was opened from (`<memory>` for
@@ -144,65 +135,17 @@ impl Cache {
     pub fn file_size(&self) -> u64 {
         self.backing.bytes().len() as u64
     }
-    /// Scene triangles.
-    pub fn triangles(&self) -> &[Triangle] {
-        self.slice(Sec::Triangles)
-    }
-    /// Material index of each triangle; each is `< materials().len()`.
-    pub fn tri_material(&self) -> &[u32] {
-        self.slice(Sec::TriMaterial)
-    }
-    /// Materials.
-    pub fn materials(&self) -> &[Material] {
-        self.slice(Sec::Materials)
-    }
-    /// CWBVH nodes (child indices not validated here).
-    pub fn bvh_nodes(&self) -> &[CwBvhNode] {
-        self.slice(Sec::BvhNodes)
-    }
-    /// CWBVH primitive indices; each is `< triangles().len()`.
-    pub fn bvh_prims(&self) -> &[u32] {
-        self.slice(Sec::BvhPrims)
-    }
-    /// Emitters.
-    pub fn emitters(&self) -> &[Emitter] {
-        self.slice(Sec::Emitters)
-    }
-    /// Virtual point lights.
-    pub fn vpls(&self) -> &[Vpl] {
-        self.slice(Sec::Vpls)
-    }
-    /// Surface sampling points.
-    pub fn ssps(&self) -> &[Ssp] {
-        self.slice(Sec::Ssps)
-    }
-    /// kd-tree nodes over the SSPs.
-    pub fn kd_nodes(&self) -> &[KdNode] {
-        self.slice(Sec::KdNodes)
-    }
-    /// Cell headers.
-    pub fn cells(&self) -> &[CellInfo] {
-        self.slice(Sec::Cells)
-    }
-    /// Local light set entries.
-    pub fn cell_entries(&self) -> &[CellEntry] {
-        self.slice(Sec::CellEntries)
-    }
-    /// All records as one borrowed [`CacheContents`] (e.g. to re-write them).
-    pub fn contents(&self) -> CacheContents<'_> {
-        CacheContents {
-            meta: &self.meta,
-            triangles: self.triangles(),
-            tri_material: self.tri_material(),
-            materials: self.materials(),
-            bvh_nodes: self.bvh_nodes(),
-            bvh_prims: self.bvh_prims(),
-            emitters: self.emitters(),
-            vpls: self.vpls(),
-            ssps: self.ssps(),
-            kd_nodes: self.kd_nodes(),
-            cells: self.cells(),
-            cell_entries: self.cell_entries(),
+    /// Every array of the cache, borrowed in place from the mapping, with
+    /// the bake's frame. [`Cache::open`] validated them: every index stored
+    /// in one array is in range of the array it indexes.
+    pub fn baked(&self) -> Baked<'_> {
+        let src = Ranges {
+            bytes: self.backing.bytes(),
+            ranges: &self.ranges,
+        };
+        match borrow_arrays(self.frame, &src) {
+            Ok(baked) => baked,
+            Err(never) => match never {},
         }
     }
     /// The section table, in file order.
@@ -232,16 +175,17 @@ impl Cache {
             "  bake          seed {}, {} light paths, max bounces {}, {} cells x {} samples",
             m.seed, m.light_paths, m.max_bounces, m.cells, m.cell_samples
         );
+        let f = &self.frame;
         let _ = writeln!(
             s,
             "  cell rule     normal cos {}, plane slope {}, max dist {}",
-            m.normal_cos, m.plane_slope, m.cell_max_dist
+            f.rule.normal_cos, f.rule.plane_slope, f.rule.max_dist
         );
-        let [x, y, z] = m.scene_center;
+        let [x, y, z] = f.scene_center;
         let _ = writeln!(
             s,
             "  bounds        centre ({x}, {y}, {z}), radius {}",
-            m.scene_radius
+            f.scene_radius
         );
         let _ = writeln!(
             s,
@@ -265,268 +209,65 @@ impl Cache {
 /// What [`parse`] found.
 struct Parsed {
     meta: CacheMeta,
+    frame: BakedFrame,
     sections: Vec<SectionInfo>,
     ranges: [Range<usize>; N_SECTIONS],
 }
 
-/// Validates `bytes` as a cache (see [`Cache::open`] for the checks).
+/// Sections borrowed from byte ranges that `parse` has checked (for
+/// [`Cache::baked`]); a range that did not cast would give an empty array.
+struct Ranges<'a, 'r> {
+    bytes: &'a [u8],
+    ranges: &'r [Range<usize>; N_SECTIONS],
+}
+
+impl<'a> SectionSource<'a> for Ranges<'a, '_> {
+    type Error = std::convert::Infallible;
+    fn view<T: Pod>(&self, s: Sec) -> Result<&'a [T], Self::Error> {
+        let b = self
+            .bytes
+            .get(self.ranges[s as usize].clone())
+            .unwrap_or(&[]);
+        Ok(bytemuck::try_cast_slice(b).unwrap_or(&[]))
+    }
+}
+
+/// Sections borrowed from their byte ranges, naming the file on failure.
+struct Checked<'a, 'r> {
+    path: &'r Path,
+    bytes: &'a [u8],
+    ranges: &'r [Range<usize>; N_SECTIONS],
+}
+
+impl<'a> SectionSource<'a> for Checked<'a, '_> {
+    type Error = CacheError;
+    fn view<T: Pod>(&self, s: Sec) -> Result<&'a [T], CacheError> {
+        let b = self
+            .bytes
+            .get(self.ranges[s as usize].clone())
+            .unwrap_or(&[]);
+        bytemuck::try_cast_slice(b).map_err(|e| CacheError::Corrupt {
+            path: self.path.to_path_buf(),
+            detail: format!("section `{}` cannot be borrowed in place: {e:?}", s.name()),
+        })
+    }
+}
+
+/// Validates `bytes` as a cache (see [`Cache::open`] for the checks, in
+/// the order they are made).
 fn parse(path: &Path, bytes: &[u8], opts: &OpenOptions) -> Result<Parsed, CacheError> {
-    let corrupt = |detail: String| CacheError::Corrupt {
-        path: path.to_path_buf(),
-        detail,
-    };
-    let truncated = |detail: String| CacheError::Truncated {
-        path: path.to_path_buf(),
-        detail,
-    };
-    let file_len = bytes.len() as u64;
-    if bytes.is_empty() {
-        return Err(CacheError::Empty {
-            path: path.to_path_buf(),
-        });
-    }
-    let Some(header) = bytes.first_chunk::<HEADER_SIZE>() else {
-        let n = bytes.len().min(MAGIC.len());
-        return Err(if bytes[..n] == MAGIC[..n] {
-            truncated(format!(
-                "file is {file_len} bytes, shorter than the {HEADER_SIZE}-byte header"
-            ))
-        } else {
-            CacheError::BadMagic {
-                path: path.to_path_buf(),
-            }
-        });
-    };
-    if header[..MAGIC.len()] != MAGIC {
-        return Err(CacheError::BadMagic {
-            path: path.to_path_buf(),
-        });
-    }
-    // The version sits at a fixed offset in every format version; nothing
-    // after it is interpreted before the version is known to be ours.
-    let version = le_u32(header, hdr::VERSION);
-    if version != FORMAT_VERSION {
-        let (found, supported) = (version, FORMAT_VERSION);
-        let path = path.to_path_buf();
-        return Err(if version > FORMAT_VERSION {
-            CacheError::NewerVersion {
-                path,
-                found,
-                supported,
-            }
-        } else {
-            CacheError::UnsupportedVersion {
-                path,
-                found,
-                supported,
-            }
-        });
-    }
-    let marker = le_u32(header, hdr::ENDIAN);
-    if marker == ENDIAN_MARKER.swap_bytes() {
-        return Err(CacheError::WrongEndian {
-            path: path.to_path_buf(),
-            marker,
-        });
-    }
-    if marker != ENDIAN_MARKER {
-        return Err(corrupt(format!("bad endianness marker {marker:#010x}")));
-    }
-    let fixed = [
-        (
-            "header size",
-            u64::from(le_u32(header, hdr::HEADER_SIZE)),
-            HEADER_SIZE as u64,
-        ),
-        (
-            "table entry size",
-            u64::from(le_u32(header, hdr::ENTRY_SIZE)),
-            ENTRY_SIZE as u64,
-        ),
-        ("header flags", u64::from(le_u32(header, hdr::FLAGS)), 0),
-        (
-            "section table offset",
-            le_u64(header, hdr::TABLE_OFFSET),
-            HEADER_SIZE as u64,
-        ),
-        ("reserved header field", le_u64(header, hdr::RESERVED), 0),
-    ];
-    for (what, found, expected) in fixed {
-        if found != expected {
-            return Err(corrupt(format!("{what} is {found}, expected {expected}")));
-        }
-    }
-    let n_sections = le_u32(header, hdr::SECTION_COUNT);
-    if n_sections == 0 || n_sections > MAX_SECTIONS {
-        return Err(corrupt(format!(
-            "section count {n_sections}, expected 1..={MAX_SECTIONS}"
-        )));
-    }
-    // Bounded by MAX_SECTIONS, so this cannot overflow.
-    let table_end = HEADER_SIZE + n_sections as usize * ENTRY_SIZE;
-    let Some(table) = bytes.get(HEADER_SIZE..table_end) else {
-        return Err(truncated(format!(
-            "section table ends at {table_end} but file is {file_len} bytes"
-        )));
-    };
-    if header_checksum(header, table) != le_u64(header, hdr::CHECKSUM) {
-        return Err(CacheError::HeaderChecksum {
-            path: path.to_path_buf(),
-        });
-    }
-
-    // Parse the table entries.
-    let mut sections = Vec::with_capacity(n_sections as usize);
-    let mut slots: [Option<usize>; N_SECTIONS] = [None; N_SECTIONS];
-    for (i, chunk) in table.chunks_exact(ENTRY_SIZE).enumerate() {
-        let Some(e) = chunk.first_chunk::<ENTRY_SIZE>() else {
-            return Err(corrupt(format!("section table entry {i} is short")));
-        };
-        let name = entry_name(&e[ent::NAME..ent::NAME + NAME_LEN])
-            .ok_or_else(|| corrupt(format!("section table entry {i} has a malformed name")))?;
-        let info = SectionInfo {
-            name: name.to_owned(),
-            offset: le_u64(e, ent::OFFSET),
-            length: le_u64(e, ent::LENGTH),
-            element_size: le_u32(e, ent::ELEM_SIZE),
-            count: le_u64(e, ent::COUNT),
-            checksum: le_u64(e, ent::CHECKSUM),
-        };
-        if le_u32(e, ent::FLAGS) != 0 || le_u64(e, ent::RESERVED) != 0 {
-            return Err(corrupt(format!(
-                "section `{name}` has non-zero reserved fields"
-            )));
-        }
-        let end = info
-            .offset
-            .checked_add(info.length)
-            .ok_or_else(|| corrupt(format!("section `{name}`: offset + length overflows")))?;
-        if end > file_len {
-            return Err(truncated(format!(
-                "section `{name}` ends at {end} but file is {file_len} bytes"
-            )));
-        }
-        if !info.offset.is_multiple_of(ALIGN) {
-            return Err(corrupt(format!(
-                "section `{name}` at offset {} is not {ALIGN}-byte aligned",
-                info.offset
-            )));
-        }
-        if info.element_size == 0
-            || info.count.checked_mul(u64::from(info.element_size)) != Some(info.length)
-        {
-            return Err(corrupt(format!(
-                "section `{name}`: count {} x element size {} is not its length {}",
-                info.count, info.element_size, info.length
-            )));
-        }
-        if let Some(k) = SECTIONS.iter().position(|&(n, _)| n == name) {
-            let (known, expected) = SECTIONS[k];
-            if slots[k].is_some() {
-                return Err(CacheError::DuplicateSection {
-                    path: path.to_path_buf(),
-                    section: known,
-                });
-            }
-            if info.element_size != expected {
-                return Err(CacheError::ElementSize {
-                    path: path.to_path_buf(),
-                    section: known,
-                    found: info.element_size,
-                    expected,
-                });
-            }
-            slots[k] = Some(i);
-        }
-        sections.push(info);
-    }
-    let declared = le_u64(header, hdr::FILE_SIZE);
-    if declared > file_len {
-        return Err(truncated(format!(
-            "header says the file is {declared} bytes but it is {file_len}"
-        )));
-    }
-    if declared < file_len {
-        return Err(corrupt(format!(
-            "{} bytes after the declared end of the file at {declared}",
-            file_len - declared
-        )));
-    }
-    let mut ranges: [Range<usize>; N_SECTIONS] = Default::default();
-    for (k, slot) in slots.iter().enumerate() {
-        let Some(i) = *slot else {
-            return Err(CacheError::MissingSection {
-                path: path.to_path_buf(),
-                section: SECTIONS[k].0,
-            });
-        };
-        let s = &sections[i];
-        // Both ends are <= file_len == bytes.len(), so they fit in usize.
-        ranges[k] = s.offset as usize..(s.offset + s.length) as usize;
-    }
-
-    // No two non-empty regions overlap; remember the gaps for the padding check.
-    let mut regions: Vec<(u64, u64, &str)> = sections
-        .iter()
-        .filter(|s| s.length > 0)
-        .map(|s| (s.offset, s.offset + s.length, s.name.as_str()))
-        .collect();
-    regions.push((0, table_end as u64, "header"));
-    regions.sort_unstable();
-    for w in regions.windows(2) {
-        if let [(_, a_end, a), (b_start, _, b)] = *w
-            && b_start < a_end
-        {
-            return Err(corrupt(format!("sections `{a}` and `{b}` overlap")));
-        }
-    }
-
+    let f = Faults { path };
+    let header = f.header(bytes)?;
+    let table = f.table(bytes, header)?;
+    let (sections, slots) = f.entries(table, bytes.len() as u64)?;
+    f.declared_size(header, bytes.len() as u64)?;
+    let ranges = f.ranges(&sections, &slots)?;
+    let regions = f.regions(&sections, table.len() + HEADER_SIZE)?;
     if opts.verify_checksums {
-        let mut gaps = Vec::with_capacity(regions.len() + 1);
-        let mut at = 0u64;
-        for &(start, end, _) in &regions {
-            gaps.push(at..start);
-            at = end;
-        }
-        gaps.push(at..file_len);
-        for gap in gaps {
-            let pad = bytes
-                .get(gap.start as usize..gap.end as usize)
-                .unwrap_or(&[]);
-            if let Some(p) = pad.iter().position(|&b| b != 0) {
-                return Err(corrupt(format!(
-                    "non-zero padding byte at offset {}",
-                    gap.start + p as u64
-                )));
-            }
-        }
-        for s in &sections {
-            let sb = bytes
-                .get(s.offset as usize..(s.offset + s.length) as usize)
-                .unwrap_or(&[]);
-            if section_checksum(sb) != s.checksum {
-                return Err(CacheError::Checksum {
-                    path: path.to_path_buf(),
-                    section: s.name.clone(),
-                });
-            }
-        }
+        f.padding(bytes, &regions)?;
+        f.checksums(bytes, &sections)?;
     }
-
-    // Decode the metadata.
-    let meta_bytes = &bytes[ranges[Sec::Meta as usize].clone()];
-    let config = bincode::config::standard().with_limit::<META_LIMIT>();
-    let (meta, used): (CacheMeta, usize) = bincode::serde::decode_from_slice(meta_bytes, config)
-        .map_err(|e| CacheError::Meta {
-            path: path.to_path_buf(),
-            detail: format!("does not decode: {e}"),
-        })?;
-    if used != meta_bytes.len() {
-        return Err(CacheError::Meta {
-            path: path.to_path_buf(),
-            detail: format!("{} bytes left over after decoding", meta_bytes.len() - used),
-        });
-    }
+    let (meta, frame) = crate::meta::decode(path, &bytes[ranges[Sec::Meta as usize].clone()])?;
     if let Some(expected) = opts.expected_scene_hash
         && expected != meta.scene_hash
     {
@@ -537,40 +278,333 @@ fn parse(path: &Path, bytes: &[u8], opts: &OpenOptions) -> Result<Parsed, CacheE
             found: meta.scene_hash,
         });
     }
-
-    // Borrow the arrays (checking the in-memory alignment) and validate records.
-    fn view<'b, T: Pod>(
-        path: &Path,
-        bytes: &'b [u8],
-        ranges: &[Range<usize>; N_SECTIONS],
-        s: Sec,
-    ) -> Result<&'b [T], CacheError> {
-        let b = bytes.get(ranges[s as usize].clone()).unwrap_or(&[]);
-        bytemuck::try_cast_slice(b).map_err(|e| CacheError::Corrupt {
-            path: path.to_path_buf(),
-            detail: format!("section `{}` cannot be borrowed in place: {e:?}", s.name()),
-        })
-    }
-    let contents = CacheContents {
-        meta: &meta,
-        triangles: view(path, bytes, &ranges, Sec::Triangles)?,
-        tri_material: view(path, bytes, &ranges, Sec::TriMaterial)?,
-        materials: view(path, bytes, &ranges, Sec::Materials)?,
-        bvh_nodes: view(path, bytes, &ranges, Sec::BvhNodes)?,
-        bvh_prims: view(path, bytes, &ranges, Sec::BvhPrims)?,
-        emitters: view(path, bytes, &ranges, Sec::Emitters)?,
-        vpls: view(path, bytes, &ranges, Sec::Vpls)?,
-        ssps: view(path, bytes, &ranges, Sec::Ssps)?,
-        kd_nodes: view(path, bytes, &ranges, Sec::KdNodes)?,
-        cells: view(path, bytes, &ranges, Sec::Cells)?,
-        cell_entries: view(path, bytes, &ranges, Sec::CellEntries)?,
+    let src = Checked {
+        path,
+        bytes,
+        ranges: &ranges,
     };
-    validate_contents(path, &contents)?;
+    let baked = borrow_arrays(frame, &src)?;
+    validate_contents(path, &baked)?;
     Ok(Parsed {
         meta,
+        frame,
         sections,
         ranges,
     })
+}
+
+/// The error builders and checks of [`parse`], bound to one file.
+struct Faults<'p> {
+    path: &'p Path,
+}
+
+impl Faults<'_> {
+    fn corrupt(&self, detail: String) -> CacheError {
+        CacheError::Corrupt {
+            path: self.path.to_path_buf(),
+            detail,
+        }
+    }
+
+    fn truncated(&self, detail: String) -> CacheError {
+        CacheError::Truncated {
+            path: self.path.to_path_buf(),
+            detail,
+        }
+    }
+
+    /// The fixed header: present, our magic, version and endianness, and
+    /// its fixed fields.
+    fn header<'b>(&self, bytes: &'b [u8]) -> Result<&'b [u8; HEADER_SIZE], CacheError> {
+        let file_len = bytes.len() as u64;
+        if bytes.is_empty() {
+            return Err(CacheError::Empty {
+                path: self.path.to_path_buf(),
+            });
+        }
+        let Some(header) = bytes.first_chunk::<HEADER_SIZE>() else {
+            let n = bytes.len().min(MAGIC.len());
+            return Err(if bytes[..n] == MAGIC[..n] {
+                self.truncated(format!(
+                    "file is {file_len} bytes, shorter than the {HEADER_SIZE}-byte header"
+                ))
+            } else {
+                CacheError::BadMagic {
+                    path: self.path.to_path_buf(),
+                }
+            });
+        };
+        if header[..MAGIC.len()] != MAGIC {
+            return Err(CacheError::BadMagic {
+                path: self.path.to_path_buf(),
+            });
+        }
+        // The version sits at a fixed offset in every format version; nothing
+        // after it is interpreted before the version is known to be ours.
+        let version = le_u32(header, hdr::VERSION);
+        if version != FORMAT_VERSION {
+            let (found, supported) = (version, FORMAT_VERSION);
+            let path = self.path.to_path_buf();
+            return Err(if version > FORMAT_VERSION {
+                CacheError::NewerVersion {
+                    path,
+                    found,
+                    supported,
+                }
+            } else {
+                CacheError::UnsupportedVersion {
+                    path,
+                    found,
+                    supported,
+                }
+            });
+        }
+        let marker = le_u32(header, hdr::ENDIAN);
+        if marker == ENDIAN_MARKER.swap_bytes() {
+            return Err(CacheError::WrongEndian {
+                path: self.path.to_path_buf(),
+                marker,
+            });
+        }
+        if marker != ENDIAN_MARKER {
+            return Err(self.corrupt(format!("bad endianness marker {marker:#010x}")));
+        }
+        let fixed = [
+            (
+                "header size",
+                u64::from(le_u32(header, hdr::HEADER_SIZE)),
+                HEADER_SIZE as u64,
+            ),
+            (
+                "table entry size",
+                u64::from(le_u32(header, hdr::ENTRY_SIZE)),
+                ENTRY_SIZE as u64,
+            ),
+            ("header flags", u64::from(le_u32(header, hdr::FLAGS)), 0),
+            (
+                "section table offset",
+                le_u64(header, hdr::TABLE_OFFSET),
+                HEADER_SIZE as u64,
+            ),
+            ("reserved header field", le_u64(header, hdr::RESERVED), 0),
+        ];
+        for (what, found, expected) in fixed {
+            if found != expected {
+                return Err(self.corrupt(format!("{what} is {found}, expected {expected}")));
+            }
+        }
+        Ok(header)
+    }
+
+    /// The section table: a sane entry count, inside the file, and the
+    /// header checksum over header and table.
+    fn table<'b>(
+        &self,
+        bytes: &'b [u8],
+        header: &[u8; HEADER_SIZE],
+    ) -> Result<&'b [u8], CacheError> {
+        let n_sections = le_u32(header, hdr::SECTION_COUNT);
+        if n_sections == 0 || n_sections > MAX_SECTIONS {
+            return Err(self.corrupt(format!(
+                "section count {n_sections}, expected 1..={MAX_SECTIONS}"
+            )));
+        }
+        // Bounded by MAX_SECTIONS, so this cannot overflow.
+        let table_end = HEADER_SIZE + n_sections as usize * ENTRY_SIZE;
+        let Some(table) = bytes.get(HEADER_SIZE..table_end) else {
+            return Err(self.truncated(format!(
+                "section table ends at {table_end} but file is {} bytes",
+                bytes.len()
+            )));
+        };
+        if header_checksum(header, table) != le_u64(header, hdr::CHECKSUM) {
+            return Err(CacheError::HeaderChecksum {
+                path: self.path.to_path_buf(),
+            });
+        }
+        Ok(table)
+    }
+
+    /// Every table entry ([`Faults::entry`]), and where each section the
+    /// format knows is: at most once, with the element size of its record
+    /// type (checked entry by entry, in table order).
+    fn entries(
+        &self,
+        table: &[u8],
+        file_len: u64,
+    ) -> Result<(Vec<SectionInfo>, [Option<usize>; N_SECTIONS]), CacheError> {
+        let mut sections = Vec::with_capacity(table.len() / ENTRY_SIZE);
+        let mut slots: [Option<usize>; N_SECTIONS] = [None; N_SECTIONS];
+        for (i, chunk) in table.chunks_exact(ENTRY_SIZE).enumerate() {
+            let info = self.entry(i, chunk, file_len)?;
+            if let Some(k) = SECTIONS.iter().position(|&(n, _)| n == info.name) {
+                let (known, expected) = SECTIONS[k];
+                if slots[k].is_some() {
+                    return Err(CacheError::DuplicateSection {
+                        path: self.path.to_path_buf(),
+                        section: known,
+                    });
+                }
+                if info.element_size != expected {
+                    return Err(CacheError::ElementSize {
+                        path: self.path.to_path_buf(),
+                        section: known,
+                        found: info.element_size,
+                        expected,
+                    });
+                }
+                slots[k] = Some(i);
+            }
+            sections.push(info);
+        }
+        Ok((sections, slots))
+    }
+
+    /// Table entry `i`: a well-formed name, zero reserved fields, inside the
+    /// file, aligned, and `count * element_size == length`.
+    fn entry(&self, i: usize, chunk: &[u8], file_len: u64) -> Result<SectionInfo, CacheError> {
+        let Some(e) = chunk.first_chunk::<ENTRY_SIZE>() else {
+            return Err(self.corrupt(format!("section table entry {i} is short")));
+        };
+        let name = entry_name(&e[ent::NAME..ent::NAME + NAME_LEN])
+            .ok_or_else(|| self.corrupt(format!("section table entry {i} has a malformed name")))?;
+        let info = SectionInfo {
+            name: name.to_owned(),
+            offset: le_u64(e, ent::OFFSET),
+            length: le_u64(e, ent::LENGTH),
+            element_size: le_u32(e, ent::ELEM_SIZE),
+            count: le_u64(e, ent::COUNT),
+            checksum: le_u64(e, ent::CHECKSUM),
+        };
+        if le_u32(e, ent::FLAGS) != 0 || le_u64(e, ent::RESERVED) != 0 {
+            return Err(self.corrupt(format!("section `{name}` has non-zero reserved fields")));
+        }
+        let end = info
+            .offset
+            .checked_add(info.length)
+            .ok_or_else(|| self.corrupt(format!("section `{name}`: offset + length overflows")))?;
+        if end > file_len {
+            return Err(self.truncated(format!(
+                "section `{name}` ends at {end} but file is {file_len} bytes"
+            )));
+        }
+        if !info.offset.is_multiple_of(ALIGN) {
+            return Err(self.corrupt(format!(
+                "section `{name}` at offset {} is not {ALIGN}-byte aligned",
+                info.offset
+            )));
+        }
+        if info.element_size == 0
+            || info.count.checked_mul(u64::from(info.element_size)) != Some(info.length)
+        {
+            return Err(self.corrupt(format!(
+                "section `{name}`: count {} x element size {} is not its length {}",
+                info.count, info.element_size, info.length
+            )));
+        }
+        Ok(info)
+    }
+
+    /// The header's file size is the real one.
+    fn declared_size(&self, header: &[u8; HEADER_SIZE], file_len: u64) -> Result<(), CacheError> {
+        let declared = le_u64(header, hdr::FILE_SIZE);
+        if declared > file_len {
+            return Err(self.truncated(format!(
+                "header says the file is {declared} bytes but it is {file_len}"
+            )));
+        }
+        if declared < file_len {
+            return Err(self.corrupt(format!(
+                "{} bytes after the declared end of the file at {declared}",
+                file_len - declared
+            )));
+        }
+        Ok(())
+    }
+
+    /// The byte range of every required section (each must be present).
+    fn ranges(
+        &self,
+        sections: &[SectionInfo],
+        slots: &[Option<usize>; N_SECTIONS],
+    ) -> Result<[Range<usize>; N_SECTIONS], CacheError> {
+        let mut ranges: [Range<usize>; N_SECTIONS] = Default::default();
+        for (k, slot) in slots.iter().enumerate() {
+            let Some(i) = *slot else {
+                return Err(CacheError::MissingSection {
+                    path: self.path.to_path_buf(),
+                    section: SECTIONS[k].0,
+                });
+            };
+            let s = &sections[i];
+            // Both ends are <= the file's length, so they fit in usize.
+            ranges[k] = s.offset as usize..(s.offset + s.length) as usize;
+        }
+        Ok(ranges)
+    }
+
+    /// The non-empty regions (header and table, then every section), sorted,
+    /// after checking that no two overlap.
+    fn regions<'s>(
+        &self,
+        sections: &'s [SectionInfo],
+        table_end: usize,
+    ) -> Result<Vec<(u64, u64, &'s str)>, CacheError> {
+        let mut regions: Vec<(u64, u64, &str)> = sections
+            .iter()
+            .filter(|s| s.length > 0)
+            .map(|s| (s.offset, s.offset + s.length, s.name.as_str()))
+            .collect();
+        regions.push((0, table_end as u64, "header"));
+        regions.sort_unstable();
+        for w in regions.windows(2) {
+            if let [(_, a_end, a), (b_start, _, b)] = *w
+                && b_start < a_end
+            {
+                return Err(self.corrupt(format!("sections `{a}` and `{b}` overlap")));
+            }
+        }
+        Ok(regions)
+    }
+
+    /// Every byte outside the (sorted) regions is zero.
+    fn padding(&self, bytes: &[u8], regions: &[(u64, u64, &str)]) -> Result<(), CacheError> {
+        let mut gaps = Vec::with_capacity(regions.len() + 1);
+        let mut at = 0u64;
+        for &(start, end, _) in regions {
+            gaps.push(at..start);
+            at = end;
+        }
+        gaps.push(at..bytes.len() as u64);
+        for gap in gaps {
+            let pad = bytes
+                .get(gap.start as usize..gap.end as usize)
+                .unwrap_or(&[]);
+            if let Some(p) = pad.iter().position(|&b| b != 0) {
+                return Err(self.corrupt(format!(
+                    "non-zero padding byte at offset {}",
+                    gap.start + p as u64
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every section matches its checksum.
+    fn checksums(&self, bytes: &[u8], sections: &[SectionInfo]) -> Result<(), CacheError> {
+        for s in sections {
+            let sb = bytes
+                .get(s.offset as usize..(s.offset + s.length) as usize)
+                .unwrap_or(&[]);
+            if section_checksum(sb) != s.checksum {
+                return Err(CacheError::Checksum {
+                    path: self.path.to_path_buf(),
+                    section: s.name.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The name in a 16-byte NUL-padded field: 1 to 16 bytes of `[a-z0-9_]`

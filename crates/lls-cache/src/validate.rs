@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use crate::format::Sec;
-use crate::{CacheContents, CacheError};
+use crate::{Baked, CacheError};
 
 /// Checks every cross-array count and every stored index of `c`, and that
 /// all floating-point record fields are finite.
@@ -17,7 +17,7 @@ use crate::{CacheContents, CacheError};
 /// `cells[i].first + n_full + n_partial <= cell_entries.len()` (no overflow),
 /// `cell_entries[i].vpl < vpls.len()`; and `tri_material`, `triangles` have
 /// one length, `ssps`, `kd_nodes`, `cells` another.
-pub(crate) fn validate_contents(path: &Path, c: &CacheContents) -> Result<(), CacheError> {
+pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError> {
     let v = Validator { path };
     v.counts(
         Sec::TriMaterial,
@@ -29,15 +29,15 @@ pub(crate) fn validate_contents(path: &Path, c: &CacheContents) -> Result<(), Ca
     v.counts(Sec::Cells, c.cells.len(), Sec::Ssps, c.ssps.len())?;
 
     let n_tri = c.triangles.len();
-    let meta = c.meta;
+    let f = &c.frame;
     let meta_floats = [
-        meta.normal_cos,
-        meta.plane_slope,
-        meta.cell_max_dist,
-        meta.scene_radius,
+        f.rule.normal_cos,
+        f.rule.plane_slope,
+        f.rule.max_dist,
+        f.scene_radius,
     ]
     .into_iter()
-    .chain(meta.scene_center);
+    .chain(f.scene_center);
     v.finite(Sec::Meta, 0, meta_floats)?;
 
     for (i, t) in c.triangles.iter().enumerate() {

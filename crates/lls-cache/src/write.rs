@@ -7,11 +7,11 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::format::{
-    ALIGN, ENDIAN_MARKER, ENTRY_SIZE, HEADER_SIZE, MAGIC, META_LIMIT, N_SECTIONS, NAME_LEN,
-    SECTIONS, align_up, ent, hdr, header_checksum, put_u32, put_u64, section_checksum,
+    ALIGN, ENDIAN_MARKER, ENTRY_SIZE, HEADER_SIZE, MAGIC, N_SECTIONS, NAME_LEN, SECTIONS, align_up,
+    array_bytes, ent, hdr, header_checksum, put_u32, put_u64, section_checksum,
 };
 use crate::validate::validate_contents;
-use crate::{CacheContents, CacheError, FORMAT_VERSION};
+use crate::{Baked, CacheError, CacheMeta, FORMAT_VERSION};
 
 /// The points of a write at which the test hook may inject a failure.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -26,9 +26,10 @@ pub(crate) enum Stage {
     Renamed,
 }
 
-/// Writes `contents` to `path` atomically and returns the file size in bytes.
+/// Writes `meta` and the arrays of `baked` to `path` atomically and returns
+/// the file size in bytes.
 ///
-/// The contents are validated first with the same record checks
+/// The arrays are validated first with the same record checks
 /// [`Cache::open`](crate::Cache::open) performs, so a cache that was written
 /// always opens. The bytes go to a uniquely named temp file in the target's
 /// directory, which is flushed and fsynced, renamed over `path`, and then the
@@ -36,18 +37,19 @@ pub(crate) enum Stage {
 /// new is left at `path` (a previous file there survives every failure
 /// before the rename). The output bytes depend only on `contents`: no
 /// timestamps, no temp names.
-pub fn write_cache(path: &Path, contents: &CacheContents) -> Result<u64, CacheError> {
-    write_with_hook(path, contents, &mut |_| Ok(()))
+pub fn write_cache(path: &Path, meta: &CacheMeta, baked: &Baked) -> Result<u64, CacheError> {
+    write_with_hook(path, meta, baked, &mut |_| Ok(()))
 }
 
 /// [`write_cache`] with a hook called at each [`Stage`]; an error from the
 /// hook is treated like an I/O error at that point.
 pub(crate) fn write_with_hook(
     path: &Path,
-    contents: &CacheContents,
+    meta: &CacheMeta,
+    baked: &Baked,
     hook: &mut dyn FnMut(Stage) -> io::Result<()>,
 ) -> Result<u64, CacheError> {
-    let bytes = encode(path, contents)?;
+    let bytes = encode(path, meta, baked)?;
     let file_size = bytes.file_size;
     let io_err = |op: &'static str| {
         move |source: io::Error| CacheError::Io {
@@ -161,42 +163,19 @@ enum Section<'a> {
     Array(&'a [u8]),
 }
 
-/// Validates `contents` and lays them out.
-pub(crate) fn encode<'a>(path: &Path, c: &CacheContents<'a>) -> Result<Encoded<'a>, CacheError> {
-    validate_contents(path, c)?;
-    let meta = bincode::serde::encode_to_vec(c.meta, bincode::config::standard()).map_err(|e| {
-        CacheError::Meta {
-            path: path.to_path_buf(),
-            detail: format!("cannot encode: {e}"),
-        }
-    })?;
-    if meta.len() > META_LIMIT {
-        return Err(CacheError::Meta {
-            path: path.to_path_buf(),
-            detail: format!(
-                "encodes to {} bytes, more than the {META_LIMIT}-byte limit",
-                meta.len()
-            ),
-        });
-    }
-    Ok(Encoded::build(meta, c))
+/// Validates `baked` and lays it out with `meta`.
+pub(crate) fn encode<'a>(
+    path: &Path,
+    meta: &CacheMeta,
+    baked: &Baked<'a>,
+) -> Result<Encoded<'a>, CacheError> {
+    validate_contents(path, baked)?;
+    let meta = crate::meta::encode(path, meta, &baked.frame)?;
+    Ok(Encoded::build(meta, array_bytes(baked)))
 }
 
 impl<'a> Encoded<'a> {
-    fn build(meta: Vec<u8>, c: &CacheContents<'a>) -> Encoded<'a> {
-        let arrays: [&'a [u8]; N_SECTIONS - 1] = [
-            bytemuck::cast_slice(c.triangles),
-            bytemuck::cast_slice(c.tri_material),
-            bytemuck::cast_slice(c.materials),
-            bytemuck::cast_slice(c.bvh_nodes),
-            bytemuck::cast_slice(c.bvh_prims),
-            bytemuck::cast_slice(c.emitters),
-            bytemuck::cast_slice(c.vpls),
-            bytemuck::cast_slice(c.ssps),
-            bytemuck::cast_slice(c.kd_nodes),
-            bytemuck::cast_slice(c.cells),
-            bytemuck::cast_slice(c.cell_entries),
-        ];
+    fn build(meta: Vec<u8>, arrays: [&'a [u8]; N_SECTIONS - 1]) -> Encoded<'a> {
         let table_len = N_SECTIONS * ENTRY_SIZE;
         let mut table = vec![0u8; table_len];
         let mut sections = Vec::with_capacity(N_SECTIONS);
@@ -300,11 +279,6 @@ mod tests {
             max_bounces: 2,
             cells: 1,
             cell_samples: 4,
-            normal_cos: 0.5,
-            plane_slope: 0.25,
-            cell_max_dist: 0.75,
-            scene_center: [0.0; 3],
-            scene_radius: 1.0,
             stats: Default::default(),
         }
     }
@@ -329,9 +303,8 @@ mod tests {
         }
     }
 
-    fn contents<'a>(a: &'a Arrays, tri_material: &'a [u32]) -> CacheContents<'a> {
-        CacheContents {
-            meta: &a.meta,
+    fn contents<'a>(a: &'a Arrays, tri_material: &'a [u32]) -> Baked<'a> {
+        Baked {
             triangles: &a.tris,
             tri_material,
             materials: &a.mats,
@@ -343,6 +316,15 @@ mod tests {
             kd_nodes: &a.kd,
             cells: &a.cells,
             cell_entries: &[],
+            frame: crate::BakedFrame {
+                rule: lls_core::cells::CellRule {
+                    normal_cos: 0.5,
+                    plane_slope: 0.25,
+                    max_dist: 0.75,
+                },
+                scene_center: [0.0; 3],
+                scene_radius: 1.0,
+            },
         }
     }
 
@@ -362,13 +344,13 @@ mod tests {
         let c = contents(&a, &tm);
         let dir = scratch("enc");
         let path = dir.join("x.llsc");
-        let size = write_cache(&path, &c).unwrap();
-        let bytes = encode(&path, &c).unwrap().to_vec();
+        let size = write_cache(&path, &a.meta, &c).unwrap();
+        let bytes = encode(&path, &a.meta, &c).unwrap().to_vec();
         assert_eq!(bytes.len() as u64, size);
         assert_eq!(std::fs::read(&path).unwrap(), bytes);
         assert_eq!(size % ALIGN, 0);
         let back = Cache::from_bytes(&bytes, &OpenOptions::default()).unwrap();
-        assert_eq!(back.triangles().len(), 3);
+        assert_eq!(back.baked().triangles.len(), 3);
         assert_eq!(listing(&dir), ["x.llsc"]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -381,7 +363,7 @@ mod tests {
         let path = dir.join("c.llsc");
         let old = arrays(1);
         let old_tm = [0u32];
-        write_cache(&path, &contents(&old, &old_tm)).unwrap();
+        write_cache(&path, &old.meta, &contents(&old, &old_tm)).unwrap();
         let old_bytes = std::fs::read(&path).unwrap();
 
         let new = arrays(5);
@@ -391,7 +373,7 @@ mod tests {
             .chain((0..N_SECTIONS).map(Stage::Section));
         for fail_at in stages {
             let mut seen = Vec::new();
-            let err = write_with_hook(&path, &contents(&new, &new_tm), &mut |s| {
+            let err = write_with_hook(&path, &new.meta, &contents(&new, &new_tm), &mut |s| {
                 seen.push(s);
                 if s == fail_at {
                     Err(io::Error::other("injected"))
@@ -407,17 +389,17 @@ mod tests {
                 // The rename happened but could not be made durable: the
                 // promise is that nothing is left at the target.
                 assert_eq!(listing(&dir), Vec::<String>::new());
-                write_cache(&path, &contents(&old, &old_tm)).unwrap();
+                write_cache(&path, &old.meta, &contents(&old, &old_tm)).unwrap();
             } else {
                 assert_eq!(listing(&dir), ["c.llsc"], "failure at {fail_at:?}");
                 assert_eq!(std::fs::read(&path).unwrap(), old_bytes);
             }
         }
         // Without a failure the new cache replaces the old one.
-        write_with_hook(&path, &contents(&new, &new_tm), &mut |_| Ok(())).unwrap();
+        write_with_hook(&path, &new.meta, &contents(&new, &new_tm), &mut |_| Ok(())).unwrap();
         assert_eq!(listing(&dir), ["c.llsc"]);
         let c = Cache::open(&path, &OpenOptions::default()).unwrap();
-        assert_eq!(c.triangles().len(), 5);
+        assert_eq!(c.baked().triangles.len(), 5);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -427,7 +409,7 @@ mod tests {
         let path = dir.join("c.llsc");
         let a = arrays(2);
         let tm = [0u32, 1];
-        let err = write_cache(&path, &contents(&a, &tm)).unwrap_err();
+        let err = write_cache(&path, &a.meta, &contents(&a, &tm)).unwrap_err();
         assert!(
             err.to_string()
                 .ends_with("material index 1 out of range in tri_material[1] (`materials` has 1)"),

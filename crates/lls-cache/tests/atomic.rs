@@ -3,7 +3,7 @@
 mod common;
 
 use common::{scratch, synthetic};
-use lls_cache::{Cache, CacheError, OpenOptions, write_cache};
+use lls_cache::{Cache, CacheError, OpenOptions};
 
 fn listing(dir: &std::path::Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
@@ -18,7 +18,7 @@ fn listing(dir: &std::path::Path) -> Vec<String> {
 fn missing_directory_fails_cleanly() {
     let dir = scratch("missingdir");
     let path = dir.join("no").join("such").join("c.llsc");
-    let err = write_cache(&path, &synthetic(1).contents()).unwrap_err();
+    let err = synthetic(1).write(&path).unwrap_err();
     assert!(matches!(err, CacheError::Io { .. }), "{err}");
     assert!(err.to_string().contains("c.llsc"), "{err}");
     assert!(!path.exists());
@@ -32,7 +32,7 @@ fn parent_that_is_a_file_fails_cleanly() {
     let parent = dir.join("plain");
     std::fs::write(&parent, b"x").unwrap();
     let path = parent.join("c.llsc");
-    let err = write_cache(&path, &synthetic(1).contents()).unwrap_err();
+    let err = synthetic(1).write(&path).unwrap_err();
     assert!(matches!(err, CacheError::Io { .. }), "{err}");
     assert_eq!(std::fs::read(&parent).unwrap(), b"x");
     assert_eq!(listing(&dir), ["plain"]);
@@ -47,7 +47,7 @@ fn target_that_is_a_directory_fails_after_writing_and_cleans_up() {
     let target = dir.join("c.llsc");
     std::fs::create_dir(&target).unwrap();
     std::fs::write(target.join("keep"), b"k").unwrap();
-    let err = write_cache(&target, &synthetic(2).contents()).unwrap_err();
+    let err = synthetic(2).write(&target).unwrap_err();
     assert!(
         matches!(
             err,
@@ -68,7 +68,7 @@ fn target_that_is_a_directory_fails_after_writing_and_cleans_up() {
 fn unwritable_directory_fails_cleanly() {
     // /proc/self accepts no new files, even for root.
     let path = std::path::Path::new("/proc/self/lls-cache-test.llsc");
-    let err = write_cache(path, &synthetic(1).contents()).unwrap_err();
+    let err = synthetic(1).write(path).unwrap_err();
     assert!(matches!(err, CacheError::Io { .. }), "{err}");
     assert!(!path.exists());
 }
@@ -80,7 +80,7 @@ fn read_only_directory_fails_or_writes_cleanly() {
     let dir = scratch("readonly");
     std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o555)).unwrap();
     let path = dir.join("c.llsc");
-    let res = write_cache(&path, &synthetic(1).contents());
+    let res = synthetic(1).write(&path);
     // Root ignores the mode bits; either way no temp file may be left.
     let can_write = std::fs::File::create(dir.join("probe")).is_ok();
     let _ = std::fs::remove_file(dir.join("probe"));
@@ -102,19 +102,19 @@ fn overwrite_replaces_and_an_open_map_keeps_the_old_contents() {
     let path = dir.join("c.llsc");
     let a = synthetic(1);
     let b = synthetic(2);
-    write_cache(&path, &a.contents()).unwrap();
+    a.write(&path).unwrap();
     let old = Cache::open(&path, &OpenOptions::default()).unwrap();
-    write_cache(&path, &b.contents()).unwrap();
+    b.write(&path).unwrap();
     // The rename left the mapped inode intact.
-    assert_eq!(old.vpls(), &a.vpls[..]);
+    assert_eq!(old.baked().vpls, &a.vpls[..]);
     let new = Cache::open(&path, &OpenOptions::default()).unwrap();
-    assert_eq!(new.vpls(), &b.vpls[..]);
+    assert_eq!(new.baked().vpls, &b.vpls[..]);
     assert_eq!(listing(&dir), ["c.llsc"]);
     // A relative path (no directory part) works too.
     let rel = std::path::Path::new("lls-cache-relative-test.llsc");
     let cwd_dir = scratch("relative");
     std::env::set_current_dir(&cwd_dir).unwrap();
-    write_cache(rel, &a.contents()).unwrap();
+    a.write(rel).unwrap();
     assert!(Cache::open(rel, &OpenOptions::default()).is_ok());
     assert_eq!(listing(&cwd_dir), ["lls-cache-relative-test.llsc"]);
     std::fs::remove_dir_all(&dir).unwrap();

@@ -7,7 +7,7 @@ use common::{
     Rng, entries, entry_field, entry_index, reseal_all, reseal_header, scratch, synthetic,
     touch_everything, wr_u32, wr_u64,
 };
-use lls_cache::{Cache, CacheError, OpenOptions, write_cache};
+use lls_cache::{Cache, CacheError, OpenOptions};
 
 fn no_verify() -> OpenOptions {
     OpenOptions {
@@ -20,7 +20,7 @@ fn no_verify() -> OpenOptions {
 fn good_bytes(seed: u64) -> Vec<u8> {
     let dir = scratch(&format!("good-{seed}"));
     let path = dir.join("c.llsc");
-    write_cache(&path, &synthetic(seed).contents()).unwrap();
+    synthetic(seed).write(&path).unwrap();
     let b = std::fs::read(&path).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
     b
@@ -229,7 +229,7 @@ fn stale_scene_hash() {
     let o = synthetic(6);
     let dir = scratch("stale");
     let path = dir.join("cache.llsc");
-    write_cache(&path, &o.contents()).unwrap();
+    o.write(&path).unwrap();
     let opts = |h| OpenOptions {
         verify_checksums: true,
         expected_scene_hash: Some(h),
@@ -379,7 +379,7 @@ fn empty_sections_may_sit_at_any_aligned_offset_in_the_file() {
         let res = Cache::from_bytes(&b, &OpenOptions::default());
         assert_eq!(res.is_ok(), ok, "offset {offset}: {:?}", res.err());
         if let Ok(c) = res {
-            assert!(c.vpls().is_empty());
+            assert!(c.baked().vpls.is_empty());
         }
     }
 }
@@ -487,7 +487,7 @@ fn writer_refuses_inconsistent_contents() {
     let path = dir.join("c.llsc");
     let mut o = synthetic(1);
     o.tri_material[0] = o.materials.len() as u32;
-    let err = write_cache(&path, &o.contents()).unwrap_err();
+    let err = o.write(&path).unwrap_err();
     assert!(
         matches!(
             err,
@@ -501,11 +501,11 @@ fn writer_refuses_inconsistent_contents() {
     );
     let mut o = synthetic(1);
     o.cells.pop();
-    let err = write_cache(&path, &o.contents()).unwrap_err();
+    let err = o.write(&path).unwrap_err();
     assert!(matches!(err, CacheError::CountMismatch { .. }), "{err}");
     let mut o = synthetic(1);
-    o.meta.cell_max_dist = f32::INFINITY;
-    let err = write_cache(&path, &o.contents()).unwrap_err();
+    o.frame.rule.max_dist = f32::INFINITY;
+    let err = o.write(&path).unwrap_err();
     assert!(
         matches!(
             err,
@@ -518,7 +518,7 @@ fn writer_refuses_inconsistent_contents() {
     );
     let mut o = synthetic(1);
     o.vpls[0].pos[1] = f32::NAN;
-    let err = write_cache(&path, &o.contents()).unwrap_err();
+    let err = o.write(&path).unwrap_err();
     assert!(
         matches!(
             err,

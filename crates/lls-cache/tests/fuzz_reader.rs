@@ -16,7 +16,7 @@ use common::{
     ENTRY, HEADER, Rng, reseal_all, reseal_header, scratch, synthetic, touch_everything, wr_u32,
     wr_u64,
 };
-use lls_cache::{Cache, OpenOptions, write_cache};
+use lls_cache::{Cache, OpenOptions};
 
 fn env_u64(name: &str, default: u64) -> u64 {
     std::env::var(name)
@@ -183,7 +183,7 @@ fn fuzz_cache_open() {
         .iter()
         .map(|&s| {
             let p = dir.join(format!("base{s}.llsc"));
-            write_cache(&p, &synthetic(s).contents()).unwrap();
+            synthetic(s).write(&p).unwrap();
             std::fs::read(&p).unwrap()
         })
         .collect();

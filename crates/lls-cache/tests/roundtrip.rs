@@ -3,21 +3,23 @@
 mod common;
 
 use common::{Owned, scratch, synthetic};
-use lls_cache::{Cache, CacheContents, FORMAT_VERSION, OpenOptions, write_cache};
+use lls_cache::{Baked, Cache, FORMAT_VERSION, OpenOptions, write_cache};
 
-fn assert_same(c: &Cache, o: &Owned) {
-    assert_eq!(c.meta(), &o.meta);
-    assert_eq!(c.triangles(), &o.triangles[..]);
-    assert_eq!(c.tri_material(), &o.tri_material[..]);
-    assert_eq!(c.materials(), &o.materials[..]);
-    assert_eq!(c.bvh_nodes(), &o.bvh_nodes[..]);
-    assert_eq!(c.bvh_prims(), &o.bvh_prims[..]);
-    assert_eq!(c.emitters(), &o.emitters[..]);
-    assert_eq!(c.vpls(), &o.vpls[..]);
-    assert_eq!(c.ssps(), &o.ssps[..]);
-    assert_eq!(c.kd_nodes(), &o.kd_nodes[..]);
-    assert_eq!(c.cells(), &o.cells[..]);
-    assert_eq!(c.cell_entries(), &o.cell_entries[..]);
+fn assert_same(cache: &Cache, o: &Owned) {
+    assert_eq!(cache.meta(), &o.meta);
+    let c = cache.baked();
+    assert_eq!(c.frame, o.frame);
+    assert_eq!(c.triangles, &o.triangles[..]);
+    assert_eq!(c.tri_material, &o.tri_material[..]);
+    assert_eq!(c.materials, &o.materials[..]);
+    assert_eq!(c.bvh_nodes, &o.bvh_nodes[..]);
+    assert_eq!(c.bvh_prims, &o.bvh_prims[..]);
+    assert_eq!(c.emitters, &o.emitters[..]);
+    assert_eq!(c.vpls, &o.vpls[..]);
+    assert_eq!(c.ssps, &o.ssps[..]);
+    assert_eq!(c.kd_nodes, &o.kd_nodes[..]);
+    assert_eq!(c.cells, &o.cells[..]);
+    assert_eq!(c.cell_entries, &o.cell_entries[..]);
 }
 
 #[test]
@@ -26,7 +28,7 @@ fn round_trip_many_seeds() {
     for seed in 0..40 {
         let o = synthetic(seed);
         let path = dir.join(format!("c{seed}.llsc"));
-        let size = write_cache(&path, &o.contents()).unwrap();
+        let size = o.write(&path).unwrap();
         assert_eq!(size, std::fs::metadata(&path).unwrap().len());
         let c = Cache::open(&path, &OpenOptions::default()).unwrap();
         assert_eq!(c.file_size(), size);
@@ -54,24 +56,24 @@ fn zero_copy_arrays_point_into_the_mapping() {
     let dir = scratch("zerocopy");
     let o = synthetic(3);
     let path = dir.join("c.llsc");
-    write_cache(&path, &o.contents()).unwrap();
+    o.write(&path).unwrap();
     let c = Cache::open(&path, &OpenOptions::default()).unwrap();
     // Every array starts at its section's offset from one base address and
     // is 64-byte aligned there (the map itself is page aligned).
-    let base = c.triangles().as_ptr() as usize - c.sections()[1].offset as usize;
+    let base = c.baked().triangles.as_ptr() as usize - c.sections()[1].offset as usize;
     assert_eq!(base % 4096, 0);
     let ptrs = [
-        c.triangles().as_ptr() as usize,
-        c.tri_material().as_ptr() as usize,
-        c.materials().as_ptr() as usize,
-        c.bvh_nodes().as_ptr() as usize,
-        c.bvh_prims().as_ptr() as usize,
-        c.emitters().as_ptr() as usize,
-        c.vpls().as_ptr() as usize,
-        c.ssps().as_ptr() as usize,
-        c.kd_nodes().as_ptr() as usize,
-        c.cells().as_ptr() as usize,
-        c.cell_entries().as_ptr() as usize,
+        c.baked().triangles.as_ptr() as usize,
+        c.baked().tri_material.as_ptr() as usize,
+        c.baked().materials.as_ptr() as usize,
+        c.baked().bvh_nodes.as_ptr() as usize,
+        c.baked().bvh_prims.as_ptr() as usize,
+        c.baked().emitters.as_ptr() as usize,
+        c.baked().vpls.as_ptr() as usize,
+        c.baked().ssps.as_ptr() as usize,
+        c.baked().kd_nodes.as_ptr() as usize,
+        c.baked().cells.as_ptr() as usize,
+        c.baked().cell_entries.as_ptr() as usize,
     ];
     for (k, p) in ptrs.into_iter().enumerate() {
         let s = &c.sections()[k + 1];
@@ -90,19 +92,19 @@ fn identical_contents_give_identical_bytes() {
         let a = dir.join("a.llsc");
         let b = dir.join("sub_b.llsc");
         let o = synthetic(seed);
-        write_cache(&a, &o.contents()).unwrap();
+        o.write(&a).unwrap();
         // A separately built but equal value, written to another name.
         let o2 = synthetic(seed);
-        write_cache(&b, &o2.contents()).unwrap();
+        o2.write(&b).unwrap();
         let (ba, bb) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
         assert_eq!(ba, bb);
         // Re-writing from an opened cache reproduces the file too.
         let c = Cache::open(&a, &OpenOptions::default()).unwrap();
         let again = dir.join("again.llsc");
-        write_cache(&again, &c.contents()).unwrap();
+        write_cache(&again, c.meta(), &c.baked()).unwrap();
         assert_eq!(std::fs::read(&again).unwrap(), ba);
         // And a different seed gives different bytes.
-        write_cache(&b, &synthetic(seed + 1).contents()).unwrap();
+        synthetic(seed + 1).write(&b).unwrap();
         assert_ne!(std::fs::read(&b).unwrap(), ba);
     }
     std::fs::remove_dir_all(&dir).unwrap();
@@ -113,7 +115,7 @@ fn documented_layout_holds() {
     let o = synthetic(7);
     let dir = scratch("layout");
     let path = dir.join("c.llsc");
-    write_cache(&path, &o.contents()).unwrap();
+    o.write(&path).unwrap();
     let b = std::fs::read(&path).unwrap();
     assert_eq!(&b[..8], b"LLSCACHE");
     assert_eq!(common::rd_u32(&b, 8), FORMAT_VERSION);
@@ -161,15 +163,50 @@ fn documented_layout_holds() {
         prev_end = e.offset + e.length;
     }
     assert_eq!(b.len() as u64, prev_end.next_multiple_of(64));
-    // The metadata is plain bincode 2 (standard configuration).
+    // The metadata is plain bincode 2 (standard configuration) of the
+    // fields cache-format.md lists, in its order.
+    #[derive(serde::Deserialize)]
+    struct DocumentedMeta {
+        producer: String,
+        scene_name: String,
+        scene_hash: u64,
+        seed: u64,
+        light_paths: u64,
+        max_bounces: u32,
+        cells: u32,
+        cell_samples: u32,
+        normal_cos: f32,
+        plane_slope: f32,
+        cell_max_dist: f32,
+        scene_center: [f32; 3],
+        scene_radius: f32,
+        stats: std::collections::BTreeMap<String, f64>,
+    }
     let m = &common::entries(&b)[0];
-    let (meta, used): (lls_cache::CacheMeta, usize) = bincode::serde::decode_from_slice(
+    let (d, used): (DocumentedMeta, usize) = bincode::serde::decode_from_slice(
         &b[m.offset as usize..(m.offset + m.length) as usize],
         bincode::config::standard(),
     )
     .unwrap();
     assert_eq!(used as u64, m.length);
+    let meta = lls_cache::CacheMeta {
+        producer: d.producer,
+        scene_name: d.scene_name,
+        scene_hash: d.scene_hash,
+        seed: d.seed,
+        light_paths: d.light_paths,
+        max_bounces: d.max_bounces,
+        cells: d.cells,
+        cell_samples: d.cell_samples,
+        stats: d.stats,
+    };
     assert_eq!(meta, o.meta);
+    let f = o.frame;
+    assert_eq!(
+        (d.normal_cos, d.plane_slope, d.cell_max_dist),
+        (f.rule.normal_cos, f.rule.plane_slope, f.rule.max_dist)
+    );
+    assert_eq!((d.scene_center, d.scene_radius), (f.scene_center, f.scene_radius));
     let text = c.describe();
     assert!(
         text.contains("cornell.obj")
@@ -184,8 +221,7 @@ fn documented_layout_holds() {
 fn empty_arrays_are_legal() {
     let o = synthetic(4);
     assert!(o.vpls.is_empty());
-    let empty = CacheContents {
-        meta: &o.meta,
+    let empty = Baked {
         triangles: &[],
         tri_material: &[],
         materials: &[],
@@ -197,12 +233,17 @@ fn empty_arrays_are_legal() {
         kd_nodes: &[],
         cells: &[],
         cell_entries: &[],
+        frame: o.frame,
     };
     let dir = scratch("empty");
     let path = dir.join("c.llsc");
-    write_cache(&path, &empty).unwrap();
+    write_cache(&path, &o.meta, &empty).unwrap();
     let c = Cache::open(&path, &OpenOptions::default()).unwrap();
-    assert!(c.vpls().is_empty() && c.triangles().is_empty() && c.cell_entries().is_empty());
+    assert!(
+        c.baked().vpls.is_empty()
+            && c.baked().triangles.is_empty()
+            && c.baked().cell_entries.is_empty()
+    );
     assert_eq!(c.meta(), &o.meta);
     std::fs::remove_dir_all(&dir).unwrap();
 }

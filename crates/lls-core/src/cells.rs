@@ -23,8 +23,14 @@ use glam::Vec3;
 /// Leaf marker in [`KdNode::axis`].
 pub const LEAF: u32 = 3;
 
+/// How far from its SSP a cell's light set holds, in multiples of the cell's
+/// radius (the farthest of its sample points): a point beyond that distance
+/// is outside what the cell's samples saw, and render borrows a nearer
+/// cell's set or tests every VPL.
+pub const CELL_REACH: f32 = 1.5;
+
 /// The compatibility rule between a query point and an SSP.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CellRule {
     /// Minimum cosine between the query normal and the SSP normal.
     pub normal_cos: f32,

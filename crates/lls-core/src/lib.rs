@@ -3,6 +3,8 @@
 //! The ground floor of lls: everything both stages (`bake` and `render`) need
 //! and nothing either owns alone.
 //!
+//! - [`baked`]: [`baked::Baked`], one borrowed view of everything a bake
+//!   produces, which the cache writes and hands back and render shades from.
 //! - [`records`]: the plain-data (`#[repr(C)]`, [`bytemuck::Pod`]) records that
 //!   the cache stores and that render reads in place from the mapped file.
 //! - [`scene`] and [`obj`]: the scene model (triangles, diffuse `Kd`, one-sided
@@ -18,14 +20,17 @@
 //! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
 //! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
 //! - [`report`]: one-line error reports for the binaries.
+//! - [`progress`]: the interface long work reports its progress to.
 #![deny(missing_docs)]
 
+pub mod baked;
 pub mod bvh;
 pub mod camera;
 pub mod cells;
 pub mod image;
 pub mod light;
 pub mod obj;
+pub mod progress;
 pub mod ray;
 pub mod records;
 pub mod report;

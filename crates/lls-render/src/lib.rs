@@ -3,8 +3,8 @@
 //! The second stage of lls: shades frames from a mapped cache, never
 //! recomputing what the bake stored.
 //!
-//! - [`Renderer`] borrows every array from an open [`lls_cache::Cache`] and
-//!   shades a camera's frame in one of three [`Mode`]s: `lls` (local light
+//! - [`Renderer`] borrows every array of a [`Baked`] view (a mapped cache's,
+//!   or a bake's in memory) and shades a camera's frame in one of three [`Mode`]s: `lls` (local light
 //!   sets), `all-vpls` (classic instant radiosity, every VPL shadow-tested)
 //!   and `path` (an unbiased path tracer, the ground truth).
 //! - [`walk`] reads walkthrough files and interpolates cameras along them.
@@ -21,16 +21,16 @@
 pub mod shade;
 pub mod walk;
 
-use lls_cache::Cache;
+use lls_core::baked::Baked;
 use lls_core::bvh::{BvhError, Tracer};
 use lls_core::camera::Camera;
 use lls_core::cells::{CellRule, KdTree};
 use lls_core::image::Image;
+use lls_core::progress::Progress;
 use lls_core::records::{CellEntry, CellInfo, Emitter, Material, Vpl};
 use lls_core::sampling::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 /// How a frame is shaded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -142,14 +142,6 @@ pub enum RenderError {
     /// The cached BVH does not index its arrays consistently.
     #[error(transparent)]
     Bvh(#[from] BvhError),
-    /// A requested option cannot be honoured.
-    #[error("bad option {name}: {why}")]
-    BadOption {
-        /// The option's command-line name.
-        name: &'static str,
-        /// What is wrong.
-        why: String,
-    },
 }
 
 /// Marks the random stream of shading (the camera's is the frame number).
@@ -171,27 +163,22 @@ pub struct Renderer<'a> {
 }
 
 impl<'a> Renderer<'a> {
-    /// Borrows everything from `cache` (which has validated its arrays).
-    pub fn new(cache: &'a Cache) -> Result<Self, RenderError> {
-        let meta = cache.meta();
-        let tracer = Tracer::new(cache.bvh_nodes(), cache.bvh_prims(), cache.triangles())?;
-        let emitters = cache.emitters();
+    /// Borrows everything from `baked` (whose indices a cache checked when
+    /// it opened; the BVH's are checked here).
+    pub fn new(baked: Baked<'a>) -> Result<Self, RenderError> {
+        let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_prims, baked.triangles)?;
         Ok(Renderer {
             tracer,
-            tri_material: cache.tri_material(),
-            materials: cache.materials(),
-            emitters,
-            emitter_power: emitters.iter().map(|e| e.power).sum(),
-            vpls: cache.vpls(),
-            kd: KdTree::new(cache.kd_nodes(), cache.ssps()),
-            cells: cache.cells(),
-            entries: cache.cell_entries(),
-            rule: CellRule {
-                normal_cos: meta.normal_cos,
-                plane_slope: meta.plane_slope,
-                max_dist: meta.cell_max_dist,
-            },
-            scene_radius: meta.scene_radius,
+            tri_material: baked.tri_material,
+            materials: baked.materials,
+            emitters: baked.emitters,
+            emitter_power: baked.emitters.iter().map(|e| e.power).sum(),
+            vpls: baked.vpls,
+            kd: KdTree::new(baked.kd_nodes, baked.ssps),
+            cells: baked.cells,
+            entries: baked.cell_entries,
+            rule: baked.frame.rule,
+            scene_radius: baked.frame.scene_radius,
         })
     }
 
@@ -207,17 +194,17 @@ impl<'a> Renderer<'a> {
 
     /// Renders one frame. `frame` keys the random numbers, so frame `f` of
     /// a walkthrough is the same whether rendered alone or in sequence.
-    /// `progress` is called with the number of rows finished so far.
+    /// `progress` hears of the frame as a phase whose units are rows.
     pub fn render(
         &self,
         camera: &Camera,
         opts: &RenderOptions,
         frame: u64,
-        progress: &(dyn Fn(u64) + Sync),
+        progress: &dyn Progress,
     ) -> (Image, Counters) {
         let w = camera.width();
         let h = camera.height();
-        let done = AtomicU64::new(0);
+        progress.phase(&format!("frame {frame}"), u64::from(h));
         let rows: Vec<(Vec<[f32; 3]>, Counters)> = (0..h)
             .into_par_iter()
             // The gatherers' state (occluder memo, tables) only makes them
@@ -248,10 +235,11 @@ impl<'a> Renderer<'a> {
                     let inv = 1.0 / f64::from(opts.spp.max(1));
                     row.push(sum.map(|s| (s * inv) as f32));
                 }
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1);
+                progress.tick(1);
                 (row, c)
             })
             .collect();
+        progress.done();
         let mut img = Image::new(w, h);
         let mut total = Counters::default();
         img.pixels.clear();
@@ -261,18 +249,4 @@ impl<'a> Renderer<'a> {
         }
         (img, total)
     }
-}
-
-/// The process's resident set size in bytes (Linux `/proc/self/status`),
-/// or 0 where it cannot be read.
-pub fn resident_bytes() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|kb| kb.parse::<u64>().ok())
-        })
-        .map_or(0, |kb| kb * 1024)
 }

@@ -16,6 +16,7 @@
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
+use lls_core::cells::CELL_REACH;
 use lls_core::light::Coupling;
 use lls_core::ray::{Segment, SurfacePoint, offset_ray_origin};
 use lls_core::records::{CellEntry, Vpl};
@@ -38,8 +39,8 @@ pub(crate) struct Shading {
 /// where the two do not face each other.
 #[inline]
 pub(crate) fn vpl_contribution(v: &Vpl, s: &Shading, dmin2: f32) -> Option<[f32; 3]> {
-    let g = Coupling::new(s.point.p, s.n, Vec3::from(v.pos), Vec3::from(v.normal))
-        .geometry(dmin2)?;
+    let g =
+        Coupling::new(s.point.p, s.n, Vec3::from(v.pos), Vec3::from(v.normal)).geometry(dmin2)?;
     if !g.is_finite() {
         return None;
     }
@@ -392,7 +393,7 @@ impl Renderer<'_> {
     fn usable(&self, i: u32, d: f32) -> bool {
         self.cells
             .get(i as usize)
-            .is_some_and(|cell| cell.n_samples > 0 && d <= 1.5 * cell.radius)
+            .is_some_and(|cell| cell.n_samples > 0 && d <= CELL_REACH * cell.radius)
     }
 
     /// The cell of a shading point: its own (the nearest compatible SSP's)
@@ -508,8 +509,8 @@ impl Renderer<'_> {
             let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
             for v in quads.remainder().iter().filter_map(|e| self.vpl(e)) {
                 let g = geometry_at(v, p, n, dmin2);
-                for j in 0..3 {
-                    sum[j] += v.flux[j] * g;
+                for (s, f) in sum.iter_mut().zip(v.flux) {
+                    *s += f * g;
                 }
             }
             if sum.iter().all(|x| x.is_finite()) {

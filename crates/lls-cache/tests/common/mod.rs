@@ -10,7 +10,8 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use lls_cache::{Cache, CacheContents, CacheMeta};
+use lls_cache::{Baked, BakedFrame, Cache, CacheError, CacheMeta, write_cache};
+use lls_core::cells::CellRule;
 use lls_core::records::{
     CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR,
     Vpl,
@@ -58,6 +59,7 @@ impl Rng {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Owned {
     pub meta: CacheMeta,
+    pub frame: BakedFrame,
     pub triangles: Vec<Triangle>,
     pub tri_material: Vec<u32>,
     pub materials: Vec<Material>,
@@ -72,9 +74,8 @@ pub struct Owned {
 }
 
 impl Owned {
-    pub fn contents(&self) -> CacheContents<'_> {
-        CacheContents {
-            meta: &self.meta,
+    pub fn baked(&self) -> Baked<'_> {
+        Baked {
             triangles: &self.triangles,
             tri_material: &self.tri_material,
             materials: &self.materials,
@@ -86,7 +87,13 @@ impl Owned {
             kd_nodes: &self.kd_nodes,
             cells: &self.cells,
             cell_entries: &self.cell_entries,
+            frame: self.frame,
         }
+    }
+
+    /// Writes the cache to `path` with [`write_cache`].
+    pub fn write(&self, path: &std::path::Path) -> Result<u64, CacheError> {
+        write_cache(path, &self.meta, &self.baked())
     }
 }
 
@@ -197,12 +204,16 @@ pub fn synthetic(seed: u64) -> Owned {
             max_bounces: 3,
             cells: n_ssp as u32,
             cell_samples: 16,
-            normal_cos: 0.9,
-            plane_slope: 0.25,
-            cell_max_dist: 0.75,
+            stats,
+        },
+        frame: BakedFrame {
+            rule: CellRule {
+                normal_cos: 0.9,
+                plane_slope: 0.25,
+                max_dist: 0.75,
+            },
             scene_center: [0.5, 1.0, -0.25],
             scene_radius: 2.0,
-            stats,
         },
         triangles,
         tri_material,
@@ -324,33 +335,34 @@ pub fn entry_field(i: usize, field: usize) -> usize {
 }
 
 /// Follows every stored index the way render would.
-pub fn touch_everything(c: &Cache) -> u64 {
+pub fn touch_everything(cache: &Cache) -> u64 {
+    let c = cache.baked();
     let mut acc = 0u64;
-    for &m in c.tri_material() {
-        acc += c.materials()[m as usize].kd[0].to_bits() as u64;
+    for &m in c.tri_material {
+        acc += c.materials[m as usize].kd[0].to_bits() as u64;
     }
-    for &p in c.bvh_prims() {
-        acc += c.triangles()[p as usize].v[0][0].to_bits() as u64;
+    for &p in c.bvh_prims {
+        acc += c.triangles[p as usize].v[0][0].to_bits() as u64;
     }
-    for e in c.emitters() {
-        acc += c.triangles()[e.triangle as usize].v[1][1].to_bits() as u64;
+    for e in c.emitters {
+        acc += c.triangles[e.triangle as usize].v[1][1].to_bits() as u64;
     }
-    for v in c.vpls() {
-        acc += c.triangles()[v.triangle as usize].v[2][2].to_bits() as u64;
+    for v in c.vpls {
+        acc += c.triangles[v.triangle as usize].v[2][2].to_bits() as u64;
     }
-    for s in c.ssps() {
-        acc += c.triangles()[s.triangle as usize].v[0][1].to_bits() as u64;
-        acc += c.cells()[s.cell as usize].n_full as u64;
+    for s in c.ssps {
+        acc += c.triangles[s.triangle as usize].v[0][1].to_bits() as u64;
+        acc += c.cells[s.cell as usize].n_full as u64;
     }
-    for k in c.kd_nodes() {
-        acc += c.ssps()[k.ssp as usize].cell as u64 + k.axis as u64;
+    for k in c.kd_nodes {
+        acc += c.ssps[k.ssp as usize].cell as u64 + k.axis as u64;
     }
-    for cell in c.cells() {
+    for cell in c.cells {
         let first = cell.first as usize;
         let n = (cell.n_full + cell.n_partial) as usize;
-        for e in &c.cell_entries()[first..first + n] {
-            acc += c.vpls()[e.vpl as usize].kind as u64;
+        for e in &c.cell_entries[first..first + n] {
+            acc += c.vpls[e.vpl as usize].kind as u64;
         }
     }
-    acc + c.bvh_nodes().len() as u64 + c.sections().len() as u64 + c.describe().len() as u64
+    acc + c.bvh_nodes.len() as u64 + cache.sections().len() as u64 + cache.describe().len() as u64
 }

@@ -1,56 +1,47 @@
-//! Progress reporting for the long phases of a bake.
+//! Progress bars for the binaries: the one implementation of
+//! [`lls_core::progress::Progress`], for a bake's phases and a frame's rows.
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use lls_core::progress::Progress;
 use std::io::IsTerminal;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
-/// Receives the bake's progress. Implementations must be cheap to `tick`
-/// from many threads.
-pub trait Progress: Sync {
-    /// A phase starts, with `total` units of work.
-    fn phase(&self, name: &str, total: u64);
-    /// `n` more units of the current phase are done.
-    fn tick(&self, n: u64);
-    /// The current phase is finished.
-    fn done(&self);
-}
-
-/// Reports nothing (tests, library use).
-pub struct Silent;
-
-impl Progress for Silent {
-    fn phase(&self, _: &str, _: u64) {}
-    fn tick(&self, _: u64) {}
-    fn done(&self) {}
-}
-
 /// A progress bar per phase on stderr when it is a terminal; otherwise (a
-/// log, CI) a line at every tenth of a long phase. One line per finished
-/// phase, with its time, either way.
+/// log, CI) a line at every tenth of a phase once it has run for a second.
+/// With [`Bars::phases`], also one line per finished phase with its time.
 pub struct Bars {
     current: Mutex<Option<(ProgressBar, String, Instant)>>,
     tty: bool,
+    log_done: bool,
     total: AtomicU64,
     done: AtomicU64,
 }
 
+/// How long a phase runs before a log (not a terminal) hears of it.
+const LOG_AFTER_S: f64 = 1.0;
+
 impl Bars {
-    /// New reporter writing to stderr.
-    pub fn new() -> Self {
+    /// For a bake: a bar per phase and a line when each phase is done.
+    pub fn phases() -> Self {
+        Bars::new(true)
+    }
+
+    /// For frames, whose caller prints its own summary line: a bar while a
+    /// frame renders, nothing when it is done.
+    pub fn frames() -> Self {
+        Bars::new(false)
+    }
+
+    fn new(log_done: bool) -> Self {
         Bars {
             current: Mutex::new(None),
             tty: std::io::stderr().is_terminal(),
+            log_done,
             total: AtomicU64::new(0),
             done: AtomicU64::new(0),
         }
-    }
-}
-
-impl Default for Bars {
-    fn default() -> Self {
-        Self::new()
     }
 }
 
@@ -86,6 +77,7 @@ impl Progress for Bars {
                 && b < 10
                 && let Ok(cur) = self.current.lock()
                 && let Some((_, name, t)) = cur.as_ref()
+                && t.elapsed().as_secs_f64() >= LOG_AFTER_S
             {
                 eprintln!(
                     "{name:>12}: {}0% after {:.1} s",
@@ -107,7 +99,9 @@ impl Progress for Bars {
             && let Some((bar, name, t)) = cur.take()
         {
             bar.finish_and_clear();
-            eprintln!("{name:>12}: done in {:.2} s", t.elapsed().as_secs_f64());
+            if self.log_done {
+                eprintln!("{name:>12}: done in {:.2} s", t.elapsed().as_secs_f64());
+            }
         }
     }
 }

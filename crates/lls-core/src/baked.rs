@@ -1,0 +1,56 @@
+//! [`Baked`]: one borrowed view of everything a bake produces.
+//!
+//! Bake makes it (over its own vectors and the scene's), the cache writes it
+//! and hands it back over the mapped file, and render shades from it. Adding
+//! an array to what bake passes to render means adding a field here and a
+//! section to the cache format, nothing else.
+
+use crate::cells::CellRule;
+use crate::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
+use obvhs::cwbvh::node::CwBvhNode;
+use serde::{Deserialize, Serialize};
+
+/// The scalars of a bake that render needs beside its arrays: the rule that
+/// assigns a point to a cell and the scene's bounding sphere.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BakedFrame {
+    /// The cell lookup rule the bake assigned its samples with; render must
+    /// use the same.
+    pub rule: CellRule,
+    /// Centre of the scene's bounding sphere.
+    pub scene_center: [f32; 3],
+    /// Radius of the scene's bounding sphere (the unit of every
+    /// scale-invariant length).
+    pub scene_radius: f32,
+}
+
+/// Everything a bake produces, borrowed (from bake's vectors or from a
+/// mapped cache). The arrays are those the cache stores, in its section
+/// order.
+#[derive(Clone, Copy, Debug)]
+pub struct Baked<'a> {
+    /// Scene triangles.
+    pub triangles: &'a [Triangle],
+    /// Material index of each triangle (same length as `triangles`).
+    pub tri_material: &'a [u32],
+    /// Materials.
+    pub materials: &'a [Material],
+    /// CWBVH nodes over the triangles.
+    pub bvh_nodes: &'a [CwBvhNode],
+    /// CWBVH primitive slots (triangle indices).
+    pub bvh_prims: &'a [u32],
+    /// Emitting triangles with their power distribution.
+    pub emitters: &'a [Emitter],
+    /// Virtual point lights, in Morton order of position.
+    pub vpls: &'a [Vpl],
+    /// Surface sampling points, one per cell.
+    pub ssps: &'a [Ssp],
+    /// Flat kd-tree over `ssps`, one node per SSP.
+    pub kd_nodes: &'a [KdNode],
+    /// Cell headers, one per SSP.
+    pub cells: &'a [CellInfo],
+    /// The cells' local light sets, cell after cell.
+    pub cell_entries: &'a [CellEntry],
+    /// The cell rule and the scene's bounding sphere.
+    pub frame: BakedFrame,
+}
