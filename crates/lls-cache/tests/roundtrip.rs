@@ -206,7 +206,10 @@ fn documented_layout_holds() {
         (d.normal_cos, d.plane_slope, d.cell_max_dist),
         (f.rule.normal_cos, f.rule.plane_slope, f.rule.max_dist)
     );
-    assert_eq!((d.scene_center, d.scene_radius), (f.scene_center, f.scene_radius));
+    assert_eq!(
+        (d.scene_center, d.scene_radius),
+        (f.scene_center, f.scene_radius)
+    );
     let text = c.describe();
     assert!(
         text.contains("cornell.obj")

@@ -396,6 +396,80 @@ pub fn compare(image: &Image, reference: &Image) -> Result<Metrics, ImageError> 
     })
 }
 
+/// Error metrics on block means: the image and the reference are averaged
+/// over `block x block` squares first (a partial square at the right or
+/// bottom edge is dropped), so that pixel noise of a converged reference
+/// averages out while structured error (blotches, bias) stays; blocks with
+/// an excluded pixel (for example an emitter seen directly, exact in every
+/// mode) are left out.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct BlockMetrics {
+    /// Side of the blocks, in pixels.
+    pub block: u32,
+    /// Blocks compared.
+    pub blocks: u64,
+    /// RMSE over blocks and channels of the block means, divided by the mean
+    /// of the reference over the compared blocks.
+    pub rel_rmse: f64,
+    /// `mean(image) / mean(reference)` over the compared blocks.
+    pub mean_ratio: f64,
+}
+
+/// Compares `image` with `reference` on block means (see
+/// [`BlockMetrics`]); `exclude`, if given, has one flag per pixel. Fails as
+/// [`compare`] does, and if no block is left.
+pub fn compare_blocks(
+    image: &Image,
+    reference: &Image,
+    block: u32,
+    exclude: Option<&[bool]>,
+) -> Result<BlockMetrics, ImageError> {
+    compare(image, reference)?;
+    let block = block.max(1);
+    let (w, h) = (image.width as usize, image.height as usize);
+    let b = block as usize;
+    let (mut se, mut sa, mut sb, mut blocks) = (0.0f64, 0.0f64, 0.0f64, 0u64);
+    for by in 0..h / b {
+        for bx in 0..w / b {
+            let mut ma = [0.0f64; 3];
+            let mut mb = [0.0f64; 3];
+            let mut skip = false;
+            for y in by * b..(by + 1) * b {
+                for x in bx * b..(bx + 1) * b {
+                    let i = y * w + x;
+                    skip |= exclude.is_some_and(|e| e.get(i).copied().unwrap_or(false));
+                    for c in 0..3 {
+                        ma[c] += f64::from(image.pixels[i][c]);
+                        mb[c] += f64::from(reference.pixels[i][c]);
+                    }
+                }
+            }
+            if skip {
+                continue;
+            }
+            let n = (b * b) as f64;
+            for c in 0..3 {
+                let d = (ma[c] - mb[c]) / n;
+                se += d * d;
+                sa += ma[c] / n;
+                sb += mb[c] / n;
+            }
+            blocks += 1;
+        }
+    }
+    let n = (blocks * 3) as f64;
+    let mean_ref = sb / n;
+    if blocks == 0 || mean_ref.is_nan() || mean_ref <= 0.0 {
+        return Err(ImageError::BlackReference { mean: mean_ref });
+    }
+    Ok(BlockMetrics {
+        block,
+        blocks,
+        rel_rmse: (se / n).sqrt() / mean_ref,
+        mean_ratio: sa / sb,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -405,6 +479,41 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("lls-image-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         dir
+    }
+
+    #[test]
+    fn block_metrics_average_noise_and_skip_excluded_blocks() {
+        // A reference and an image with zero-mean pixel noise in every 4x4
+        // block: pixel error is large, block error zero.
+        let mut a = Image::new(8, 8);
+        let mut b = Image::new(8, 8);
+        for (i, (pa, pb)) in a.pixels.iter_mut().zip(&mut b.pixels).enumerate() {
+            let sign = if (i % 8 + i / 8) % 2 == 0 { 1.0 } else { -1.0 };
+            *pb = [1.0; 3];
+            *pa = [1.0 + 0.5 * sign; 3];
+        }
+        let px = compare(&a, &b).unwrap();
+        assert!((px.rel_rmse - 0.5).abs() < 1e-9);
+        let bl = compare_blocks(&a, &b, 4, None).unwrap();
+        assert_eq!(bl.blocks, 4);
+        assert!(bl.rel_rmse < 1e-12 && (bl.mean_ratio - 1.0).abs() < 1e-12);
+        // A uniform 10 % excess is a block error of 0.1 and a mean ratio 1.1.
+        for p in &mut a.pixels {
+            *p = [1.1; 3];
+        }
+        let bl = compare_blocks(&a, &b, 4, None).unwrap();
+        assert!((bl.rel_rmse - 0.1).abs() < 1e-6 && (bl.mean_ratio - 1.1).abs() < 1e-6);
+        // One bad pixel in the first block; excluded, the rest is exact.
+        a.pixels.iter_mut().for_each(|p| *p = [1.0; 3]);
+        a.pixels[0] = [100.0; 3];
+        assert!(compare_blocks(&a, &b, 4, None).unwrap().rel_rmse > 1.0);
+        let mut ex = vec![false; 64];
+        ex[0] = true;
+        let bl = compare_blocks(&a, &b, 4, Some(&ex)).unwrap();
+        assert_eq!(bl.blocks, 3);
+        assert_eq!(bl.rel_rmse, 0.0);
+        // Everything excluded: an error, not a NaN.
+        assert!(compare_blocks(&a, &b, 4, Some(&[true; 64])).is_err());
     }
 
     fn noisy(width: u32, height: u32, seed: u64) -> Image {
