@@ -5,7 +5,7 @@ use clap::{Parser, ValueEnum};
 use lls::progress::Bars;
 use lls_cache::{Cache, OpenOptions, hash_files};
 use lls_core::camera::{Camera, CameraDesc};
-use lls_core::image::{Image, compare};
+use lls_core::image::{Image, compare, compare_blocks};
 use lls_render::walk::CameraPath;
 use lls_render::{Counters, DEFAULT_CLAMP, DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer};
 use serde_json::{Value, json};
@@ -96,6 +96,9 @@ struct Args {
     #[arg(long)]
     no_verify: bool,
 }
+
+/// Side of the blocks `--compare` averages over for its block metrics.
+const COMPARE_BLOCK: u32 = 4;
 
 fn main() {
     lls::main_with("render", run);
@@ -213,17 +216,18 @@ impl Ctx<'_> {
         let height = self.args.height.or(desc.height).unwrap_or(480);
         let camera = Camera::new(desc, width, height)?;
         let t = Instant::now();
-        let (img, c) = self
+        let out = self
             .renderer
             .render(&camera, self.opts, frame, &Bars::frames());
+        let (img, c) = (&out.image, &out.counters);
         let render_s = t.elapsed().as_secs_f64();
         img.write_exr(exr)?;
         if let Some(p) = png {
             img.write_png(p, self.args.exposure)?;
         }
-        let mut stats = self.stats(width, height, &c, render_s);
+        let mut stats = self.stats(width, height, c, render_s);
         if let Some(r) = self.reference {
-            let m = compare(&img, r).with_context(|| {
+            let what = || {
                 format!(
                     "--compare {}",
                     self.args
@@ -232,19 +236,33 @@ impl Ctx<'_> {
                         .unwrap_or(Path::new(""))
                         .display()
                 )
-            })?;
+            };
+            let m = compare(img, r).with_context(what)?;
+            // Block means with the blocks that see an emitter left out: the
+            // error measure that reference noise and exact emitter pixels
+            // do not hide.
+            let b = compare_blocks(img, r, COMPARE_BLOCK, Some(&out.emitter_pixels))
+                .with_context(what)?;
             for (k, v) in [
                 ("rmse", m.rmse),
                 ("rel_rmse", m.rel_rmse),
                 ("relmse", m.relmse),
                 ("mae", m.mae),
                 ("mean_ratio", m.mean_ratio),
+                ("block_rel_rmse", b.rel_rmse),
+                ("block_mean_ratio", b.mean_ratio),
             ] {
                 stats[k] = json!(v);
             }
+            stats["block_size"] = json!(b.block);
+            stats["blocks"] = json!(b.blocks);
             println!(
                 "compare: rmse {:.6} rel_rmse {:.6} relmse {:.6} mae {:.6} mean_ratio {:.6}",
                 m.rmse, m.rel_rmse, m.relmse, m.mae, m.mean_ratio
+            );
+            println!(
+                "compare: {}x{} blocks, emitters excluded ({} blocks): rel_rmse {:.6} mean_ratio {:.6}",
+                b.block, b.block, b.blocks, b.rel_rmse, b.mean_ratio
             );
         }
         let px = f64::from(width) * f64::from(height);

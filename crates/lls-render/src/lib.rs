@@ -201,17 +201,18 @@ impl<'a> Renderer<'a> {
         opts: &RenderOptions,
         frame: u64,
         progress: &dyn Progress,
-    ) -> (Image, Counters) {
+    ) -> Frame {
         let w = camera.width();
         let h = camera.height();
         progress.phase(&format!("frame {frame}"), u64::from(h));
-        let rows: Vec<(Vec<[f32; 3]>, Counters)> = (0..h)
+        let rows: Vec<(Vec<[f32; 3]>, Vec<bool>, Counters)> = (0..h)
             .into_par_iter()
             // The gatherers' state (occluder memo, tables) only makes them
             // faster, never changes a result, so it may be per thread.
             .map_init(shade::GatherState::new, |st, y| {
                 let mut c = Counters::default();
                 let mut row = Vec::with_capacity(w as usize);
+                let mut lit = Vec::with_capacity(w as usize);
                 for x in 0..w {
                     let pixel = u64::from(y) * u64::from(w) + u64::from(x);
                     // Camera jitter and shading draw from separate streams,
@@ -220,13 +221,15 @@ impl<'a> Renderer<'a> {
                     let mut cam_rng = Rng::new(opts.seed, frame, pixel);
                     let mut rng = Rng::new(opts.seed, frame | SHADING_STREAM, pixel);
                     let mut sum = [0.0f64; 3];
+                    let mut emitter = false;
                     for _ in 0..opts.spp {
                         let (o, d) = camera.ray(x, y, cam_rng.next_f32(), cam_rng.next_f32());
                         c.primary_rays += 1;
-                        let l = self.radiance(o, d, opts, &mut rng, &mut c, st);
-                        if l.iter().all(|v| v.is_finite()) {
+                        let s = self.radiance(o, d, opts, &mut rng, &mut c, st);
+                        emitter |= s.emitter;
+                        if s.l.iter().all(|v| v.is_finite()) {
                             for k in 0..3 {
-                                sum[k] += f64::from(l[k].max(0.0));
+                                sum[k] += f64::from(s.l[k].max(0.0));
                             }
                         } else {
                             c.nonfinite_samples += 1;
@@ -234,19 +237,38 @@ impl<'a> Renderer<'a> {
                     }
                     let inv = 1.0 / f64::from(opts.spp.max(1));
                     row.push(sum.map(|s| (s * inv) as f32));
+                    lit.push(emitter);
                 }
                 progress.tick(1);
-                (row, c)
+                (row, lit, c)
             })
             .collect();
         progress.done();
-        let mut img = Image::new(w, h);
-        let mut total = Counters::default();
-        img.pixels.clear();
-        for (row, c) in rows {
-            img.pixels.extend_from_slice(&row);
-            total.add(&c);
+        let mut image = Image::new(w, h);
+        let mut emitter_pixels = Vec::with_capacity(image.pixels.len());
+        let mut counters = Counters::default();
+        image.pixels.clear();
+        for (row, lit, c) in rows {
+            image.pixels.extend_from_slice(&row);
+            emitter_pixels.extend_from_slice(&lit);
+            counters.add(&c);
         }
-        (img, total)
+        Frame {
+            image,
+            emitter_pixels,
+            counters,
+        }
     }
+}
+
+/// A rendered frame.
+pub struct Frame {
+    /// The image (linear RGB radiance).
+    pub image: Image,
+    /// Per pixel (row-major, like the image): did a primary ray see the
+    /// front of an emitter? Such pixels are the emitter's own radiance in
+    /// every mode, so comparisons leave them out.
+    pub emitter_pixels: Vec<bool>,
+    /// The frame's counters.
+    pub counters: Counters,
 }

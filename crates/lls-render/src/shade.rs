@@ -26,6 +26,12 @@ use std::f32::consts::PI;
 
 const INV_PI2: f32 = 1.0 / (PI * PI);
 
+/// One camera sample: its radiance, and whether it saw an emitter's front.
+pub(crate) struct Sample {
+    pub l: [f32; 3],
+    pub emitter: bool,
+}
+
 /// A shading point: where, which side, and its reflectance.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Shading {
@@ -288,9 +294,12 @@ impl Renderer<'_> {
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
-    ) -> [f32; 3] {
+    ) -> Sample {
         let Some(hit) = self.tracer.closest_hit(o, d, f32::INFINITY) else {
-            return [0.0; 3];
+            return Sample {
+                l: [0.0; 3],
+                emitter: false,
+            };
         };
         let p = hit.point;
         let (kd, ke) = self.material(p.triangle);
@@ -308,7 +317,10 @@ impl Renderer<'_> {
         for k in 0..3 {
             l[k] += g[k];
         }
-        l
+        Sample {
+            l,
+            emitter: front && ke.iter().any(|&k| k > 0.0),
+        }
     }
 
     /// Every VPL, each shadow-tested (classic instant radiosity); with a
