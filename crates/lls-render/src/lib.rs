@@ -228,8 +228,8 @@ impl<'a> Renderer<'a> {
                         let s = self.radiance(o, d, opts, &mut rng, &mut c, st);
                         emitter |= s.emitter;
                         if s.l.iter().all(|v| v.is_finite()) {
-                            for k in 0..3 {
-                                sum[k] += f64::from(s.l[k].max(0.0));
+                            for (acc, v) in sum.iter_mut().zip(s.l) {
+                                *acc += f64::from(v.max(0.0));
                             }
                         } else {
                             c.nonfinite_samples += 1;
