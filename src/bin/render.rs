@@ -7,7 +7,10 @@ use lls_cache::{Cache, OpenOptions, hash_files};
 use lls_core::camera::{Camera, CameraDesc};
 use lls_core::image::{Image, compare, compare_blocks};
 use lls_render::walk::CameraPath;
-use lls_render::{Counters, DEFAULT_CLAMP, DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer};
+use lls_render::{
+    Counters, DEFAULT_CLAMP, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_SHADOW_RAYS,
+    DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer,
+};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -61,13 +64,25 @@ struct Args {
     /// Importance samples from each cell's fully visible VPLs (0: add all).
     #[arg(long, default_value_t = 0)]
     is_samples: u32,
-    /// Expected shadow rays per shading point toward partly visible VPLs,
-    /// drawn by contribution, unbiased (0: test every one).
-    #[arg(long, default_value_t = DEFAULT_SHADOW_RAYS)]
-    shadow_rays: u32,
+    /// Expected shadow rays per shading point toward partly visible VPLs
+    /// (all-vpls: toward all VPLs), drawn by contribution, unbiased (0: test
+    /// every one). Default: 64 in lls mode, 0 in all-vpls mode.
+    #[arg(long)]
+    shadow_rays: Option<u32>,
     /// Singularity clamp, relative to the scene radius (0: off).
     #[arg(long, default_value_t = DEFAULT_CLAMP)]
     clamp: f32,
+    /// Keep the clamp's bias: no compensation gather rays (classic clamped
+    /// instant radiosity, the sketch's behaviour).
+    #[arg(long)]
+    no_compensation: bool,
+    /// Importance samples of the fully visible VPLs where a compensation
+    /// gather ray lands (0: all).
+    #[arg(long, default_value_t = DEFAULT_GATHER_IS_SAMPLES)]
+    gather_is_samples: u32,
+    /// Expected shadow rays where a compensation gather ray lands (0: all).
+    #[arg(long, default_value_t = DEFAULT_GATHER_SHADOW_RAYS)]
+    gather_shadow_rays: u32,
     /// Longest path of `--mode path`, in bounces.
     #[arg(long, default_value_t = 1000)]
     max_depth: u32,
@@ -113,18 +128,25 @@ fn run() -> Result<()> {
     if !(args.clamp >= 0.0 && args.clamp.is_finite()) {
         bail!("--clamp: must be finite and >= 0");
     }
+    let mode = match args.mode {
+        ModeArg::Lls => Mode::Lls,
+        ModeArg::AllVpls => Mode::AllVpls,
+        ModeArg::Path => Mode::Path,
+    };
     let opts = RenderOptions {
-        mode: match args.mode {
-            ModeArg::Lls => Mode::Lls,
-            ModeArg::AllVpls => Mode::AllVpls,
-            ModeArg::Path => Mode::Path,
-        },
+        mode,
+        shadow_rays: args.shadow_rays.unwrap_or(match mode {
+            Mode::Lls => DEFAULT_SHADOW_RAYS,
+            Mode::AllVpls | Mode::Path => 0,
+        }),
         spp: args.spp,
         seed: args.seed,
         is_samples: args.is_samples,
-        shadow_rays: args.shadow_rays,
         clamp: args.clamp,
         max_depth: args.max_depth,
+        compensate: !args.no_compensation,
+        gather_is_samples: args.gather_is_samples,
+        gather_shadow_rays: args.gather_shadow_rays,
     };
     let reference = match &args.compare {
         Some(p) => Some(Image::read_exr(p)?),
@@ -241,8 +263,8 @@ impl Ctx<'_> {
             // Block means with the blocks that see an emitter left out: the
             // error measure that reference noise and exact emitter pixels
             // do not hide.
-            let b = compare_blocks(img, r, COMPARE_BLOCK, Some(&out.emitter_pixels))
-                .with_context(what)?;
+            let near = near_emitter(&out.emitter_pixels, img.width as usize);
+            let b = compare_blocks(img, r, COMPARE_BLOCK, Some(&near)).with_context(what)?;
             for (k, v) in [
                 ("rmse", m.rmse),
                 ("rel_rmse", m.rel_rmse),
@@ -297,11 +319,30 @@ impl Ctx<'_> {
             "cell_points": c.cell_points,
             "borrowed_cells": c.borrowed_cells,
             "nonfinite_samples": c.nonfinite_samples,
+            "gather_rays": c.gather_rays,
+            "gather_hits": c.gather_hits,
+            "compensate": self.opts.compensate,
             "vpls": self.renderer.vpl_count(),
             "cells": self.renderer.cell_count(),
             "resident_bytes": lls::resident_bytes(),
         })
     }
+}
+
+/// The emitter pixels grown by one pixel: an emitter's edge pixels are
+/// partly covered, and whether a few samples saw it differs between images.
+fn near_emitter(emitter: &[bool], width: usize) -> Vec<bool> {
+    let height = emitter.len() / width.max(1);
+    let mut out = emitter.to_vec();
+    for (i, _) in emitter.iter().enumerate().filter(|(_, e)| **e) {
+        let (x, y) = (i % width, i / width);
+        for ny in y.saturating_sub(1)..=(y + 1).min(height - 1) {
+            for nx in x.saturating_sub(1)..=(x + 1).min(width - 1) {
+                out[ny * width + nx] = true;
+            }
+        }
+    }
+    out
 }
 
 fn parse_range(r: &str, frames: u32) -> Result<(u32, u32)> {

@@ -79,6 +79,33 @@ pub struct RenderOptions {
     /// Longest path in `path` mode, in bounces (Russian roulette ends most
     /// paths much sooner).
     pub max_depth: u32,
+    /// Compensate the clamp's bias with gather rays (see
+    /// [`RenderOptions::gather_is_samples`]); `false` is classic clamped
+    /// instant radiosity.
+    pub compensate: bool,
+    /// Importance samples of the fully visible VPLs where a compensation
+    /// gather ray lands (0: all).
+    pub gather_is_samples: u32,
+    /// Expected shadow rays where a compensation gather ray lands (0: all).
+    pub gather_shadow_rays: u32,
+}
+
+impl RenderOptions {
+    /// The VPL budget at camera hits.
+    pub(crate) fn primary_budget(&self) -> shade::Budget {
+        shade::Budget {
+            is_samples: self.is_samples,
+            shadow_rays: self.shadow_rays,
+        }
+    }
+
+    /// The VPL budget where compensation gather rays land.
+    pub(crate) fn gather_budget(&self) -> shade::Budget {
+        shade::Budget {
+            is_samples: self.gather_is_samples,
+            shadow_rays: self.gather_shadow_rays,
+        }
+    }
 }
 
 impl Default for RenderOptions {
@@ -91,6 +118,9 @@ impl Default for RenderOptions {
             shadow_rays: DEFAULT_SHADOW_RAYS,
             clamp: DEFAULT_CLAMP,
             max_depth: 1000,
+            compensate: true,
+            gather_is_samples: DEFAULT_GATHER_IS_SAMPLES,
+            gather_shadow_rays: DEFAULT_GATHER_SHADOW_RAYS,
         }
     }
 }
@@ -98,6 +128,12 @@ impl Default for RenderOptions {
 /// Default expected shadow rays per shading point toward partly visible
 /// VPLs (chosen from the measured time/error front; see BENCHMARKS.md).
 pub const DEFAULT_SHADOW_RAYS: u32 = 64;
+
+/// Default importance samples where a compensation gather ray lands.
+pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 64;
+
+/// Default expected shadow rays where a compensation gather ray lands.
+pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 8;
 
 /// Default singularity clamp, relative to the scene radius (chosen by the
 /// error against `path`; see BENCHMARKS.md).
@@ -121,6 +157,10 @@ pub struct Counters {
     pub borrowed_cells: u64,
     /// Samples dropped because they were not finite (should stay 0).
     pub nonfinite_samples: u64,
+    /// Compensation gather rays traced.
+    pub gather_rays: u64,
+    /// Of those, rays that landed closer than the clamp distance.
+    pub gather_hits: u64,
 }
 
 impl Counters {
@@ -132,6 +172,8 @@ impl Counters {
         self.cell_points += o.cell_points;
         self.borrowed_cells += o.borrowed_cells;
         self.nonfinite_samples += o.nonfinite_samples;
+        self.gather_rays += o.gather_rays;
+        self.gather_hits += o.gather_hits;
     }
 }
 

@@ -109,6 +109,19 @@ struct Table {
     cum: Vec<f64>,
 }
 
+/// Deepest recursion of the bias compensation (Russian roulette ends it
+/// long before in any scene with albedo below one; this bounds a white
+/// furnace).
+const MAX_COMPENSATION_DEPTH: u32 = 64;
+
+/// How many VPLs a gather evaluates: importance samples among the fully
+/// visible (0: all) and expected shadow rays among the rest (0: all).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Budget {
+    pub is_samples: u32,
+    pub shadow_rays: u32,
+}
+
 /// Slots of [`GatherState`]'s table cache.
 const TABLE_SLOTS: usize = 256;
 
@@ -308,10 +321,17 @@ impl Renderer<'_> {
         let n = if front { p.ng } else { -p.ng };
         let s = Shading { point: p, n, kd };
         let dmin = opts.clamp * self.scene_radius;
-        let dmin2 = dmin * dmin;
         let g = match opts.mode {
-            Mode::Lls => self.gather_lls(&s, opts, dmin2, rng, c, st),
-            Mode::AllVpls => self.gather_all(&s, 0, dmin2, rng, c, st),
+            Mode::Lls | Mode::AllVpls => {
+                let mut g = self.vpl_radiance(&s, opts.primary_budget(), dmin, opts, rng, c, st);
+                if opts.compensate {
+                    let r = self.compensation(&s, dmin, 0, opts, rng, c, st);
+                    for k in 0..3 {
+                        g[k] += r[k];
+                    }
+                }
+                g
+            }
             Mode::Path => self.path(&s, opts.max_depth, rng, c),
         };
         for k in 0..3 {
@@ -321,6 +341,105 @@ impl Renderer<'_> {
             l,
             emitter: front && ke.iter().any(|&k| k > 0.0),
         }
+    }
+
+    /// The VPL estimate of the radiance leaving `s` (toward its side), with
+    /// the geometry term clamped at distance `dmin`: through the point's
+    /// local light set in `lls` mode, over every VPL in `all-vpls` mode.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    fn vpl_radiance(
+        &self,
+        s: &Shading,
+        budget: Budget,
+        dmin: f32,
+        opts: &RenderOptions,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+    ) -> [f32; 3] {
+        let dmin2 = dmin * dmin;
+        match opts.mode {
+            Mode::AllVpls => self.gather_all(s, budget.shadow_rays, dmin2, rng, c, st),
+            _ => self.gather_lls(s, budget, dmin2, rng, c, st),
+        }
+    }
+
+    /// Bias compensation of the clamp (Kollig & Keller 2004): the energy the
+    /// clamped geometry term drops, `G max(0, 1 - d^2 / dmin^2)` for every
+    /// pair of points closer than `dmin`, estimated by one cosine-sampled
+    /// gather ray no longer than `dmin`. Where it hits `y` at distance `d`,
+    /// it adds `Kd(x) w(d) L(y -> x)` with `w(d) = 1 - d^2 / dmin^2`, where
+    /// `L(y -> x)` is `y`'s emission (its front face) plus the radiance it
+    /// reflects: its own VPL estimate (through its own cell, with the
+    /// gather budget) and, by Russian roulette, its own compensation. The
+    /// sum of the clamped VPL estimate and this term has the unclamped
+    /// estimate's expectation, whatever `dmin`.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    fn compensation(
+        &self,
+        s: &Shading,
+        dmin: f32,
+        depth: u32,
+        opts: &RenderOptions,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+    ) -> [f32; 3] {
+        let (u1, u2) = (rng.next_f32(), rng.next_f32());
+        if !(dmin > 0.0) || depth >= MAX_COMPENSATION_DEPTH {
+            return [0.0; 3];
+        }
+        let (t, b) = orthonormal_basis(s.n);
+        let lw = cosine_hemisphere(u1, u2);
+        let dir = (t * lw.x + b * lw.y + s.n * lw.z).normalize();
+        let x = s.point.p;
+        let o = offset_ray_origin(x, s.point.p_err, s.n, dir);
+        c.gather_rays += 1;
+        // The origin's offset is far below dmin; hits beyond dmin weigh 0.
+        let reach = dmin + (o - x).length() * 2.0;
+        let Some(hit) = self.tracer.closest_hit(o, dir, reach) else {
+            return [0.0; 3];
+        };
+        let y = hit.point;
+        let d2 = (y.p - x).length_squared();
+        let w = 1.0 - d2 / (dmin * dmin);
+        if !(w > 0.0) {
+            return [0.0; 3];
+        }
+        c.gather_hits += 1;
+        let (kd_y, ke_y) = self.material(y.triangle);
+        let front = y.ng.dot(dir) < 0.0;
+        let mut lo = if front { ke_y } else { [0.0; 3] };
+        let n_y = if front { y.ng } else { -y.ng };
+        let sy = Shading {
+            point: y,
+            n: n_y,
+            kd: kd_y,
+        };
+        let lr = self.vpl_radiance(&sy, opts.gather_budget(), dmin, opts, rng, c, st);
+        for k in 0..3 {
+            lo[k] += lr[k];
+        }
+        // The reflected radiance at y lacks its own clamped share too: go on
+        // with probability q (its albedo), weighted by 1/q.
+        let q = kd_y[0].max(kd_y[1]).max(kd_y[2]).min(0.95);
+        if rng.next_f32() < q {
+            let r = self.compensation(&sy, dmin, depth + 1, opts, rng, c, st);
+            for k in 0..3 {
+                lo[k] += r[k] / q;
+            }
+        }
+        [
+            s.kd[0] * lo[0] * w,
+            s.kd[1] * lo[1] * w,
+            s.kd[2] * lo[2] * w,
+        ]
     }
 
     /// Every VPL, each shadow-tested (classic instant radiosity); with a
@@ -440,7 +559,7 @@ impl Renderer<'_> {
     pub(crate) fn gather_lls(
         &self,
         s: &Shading,
-        opts: &RenderOptions,
+        budget: Budget,
         dmin2: f32,
         rng: &mut Rng,
         c: &mut Counters,
@@ -448,7 +567,7 @@ impl Renderer<'_> {
     ) -> [f32; 3] {
         let Some(ci) = self.cell_of(s, c) else {
             c.fallback_points += 1;
-            return self.gather_all(s, opts.shadow_rays, dmin2, rng, c, st);
+            return self.gather_all(s, budget.shadow_rays, dmin2, rng, c, st);
         };
         c.cell_points += 1;
         let cell = self.cells[ci];
@@ -457,16 +576,16 @@ impl Renderer<'_> {
         let np = cell.n_partial as usize;
         let Some(set) = self.entries.get(first..first + nf + np) else {
             c.fallback_points += 1;
-            return self.gather_all(s, opts.shadow_rays, dmin2, rng, c, st);
+            return self.gather_all(s, budget.shadow_rays, dmin2, rng, c, st);
         };
         let (full, partial) = set.split_at(nf);
         let mut acc = [0.0f64; 3];
-        let m = opts.is_samples as usize;
+        let m = budget.is_samples as usize;
         if m == 0 || m >= nf {
             c.vpl_evaluations += full.len() as u64;
             self.sum_unshadowed(s, full, dmin2, &mut acc);
         } else {
-            self.sample_full(s, ci, full, opts.is_samples, dmin2, rng, c, st, &mut acc);
+            self.sample_full(s, ci, full, budget.is_samples, dmin2, rng, c, st, &mut acc);
         }
         st.cands.clear();
         for e in partial {
@@ -480,7 +599,7 @@ impl Renderer<'_> {
                 });
             }
         }
-        self.shadow_test(s, opts.shadow_rays, rng, c, st, &mut acc);
+        self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
         to_f32(acc)
     }
 
