@@ -2,6 +2,7 @@
 //! the one-line error exit. All the real work is in the library crates
 //! (`lls-core`, `lls-cache`, `lls-bake`, `lls-render`).
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 use anyhow::{Context, Result, bail};
 

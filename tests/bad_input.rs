@@ -37,12 +37,10 @@ fn small_cache(dir: &Path) -> PathBuf {
     c
 }
 
-/// Counter-based 64-bit hash (SplitMix64 finaliser of `i`).
+/// Counter-based 64-bit hash of `i` (SplitMix64: the project's mixer over
+/// `i` plus the golden-ratio increment).
 fn mix(i: u64) -> u64 {
-    let mut z = i.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
+    lls_core::sampling::mix64(i.wrapping_add(0x9e37_79b9_7f4a_7c15))
 }
 
 /// Bakes `scene` and asserts a clean failure mentioning `needle` and that no

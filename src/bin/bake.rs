@@ -1,4 +1,5 @@
 //! `bake`: scene in, local-light-set cache out.
+#![forbid(unsafe_code)]
 
 use anyhow::{Context, Result};
 use clap::Parser;

@@ -1,4 +1,5 @@
 //! `render`: map a baked cache and shade frames or whole walkthroughs.
+#![forbid(unsafe_code)]
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, ValueEnum};

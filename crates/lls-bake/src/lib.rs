@@ -18,6 +18,7 @@
 //! item it belongs to, and parallel results are gathered in item order, so
 //! the cache is byte-identical at any thread count.
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 #![allow(
     clippy::neg_cmp_op_on_partial_ord,
     reason = "`!(x > 0.0)` rejects NaN together with the non-positive values, on purpose"

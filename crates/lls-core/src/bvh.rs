@@ -372,6 +372,105 @@ fn intersect_node(node: &CwBvhNode, r: &NodeRay, t_max: f32) -> u32 {
     hit_mask
 }
 
+/// Checks node `i`'s own fields: a finite origin, usable exponents, and
+/// per child slot either an internal-node code matching `imask` or a leaf
+/// range inside the `prims` primitive indices.
+fn check_node_fields(i: usize, node: &CwBvhNode, prims: usize) -> Result<(), BvhError> {
+    if !node.p.is_finite() {
+        return Err(BvhError::NodeOrigin { node: i });
+    }
+    for (axis, &exponent) in node.e.iter().enumerate() {
+        if !(1..=253).contains(&exponent) {
+            return Err(BvhError::NodeExponent {
+                node: i,
+                axis,
+                exponent,
+            });
+        }
+    }
+    let imask = node.imask;
+    for slot in 0..8 {
+        let meta = node.child_meta[slot];
+        let bad = BvhError::ChildMeta {
+            node: i,
+            slot,
+            meta,
+            imask,
+        };
+        if imask & (1 << slot) != 0 {
+            if meta != 0b0010_0000 | (24 + slot as u8) {
+                return Err(bad);
+            }
+        } else if meta != 0 {
+            let count = match meta >> 5 {
+                0b001 => 1u64,
+                0b011 => 2,
+                0b111 => 3,
+                _ => return Err(bad),
+            };
+            let first = (meta & 0b1_1111) as u64;
+            if first + count > 24 {
+                return Err(bad);
+            }
+            let end = node.primitive_base_idx as u64 + first + count;
+            if end > prims as u64 {
+                return Err(BvhError::PrimRange {
+                    node: i,
+                    slot,
+                    end,
+                    len: prims,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Claims node `i`'s children in `depth` (one entry per node): they must
+/// exist, come after `i`, not be anyone else's, and not be too deep.
+fn claim_children(i: usize, node: &CwBvhNode, depth: &mut [u8]) -> Result<(), BvhError> {
+    let n_children = node.imask.count_ones() as u64;
+    if n_children == 0 {
+        return Ok(());
+    }
+    let base = node.child_base_idx as u64;
+    if base + n_children > depth.len() as u64 {
+        return Err(BvhError::ChildIndex {
+            node: i,
+            index: base + n_children - 1,
+            len: depth.len(),
+        });
+    }
+    if base <= i as u64 {
+        return Err(BvhError::ChildOrder {
+            node: i,
+            child: base as usize,
+        });
+    }
+    let child_depth = if depth[i] >= UNREACHABLE {
+        // Not reachable from the root: never traversed, but its
+        // children must still not be claimed twice.
+        UNREACHABLE
+    } else {
+        depth[i] + 1
+    };
+    if child_depth != UNREACHABLE && child_depth as usize > MAX_DEPTH {
+        return Err(BvhError::TooDeep {
+            node: i,
+            depth: child_depth as usize,
+            max: MAX_DEPTH,
+        });
+    }
+    let children = base as usize..(base + n_children) as usize;
+    for (d, c) in depth[children.clone()].iter_mut().zip(children) {
+        if *d != UNCLAIMED {
+            return Err(BvhError::SharedChild { node: c });
+        }
+        *d = child_depth;
+    }
+    Ok(())
+}
+
 /// Borrowed view for tracing, over owned vectors or over slices mapped from
 /// the cache file (nothing is copied).
 #[derive(Clone, Copy, Debug)]
@@ -426,92 +525,8 @@ impl<'a> Tracer<'a> {
             *d = 0;
         }
         for (i, node) in nodes.iter().enumerate() {
-            if !node.p.is_finite() {
-                return Err(BvhError::NodeOrigin { node: i });
-            }
-            for (axis, &exponent) in node.e.iter().enumerate() {
-                if !(1..=253).contains(&exponent) {
-                    return Err(BvhError::NodeExponent {
-                        node: i,
-                        axis,
-                        exponent,
-                    });
-                }
-            }
-            let imask = node.imask;
-            for slot in 0..8 {
-                let meta = node.child_meta[slot];
-                let bad = BvhError::ChildMeta {
-                    node: i,
-                    slot,
-                    meta,
-                    imask,
-                };
-                if imask & (1 << slot) != 0 {
-                    if meta != 0b0010_0000 | (24 + slot as u8) {
-                        return Err(bad);
-                    }
-                } else if meta != 0 {
-                    let count = match meta >> 5 {
-                        0b001 => 1u64,
-                        0b011 => 2,
-                        0b111 => 3,
-                        _ => return Err(bad),
-                    };
-                    let first = (meta & 0b1_1111) as u64;
-                    if first + count > 24 {
-                        return Err(bad);
-                    }
-                    let end = node.primitive_base_idx as u64 + first + count;
-                    if end > prim_indices.len() as u64 {
-                        return Err(BvhError::PrimRange {
-                            node: i,
-                            slot,
-                            end,
-                            len: prim_indices.len(),
-                        });
-                    }
-                }
-            }
-            let n_children = imask.count_ones() as u64;
-            if n_children == 0 {
-                continue;
-            }
-            let base = node.child_base_idx as u64;
-            if base + n_children > nodes.len() as u64 {
-                return Err(BvhError::ChildIndex {
-                    node: i,
-                    index: base + n_children - 1,
-                    len: nodes.len(),
-                });
-            }
-            if base <= i as u64 {
-                return Err(BvhError::ChildOrder {
-                    node: i,
-                    child: base as usize,
-                });
-            }
-            let child_depth = if depth[i] >= UNREACHABLE {
-                // Not reachable from the root: never traversed, but its
-                // children must still not be claimed twice.
-                UNREACHABLE
-            } else {
-                depth[i] + 1
-            };
-            if child_depth != UNREACHABLE && child_depth as usize > MAX_DEPTH {
-                return Err(BvhError::TooDeep {
-                    node: i,
-                    depth: child_depth as usize,
-                    max: MAX_DEPTH,
-                });
-            }
-            let children = base as usize..(base + n_children) as usize;
-            for (d, c) in depth[children.clone()].iter_mut().zip(children) {
-                if *d != UNCLAIMED {
-                    return Err(BvhError::SharedChild { node: c });
-                }
-                *d = child_depth;
-            }
+            check_node_fields(i, node, prim_indices.len())?;
+            claim_children(i, node, &mut depth)?;
         }
         Ok(Tracer {
             nodes,
@@ -694,35 +709,9 @@ impl<'a> Tracer<'a> {
 mod tests {
     use super::*;
     use crate::ray::{intersect_triangle, offset_ray_origin};
+    use crate::sampling::Rng;
+    use crate::test_draws::Draws;
     use glam::DVec3;
-
-    /// A private splitmix64 stream for test inputs.
-    struct Rng(u64);
-    impl Rng {
-        fn u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        /// Uniform in [0, 1).
-        fn f(&mut self) -> f32 {
-            (self.u64() >> 40) as f32 / (1u64 << 24) as f32
-        }
-        fn range(&mut self, a: f32, b: f32) -> f32 {
-            a + (b - a) * self.f()
-        }
-        fn vec(&mut self, a: f32, b: f32) -> Vec3 {
-            Vec3::new(self.range(a, b), self.range(a, b), self.range(a, b))
-        }
-        fn dir(&mut self) -> Vec3 {
-            let z = self.range(-1.0, 1.0);
-            let phi = self.range(0.0, std::f32::consts::TAU);
-            let r = (1.0 - z * z).max(0.0).sqrt();
-            Vec3::new(r * phi.cos(), r * phi.sin(), z)
-        }
-    }
 
     fn to_tri(a: Vec3, b: Vec3, c: Vec3) -> Triangle {
         Triangle {
@@ -798,7 +787,7 @@ mod tests {
             }
             faces = next;
         }
-        let mut rng = Rng(seed);
+        let mut rng = Rng::new(seed, 0, 0);
         for v in &mut verts {
             *v = *v * rng.range(0.8, 1.2) * scale + offset;
         }
@@ -967,7 +956,7 @@ mod tests {
     }
 
     fn sample_on(rng: &mut Rng, tri: &Triangle, index: u32) -> SurfacePoint {
-        let (u, v) = (rng.f(), rng.f());
+        let (u, v) = (rng.next_f32(), rng.next_f32());
         let (b1, b2) = if u + v > 1.0 {
             (1.0 - u, 1.0 - v)
         } else {
@@ -991,7 +980,7 @@ mod tests {
             let tris = mesh_tris(&verts, &faces);
             let data = build_bvh(&tris);
             let tr = tracer(&data, &tris);
-            let mut rng = Rng(cfg as u64);
+            let mut rng = Rng::new(cfg as u64, 0, 0);
             let check = |o: Vec3, d: Vec3| {
                 let brute = brute_closest(&tris, o, d, f32::INFINITY);
                 let bvh = tr.closest_hit(o, d, f32::INFINITY);
@@ -1038,11 +1027,11 @@ mod tests {
 
     #[test]
     fn bvh_matches_brute_force() {
-        let mut rng = Rng(42);
+        let mut rng = Rng::new(42, 0, 0);
         let mut soup = Vec::new();
         for _ in 0..3000 {
             let c = rng.vec(0.0, 1.0);
-            let s = 0.002 + 0.1 * rng.f() * rng.f();
+            let s = 0.002 + 0.1 * rng.next_f32() * rng.next_f32();
             soup.push(to_tri(
                 c + rng.vec(-s, s),
                 c + rng.vec(-s, s),
@@ -1104,7 +1093,7 @@ mod tests {
         let tris = mesh_tris(&verts, &faces);
         let data = build_bvh(&tris);
         let tr = tracer(&data, &tris);
-        let mut rng = Rng(77);
+        let mut rng = Rng::new(77, 0, 0);
         let mut out = Vec::new();
         let mut two = 0;
         for i in 0..3000 {
@@ -1149,11 +1138,11 @@ mod tests {
             let walls = transform(&box_tris(Vec3::ZERO, Vec3::ONE, false, true), scale, offset);
             let data = build_bvh(&walls);
             let tr = tracer(&data, &walls);
-            let mut rng = Rng(scale.to_bits() as u64 ^ offset.x.to_bits() as u64);
+            let mut rng = Rng::new(scale.to_bits() as u64 ^ offset.x.to_bits() as u64, 0, 0);
             let mut skipped = 0;
             for i in 0..20_000 {
-                let ia = (rng.u64() % 12) as usize;
-                let mut ib = (rng.u64() % 12) as usize;
+                let ia = (rng.next_u64() % 12) as usize;
+                let mut ib = (rng.next_u64() % 12) as usize;
                 if ia / 2 == ib / 2 {
                     ib = (ib + 2) % 12;
                 }
@@ -1196,7 +1185,7 @@ mod tests {
             let tris = transform(&unit, scale, offset);
             let data = build_bvh(&tris);
             let tr = tracer(&data, &tris);
-            let mut rng = Rng(1 + scale.to_bits() as u64);
+            let mut rng = Rng::new(1 + scale.to_bits() as u64, 0, 0);
             let world = |p: Vec3| p * scale + offset;
             let corners: Vec<Vec3> = (0..8)
                 .map(|c| Vec3::new((c & 1) as f32, ((c >> 1) & 1) as f32, ((c >> 2) & 1) as f32))
@@ -1212,8 +1201,8 @@ mod tests {
                     // Exactly through a corner of the room or the middle of an edge.
                     0 => inside + 3.0 * (corners[i / 4 % 8] - inside),
                     1 => {
-                        let a = corners[(rng.u64() % 8) as usize];
-                        let b = corners[(rng.u64() % 8) as usize];
+                        let a = corners[(rng.next_u64() % 8) as usize];
+                        let b = corners[(rng.next_u64() % 8) as usize];
                         let m = if (a - b).length_squared() == 1.0 {
                             (a + b) * 0.5
                         } else {
@@ -1244,15 +1233,15 @@ mod tests {
             let tris = transform(&unit, scale, offset);
             let data = build_bvh(&tris);
             let tr = tracer(&data, &tris);
-            let mut rng = Rng(2 + scale.to_bits() as u64);
+            let mut rng = Rng::new(2 + scale.to_bits() as u64, 0, 0);
             let mut ambiguous = 0;
             for i in 0..20_000 {
-                let ti = (rng.u64() % tris.len() as u64) as u32;
+                let ti = (rng.next_u64() % tris.len() as u64) as u32;
                 let sp = sample_on(&mut rng, &tris[ti as usize], ti);
                 // A direction on the side that faces into the room (walls)
                 // or on a random side (blocks: both sides are closed).
                 let mut w = rng.dir();
-                let into_room = (ti as usize) < walls || rng.f() < 0.5;
+                let into_room = (ti as usize) < walls || rng.next_f32() < 0.5;
                 if (w.dot(sp.ng) < 0.0) == into_room {
                     w = -w;
                 }
@@ -1297,7 +1286,7 @@ mod tests {
         tris.extend(mesh_tris(&verts, &faces));
         let data = build_bvh(&tris);
         let tr = tracer(&data, &tris);
-        let mut rng = Rng(5);
+        let mut rng = Rng::new(5, 0, 0);
         let mut agree_hit = 0;
         for _ in 0..50_000 {
             let o = rng.vec(-0.2, 1.2);
@@ -1468,7 +1457,7 @@ mod tests {
         let tris = transform(&room().0, 1e-4, Vec3::ZERO);
         let data = build_bvh(&tris);
         let tr = tracer(&data, &tris);
-        let mut rng = Rng(8);
+        let mut rng = Rng::new(8, 0, 0);
         for _ in 0..10_000 {
             let o = rng.vec(0.1e-4, 0.9e-4);
             if inside_a_block(o * 1e4, 0.01) {
@@ -1593,15 +1582,15 @@ mod tests {
         }
         // Random byte flips: either rejected, or queries neither panic nor
         // loop and return finite hits.
-        let mut rng = Rng(99);
+        let mut rng = Rng::new(99, 0, 0);
         let mut accepted = 0;
         for _ in 0..3000 {
             let mut nodes = data.nodes.clone();
             let prims = data.prim_indices.clone();
             let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut nodes);
-            for _ in 0..1 + rng.u64() % 3 {
-                let at = (rng.u64() % bytes.len() as u64) as usize;
-                bytes[at] ^= 1 << (rng.u64() % 8);
+            for _ in 0..1 + rng.next_u64() % 3 {
+                let at = (rng.next_u64() % bytes.len() as u64) as usize;
+                bytes[at] ^= 1 << (rng.next_u64() % 8);
             }
             if let Ok(tr) = Tracer::new(&nodes, &prims, &tris) {
                 accepted += 1;

@@ -260,25 +260,18 @@ pub fn nearest_compatible_linear(ssps: &[Ssp], q: Vec3, nq: Vec3, rule: &CellRul
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn splitmix(x: &mut u64) -> f32 {
-        *x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = *x;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
-    }
+    use crate::sampling::Rng;
 
     fn random_ssps(n: usize, seed: u64, dup: bool) -> Vec<Ssp> {
-        let mut s = seed;
+        let mut s = Rng::new(seed, 0, 0);
         (0..n)
             .map(|i| {
-                let mut pos = [splitmix(&mut s), splitmix(&mut s), splitmix(&mut s)];
+                let mut pos = [s.next_f32(), s.next_f32(), s.next_f32()];
                 if dup && i % 3 == 0 {
                     pos = [0.5, 0.5, 0.5];
                 }
                 // Normals: one of six axis directions, as on the walls of a box.
-                let k = (splitmix(&mut s) * 6.0) as usize % 6;
+                let k = (s.next_f32() * 6.0) as usize % 6;
                 let mut normal = [0.0; 3];
                 normal[k / 2] = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
                 Ssp {
@@ -324,7 +317,7 @@ mod tests {
             let ssps = random_ssps(n, 17 + n as u64, dup);
             let nodes = build_kdtree(&ssps);
             let tree = KdTree::new(&nodes, &ssps);
-            let mut s = 99u64;
+            let mut s = Rng::new(99, 0, 0);
             for max_dist in [0.05f32, 0.2, 10.0] {
                 let rule = CellRule {
                     normal_cos: 0.8,
@@ -332,8 +325,8 @@ mod tests {
                     max_dist,
                 };
                 for _ in 0..3000 {
-                    let q = Vec3::new(splitmix(&mut s), splitmix(&mut s), splitmix(&mut s));
-                    let k = (splitmix(&mut s) * 6.0) as usize % 6;
+                    let q = Vec3::new(s.next_f32(), s.next_f32(), s.next_f32());
+                    let k = (s.next_f32() * 6.0) as usize % 6;
                     let mut nq = Vec3::ZERO;
                     nq[k / 2] = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
                     let a = tree.nearest_compatible(q, nq, &rule);
@@ -363,11 +356,11 @@ mod tests {
             plane_slope: 0.5,
             max_dist: 0.3,
         };
-        let mut s = 3u64;
+        let mut s = Rng::new(3, 0, 0);
         let mut out = Vec::new();
         for _ in 0..500 {
-            let q = Vec3::new(splitmix(&mut s), splitmix(&mut s), splitmix(&mut s));
-            let k6 = (splitmix(&mut s) * 6.0) as usize % 6;
+            let q = Vec3::new(s.next_f32(), s.next_f32(), s.next_f32());
+            let k6 = (s.next_f32() * 6.0) as usize % 6;
             let mut nq = Vec3::ZERO;
             nq[k6 / 2] = if k6.is_multiple_of(2) { 1.0 } else { -1.0 };
             tree.k_nearest_compatible(q, nq, &rule, 7, &mut out);

@@ -17,8 +17,10 @@
 //! - [`camera`]: the camera JSON format and pinhole ray generation.
 //! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
 //! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
+//! - [`spline`]: the Catmull–Rom interpolation of camera walkthroughs.
 //! - [`report`]: one-line error reports for the binaries.
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod bvh;
 pub mod camera;
@@ -31,5 +33,8 @@ pub mod records;
 pub mod report;
 pub mod sampling;
 pub mod scene;
+pub mod spline;
+#[cfg(test)]
+mod test_draws;
 
 pub use glam::Vec3;

@@ -105,7 +105,10 @@ mod tests {
         assert!(!facing(f32::NAN, 1.0));
         assert!(!facing(1.0, f32::NAN));
         // Not facing, or coincident points: no contribution, never NaN.
-        assert_eq!(Coupling::new(Vec3::ZERO, -Vec3::Y, y, -Vec3::Y).geometry(0.0), None);
+        assert_eq!(
+            Coupling::new(Vec3::ZERO, -Vec3::Y, y, -Vec3::Y).geometry(0.0),
+            None
+        );
         assert_eq!(Coupling::new(y, Vec3::Y, y, -Vec3::Y).geometry(0.0), None);
     }
 

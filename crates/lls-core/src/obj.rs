@@ -275,48 +275,23 @@ fn parse_color(
     Ok(v)
 }
 
+/// A material being read from an MTL file.
+struct MtlCurrent {
+    name: String,
+    kd: Option<[f32; 3]>,
+    ke: [f32; 3],
+    ignored: Vec<String>,
+}
+
 /// Reads one MTL file's materials, appending warnings.
 fn scan_mtl(
     path: &Path,
     text: &str,
     warnings: &mut Vec<String>,
 ) -> Result<Vec<MtlMaterial>, SceneError> {
-    struct Current {
-        name: String,
-        kd: Option<[f32; 3]>,
-        ke: [f32; 3],
-        ignored: Vec<String>,
-    }
     let mut out = Vec::new();
-    let mut cur: Option<Current> = None;
+    let mut cur: Option<MtlCurrent> = None;
     let mut orphan_keys = 0usize;
-    let finish = |c: Current, out: &mut Vec<MtlMaterial>, warnings: &mut Vec<String>| {
-        if !c.ignored.is_empty() {
-            warnings.push(format!(
-                "{}: material `{}`: ignored keys {} (only Kd and Ke are modelled)",
-                path.display(),
-                c.name,
-                c.ignored.join(", ")
-            ));
-        }
-        let kd = match c.kd {
-            Some(kd) => kd,
-            None => {
-                warnings.push(format!(
-                    "{}: material `{}` has no Kd; using {:?}",
-                    path.display(),
-                    c.name,
-                    MISSING_KD
-                ));
-                MISSING_KD
-            }
-        };
-        out.push(MtlMaterial {
-            name: c.name,
-            kd,
-            ke: c.ke,
-        });
-    };
     for (line, text) in logical_lines(text) {
         let Some((key, rest)) = keyword(&text) else {
             continue;
@@ -330,9 +305,9 @@ fn scan_mtl(
                 });
             }
             if let Some(c) = cur.take() {
-                finish(c, &mut out, warnings);
+                out.push(finish_mtl(path, c, warnings));
             }
-            cur = Some(Current {
+            cur = Some(MtlCurrent {
                 name: rest.to_owned(),
                 kd: None,
                 ke: [0.0; 3],
@@ -340,44 +315,13 @@ fn scan_mtl(
             });
             continue;
         }
-        let Some(c) = cur.as_mut() else {
-            orphan_keys += 1;
-            continue;
-        };
-        match key {
-            "Kd" => {
-                let kd = parse_color(path, line, &c.name, key, rest)?;
-                let clamped = kd.map(|x| x.clamp(0.0, 1.0));
-                if clamped != kd {
-                    warnings.push(format!(
-                        "{}:{line}: material `{}`: Kd {kd:?} clamped to {clamped:?}",
-                        path.display(),
-                        c.name
-                    ));
-                }
-                c.kd = Some(clamped);
-            }
-            "Ke" => {
-                let ke = parse_color(path, line, &c.name, key, rest)?;
-                if ke.iter().any(|&x| x < 0.0) {
-                    return Err(SceneError::NegativeEmission {
-                        path: path.to_owned(),
-                        line,
-                        material: c.name.clone(),
-                        value: ke,
-                    });
-                }
-                c.ke = ke;
-            }
-            other => {
-                if !c.ignored.iter().any(|k| k == other) {
-                    c.ignored.push(other.to_owned());
-                }
-            }
+        match cur.as_mut() {
+            Some(c) => mtl_statement(path, line, key, rest, c, warnings)?,
+            None => orphan_keys += 1,
         }
     }
     if let Some(c) = cur.take() {
-        finish(c, &mut out, warnings);
+        out.push(finish_mtl(path, c, warnings));
     }
     if orphan_keys > 0 {
         warnings.push(format!(
@@ -386,6 +330,80 @@ fn scan_mtl(
         ));
     }
     Ok(out)
+}
+
+/// One statement `key rest` inside material `c`: `Kd` (clamped to
+/// `[0, 1]`), `Ke` (must be `>= 0`), anything else noted as ignored.
+fn mtl_statement(
+    path: &Path,
+    line: usize,
+    key: &str,
+    rest: &str,
+    c: &mut MtlCurrent,
+    warnings: &mut Vec<String>,
+) -> Result<(), SceneError> {
+    match key {
+        "Kd" => {
+            let kd = parse_color(path, line, &c.name, key, rest)?;
+            let clamped = kd.map(|x| x.clamp(0.0, 1.0));
+            if clamped != kd {
+                warnings.push(format!(
+                    "{}:{line}: material `{}`: Kd {kd:?} clamped to {clamped:?}",
+                    path.display(),
+                    c.name
+                ));
+            }
+            c.kd = Some(clamped);
+        }
+        "Ke" => {
+            let ke = parse_color(path, line, &c.name, key, rest)?;
+            if ke.iter().any(|&x| x < 0.0) {
+                return Err(SceneError::NegativeEmission {
+                    path: path.to_owned(),
+                    line,
+                    material: c.name.clone(),
+                    value: ke,
+                });
+            }
+            c.ke = ke;
+        }
+        other => {
+            if !c.ignored.iter().any(|k| k == other) {
+                c.ignored.push(other.to_owned());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The finished material `c` (Kd defaulted if missing), with warnings for
+/// its ignored keys and missing Kd.
+fn finish_mtl(path: &Path, c: MtlCurrent, warnings: &mut Vec<String>) -> MtlMaterial {
+    if !c.ignored.is_empty() {
+        warnings.push(format!(
+            "{}: material `{}`: ignored keys {} (only Kd and Ke are modelled)",
+            path.display(),
+            c.name,
+            c.ignored.join(", ")
+        ));
+    }
+    let kd = match c.kd {
+        Some(kd) => kd,
+        None => {
+            warnings.push(format!(
+                "{}: material `{}` has no Kd; using {:?}",
+                path.display(),
+                c.name,
+                MISSING_KD
+            ));
+            MISSING_KD
+        }
+    };
+    MtlMaterial {
+        name: c.name,
+        kd,
+        ke: c.ke,
+    }
 }
 
 /// An index that refers past the elements read so far (checked at the end).
@@ -485,110 +503,40 @@ fn resolve_index(
     Ok(resolved)
 }
 
+/// The syntax error `message` at `line` of `path`.
+fn syntax_error(path: &Path, line: usize, message: String) -> SceneError {
+    SceneError::Syntax {
+        path: path.to_owned(),
+        line,
+        message,
+    }
+}
+
 fn scan_obj(path: &Path, text: &str) -> Result<ObjScan, SceneError> {
     let mut scan = ObjScan::default();
     let mut current_slot = u32::MAX;
     let mut slots: HashMap<String, u32> = HashMap::new();
-    let syntax = |line: usize, message: String| SceneError::Syntax {
-        path: path.to_owned(),
-        line,
-        message,
-    };
     for (line, text) in logical_lines(text) {
         let Some((key, rest)) = keyword(&text) else {
             continue;
         };
         match key {
             "v" => {
-                let words: Vec<&str> = rest.split_whitespace().collect();
-                if !matches!(words.len(), 3 | 4 | 6) {
-                    return Err(syntax(
-                        line,
-                        format!(
-                            "vertex needs 3 coordinates (optionally w, or r g b), found {} values",
-                            words.len()
-                        ),
-                    ));
-                }
-                let mut p = [0.0f32; 3];
-                let mut p64 = [0.0f64; 3];
-                for k in 0..3 {
-                    p[k] = parse_f32(path, line, "vertex coordinate", words[k])?;
-                    p64[k] = words[k].parse().unwrap_or(p[k] as f64);
-                }
-                if words.len() == 4 {
-                    let w = parse_f32(path, line, "vertex weight", words[3])?;
-                    if w == 0.0 {
-                        return Err(syntax(line, "vertex weight w is zero".to_owned()));
-                    }
-                    let w64: f64 = words[3].parse().unwrap_or(w as f64);
-                    for c in &mut p {
-                        *c /= w;
-                    }
-                    for c in &mut p64 {
-                        *c /= w64;
-                    }
-                    if !p.iter().all(|c| c.is_finite()) {
-                        return Err(SceneError::NonFinite {
-                            path: path.to_owned(),
-                            line,
-                            what: "vertex coordinate (after dividing by w)",
-                            text: rest.to_owned(),
-                        });
-                    }
-                } else if words.len() == 6 {
-                    for w in &words[3..] {
-                        parse_f32(path, line, "vertex colour", w)?;
-                    }
-                }
+                let (p, p64) = scan_vertex(path, line, rest)?;
                 scan.positions.push(p);
                 scan.positions64.push(p64);
                 scan.counts[0] += 1;
             }
             "vt" => scan.counts[1] += 1,
             "vn" => scan.counts[2] += 1,
-            "f" => {
-                let first = scan.face_vertices.len();
-                let mut n = 0usize;
-                for word in rest.split_whitespace() {
-                    let mut parts = word.split('/');
-                    let v = parts.next().unwrap_or("");
-                    if v.is_empty() {
-                        return Err(syntax(
-                            line,
-                            format!("face vertex `{word}` has no position index"),
-                        ));
-                    }
-                    let vi = resolve_index(&mut scan, path, line, 0, v)?;
-                    for kind in 1..3 {
-                        match parts.next() {
-                            Some("") | None => {}
-                            Some(t) => {
-                                resolve_index(&mut scan, path, line, kind, t)?;
-                            }
-                        }
-                    }
-                    if parts.next().is_some() {
-                        return Err(syntax(
-                            line,
-                            format!("face vertex `{word}` has more than 3 indices"),
-                        ));
-                    }
-                    scan.face_vertices.push(vi as u32);
-                    n += 1;
-                }
-                if n < 3 {
-                    return Err(SceneError::FaceTooSmall {
-                        path: path.to_owned(),
-                        line,
-                        vertices: n,
-                    });
-                }
-                scan.faces.push((first, n, line, current_slot));
-            }
+            "f" => scan_face(&mut scan, path, line, rest, current_slot)?,
             "usemtl" => {
                 if rest.is_empty() {
-                    return Err(syntax(line, "usemtl without a material name".to_owned()));
+                    return Err(syntax_error(
+                        path,
+                        line,
+                        "usemtl without a material name".to_owned(),
+                    ));
                 }
                 current_slot = match slots.get(rest) {
                     Some(&s) => s,
@@ -622,6 +570,110 @@ fn scan_obj(path: &Path, text: &str) -> Result<ObjScan, SceneError> {
         }
     }
     Ok(scan)
+}
+
+/// One `v` statement: the position in `f32` and as written (`f64`), after
+/// the division by `w` if there is one; the colour of `v x y z r g b` is
+/// checked and dropped.
+fn scan_vertex(path: &Path, line: usize, rest: &str) -> Result<([f32; 3], [f64; 3]), SceneError> {
+    let words: Vec<&str> = rest.split_whitespace().collect();
+    if !matches!(words.len(), 3 | 4 | 6) {
+        return Err(syntax_error(
+            path,
+            line,
+            format!(
+                "vertex needs 3 coordinates (optionally w, or r g b), found {} values",
+                words.len()
+            ),
+        ));
+    }
+    let mut p = [0.0f32; 3];
+    let mut p64 = [0.0f64; 3];
+    for k in 0..3 {
+        p[k] = parse_f32(path, line, "vertex coordinate", words[k])?;
+        p64[k] = words[k].parse().unwrap_or(p[k] as f64);
+    }
+    if words.len() == 4 {
+        let w = parse_f32(path, line, "vertex weight", words[3])?;
+        if w == 0.0 {
+            return Err(syntax_error(
+                path,
+                line,
+                "vertex weight w is zero".to_owned(),
+            ));
+        }
+        let w64: f64 = words[3].parse().unwrap_or(w as f64);
+        for c in &mut p {
+            *c /= w;
+        }
+        for c in &mut p64 {
+            *c /= w64;
+        }
+        if !p.iter().all(|c| c.is_finite()) {
+            return Err(SceneError::NonFinite {
+                path: path.to_owned(),
+                line,
+                what: "vertex coordinate (after dividing by w)",
+                text: rest.to_owned(),
+            });
+        }
+    } else if words.len() == 6 {
+        for w in &words[3..] {
+            parse_f32(path, line, "vertex colour", w)?;
+        }
+    }
+    Ok((p, p64))
+}
+
+/// One `f` statement: resolves its indices (position, and texture and
+/// normal ones for the range check) and records the face with `slot`.
+fn scan_face(
+    scan: &mut ObjScan,
+    path: &Path,
+    line: usize,
+    rest: &str,
+    slot: u32,
+) -> Result<(), SceneError> {
+    let first = scan.face_vertices.len();
+    let mut n = 0usize;
+    for word in rest.split_whitespace() {
+        let mut parts = word.split('/');
+        let v = parts.next().unwrap_or("");
+        if v.is_empty() {
+            return Err(syntax_error(
+                path,
+                line,
+                format!("face vertex `{word}` has no position index"),
+            ));
+        }
+        let vi = resolve_index(scan, path, line, 0, v)?;
+        for kind in 1..3 {
+            match parts.next() {
+                Some("") | None => {}
+                Some(t) => {
+                    resolve_index(scan, path, line, kind, t)?;
+                }
+            }
+        }
+        if parts.next().is_some() {
+            return Err(syntax_error(
+                path,
+                line,
+                format!("face vertex `{word}` has more than 3 indices"),
+            ));
+        }
+        scan.face_vertices.push(vi as u32);
+        n += 1;
+    }
+    if n < 3 {
+        return Err(SceneError::FaceTooSmall {
+            path: path.to_owned(),
+            line,
+            vertices: n,
+        });
+    }
+    scan.faces.push((first, n, line, slot));
+    Ok(())
 }
 
 /// True if the triangle, with its coordinates as written in the file (read
@@ -784,6 +836,18 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
             message: format!("no faces ({} vertices)", scan.positions.len()),
         });
     }
+    warn_ignored_statements(path, &scan, &mut report);
+    let mtls = load_mtllibs(path, &scan, &mut report)?;
+    let (models, tobj_materials) = run_tobj(path, &scan, &mtls)?;
+    let mut scene = scene_with_materials(&tobj_materials);
+    warn_material_names(path, &scan, &mtls, &mut report);
+    add_triangles(path, &scan, &models, &mut scene, &mut report)?;
+    finish_scene(path, &scan, scene, report)
+}
+
+/// Warns about the statements the pre-scan skipped: lines and points, and
+/// unsupported keywords.
+fn warn_ignored_statements(path: &Path, scan: &ObjScan, report: &mut LoadReport) {
     if scan.lines_points > 0 {
         report.warnings.push(format!(
             "{}: {} line/point element(s) (`l`, `p`) ignored",
@@ -797,19 +861,29 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
             path.display()
         ));
     }
-    let mtls = load_mtllibs(path, &scan, &mut report)?;
+}
 
-    // Hand the normalised text to tobj.
-    let obj_text = normalised_obj(&scan, mtls.len());
+/// A failure of tobj, or a disagreement between tobj and the pre-scan.
+fn tobj_error(path: &Path, message: String) -> SceneError {
+    SceneError::Tobj {
+        path: path.to_owned(),
+        message,
+    }
+}
+
+/// Hands the normalised OBJ and MTL texts to tobj: its models and the MTL
+/// files' materials in order.
+fn run_tobj(
+    path: &Path,
+    scan: &ObjScan,
+    mtls: &[MtlFile],
+) -> Result<(Vec<tobj::Model>, Vec<tobj::Material>), SceneError> {
+    let obj_text = normalised_obj(scan, mtls.len());
     let mtl_texts: Vec<String> = mtls.iter().map(|f| normalised_mtl(&f.materials)).collect();
     let options = tobj::LoadOptions {
         triangulate: true,
         single_index: true,
         ..Default::default()
-    };
-    let tobj_err = |message: String| SceneError::Tobj {
-        path: path.to_owned(),
-        message,
     };
     let (models, tobj_materials) =
         tobj::load_obj_buf(&mut obj_text.as_bytes(), &options, |p: &Path| {
@@ -820,24 +894,32 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
                 .ok_or(tobj::LoadError::OpenFileFailed)?;
             tobj::load_mtl_buf(&mut text.as_bytes())
         })
-        .map_err(|e| tobj_err(e.to_string()))?;
+        .map_err(|e| tobj_error(path, e.to_string()))?;
     // Without any MTL tobj reports an empty material list as an error.
     let tobj_materials = if mtls.iter().all(|f| f.materials.is_empty()) {
         Vec::new()
     } else {
-        tobj_materials.map_err(|e| tobj_err(format!("materials: {e}")))?
+        tobj_materials.map_err(|e| tobj_error(path, format!("materials: {e}")))?
     };
+    Ok((models, tobj_materials))
+}
 
-    // Materials: tobj's list (the MTL files' materials in order), then the
-    // default grey if any face needs it.
+/// An empty scene with tobj's materials (the MTL files' materials in
+/// order); the default grey is added later if any face needs it.
+fn scene_with_materials(tobj_materials: &[tobj::Material]) -> Scene {
     let mut scene = Scene::default();
-    for m in &tobj_materials {
+    for m in tobj_materials {
         scene.materials.push(Material {
             kd: tobj_color(m.diffuse, m, "Kd").unwrap_or(MISSING_KD),
             ke: tobj_color(m.emissive, m, "Ke").unwrap_or([0.0; 3]),
         });
         scene.material_names.push(m.name.clone());
     }
+    scene
+}
+
+/// Warns about materials defined twice and `usemtl` names no MTL defines.
+fn warn_material_names(path: &Path, scan: &ObjScan, mtls: &[MtlFile], report: &mut LoadReport) {
     let mut known: HashMap<&str, usize> = HashMap::new();
     for (i, (file, m)) in mtls
         .iter()
@@ -860,21 +942,33 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
             ));
         }
     }
-    let mut default_index: Option<u32> = None;
+}
 
-    // Triangles, checked against the pre-scan's fan triangulation.
+/// Adds tobj's triangles to `scene`, checked against the pre-scan's fan
+/// triangulation; degenerate ones are counted in `report` instead.
+fn add_triangles(
+    path: &Path,
+    scan: &ObjScan,
+    models: &[tobj::Model],
+    scene: &mut Scene,
+    report: &mut LoadReport,
+) -> Result<(), SceneError> {
+    let mut default_index: Option<u32> = None;
     let mut expected = scan.faces.iter().flat_map(|&(first, n, line, _)| {
         let fv = &scan.face_vertices[first..first + n];
         (1..n - 1).map(move |i| (line, [fv[0], fv[i], fv[i + 1]]))
     });
-    for model in &models {
+    for model in models {
         let mesh = &model.mesh;
         if mesh.indices.len() % 3 != 0 {
-            return Err(tobj_err(format!(
-                "mesh `{}` has {} indices, not a multiple of 3",
-                model.name,
-                mesh.indices.len()
-            )));
+            return Err(tobj_error(
+                path,
+                format!(
+                    "mesh `{}` has {} indices, not a multiple of 3",
+                    model.name,
+                    mesh.indices.len()
+                ),
+            ));
         }
         let material = match mesh.material_id {
             Some(id) if id < scene.materials.len() => id as u32,
@@ -884,37 +978,18 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
                 (scene.materials.len() - 1) as u32
             }),
         };
-        let vertex = |i: u32| -> Option<[f32; 3]> {
-            let k = i as usize * 3;
-            Some([
-                *mesh.positions.get(k)?,
-                *mesh.positions.get(k + 1)?,
-                *mesh.positions.get(k + 2)?,
-            ])
-        };
         for idx in mesh.indices.chunks_exact(3) {
-            let (line, want) = expected
-                .next()
-                .ok_or_else(|| tobj_err("more triangles than the file's faces give".to_owned()))?;
-            let mut v = [[0.0f32; 3]; 3];
-            for k in 0..3 {
-                v[k] = vertex(idx[k])
-                    .ok_or_else(|| tobj_err(format!("index {} out of range", idx[k])))?;
-                let p = scan.positions[want[k] as usize];
-                if v[k].map(f32::to_bits) != p.map(f32::to_bits) {
-                    return Err(tobj_err(format!(
-                        "triangle from line {line} differs from the fan triangulation"
-                    )));
-                }
-            }
-            let t = Triangle { v };
+            let (line, want) = expected.next().ok_or_else(|| {
+                tobj_error(path, "more triangles than the file's faces give".to_owned())
+            })?;
+            let t = checked_triangle(path, scan, mesh, idx, line, want)?;
             let area = triangle_area(&t);
             if !area.is_finite() {
                 return Err(SceneError::NonFinite {
                     path: path.to_owned(),
                     line,
                     what: "triangle area (coordinates too large for f32)",
-                    text: format!("{v:?}"),
+                    text: format!("{:?}", t.v),
                 });
             }
             let source = want.map(|i| scan.positions64[i as usize]);
@@ -927,10 +1002,55 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
         }
     }
     if expected.next().is_some() {
-        return Err(tobj_err(
+        return Err(tobj_error(
+            path,
             "fewer triangles than the file's faces give".to_owned(),
         ));
     }
+    Ok(())
+}
+
+/// tobj's triangle `idx` (indices into `mesh`), which must be, bit for bit,
+/// the fan triangle `want` (pre-scan position indices) of the face on `line`.
+fn checked_triangle(
+    path: &Path,
+    scan: &ObjScan,
+    mesh: &tobj::Mesh,
+    idx: &[u32],
+    line: usize,
+    want: [u32; 3],
+) -> Result<Triangle, SceneError> {
+    let vertex = |i: u32| -> Option<[f32; 3]> {
+        let k = i as usize * 3;
+        Some([
+            *mesh.positions.get(k)?,
+            *mesh.positions.get(k + 1)?,
+            *mesh.positions.get(k + 2)?,
+        ])
+    };
+    let mut v = [[0.0f32; 3]; 3];
+    for k in 0..3 {
+        v[k] = vertex(idx[k])
+            .ok_or_else(|| tobj_error(path, format!("index {} out of range", idx[k])))?;
+        let p = scan.positions[want[k] as usize];
+        if v[k].map(f32::to_bits) != p.map(f32::to_bits) {
+            return Err(tobj_error(
+                path,
+                format!("triangle from line {line} differs from the fan triangulation"),
+            ));
+        }
+    }
+    Ok(Triangle { v })
+}
+
+/// The last warnings and checks: faces without a material, a scene whose
+/// triangles are all degenerate, the count of dropped ones.
+fn finish_scene(
+    path: &Path,
+    scan: &ObjScan,
+    scene: Scene,
+    mut report: LoadReport,
+) -> Result<(Scene, LoadReport), SceneError> {
     let no_usemtl = scan.faces.iter().filter(|f| f.3 == u32::MAX).count();
     if no_usemtl > 0 {
         report.warnings.push(format!(

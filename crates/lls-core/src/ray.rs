@@ -810,23 +810,10 @@ const FAN_UNKNOWN: u8 = 2;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sampling::Rng;
 
     fn tri(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> Triangle {
         Triangle { v: [a, b, c] }
-    }
-
-    struct SplitMix(u64);
-    impl SplitMix {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn f(&mut self) -> f32 {
-            (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-        }
     }
 
     #[test]
@@ -889,18 +876,26 @@ mod tests {
     fn shared_edges_and_vertices_are_watertight() {
         // A fan of triangles around a centre vertex: rays aimed exactly at
         // the centre and at edge midpoints must hit at least one triangle.
-        let mut rng = SplitMix(7);
+        let mut rng = Rng::new(7, 0, 0);
         for _ in 0..2000 {
-            let c = [rng.f() - 0.5, rng.f() - 0.5, rng.f() * 0.1];
+            let c = [
+                rng.next_f32() - 0.5,
+                rng.next_f32() - 0.5,
+                rng.next_f32() * 0.1,
+            ];
             let n = 5 + (rng.next_u64() % 4) as usize;
             let ring: Vec<[f32; 3]> = (0..n)
                 .map(|i| {
-                    let a = i as f32 / n as f32 * std::f32::consts::TAU + rng.f() * 0.3;
-                    [c[0] + a.cos(), c[1] + a.sin(), rng.f() * 0.2]
+                    let a = i as f32 / n as f32 * std::f32::consts::TAU + rng.next_f32() * 0.3;
+                    [c[0] + a.cos(), c[1] + a.sin(), rng.next_f32() * 0.2]
                 })
                 .collect();
             let tris: Vec<Triangle> = (0..n).map(|i| tri(c, ring[i], ring[(i + 1) % n])).collect();
-            let o = Vec3::new(rng.f() * 4.0 - 2.0, rng.f() * 4.0 - 2.0, 3.0 + rng.f());
+            let o = Vec3::new(
+                rng.next_f32() * 4.0 - 2.0,
+                rng.next_f32() * 4.0 - 2.0,
+                3.0 + rng.next_f32(),
+            );
             let mut targets = vec![Vec3::from(c)];
             for r in &ring {
                 targets.push((Vec3::from(c) + Vec3::from(*r)) * 0.5);
@@ -918,14 +913,14 @@ mod tests {
 
     #[test]
     fn from_barycentric_error_bound_holds() {
-        let mut rng = SplitMix(3);
+        let mut rng = Rng::new(3, 0, 0);
         for _ in 0..10000 {
             let s = 10f32.powi((rng.next_u64() % 10) as i32 - 5);
             let off = 10f32.powi((rng.next_u64() % 6) as i32);
             let v: [[f32; 3]; 3] =
-                std::array::from_fn(|_| std::array::from_fn(|_| (rng.f() - 0.5) * s + off));
+                std::array::from_fn(|_| std::array::from_fn(|_| (rng.next_f32() - 0.5) * s + off));
             let t = Triangle { v };
-            let (u, w) = (rng.f(), rng.f());
+            let (u, w) = (rng.next_f32(), rng.next_f32());
             let (b1, b2) = if u + w > 1.0 {
                 (1.0 - u, 1.0 - w)
             } else {
@@ -947,19 +942,19 @@ mod tests {
 
     #[test]
     fn offset_origin_is_on_the_side_of_w() {
-        let mut rng = SplitMix(11);
+        let mut rng = Rng::new(11, 0, 0);
         for _ in 0..10000 {
             let scale = 10f32.powi((rng.next_u64() % 12) as i32 - 6);
             let off = Vec3::splat(10f32.powi((rng.next_u64() % 6) as i32));
             let v: [[f32; 3]; 3] = std::array::from_fn(|_| {
-                (Vec3::new(rng.f(), rng.f(), rng.f()) * scale + off).to_array()
+                (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * scale + off).to_array()
             });
             let t = Triangle { v };
             let sp = SurfacePoint::from_barycentric(&t, 0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0);
             if sp.ng == Vec3::ZERO {
                 continue;
             }
-            let w = if rng.f() < 0.5 { sp.ng } else { -sp.ng };
+            let w = if rng.next_f32() < 0.5 { sp.ng } else { -sp.ng };
             let po = offset_ray_origin(sp.p, sp.p_err, sp.ng, w);
             // Signed distance of the offset point from the exact plane, in f64.
             let n = {
@@ -987,12 +982,12 @@ mod tests {
     }
 
     /// A random unit vector.
-    fn unit(rng: &mut SplitMix) -> Vec3 {
+    fn unit(rng: &mut Rng) -> Vec3 {
         loop {
             let v = Vec3::new(
-                rng.f() * 2.0 - 1.0,
-                rng.f() * 2.0 - 1.0,
-                rng.f() * 2.0 - 1.0,
+                rng.next_f32() * 2.0 - 1.0,
+                rng.next_f32() * 2.0 - 1.0,
+                rng.next_f32() * 2.0 - 1.0,
             );
             if v.length_squared() > 0.05 && v.length_squared() <= 1.0 {
                 return v.normalize();
@@ -1002,7 +997,7 @@ mod tests {
 
     /// A point on a random small triangle around `c` (so that it carries
     /// the error bound and normal of a real surface point).
-    fn surface_point(rng: &mut SplitMix, c: Vec3, size: f32) -> SurfacePoint {
+    fn surface_point(rng: &mut Rng, c: Vec3, size: f32) -> SurfacePoint {
         let e1 = unit(rng) * size;
         let e2 = unit(rng) * size;
         let t = Triangle {
@@ -1012,7 +1007,7 @@ mod tests {
                 (c + e2).to_array(),
             ],
         };
-        let (u, w) = (rng.f(), rng.f());
+        let (u, w) = (rng.next_f32(), rng.next_f32());
         let (b1, b2) = if u + w > 1.0 {
             (1.0 - u, 1.0 - w)
         } else {
@@ -1055,25 +1050,26 @@ mod tests {
 
     #[test]
     fn fan_verdicts_agree_with_the_exact_test_on_random_rays() {
-        let mut rng = SplitMix(21);
+        let mut rng = Rng::new(21, 0, 0);
         let (mut decided, mut total) = (0, 0);
         for _ in 0..400 {
             let s = 10f32.powi((rng.next_u64() % 7) as i32 - 3);
-            let off = Vec3::splat(10f32.powi((rng.next_u64() % 5) as i32) * (rng.f() - 0.5));
+            let off = Vec3::splat(10f32.powi((rng.next_u64() % 5) as i32) * (rng.next_f32() - 0.5));
             let ac = off + unit(&mut rng) * s;
             let apex = surface_point(&mut rng, ac, s * 0.1);
             let cell = off + unit(&mut rng) * s;
             let origins: Vec<SurfacePoint> = (0..24)
                 .map(|_| {
-                    let c = cell + unit(&mut rng) * s * 0.1 * rng.f();
+                    let c = cell + unit(&mut rng) * s * 0.1 * rng.next_f32();
                     surface_point(&mut rng, c, s * 0.05)
                 })
                 .collect();
             let tris: Vec<Triangle> = (0..40)
                 .map(|_| {
                     // Between the cell and the apex, of random size.
-                    let c = cell.lerp(apex.p, rng.f()) + unit(&mut rng) * s * 0.2 * rng.f();
-                    let r = s * 0.5 * rng.f();
+                    let c = cell.lerp(apex.p, rng.next_f32())
+                        + unit(&mut rng) * s * 0.2 * rng.next_f32();
+                    let r = s * 0.5 * rng.next_f32();
                     Triangle {
                         v: [
                             (c + unit(&mut rng) * r).to_array(),
@@ -1100,11 +1096,11 @@ mod tests {
 
     #[test]
     fn fan_verdicts_agree_with_the_exact_test_near_edges_planes_and_ends() {
-        let mut rng = SplitMix(5);
+        let mut rng = Rng::new(5, 0, 0);
         let (mut decided, mut total) = (0, 0);
         for trial in 0..4000 {
             let s = 10f32.powi((rng.next_u64() % 5) as i32 - 2);
-            let off = Vec3::splat(10f32.powi((rng.next_u64() % 4) as i32) * (rng.f() - 0.5));
+            let off = Vec3::splat(10f32.powi((rng.next_u64() % 4) as i32) * (rng.next_f32() - 0.5));
             // Every other trial with exact points (no error bound, so no
             // offsets): then only the margins for rounding separate the
             // verdicts from the exact test's.
@@ -1119,7 +1115,7 @@ mod tests {
             let cell = off + unit(&mut rng) * s;
             let origins: Vec<SurfacePoint> = (0..8)
                 .map(|_| {
-                    let c = cell + unit(&mut rng) * s * 0.05 * rng.f();
+                    let c = cell + unit(&mut rng) * s * 0.05 * rng.next_f32();
                     exact(surface_point(&mut rng, c, s * 0.05))
                 })
                 .collect();
@@ -1130,18 +1126,18 @@ mod tests {
                 let side = unit(&mut rng).cross(a - x).normalize_or_zero();
                 let side2 = side.cross(a - x).normalize_or_zero();
                 let eps = len * 10f32.powi(-((rng.next_u64() % 12) as i32));
-                let sgn = if rng.f() < 0.5 { -1.0 } else { 1.0 };
+                let sgn = if rng.next_f32() < 0.5 { -1.0 } else { 1.0 };
                 // An edge passing at eps from the line, a vertex at eps from
                 // it, and shared edges through a point of the line.
-                let lam = rng.f();
+                let lam = rng.next_f32();
                 let p = x.lerp(a, lam);
-                let big = len * (0.01 + rng.f());
+                let big = len * (0.01 + rng.next_f32());
                 let q = p + side * eps * sgn;
                 tris.push(Triangle {
                     v: [
                         (q - side2 * big).to_array(),
                         (q + side2 * big).to_array(),
-                        (q + side * big + (a - x) * 0.1 * rng.f()).to_array(),
+                        (q + side * big + (a - x) * 0.1 * rng.next_f32()).to_array(),
                     ],
                 });
                 tris.push(Triangle {
@@ -1167,7 +1163,12 @@ mod tests {
                 });
                 // A plane through (or eps from) either end, and a crossing
                 // near the segment's end (t_max = 1 - 1e-4).
-                for end in [x, a, x.lerp(a, 1.0 - 1e-4), x.lerp(a, 1.0 - 1e-4 * rng.f())] {
+                for end in [
+                    x,
+                    a,
+                    x.lerp(a, 1.0 - 1e-4),
+                    x.lerp(a, 1.0 - 1e-4 * rng.next_f32()),
+                ] {
                     let c = end + (a - x).normalize() * eps * sgn;
                     tris.push(Triangle {
                         v: [
@@ -1197,7 +1198,7 @@ mod tests {
 
     #[test]
     fn fan_rays_outside_the_bounds_are_refused() {
-        let mut rng = SplitMix(9);
+        let mut rng = Rng::new(9, 0, 0);
         let apex = surface_point(&mut rng, Vec3::new(1.0, 2.0, 3.0), 0.1);
         let o = surface_point(&mut rng, Vec3::new(-1.0, 0.0, 0.5), 0.1);
         let fo = FanOrigins::new([&o, &apex]);

@@ -14,6 +14,7 @@
 //! number of iterations (default 5000), `LLS_FUZZ_SEED` the sequence.
 
 use lls_core::obj::load_obj;
+use lls_core::sampling::Rng;
 use std::path::{Path, PathBuf};
 
 const OBJ: &str = include_str!("../../../scenes/cornell-box/cornell.obj");
@@ -26,34 +27,20 @@ fn env_u64(name: &str, default: u64) -> u64 {
         .unwrap_or(default)
 }
 
-/// SplitMix64's finaliser.
-fn mix(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
+/// The fuzzer's stream of the project's counter-based generator: draw `k`
+/// of iteration `iter` comes from `Rng::new(seed, FUZZ_STREAM, iter)`,
+/// independent of every other iteration.
+const FUZZ_STREAM: u64 = 0x6c6c_735f_6f62_6a21;
 
-/// A counter-based generator: draw `k` of iteration `iter` is
-/// `mix(seed, iter, k)`, independent of every other iteration.
-struct Rng {
-    key: u64,
-    k: u64,
-}
-
-impl Rng {
-    fn new(seed: u64, iter: u64) -> Rng {
-        Rng {
-            key: mix(mix(seed ^ 0x6c6c_735f_6f62_6a21) ^ iter.wrapping_mul(0x9e37_79b9_7f4a_7c15)),
-            k: 0,
-        }
-    }
-    fn next(&mut self) -> u64 {
-        self.k += 1;
-        mix(self.key ^ self.k.wrapping_mul(0xd1b5_4a32_d192_ed03))
-    }
+/// Bounded draws.
+trait Below {
     /// Uniform in `0..n` (`n > 0`).
+    fn below(&mut self, n: usize) -> usize;
+}
+
+impl Below for Rng {
     fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
+        (self.next_u64() % n as u64) as usize
     }
 }
 
@@ -201,7 +188,7 @@ fn mutate(r: &mut Rng, b: &mut Vec<u8>) -> &'static str {
         }
         1 => {
             let at = r.below(b.len());
-            b[at] = r.next() as u8;
+            b[at] = r.next_u64() as u8;
             "byte-set"
         }
         2 => {
@@ -385,7 +372,7 @@ fn obj_loader_never_panics_on_mutated_cornell() {
     let t0 = std::time::Instant::now();
     let mut load_s = 0.0;
     for it in 0..iters {
-        let mut r = Rng::new(seed, it);
+        let mut r = Rng::new(seed, FUZZ_STREAM, it);
         let mut obj = OBJ.as_bytes().to_vec();
         let mut mtl = MTL.as_bytes().to_vec();
         // Which files to mutate: mostly the OBJ, sometimes the MTL or both.

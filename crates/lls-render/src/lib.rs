@@ -13,6 +13,7 @@
 //! (seed, frame, pixel), so an image does not depend on the thread count and
 //! a frame rendered alone equals the same frame of a whole walkthrough.
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 #![allow(
     clippy::neg_cmp_op_on_partial_ord,
     reason = "`!(x > 0.0)` rejects NaN together with the non-positive values, on purpose"

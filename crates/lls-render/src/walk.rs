@@ -14,6 +14,7 @@
 //! `width` and `height` are optional defaults.
 
 use lls_core::camera::{CameraDesc, CameraError};
+use lls_core::spline::catmull_rom;
 use serde::Deserialize;
 use std::path::Path;
 
@@ -194,16 +195,6 @@ impl CameraPath {
             height: self.height,
         }
     }
-}
-
-/// Uniform Catmull–Rom between `b` (s = 0) and `c` (s = 1).
-fn catmull_rom(a: f32, b: f32, c: f32, d: f32, s: f32) -> f32 {
-    let s2 = s * s;
-    let s3 = s2 * s;
-    0.5 * (2.0 * b
-        + (c - a) * s
-        + (2.0 * a - 5.0 * b + 4.0 * c - d) * s2
-        + (3.0 * b - a - 3.0 * c + d) * s3)
 }
 
 #[cfg(test)]

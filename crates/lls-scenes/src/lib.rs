@@ -18,6 +18,7 @@
 //! Every generator is a pure function of its parameters: the same parameters
 //! give the same bytes. Randomness is counter-based ([`hash`]).
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod geom;
 pub mod mesh;

@@ -5,6 +5,7 @@
 //! lls-scenegen sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \
 //!     --out out/sibenik-lights --meta scenes/sibenik-lights
 //! ```
+#![forbid(unsafe_code)]
 
 use std::path::PathBuf;
 

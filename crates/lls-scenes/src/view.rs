@@ -9,6 +9,9 @@
 
 use std::fmt::Write as _;
 
+// The renderer's spline, evaluated in `f64` here.
+use lls_core::spline::catmull_rom;
+
 /// A camera view in metres.
 #[derive(Clone, Debug, PartialEq)]
 pub struct View {
@@ -45,17 +48,6 @@ pub fn camera_json(view: &View, width: u32, height: u32) -> String {
         v3(view.target),
         view.fov_y_deg
     )
-}
-
-/// Uniform Catmull-Rom between `b` (s = 0) and `c` (s = 1), as the renderer
-/// evaluates it.
-fn catmull_rom(a: f64, b: f64, c: f64, d: f64, s: f64) -> f64 {
-    let s2 = s * s;
-    let s3 = s2 * s;
-    0.5 * (2.0 * b
-        + (c - a) * s
-        + (2.0 * a - 5.0 * b + 4.0 * c - d) * s2
-        + (3.0 * b - a - 3.0 * c + d) * s3)
 }
 
 impl Path {

@@ -1,6 +1,6 @@
-//! Shared helpers of the integration tests: synthetic caches, a
-//! counter-based random source, scratch directories, and an independent
-//! re-implementation of the documented header layout (from
+//! Shared helpers of the integration tests: synthetic caches, the
+//! project's counter-based random source, scratch directories, and an
+//! independent re-implementation of the documented header layout (from
 //! `cache-format.md`, not from the crate) used to "re-seal" mutated files.
 #![allow(
     dead_code,
@@ -17,37 +17,30 @@ use lls_core::records::{
 };
 use obvhs::cwbvh::node::CwBvhNode;
 
-/// SplitMix64 finaliser.
-pub fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+/// A 64-bit hash of `z` (SplitMix64: the project's mixer over `z` plus the
+/// golden-ratio increment).
+pub fn mix(z: u64) -> u64 {
+    lls_core::sampling::mix64(z.wrapping_add(0x9E37_79B9_7F4A_7C15))
 }
 
-/// Counter-based random numbers: value `i` of stream `stream` under `seed`.
-#[derive(Clone, Copy)]
-pub struct Rng {
-    pub seed: u64,
-    pub stream: u64,
-    pub i: u64,
-}
+/// Counter-based random numbers: the project's generator
+/// ([`lls_core::sampling::Rng`]) for `(seed, stream)`, with bounded draws.
+#[derive(Clone, Debug)]
+pub struct Rng(lls_core::sampling::Rng);
 
 impl Rng {
     pub fn new(seed: u64, stream: u64) -> Rng {
-        Rng { seed, stream, i: 0 }
+        Rng(lls_core::sampling::Rng::new(seed, stream, 0))
     }
     pub fn next(&mut self) -> u64 {
-        let v = mix(mix(self.seed ^ mix(self.stream)) ^ self.i);
-        self.i += 1;
-        v
+        self.0.next_u64()
     }
     /// Uniform in `0..n` (`n > 0`).
     pub fn below(&mut self, n: u64) -> u64 {
         ((u128::from(self.next()) * u128::from(n)) >> 64) as u64
     }
     pub fn f32(&mut self) -> f32 {
-        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+        self.0.next_f32()
     }
     pub fn v3(&mut self) -> [f32; 3] {
         [self.f32(), self.f32(), self.f32()]
