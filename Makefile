@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench tradeoff tradeoff-quick native determinism scenes clean
+.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick native determinism scenes clean
 
 build:
 	$(CARGO) build --release --locked
@@ -49,8 +49,16 @@ $(OUT)/sibenik-lights/sibenik-lights.obj:
 	$(CARGO) run --release --locked -p lls-scenes -- sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \
 		--out $(OUT)/sibenik-lights --meta scenes/sibenik-lights
 
+## Ray tracing (issue 12): 1M shadow, primary and diffuse rays on the Cornell box
+## and on a 1M-triangle terrain, written and traced by lls-core's raybench
+## (1 thread; JSON lines in $(OUT)/bench/results.jsonl). bench-embree traces the
+## same ray files with Embree 3 too and compares the hits (needs libembree-dev,
+## see tools/embree-bench/README.md).
 bench:
-	$(CARGO) run --release --locked -p lls-core --example raybench
+	bash tools/raybench.sh $(OUT)/bench
+
+bench-embree:
+	bash tools/raybench.sh $(OUT)/bench --embree
 
 ## Opt-in: tuned for this CPU (changes float results: caches stop being portable).
 native:
