@@ -3,6 +3,7 @@
 //! the real work is in the library crates (`lls-core`, `lls-cache`,
 //! `lls-bake`, `lls-render`).
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod progress;
 

@@ -19,9 +19,11 @@
 //! - [`camera`]: the camera JSON format and pinhole ray generation.
 //! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
 //! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
+//! - [`spline`]: the Catmull–Rom interpolation of camera walkthroughs.
 //! - [`report`]: one-line error reports for the binaries.
 //! - [`progress`]: the interface long work reports its progress to.
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod baked;
 pub mod bvh;
@@ -36,5 +38,8 @@ pub mod records;
 pub mod report;
 pub mod sampling;
 pub mod scene;
+pub mod spline;
+#[cfg(test)]
+mod test_draws;
 
 pub use glam::Vec3;
