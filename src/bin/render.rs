@@ -84,6 +84,10 @@ struct Args {
     /// Expected shadow rays where a compensation gather ray lands (0: all).
     #[arg(long, default_value_t = DEFAULT_GATHER_SHADOW_RAYS)]
     gather_shadow_rays: u32,
+    /// Final gather rays per sample: direct light from the VPLs on lights,
+    /// indirect light gathered from where these rays land (0: none).
+    #[arg(long, default_value_t = 0)]
+    final_gather: u32,
     /// Longest path of `--mode path`, in bounces.
     #[arg(long, default_value_t = 1000)]
     max_depth: u32,
@@ -148,6 +152,7 @@ fn run() -> Result<()> {
         compensate: !args.no_compensation,
         gather_is_samples: args.gather_is_samples,
         gather_shadow_rays: args.gather_shadow_rays,
+        final_gather: args.final_gather,
     };
     let reference = match &args.compare {
         Some(p) => Some(Image::read_exr(p)?),

@@ -89,6 +89,9 @@ pub struct RenderOptions {
     pub gather_is_samples: u32,
     /// Expected shadow rays where a compensation gather ray lands (0: all).
     pub gather_shadow_rays: u32,
+    /// Final gather rays per camera sample (0: none, the VPLs light the
+    /// camera's points directly).
+    pub final_gather: u32,
 }
 
 impl RenderOptions {
@@ -97,6 +100,7 @@ impl RenderOptions {
         shade::Budget {
             is_samples: self.is_samples,
             shadow_rays: self.shadow_rays,
+            lights_only: false,
         }
     }
 
@@ -105,6 +109,7 @@ impl RenderOptions {
         shade::Budget {
             is_samples: self.gather_is_samples,
             shadow_rays: self.gather_shadow_rays,
+            lights_only: false,
         }
     }
 }
@@ -122,6 +127,7 @@ impl Default for RenderOptions {
             compensate: true,
             gather_is_samples: DEFAULT_GATHER_IS_SAMPLES,
             gather_shadow_rays: DEFAULT_GATHER_SHADOW_RAYS,
+            final_gather: 0,
         }
     }
 }

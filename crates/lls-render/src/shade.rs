@@ -19,7 +19,7 @@ use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
 use lls_core::light::Coupling;
 use lls_core::ray::{Segment, SurfacePoint, offset_ray_origin};
-use lls_core::records::{CellEntry, Vpl};
+use lls_core::records::{CellEntry, VPL_ON_LIGHT, Vpl};
 use lls_core::sampling::{Rng, cosine_hemisphere, orthonormal_basis, uniform_triangle};
 use lls_core::scene::sample_emitter;
 use std::f32::consts::PI;
@@ -120,6 +120,9 @@ const MAX_COMPENSATION_DEPTH: u32 = 64;
 pub(crate) struct Budget {
     pub is_samples: u32,
     pub shadow_rays: u32,
+    /// Only the VPLs on lights (direct light); final gathering estimates the
+    /// rest.
+    pub lights_only: bool,
 }
 
 /// Slots of [`GatherState`]'s table cache.
@@ -322,6 +325,9 @@ impl Renderer<'_> {
         let s = Shading { point: p, n, kd };
         let dmin = opts.clamp * self.scene_radius;
         let g = match opts.mode {
+            Mode::Lls | Mode::AllVpls if opts.final_gather > 0 => {
+                self.final_gather(&s, dmin, opts, rng, c, st)
+            }
             Mode::Lls | Mode::AllVpls => {
                 let mut g = self.vpl_radiance(&s, opts.primary_budget(), dmin, opts, rng, c, st);
                 if opts.compensate {
@@ -362,9 +368,76 @@ impl Renderer<'_> {
     ) -> [f32; 3] {
         let dmin2 = dmin * dmin;
         match opts.mode {
-            Mode::AllVpls => self.gather_all(s, budget.shadow_rays, dmin2, rng, c, st),
+            Mode::AllVpls => self.gather_all(s, budget, dmin2, rng, c, st),
             _ => self.gather_lls(s, budget, dmin2, rng, c, st),
         }
+    }
+
+    /// Final gathering: direct light from the VPLs on lights (clamped at
+    /// `dmin`), the rest from `opts.final_gather` cosine-sampled rays, each
+    /// adding `Kd(x) L(y)` for the radiance `y` reflects (its own VPL
+    /// estimate and compensation), and, where `y` is an emitter closer than
+    /// `dmin`, the share `w(d) Le(y)` the clamp took from direct light.
+    fn final_gather(
+        &self,
+        s: &Shading,
+        dmin: f32,
+        opts: &RenderOptions,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+    ) -> [f32; 3] {
+        let direct = Budget {
+            lights_only: true,
+            ..opts.primary_budget()
+        };
+        let mut g = self.vpl_radiance(s, direct, dmin, opts, rng, c, st);
+        let n = opts.final_gather;
+        let (t, b) = orthonormal_basis(s.n);
+        for _ in 0..n {
+            let lw = cosine_hemisphere(rng.next_f32(), rng.next_f32());
+            let dir = (t * lw.x + b * lw.y + s.n * lw.z).normalize();
+            let x = s.point.p;
+            let o = offset_ray_origin(x, s.point.p_err, s.n, dir);
+            c.gather_rays += 1;
+            let Some(hit) = self.tracer.closest_hit(o, dir, f32::INFINITY) else {
+                continue;
+            };
+            c.gather_hits += 1;
+            let y = hit.point;
+            let (kd_y, ke_y) = self.material(y.triangle);
+            let front = y.ng.dot(dir) < 0.0;
+            let mut lo = [0.0f32; 3];
+            let d2 = (y.p - x).length_squared();
+            let w = 1.0 - d2 / (dmin * dmin);
+            if front && w > 0.0 && opts.compensate {
+                for k in 0..3 {
+                    lo[k] += ke_y[k] * w;
+                }
+            }
+            let sy = Shading {
+                point: y,
+                n: if front { y.ng } else { -y.ng },
+                kd: kd_y,
+            };
+            let lr = self.vpl_radiance(&sy, opts.gather_budget(), dmin, opts, rng, c, st);
+            for k in 0..3 {
+                lo[k] += lr[k];
+            }
+            if opts.compensate {
+                let q = kd_y[0].max(kd_y[1]).max(kd_y[2]).min(0.95);
+                if rng.next_f32() < q {
+                    let r = self.compensation(&sy, dmin, 1, opts, rng, c, st);
+                    for k in 0..3 {
+                        lo[k] += r[k] / q;
+                    }
+                }
+            }
+            for k in 0..3 {
+                g[k] += s.kd[k] * lo[k] / n as f32;
+            }
+        }
+        g
     }
 
     /// Bias compensation of the clamp (Kollig & Keller 2004): the energy the
@@ -447,7 +520,7 @@ impl Renderer<'_> {
     pub(crate) fn gather_all(
         &self,
         s: &Shading,
-        budget: u32,
+        budget: Budget,
         dmin2: f32,
         rng: &mut Rng,
         c: &mut Counters,
@@ -456,6 +529,9 @@ impl Renderer<'_> {
         let mut acc = [0.0f64; 3];
         st.cands.clear();
         for (i, v) in self.vpls.iter().enumerate() {
+            if budget.lights_only && v.kind != VPL_ON_LIGHT {
+                continue;
+            }
             c.vpl_evaluations += 1;
             if let Some(contrib) = vpl_contribution(v, s, dmin2) {
                 st.cands.push(Candidate {
@@ -465,7 +541,7 @@ impl Renderer<'_> {
                 });
             }
         }
-        self.shadow_test(s, budget, rng, c, st, &mut acc);
+        self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
         to_f32(acc)
     }
 
@@ -567,7 +643,7 @@ impl Renderer<'_> {
     ) -> [f32; 3] {
         let Some(ci) = self.cell_of(s, c) else {
             c.fallback_points += 1;
-            return self.gather_all(s, budget.shadow_rays, dmin2, rng, c, st);
+            return self.gather_all(s, budget, dmin2, rng, c, st);
         };
         c.cell_points += 1;
         let cell = self.cells[ci];
@@ -576,14 +652,14 @@ impl Renderer<'_> {
         let np = cell.n_partial as usize;
         let Some(set) = self.entries.get(first..first + nf + np) else {
             c.fallback_points += 1;
-            return self.gather_all(s, budget.shadow_rays, dmin2, rng, c, st);
+            return self.gather_all(s, budget, dmin2, rng, c, st);
         };
         let (full, partial) = set.split_at(nf);
         let mut acc = [0.0f64; 3];
         let m = budget.is_samples as usize;
-        if m == 0 || m >= nf {
+        if m == 0 || m >= nf || budget.lights_only {
             c.vpl_evaluations += full.len() as u64;
-            self.sum_unshadowed(s, full, dmin2, &mut acc);
+            self.sum_unshadowed(s, full, dmin2, budget.lights_only, &mut acc);
         } else {
             self.sample_full(s, ci, full, budget.is_samples, dmin2, rng, c, st, &mut acc);
         }
@@ -591,6 +667,9 @@ impl Renderer<'_> {
         for e in partial {
             c.vpl_evaluations += 1;
             let Some(v) = self.vpl(e) else { continue };
+            if budget.lights_only && v.kind != VPL_ON_LIGHT {
+                continue;
+            }
             if let Some(contrib) = vpl_contribution(v, s, dmin2) {
                 st.cands.push(Candidate {
                     vpl: e.vpl,
@@ -605,7 +684,14 @@ impl Renderer<'_> {
 
     /// Adds the unshadowed contributions of `entries` at `s` to `acc`,
     /// summed in f32 over short runs and in f64 across them.
-    fn sum_unshadowed(&self, s: &Shading, entries: &[CellEntry], dmin2: f32, acc: &mut [f64; 3]) {
+    fn sum_unshadowed(
+        &self,
+        s: &Shading,
+        entries: &[CellEntry],
+        dmin2: f32,
+        lights_only: bool,
+        acc: &mut [f64; 3],
+    ) {
         let p = s.point.p;
         let n = s.n;
         let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
@@ -621,7 +707,11 @@ impl Renderer<'_> {
                 let mut nv = [[0.0f32; 4]; 3];
                 let mut fl = [[0.0f32; 4]; 3];
                 for l in 0..4 {
-                    let v = self.vpl(&q[l]).copied().unwrap_or_default();
+                    let v = self
+                        .vpl(&q[l])
+                        .filter(|v| !lights_only || v.kind == VPL_ON_LIGHT)
+                        .copied()
+                        .unwrap_or_default();
                     for j in 0..3 {
                         pos[j][l] = v.pos[j];
                         nv[j][l] = v.normal[j];
@@ -638,7 +728,8 @@ impl Renderer<'_> {
                 }
             }
             let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
-            for v in quads.remainder().iter().filter_map(|e| self.vpl(e)) {
+            let rest = quads.remainder().iter().filter_map(|e| self.vpl(e));
+            for v in rest.filter(|v| !lights_only || v.kind == VPL_ON_LIGHT) {
                 let g = geometry_at(v, p, n, dmin2);
                 for (s, f) in sum.iter_mut().zip(v.flux) {
                     *s += f * g;
@@ -651,7 +742,8 @@ impl Renderer<'_> {
             } else {
                 // An overflowing run: add its finite terms one by one.
                 for e in run {
-                    if let Some(contrib) = self.vpl(e).and_then(|v| vpl_contribution(v, s, dmin2)) {
+                    let v = self.vpl(e).filter(|v| !lights_only || v.kind == VPL_ON_LIGHT);
+                    if let Some(contrib) = v.and_then(|v| vpl_contribution(v, s, dmin2)) {
                         add(acc, contrib, 1.0);
                     }
                 }
