@@ -87,7 +87,7 @@ fn run() -> Result<()> {
         min_cell_samples: args.min_cell_samples,
         normal_cos: args.normal_cos,
         seed: args.seed,
-        shafts: !args.brute_force,
+        brute_force: args.brute_force,
         dilate: !args.no_dilate,
         ..BakeParams::default()
     };

@@ -76,12 +76,13 @@ pub struct BakeParams {
     /// Cell compatibility: maximum distance to the SSP, in multiples of the
     /// mean SSP spacing `sqrt(2 * area / (pi * cells))`.
     pub max_dist_spacings: f32,
-    /// Accelerate the visibility tests: cull VPL clusters behind a cell,
-    /// try the cell's recent occluders first, and resolve a cell's rays
-    /// toward a VPL against the triangles of one shaft query instead of
-    /// tracing each through the BVH. The light sets are the same either way
-    /// (a test checks it); `false` traces every ray, to measure the gain.
-    pub shafts: bool,
+    /// Trace every visibility ray through the BVH (`bake --brute-force`),
+    /// instead of accelerating the tests: culling VPL clusters behind a
+    /// cell, trying the cell's recent occluders first, and resolving a
+    /// cell's rays toward a VPL against the triangles of one shaft query.
+    /// The light sets are the same either way (a test checks it); `true`
+    /// only measures the gain.
+    pub brute_force: bool,
     /// Widen each cell's sets by its neighbours' (see
     /// [`lightsets::NEIGHBOURS`]): VPLs a neighbour sees, or does not see
     /// fully, become partly visible, so that a sampling miss costs shadow
@@ -101,7 +102,7 @@ impl Default for BakeParams {
             normal_cos: 0.8,
             plane_slope: 0.5,
             max_dist_spacings: 6.0,
-            shafts: true,
+            brute_force: false,
             dilate: true,
         }
     }
@@ -120,7 +121,8 @@ pub enum BakeError {
     /// A parameter is out of range.
     #[error("bad parameter {name}: {why}")]
     BadParam {
-        /// The parameter (its command-line name).
+        /// The parameter: its `bake` flag, or the [`BakeParams`] field
+        /// where it has none.
         name: &'static str,
         /// What is wrong with it.
         why: String,
@@ -136,8 +138,8 @@ pub struct BakeOutput {
     pub bvh: BvhData,
     /// Emitting triangles with their power CDF.
     pub emitters: Vec<Emitter>,
-    /// Virtual point lights in path order, each path's VPLs together (the
-    /// on-light one first).
+    /// Virtual point lights in Morton order of position (see
+    /// [`vpl::generate`]).
     pub vpls: Vec<Vpl>,
     /// Surface sampling points, one per cell.
     pub ssps: Vec<Ssp>,
@@ -198,13 +200,6 @@ pub fn bake(
 
     let t = Instant::now();
     let vpls = vpl::generate(scene, &emitters, &tracer, params, progress);
-    // Stored in Morton order: consecutive VPLs are close in space, and so
-    // are consecutive entries of every light set (sorted by VPL index),
-    // which lets render's systematic sampling stratify them over space.
-    let vpls: Vec<_> = lightsets::spatial_order(&vpls)
-        .into_iter()
-        .map(|i| vpls[i as usize])
-        .collect();
     stats.insert("time_vpls_s".into(), t.elapsed().as_secs_f64());
     let on_light = vpls
         .iter()
@@ -223,7 +218,7 @@ pub fn bake(
     let shaft = shaft::ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles);
     let sets = lightsets::classify(
         &tracer,
-        params.shafts.then_some(&shaft),
+        (!params.brute_force).then_some(&shaft),
         &vpls,
         &cellset,
         radius,
@@ -274,10 +269,10 @@ fn check_params(p: &BakeParams) -> Result<(), BakeError> {
         return bad("--normal-cos", "must be in (-1, 1]");
     }
     if !(p.plane_slope >= 0.0 && p.plane_slope.is_finite()) {
-        return bad("--plane-slope", "must be finite and >= 0");
+        return bad("plane_slope", "must be finite and >= 0");
     }
     if !(p.max_dist_spacings > 0.0 && p.max_dist_spacings.is_finite()) {
-        return bad("--max-dist", "must be finite and > 0");
+        return bad("max_dist_spacings", "must be finite and > 0");
     }
     Ok(())
 }

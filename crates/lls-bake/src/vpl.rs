@@ -13,7 +13,7 @@
 //! `p_e / A_e`, `flux = pi * Ke * A_e / (p_e * N)`; a reflector VPL's flux
 //! is the power arriving along the path times the surface's `Kd`.
 
-use crate::{BakeParams, Progress, streams};
+use crate::{BakeParams, Progress, lightsets, streams};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::ray::{SurfacePoint, offset_ray_origin};
@@ -53,7 +53,11 @@ impl PathSampler {
     }
 }
 
-/// Generates the VPLs of `params.light_paths` light paths, in path order.
+/// Generates the VPLs of `params.light_paths` light paths, in Morton order
+/// of position ([`lightsets::spatial_order`]): consecutive VPLs are close in
+/// space, which the light-set classification relies on, and so are
+/// consecutive entries of every light set (sorted by VPL index), which lets
+/// render's systematic sampling stratify them over space.
 pub fn generate(
     scene: &Scene,
     emitters: &[Emitter],
@@ -77,7 +81,11 @@ pub fn generate(
         })
         .collect();
     progress.done();
-    chunks.concat()
+    let vpls = chunks.concat();
+    lightsets::spatial_order(&vpls)
+        .into_iter()
+        .map(|i| vpls[i as usize])
+        .collect()
 }
 
 fn scale(c: [f32; 3], s: f32) -> [f32; 3] {

@@ -1,4 +1,5 @@
-//! Shaft-resolved visibility must give exactly the light sets of tracing
+//! Accelerated visibility (cluster culling, occluder cache, shaft queries)
+//! must give exactly the light sets of a brute-force bake, which traces
 //! every ray through the BVH.
 
 use lls_bake::progress::Silent;
@@ -14,7 +15,7 @@ fn check(scene: &str, params: BakeParams) {
     let a = bake(
         &scene,
         &BakeParams {
-            shafts: true,
+            brute_force: false,
             ..params.clone()
         },
         &Silent,
@@ -23,7 +24,7 @@ fn check(scene: &str, params: BakeParams) {
     let b = bake(
         &scene,
         &BakeParams {
-            shafts: false,
+            brute_force: true,
             ..params
         },
         &Silent,
@@ -40,7 +41,7 @@ fn check(scene: &str, params: BakeParams) {
         if (ca.n_full, ca.n_partial) != (cb.n_full, cb.n_partial) || ea != eb {
             differ += 1;
             if differ < 5 {
-                eprintln!("cell {i}: shafts {ca:?} vs rays {cb:?}");
+                eprintln!("cell {i}: accelerated {ca:?} vs brute force {cb:?}");
             }
         }
     }
@@ -50,7 +51,7 @@ fn check(scene: &str, params: BakeParams) {
 }
 
 #[test]
-fn shafts_equal_rays_on_the_cornell_box() {
+fn accelerated_equals_brute_force_on_the_cornell_box() {
     check(
         "scenes/cornell-box/cornell.obj",
         BakeParams {
@@ -63,7 +64,7 @@ fn shafts_equal_rays_on_the_cornell_box() {
 }
 
 #[test]
-fn shafts_equal_rays_in_the_office() {
+fn accelerated_equals_brute_force_in_the_office() {
     check(
         "scenes/office-floor/office-floor.obj",
         BakeParams {

@@ -1,0 +1,620 @@
+//! Classifying one cell: every VPL fully, partly or not visible from the
+//! cell's sample points.
+//!
+//! Per VPL, each sample point that faces it (and that it faces) casts a
+//! shadow ray. Unless the bake is brute force, the verdicts are found as
+//! cheaply as possible without changing them, cluster by cluster of VPLs:
+//!
+//! 1. a cluster behind every sample is culled whole, and a cluster (or one
+//!    VPL) that a recent occluder of the cell blocks ball to ball is
+//!    invisible whole ([`super::occluders`]);
+//! 2. the cell's recent occluders are tried on the first ray, and on all of
+//!    them if they block that one;
+//! 3. one shaft query collects the triangles near the SSP→VPL segment, and
+//!    the remaining rays are tested against those alone (or, when the shaft
+//!    is crowded, traced through the BVH after the recent occluders).
+//!
+//! The triangle tests of a pair's rays are decided, where that is certain,
+//! by the rays' [`Fan`] toward the VPL; a ray's [`Segment`] is built only
+//! where a test needs it.
+
+use super::CellResult;
+use super::occluders::{Ball, OccluderCache, Plane, behind_or_on};
+use super::order::Cluster;
+use crate::cells::{CellSet, SidePoint};
+use crate::shaft::ShaftQuery;
+use glam::{DVec3, Vec3};
+use lls_core::bvh::Tracer;
+use lls_core::light::Coupling;
+use lls_core::ray::{Fan, FanOrigins, FanRay, FanTriangle, Segment};
+use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
+use lls_core::scene::luminance;
+
+/// Most triangles a shaft may collect before the cell's rays go through the
+/// BVH one by one instead.
+const SHAFT_LIMIT: usize = 48;
+
+/// What every cell's classification reads.
+pub(super) struct Inputs<'a> {
+    /// The scene's BVH and triangles.
+    pub tracer: &'a Tracer<'a>,
+    /// The shaft query, or `None` for a brute-force bake (every ray traced
+    /// through the BVH, no occluder cache, no cluster culling).
+    pub shaft: Option<&'a ShaftQuery<'a>>,
+    /// The VPLs, in Morton order.
+    pub vpls: &'a [Vpl],
+    /// The VPLs' clusters, in order.
+    pub clusters: &'a [Cluster],
+    /// The cells and their sample points.
+    pub cells: &'a CellSet,
+    /// The squared distance at which the geometry term is clamped.
+    pub dmin2: f32,
+    /// Fewest sample points a cell needs for a light set.
+    pub min_samples: u32,
+}
+
+/// Classifies every VPL for cell `c`.
+pub(super) fn classify_cell(inputs: &Inputs, c: usize) -> CellResult {
+    let cell = CellPoints::new(inputs.cells, c);
+    if (cell.pts.len() as u32) < inputs.min_samples.max(1) {
+        return CellResult {
+            info: CellInfo {
+                radius: cell.radius,
+                ..CellInfo::default()
+            },
+            ..CellResult::default()
+        };
+    }
+    let mut classifier = CellClassifier::new(inputs, &cell);
+    for cl in inputs.clusters {
+        classifier.classify_cluster(cl);
+    }
+    classifier.finish()
+}
+
+/// A value built the first time it is needed.
+#[derive(Clone, Copy, Debug)]
+enum Lazy<T> {
+    NotBuilt,
+    Built(T),
+}
+
+impl<T> Lazy<T> {
+    /// The value, built by `build` if it is not yet.
+    #[inline]
+    fn get_or_build(&mut self, build: impl FnOnce() -> T) -> &mut T {
+        if let Lazy::NotBuilt = self {
+            *self = Lazy::Built(build());
+        }
+        match self {
+            Lazy::Built(v) => v,
+            Lazy::NotBuilt => unreachable!("built above"),
+        }
+    }
+}
+
+/// One cell's sample points and the bounds all its shadow rays share.
+struct CellPoints {
+    /// The SSP, then the other sample points.
+    pts: Vec<SidePoint>,
+    /// The sample points' positions and side normals, for the facing test.
+    cols: Vec<(f32, f32, f32, f32, f32, f32)>,
+    /// Number of sample points (the divisor of expected contributions).
+    k: f32,
+    /// The SSP's position.
+    ssp: Vec3,
+    /// Largest distance from the SSP to a sample point.
+    radius: f32,
+    /// Largest error bound of a sample point's position.
+    err: f32,
+    /// Largest coordinate magnitude of a sample point.
+    scale: f64,
+    /// The ball that holds every shadow ray's first end: the samples and
+    /// their ray offsets.
+    ball: Ball,
+    /// The sample points as the origins of the fans of shadow rays toward
+    /// each VPL.
+    origins: FanOrigins,
+}
+
+impl CellPoints {
+    fn new(cells: &CellSet, c: usize) -> CellPoints {
+        let lo = cells.offsets[c] as usize;
+        let hi = cells.offsets[c + 1] as usize;
+        let mut pts: Vec<SidePoint> = Vec::with_capacity(hi - lo + 1);
+        pts.push(cells.ssp_points[c]);
+        pts.extend_from_slice(&cells.samples[lo..hi]);
+        let ssp = pts[0].point.p;
+        let radius = pts
+            .iter()
+            .map(|s| (s.point.p - ssp).length())
+            .fold(0.0f32, f32::max);
+        let cols = pts
+            .iter()
+            .map(|x| {
+                let (p, n) = (x.point.p, x.normal);
+                (p.x, p.y, p.z, n.x, n.y, n.z)
+            })
+            .collect();
+        // Capsule radius: the cell's extent plus what the ray offsets may add.
+        let err = pts
+            .iter()
+            .map(|x| x.point.p_err.max_element())
+            .fold(0.0f32, f32::max);
+        let scale = pts
+            .iter()
+            .map(|x| f64::from(x.point.p.abs().max_element()))
+            .fold(0.0f64, f64::max);
+        let ball = Ball {
+            center: ssp.as_dvec3(),
+            radius: f64::from(radius) + 4.0 * f64::from(err) * 3f64.sqrt(),
+        };
+        let origins = FanOrigins::new(pts.iter().map(|x| &x.point));
+        CellPoints {
+            k: pts.len() as f32,
+            pts,
+            cols,
+            ssp,
+            radius,
+            err,
+            scale,
+            ball,
+            origins,
+        }
+    }
+}
+
+/// The VPL a cell's rays currently go to.
+struct Target {
+    /// Its index.
+    index: u32,
+    /// Position, in f32 and f64.
+    pos: Vec3,
+    pos64: DVec3,
+    /// Normal.
+    normal: Vec3,
+    /// Error bound of the position.
+    err: Vec3,
+    /// Flux.
+    flux: [f32; 3],
+    /// Largest coordinate magnitude of the cell's points and the VPL.
+    scale: f64,
+}
+
+impl Target {
+    fn new(index: u32, v: &Vpl, cell: &CellPoints) -> Target {
+        let pos = Vec3::from(v.pos);
+        Target {
+            index,
+            pos,
+            pos64: pos.as_dvec3(),
+            normal: Vec3::from(v.normal),
+            err: Vec3::from(v.pos_err),
+            flux: v.flux,
+            scale: cell.scale.max(f64::from(pos.abs().max_element())),
+        }
+    }
+
+    /// A ball around the VPL that holds the ends of the rays toward it.
+    fn ball(&self) -> Ball {
+        Ball {
+            center: self.pos64,
+            radius: 4.0 * f64::from(self.err.max_element()) * 3f64.sqrt(),
+        }
+    }
+}
+
+/// The shadow rays of one (cell, VPL) pair: the sample points that face the
+/// VPL, and each ray's segment, built the first time a test needs it.
+#[derive(Default)]
+struct PairRays {
+    /// Indices of the facing sample points; ray `r` leaves `samples[r]`.
+    samples: Vec<u32>,
+    segs: Vec<Lazy<Option<Segment>>>,
+}
+
+impl PairRays {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// Forgets the previous pair's segments.
+    fn reset(&mut self) {
+        self.segs.clear();
+        self.segs.resize(self.samples.len(), Lazy::NotBuilt);
+    }
+
+    /// Ray `r`'s segment (`None`: it meets nothing), from `pts`.
+    #[inline]
+    fn segment(&mut self, r: usize, pts: &[SidePoint], vpl: &Target) -> Option<Segment> {
+        let from = &pts[self.samples[r] as usize].point;
+        *self.segs[r].get_or_build(|| Segment::between(from, vpl.pos, vpl.err, vpl.normal))
+    }
+}
+
+/// The triangles one shaft query found for a pair, and the cell's record of
+/// crowded shafts.
+#[derive(Default)]
+struct ShaftState {
+    /// The candidate triangles, and the traversal stack that found them.
+    cands: Vec<u32>,
+    stack: Vec<u32>,
+    /// The candidates' planes.
+    planes: Vec<Plane>,
+    /// The candidates prepared for the pair's fan, built on first use.
+    fan_tris: Vec<Lazy<Option<FanTriangle>>>,
+    /// Consecutive crowded shaft queries of this cell.
+    crowded: u32,
+}
+
+/// Classifies the VPLs for one cell; scratch space is reused from pair to
+/// pair.
+struct CellClassifier<'a> {
+    inputs: &'a Inputs<'a>,
+    cell: &'a CellPoints,
+    tris: &'a [Triangle],
+    /// Trace every ray through the BVH (no shaft, cache or culling).
+    brute_force: bool,
+    cache: OccluderCache,
+    /// Per sample point: does it face the current VPL (and the VPL it)?
+    facing: Vec<bool>,
+    rays: PairRays,
+    /// Per ray: found blocked.
+    blocked: Vec<bool>,
+    /// Per ray: the fan's ray (`None` where the fan cannot decide).
+    fan_rays: Vec<Option<FanRay>>,
+    shaft: ShaftState,
+    /// Numbers the (cell, VPL) pairs whose fans the occluder cache prepared.
+    pair: u64,
+    out: CellResult,
+}
+
+impl<'a> CellClassifier<'a> {
+    fn new(inputs: &'a Inputs<'a>, cell: &'a CellPoints) -> Self {
+        let n = cell.pts.len();
+        CellClassifier {
+            inputs,
+            cell,
+            tris: inputs.tracer.triangles(),
+            brute_force: inputs.shaft.is_none(),
+            cache: OccluderCache::default(),
+            facing: Vec::with_capacity(n),
+            rays: PairRays {
+                samples: Vec::with_capacity(n),
+                segs: Vec::with_capacity(n),
+            },
+            blocked: Vec::with_capacity(n),
+            fan_rays: Vec::with_capacity(n),
+            shaft: ShaftState::default(),
+            pair: 0,
+            out: CellResult {
+                info: CellInfo {
+                    radius: cell.radius,
+                    ..CellInfo::default()
+                },
+                ..CellResult::default()
+            },
+        }
+    }
+
+    /// The result, once every cluster is classified.
+    fn finish(mut self) -> CellResult {
+        // The VPLs were visited in index order: the sets are stored so.
+        debug_assert!(self.out.full_set.is_sorted_by_key(|f| f.0));
+        debug_assert!(self.out.partial_set.is_sorted_by_key(|e| e.vpl));
+        self.out.info.n_samples = self.cell.pts.len() as u32;
+        self.out
+    }
+
+    fn classify_cluster(&mut self, cl: &Cluster) {
+        if !self.brute_force && self.skip_cluster(cl) {
+            return;
+        }
+        let vpls = self.inputs.vpls;
+        let members = &vpls[cl.start as usize..cl.end as usize];
+        for (j, v) in (cl.start..cl.end).zip(members) {
+            self.classify_vpl(j, v);
+        }
+    }
+
+    /// Is the whole cluster invisible: behind every sample's tangent plane
+    /// (culled), or behind one recent occluder that blocks every segment
+    /// from the cell to it?
+    fn skip_cluster(&mut self, cl: &Cluster) -> bool {
+        let n = u64::from(cl.end - cl.start);
+        let center = Vec3::from(cl.center);
+        if self
+            .cell
+            .pts
+            .iter()
+            .all(|x| x.normal.dot(center - x.point.p) + cl.radius <= 0.0)
+        {
+            self.out.culled += n;
+            self.out.cluster_culls += 1;
+            return true;
+        }
+        let ball = Ball {
+            center: center.as_dvec3(),
+            radius: f64::from(cl.radius),
+        };
+        if self.cache.blocks_balls(&self.cell.ball, &ball, self.cell.scale) {
+            self.out.occluded += n;
+            self.out.cluster_blocks += 1;
+            return true;
+        }
+        false
+    }
+
+    /// Classifies VPL `index` (`v`) for the cell.
+    fn classify_vpl(&mut self, index: u32, v: &Vpl) {
+        let cell = self.cell;
+        let vpl = Target::new(index, v, cell);
+        if !self.brute_force && self.cache.blocks_balls(&cell.ball, &vpl.ball(), vpl.scale) {
+            self.out.occluded += 1;
+            self.out.vpl_blocks += 1;
+            return;
+        }
+        self.find_facing(&vpl);
+        let n = self.rays.len();
+        if n == 0 {
+            self.out.culled += 1;
+            return;
+        }
+        self.out.rays += n as u64;
+        self.rays.reset();
+        self.blocked.clear();
+        self.blocked.resize(n, false);
+        // The pair's rays as a fan toward the VPL: most triangle tests are
+        // decided without building the ray (the same verdicts).
+        self.fan_rays.clear();
+        let fan = if self.brute_force {
+            self.fan_rays.resize(n, None);
+            None
+        } else {
+            let fan = Fan::new(&cell.origins, vpl.pos, vpl.err, vpl.normal);
+            let samples = &self.rays.samples;
+            self.fan_rays
+                .extend(samples.iter().map(|&i| fan.ray(i as usize)));
+            self.pair += 1;
+            Some(fan)
+        };
+        let mut unknown = n;
+        if !self.brute_force && !self.cache.is_empty() {
+            unknown -= self.try_recent_occluders(fan.as_ref(), &vpl);
+        }
+        if unknown > 0 {
+            let shaft_ok = self.query_shaft(&vpl);
+            // An empty shaft: every remaining ray is visible.
+            if !(shaft_ok && self.shaft.planes.is_empty()) {
+                self.resolve_rays(shaft_ok, fan.as_ref(), &vpl);
+            }
+        }
+        self.tally(&vpl);
+    }
+
+    /// Which samples face the VPL and it them ([`Coupling::facing`]),
+    /// column by column and without branches (so that it vectorises), then
+    /// gathered into the pair's rays.
+    fn find_facing(&mut self, vpl: &Target) {
+        let (pv, nv) = (vpl.pos, vpl.normal);
+        self.facing.clear();
+        self.facing
+            .extend(self.cell.cols.iter().map(|&(px, py, pz, nx, ny, nz)| {
+                Coupling::new(Vec3::new(px, py, pz), Vec3::new(nx, ny, nz), pv, nv).facing()
+            }));
+        self.rays.samples.clear();
+        self.rays.samples.extend(
+            self.facing
+                .iter()
+                .enumerate()
+                .filter(|&(_, &f)| f)
+                .map(|(i, _)| i as u32),
+        );
+    }
+
+    /// Step 1: the cell's recent occluders, tried on the first ray, and on
+    /// all of them only if they block that one (a cheap bet that costs a
+    /// visible pair at most a few triangle tests). Returns how many rays
+    /// they blocked.
+    fn try_recent_occluders(&mut self, fan: Option<&Fan>, vpl: &Target) -> usize {
+        let pts = &self.cell.pts;
+        let mut found = 0;
+        for r in 0..self.rays.len() {
+            let hit = match (self.fan_rays[r].as_ref(), fan) {
+                // A fan ray's segment exists, so it is counted alike.
+                (Some(fr), Some(fan)) => {
+                    self.out.tri_tests += self.cache.len() as u64;
+                    let seg = &mut || self.rays.segment(r, pts, vpl);
+                    self.cache.blocks_fan(fr, fan, self.pair, self.tris, seg)
+                }
+                _ => {
+                    let Some(sg) = self.rays.segment(r, pts, vpl) else {
+                        continue;
+                    };
+                    self.out.tri_tests += self.cache.len() as u64;
+                    self.cache.blocks(&sg, self.tris)
+                }
+            };
+            if hit {
+                self.blocked[r] = true;
+                found += 1;
+            } else if r == 0 {
+                break;
+            }
+        }
+        found
+    }
+
+    /// Step 2: one shaft query for the pair's remaining rays, unless this
+    /// cell's recent shafts were all crowded (retrying every 16th time).
+    /// Returns whether the shaft holds every triangle that may block them
+    /// (then in `self.shaft.planes`).
+    fn query_shaft(&mut self, vpl: &Target) -> bool {
+        let s = &mut self.shaft;
+        let try_shaft = s.crowded < 4 || s.crowded.is_multiple_of(16);
+        let Some(q) = self.inputs.shaft.filter(|_| try_shaft) else {
+            s.crowded += 1;
+            return false;
+        };
+        let cell = self.cell;
+        let margin = 4.0 * (cell.err + vpl.err.max_element()) + cell.radius * 1e-4;
+        let radius = cell.radius + margin;
+        let ok = q.collect_with(
+            cell.ssp,
+            vpl.pos,
+            radius,
+            SHAFT_LIMIT,
+            &mut s.cands,
+            &mut s.stack,
+        );
+        if ok {
+            // Triangles behind or on the VPL's plane cannot block a ray
+            // that arrives at it from the front.
+            let tris = self.tris;
+            s.cands
+                .retain(|&t| !behind_or_on(&tris[t as usize], vpl.pos, vpl.normal));
+            s.planes.clear();
+            s.planes
+                .extend(s.cands.iter().map(|&t| Plane::of(t, &tris[t as usize])));
+            s.fan_tris.clear();
+            s.fan_tris.resize(s.planes.len(), Lazy::NotBuilt);
+            self.out.shaft_queries += 1;
+            s.crowded = 0;
+        } else {
+            self.out.shaft_overflows += 1;
+            s.crowded += 1;
+        }
+        ok
+    }
+
+    /// Step 3: every ray not yet found blocked, against the shaft's
+    /// triangles where `shaft_ok`, else through the BVH; a ray's occluder
+    /// becomes the cell's most recent one.
+    fn resolve_rays(&mut self, shaft_ok: bool, fan: Option<&Fan>, vpl: &Target) {
+        for r in 0..self.rays.len() {
+            if self.blocked[r] {
+                continue;
+            }
+            let hit = if shaft_ok {
+                self.shaft_occluder(r, fan, vpl)
+            } else {
+                self.traced_occluder(r, fan, vpl)
+            };
+            if let Some(t) = hit {
+                self.blocked[r] = true;
+                if !self.brute_force {
+                    let cell = self.cell;
+                    self.cache
+                        .insert(t, &self.tris[t as usize], &cell.ball, &cell.origins);
+                }
+            }
+        }
+    }
+
+    /// The first of the shaft's triangles that blocks ray `r`.
+    #[inline]
+    fn shaft_occluder(&mut self, r: usize, fan: Option<&Fan>, vpl: &Target) -> Option<u32> {
+        let pts = &self.cell.pts;
+        let x = &pts[self.rays.samples[r] as usize];
+        let x64 = x.point.p.as_dvec3();
+        let fan_ray = self.fan_rays[r].as_ref();
+        for (pl, ft) in self.shaft.planes.iter().zip(self.shaft.fan_tris.iter_mut()) {
+            // A ray whose ends stay clearly on one side of the triangle's
+            // plane cannot cross it (the margin covers the ends' offsets); a
+            // triangle behind or on the sample's tangent plane cannot block
+            // a ray that leaves the point to the front.
+            let tri = &self.tris[pl.tri as usize];
+            if pl.one_side(x64, vpl.pos64, vpl.scale) || behind_or_on(tri, x.point.p, x.normal) {
+                continue;
+            }
+            let hit = match (fan_ray, fan) {
+                (Some(fr), Some(fan)) => {
+                    self.out.tri_tests += 1;
+                    match ft.get_or_build(|| fan.triangle(tri)) {
+                        Some(f) => f.blocks(fr),
+                        None => None,
+                    }
+                    .unwrap_or_else(|| {
+                        self.rays
+                            .segment(r, pts, vpl)
+                            .is_some_and(|sg| sg.blocked_by(tri))
+                    })
+                }
+                _ => {
+                    let Some(sg) = self.rays.segment(r, pts, vpl) else {
+                        break;
+                    };
+                    self.out.tri_tests += 1;
+                    sg.blocked_by(tri)
+                }
+            };
+            if hit {
+                return Some(pl.tri);
+            }
+        }
+        None
+    }
+
+    /// Ray `r` without a shaft: the cell's recent occluders first (the
+    /// occluder of this pair's previous ray likely blocks this one too; a
+    /// hit marks the ray blocked and returns `None`), then the BVH's
+    /// occluder.
+    fn traced_occluder(&mut self, r: usize, fan: Option<&Fan>, vpl: &Target) -> Option<u32> {
+        let pts = &self.cell.pts;
+        if let (Some(fr), Some(fan)) = (self.fan_rays[r].as_ref(), fan) {
+            // A fan ray's segment exists: counted alike.
+            self.out.tri_tests += self.cache.len() as u64;
+            let seg = &mut || self.rays.segment(r, pts, vpl);
+            if self.cache.blocks_fan(fr, fan, self.pair, self.tris, seg) {
+                self.blocked[r] = true;
+                return None;
+            }
+        }
+        let sg = self.rays.segment(r, pts, vpl)?;
+        if !self.brute_force && self.fan_rays[r].is_none() {
+            self.out.tri_tests += self.cache.len() as u64;
+            if self.cache.blocks(&sg, self.tris) {
+                self.blocked[r] = true;
+                return None;
+            }
+        }
+        self.out.traversals += 1;
+        self.inputs.tracer.occluder(&sg)
+    }
+
+    /// Files the VPL by its rays' verdicts: fully visible (with its expected
+    /// contribution, the mean over all the cell's samples of the clamped
+    /// `luminance(flux) * G`), partly visible (with the visible fraction),
+    /// or invisible.
+    fn tally(&mut self, vpl: &Target) {
+        let pts = &self.cell.pts;
+        let dmin2 = self.inputs.dmin2;
+        let facing = self.rays.len() as u32;
+        let mut visible = 0u32;
+        let mut e = 0.0f32;
+        let lum = luminance(vpl.flux);
+        for (r, &i) in self.rays.samples.iter().enumerate() {
+            if self.blocked[r] {
+                continue;
+            }
+            let x = &pts[i as usize];
+            visible += 1;
+            let c = Coupling::new(x.point.p, x.normal, vpl.pos, vpl.normal);
+            e += lum * c.cos_x * c.cos_v / c.clamped_den(dmin2);
+        }
+        if visible == 0 {
+            self.out.occluded += 1;
+        } else if visible == facing {
+            self.out.full += 1;
+            let e = e / self.cell.k;
+            let e = if e.is_finite() { e } else { 0.0 };
+            self.out.full_set.push((vpl.index, e));
+        } else {
+            self.out.partial += 1;
+            self.out.partial_set.push(CellEntry {
+                vpl: vpl.index,
+                value: visible as f32 / facing as f32,
+            });
+        }
+    }
+}

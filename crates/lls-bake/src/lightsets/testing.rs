@@ -1,0 +1,44 @@
+//! Random inputs for the light-set modules' tests, from the project's
+//! counter-based generator.
+
+use glam::Vec3;
+use lls_core::records::{VPL_ON_REFLECTOR, Vpl};
+use lls_core::sampling::{Rng, uniform_sphere};
+
+/// The generator of test `seed` (its own stream, far from the bake's).
+pub fn rng(seed: u64) -> Rng {
+    Rng::new(seed, 0x7e57, 0)
+}
+
+/// Uniform in `[lo, hi)`.
+pub fn uniform(r: &mut Rng, lo: f32, hi: f32) -> f32 {
+    lo + (hi - lo) * r.next_f32()
+}
+
+/// Uniform in the cube `[-scale, scale)^3`.
+pub fn point(r: &mut Rng, scale: f32) -> Vec3 {
+    Vec3::new(
+        uniform(r, -scale, scale),
+        uniform(r, -scale, scale),
+        uniform(r, -scale, scale),
+    )
+}
+
+/// A uniform unit vector.
+pub fn direction(r: &mut Rng) -> Vec3 {
+    uniform_sphere(r.next_f32(), r.next_f32())
+}
+
+/// A VPL at a uniform point of the cube `[-scale, scale)^3`, with a uniform
+/// normal and an error bound of the size of a few ulps of `scale`.
+pub fn random_vpl(r: &mut Rng, scale: f32) -> Vpl {
+    let pos = point(r, scale);
+    Vpl {
+        pos: pos.to_array(),
+        pos_err: Vec3::splat(scale * 1e-6 * r.next_f32()).to_array(),
+        normal: direction(r).to_array(),
+        flux: [1.0; 3],
+        kind: VPL_ON_REFLECTOR,
+        triangle: 0,
+    }
+}
