@@ -237,6 +237,50 @@ pub fn build(
     let mut ssps = ssps;
     let mut ssp_points = ssp_points;
     let mut kd_nodes = kd_nodes;
+    let first_extra = ssps.len();
+    let is_ssp = add_coverage_ssps(&raw, &owner, &rule, &mut ssps, &mut ssp_points);
+    let coverage_cells = (ssps.len() - first_extra) as u64;
+    if coverage_cells > 0 {
+        kd_nodes = build_kdtree(&ssps);
+        let tree = KdTree::new(&kd_nodes, &ssps);
+        owner = raw
+            .par_iter()
+            .zip(&is_ssp)
+            .map(|(s, &own)| {
+                if own {
+                    None
+                } else {
+                    tree.nearest_compatible(s.point.p, s.normal, &rule)
+                }
+            })
+            .collect();
+    }
+    progress.done();
+    let (offsets, samples) = group_by_cell(&raw, &owner, ssps.len());
+    let unassigned = (raw.len() - samples.len()) as u64 - coverage_cells;
+    CellSet {
+        ssps,
+        ssp_points,
+        kd_nodes,
+        rule,
+        offsets,
+        samples,
+        unassigned,
+        coverage_cells,
+        lines: lines_a + lines_b,
+    }
+}
+
+/// Makes extra SSPs of the sample hits `raw` that no cell accepts (`owner`
+/// is `None`), in line order, wherever none of the extra ones accepts them
+/// yet (at most `ssps.len() / 8 + 16`); returns which hits became SSPs.
+fn add_coverage_ssps(
+    raw: &[SidePoint],
+    owner: &[Option<u32>],
+    rule: &CellRule,
+    ssps: &mut Vec<Ssp>,
+    ssp_points: &mut Vec<SidePoint>,
+) -> Vec<bool> {
     let mut is_ssp = vec![false; raw.len()];
     let first_extra = ssps.len();
     let cap = ssps.len() / 8 + 16;
@@ -259,29 +303,22 @@ pub fn build(
             ssp_points.push(*s);
         }
     }
-    let coverage_cells = (ssps.len() - first_extra) as u64;
-    if coverage_cells > 0 {
-        kd_nodes = build_kdtree(&ssps);
-        let tree = KdTree::new(&kd_nodes, &ssps);
-        owner = raw
-            .par_iter()
-            .zip(&is_ssp)
-            .map(|(s, &own)| {
-                if own {
-                    None
-                } else {
-                    tree.nearest_compatible(s.point.p, s.normal, &rule)
-                }
-            })
-            .collect();
-    }
-    progress.done();
-    // Counting sort by cell, keeping line order within a cell.
-    let mut offsets = vec![0u32; ssps.len() + 1];
+    is_ssp
+}
+
+/// The sample hits `raw` grouped by their cell `owner` (of `cells`; `None`:
+/// none): per-cell counts summed into `offsets`, and the hits sorted by
+/// (cell, line index), so that line order is kept within a cell.
+fn group_by_cell(
+    raw: &[SidePoint],
+    owner: &[Option<u32>],
+    cells: usize,
+) -> (Vec<u32>, Vec<SidePoint>) {
+    let mut offsets = vec![0u32; cells + 1];
     for c in owner.iter().flatten() {
         offsets[*c as usize + 1] += 1;
     }
-    for c in 0..ssps.len() {
+    for c in 0..cells {
         offsets[c + 1] += offsets[c];
     }
     let mut order: Vec<(u32, usize)> = owner
@@ -290,17 +327,6 @@ pub fn build(
         .filter_map(|(i, o)| o.map(|c| (c, i)))
         .collect();
     order.sort_unstable();
-    let samples: Vec<SidePoint> = order.iter().map(|&(_, i)| raw[i]).collect();
-    let unassigned = (raw.len() - samples.len()) as u64 - coverage_cells;
-    CellSet {
-        ssps,
-        ssp_points,
-        kd_nodes,
-        rule,
-        offsets,
-        samples,
-        unassigned,
-        coverage_cells,
-        lines: lines_a + lines_b,
-    }
+    let samples = order.iter().map(|&(_, i)| raw[i]).collect();
+    (offsets, samples)
 }

@@ -131,10 +131,14 @@ pub struct CellInfo {
 pub struct CellEntry {
     /// Index into the VPL array.
     pub vpl: u32,
-    /// For a fully visible VPL: the inclusive cumulative share of
-    /// `full_total` up to and including this entry (the importance table;
-    /// the last fully visible entry of a cell has 1). For a partly visible
-    /// VPL: the fraction of the cell's sample points that see it.
+    /// For a fully visible VPL: the importance table, the inclusive CDF up
+    /// to and including this entry over the weights `E_i + 0.01 * mean(E)`,
+    /// where `E_i` are the cell's fully visible entries' expected
+    /// contributions (summing to `full_total`), or over equal weights where
+    /// `mean(E)` is 0; accumulated in f64, and exactly 1 at the cell's last
+    /// fully visible entry. For a partly visible VPL: the fraction of the
+    /// cell's facing sample points that see it (0 for one added by
+    /// dilation, 1 for one demoted by it).
     pub value: f32,
 }
 

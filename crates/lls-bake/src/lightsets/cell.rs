@@ -337,7 +337,10 @@ impl<'a> CellClassifier<'a> {
             center: center.as_dvec3(),
             radius: f64::from(cl.radius),
         };
-        if self.cache.blocks_balls(&self.cell.ball, &ball, self.cell.scale) {
+        if self
+            .cache
+            .blocks_balls(&self.cell.ball, &ball, self.cell.scale)
+        {
             self.out.occluded += n;
             self.out.cluster_blocks += 1;
             return true;
@@ -412,7 +415,7 @@ impl<'a> CellClassifier<'a> {
         );
     }
 
-    /// Step 1: the cell's recent occluders, tried on the first ray, and on
+    /// The cell's recent occluders, tried on the first ray, and on
     /// all of them only if they block that one (a cheap bet that costs a
     /// visible pair at most a few triangle tests). Returns how many rays
     /// they blocked.
@@ -445,7 +448,7 @@ impl<'a> CellClassifier<'a> {
         found
     }
 
-    /// Step 2: one shaft query for the pair's remaining rays, unless this
+    /// One shaft query for the pair's remaining rays, unless this
     /// cell's recent shafts were all crowded (retrying every 16th time).
     /// Returns whether the shaft holds every triangle that may block them
     /// (then in `self.shaft.planes`).
@@ -487,7 +490,7 @@ impl<'a> CellClassifier<'a> {
         ok
     }
 
-    /// Step 3: every ray not yet found blocked, against the shaft's
+    /// Every ray not yet found blocked, against the shaft's
     /// triangles where `shaft_ok`, else through the BVH; a ray's occluder
     /// becomes the cell's most recent one.
     fn resolve_rays(&mut self, shaft_ok: bool, fan: Option<&Fan>, vpl: &Target) {
@@ -616,5 +619,209 @@ impl<'a> CellClassifier<'a> {
                 value: visible as f32 / facing as f32,
             });
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lightsets::order::{clusters, spatial_order};
+    use crate::lightsets::testing::{direction, rng, uniform};
+    use lls_core::bvh::build_bvh;
+    use lls_core::ray::SurfacePoint;
+    use lls_core::records::Ssp;
+
+    /// A floor (z = 0, seen from above) under a roof over its half x < 0
+    /// (z = 2, one triangle).
+    fn scene() -> Vec<Triangle> {
+        vec![
+            Triangle {
+                v: [[-5.0, -5.0, 0.0], [5.0, -5.0, 0.0], [5.0, 5.0, 0.0]],
+            },
+            Triangle {
+                v: [[-5.0, -5.0, 0.0], [5.0, 5.0, 0.0], [-5.0, 5.0, 0.0]],
+            },
+            Triangle {
+                v: [[0.0, -20.0, 2.0], [0.0, 20.0, 2.0], [-20.0, 0.0, 2.0]],
+            },
+        ]
+    }
+
+    fn floor_point(x: f32, y: f32) -> SidePoint {
+        SidePoint {
+            point: SurfacePoint {
+                p: Vec3::new(x, y, 0.0),
+                p_err: Vec3::splat(1e-6),
+                ng: Vec3::Z,
+                triangle: 0,
+            },
+            normal: Vec3::Z,
+        }
+    }
+
+    /// One cell on the floor: its SSP at (0.25, 0) and samples across the
+    /// roof's edge.
+    fn cell_set() -> CellSet {
+        let samples: Vec<SidePoint> = [(-1.0, 0.0), (-0.5, 0.3), (0.5, -0.2), (1.0, 0.1)]
+            .map(|(x, y)| floor_point(x, y))
+            .to_vec();
+        let ssps = vec![Ssp {
+            pos: [0.25, 0.0, 0.0],
+            normal: [0.0, 0.0, 1.0],
+            triangle: 0,
+            cell: 0,
+        }];
+        CellSet {
+            kd_nodes: lls_core::cells::build_kdtree(&ssps),
+            ssps,
+            ssp_points: vec![floor_point(0.25, 0.0)],
+            rule: lls_core::cells::CellRule {
+                normal_cos: 0.8,
+                plane_slope: 0.5,
+                max_dist: 4.0,
+            },
+            offsets: vec![0, samples.len() as u32],
+            samples,
+            unassigned: 0,
+            coverage_cells: 0,
+            lines: 0,
+        }
+    }
+
+    fn vpl(pos: Vec3, normal: Vec3, flux: f32) -> Vpl {
+        Vpl {
+            pos: pos.to_array(),
+            pos_err: [1e-6; 3],
+            normal: normal.to_array(),
+            flux: [flux; 3],
+            ..Vpl::default()
+        }
+    }
+
+    /// The cell classified with and without acceleration.
+    fn classify_both(tris: &[Triangle], vpls: &[Vpl], cells: &CellSet) -> [CellResult; 2] {
+        let bvh = build_bvh(tris);
+        let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, tris).unwrap();
+        let shaft = ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, tris);
+        let clusters = clusters(vpls);
+        [Some(&shaft), None].map(|shaft| {
+            let inputs = Inputs {
+                tracer: &tracer,
+                shaft,
+                vpls,
+                clusters: &clusters,
+                cells,
+                dmin2: 0.01,
+                min_samples: 4,
+            };
+            classify_cell(&inputs, 0)
+        })
+    }
+
+    #[test]
+    fn a_cell_files_each_vpl_by_its_rays() {
+        let tris = scene();
+        let cells = cell_set();
+        // Flux tells the VPLs apart after sorting.
+        let given = [
+            vpl(Vec3::new(0.0, 0.0, 3.0), -Vec3::Z, 1.0), // rays from x < 0 hit the roof
+            vpl(Vec3::new(4.0, 0.0, 0.5), -Vec3::X, 2.0), // under the roof's height: all see it
+            vpl(Vec3::new(0.0, 0.0, 3.0), Vec3::Z, 3.0),  // faces away
+            vpl(Vec3::new(-3.0, 0.0, 3.0), -Vec3::Z, 4.0), // behind the roof from everywhere
+            vpl(Vec3::new(0.0, 0.0, -1.0), Vec3::Z, 5.0), // under the floor
+        ];
+        let order = spatial_order(&given);
+        let vpls: Vec<Vpl> = order.iter().map(|&i| given[i as usize]).collect();
+        let index = |flux: f32| vpls.iter().position(|v| v.flux[0] == flux).unwrap() as u32;
+        for r in classify_both(&tris, &vpls, &cells) {
+            assert_eq!(r.info.n_samples, 5);
+            assert_eq!(r.info.radius, 1.25);
+            // Fully visible, with the mean clamped contribution over the
+            // five samples.
+            let pts: Vec<SidePoint> = [cells.ssp_points[0]]
+                .into_iter()
+                .chain(cells.samples.iter().copied())
+                .collect();
+            let pv = Vec3::new(4.0, 0.0, 0.5);
+            let e: f32 = pts
+                .iter()
+                .map(|x| {
+                    let w = pv - x.point.p;
+                    let g = w.z * w.x / (w.length_squared() * w.length_squared().max(0.01));
+                    2.0 * g / 5.0
+                })
+                .sum();
+            assert_eq!(r.full_set.len(), 1);
+            assert_eq!(r.full_set[0].0, index(2.0));
+            assert!(
+                (r.full_set[0].1 - e).abs() <= 1e-6 * e,
+                "{:?} vs {e}",
+                r.full_set
+            );
+            // Seen from the SSP and the two samples at x > 0.
+            assert_eq!(
+                r.partial_set,
+                [CellEntry {
+                    vpl: index(1.0),
+                    value: 3.0 / 5.0
+                }]
+            );
+            assert_eq!((r.full, r.partial, r.occluded, r.culled), (1, 1, 1, 2));
+        }
+    }
+
+    #[test]
+    fn acceleration_changes_no_verdict_of_a_cell() {
+        // Many VPLs: anywhere, under the floor (whole clusters culled), high
+        // over the roof (blocked whole by a cached occluder) and over its
+        // edge (partly visible), so that every shortcut is taken.
+        let mut r = rng(20);
+        let tris = scene();
+        let cells = cell_set();
+        let mut at = |x: (f32, f32), y: (f32, f32), z: (f32, f32)| {
+            let p = Vec3::new(
+                uniform(&mut r, x.0, x.1),
+                uniform(&mut r, y.0, y.1),
+                uniform(&mut r, z.0, z.1),
+            );
+            (p, direction(&mut r), uniform(&mut r, 0.5, 1.0))
+        };
+        let given: Vec<Vpl> = (0..800)
+            .map(|i| {
+                let (p, n, flux) = match i % 4 {
+                    0 => at((-4.0, 4.0), (-4.0, 4.0), (-1.0, 4.0)),
+                    1 => at((-4.0, 4.0), (-4.0, 4.0), (-3.0, -1.0)),
+                    2 => at((-4.5, -3.0), (-1.0, 1.0), (3.5, 4.0)),
+                    _ => at((-1.5, 1.5), (-1.0, 1.0), (2.5, 4.0)),
+                };
+                let n = if i % 4 >= 2 { -Vec3::Z } else { n };
+                vpl(p, n, flux)
+            })
+            .collect();
+        let order = spatial_order(&given);
+        let vpls: Vec<Vpl> = order.iter().map(|&i| given[i as usize]).collect();
+        let [fast, brute] = classify_both(&tris, &vpls, &cells);
+        assert_eq!(fast.full_set, brute.full_set);
+        assert_eq!(fast.partial_set, brute.partial_set);
+        assert_eq!((fast.full, fast.partial), (brute.full, brute.partial));
+        assert_eq!(fast.occluded + fast.culled, brute.occluded + brute.culled);
+        assert_eq!(fast.full + fast.partial + fast.occluded + fast.culled, 800);
+        assert!(
+            fast.full > 50 && fast.partial > 50 && fast.occluded > 100,
+            "{:?}",
+            { (fast.full, fast.partial, fast.occluded, fast.culled) }
+        );
+        // The shortcuts were taken, and not by brute force.
+        let shortcuts = (fast.cluster_culls, fast.cluster_blocks, fast.vpl_blocks);
+        assert!(
+            shortcuts.0 > 0 && shortcuts.1 + shortcuts.2 > 0,
+            "{shortcuts:?}"
+        );
+        assert!(fast.shaft_queries > 0 && fast.traversals < brute.traversals);
+        assert_eq!(
+            brute.shaft_queries + brute.cluster_culls + brute.vpl_blocks,
+            0
+        );
+        assert_eq!(brute.traversals, brute.rays);
     }
 }

@@ -205,21 +205,23 @@ mod tests {
     }
 
     fn entries(v: &[(u32, f32)]) -> Vec<CellEntry> {
-        v.iter().map(|&(vpl, value)| CellEntry { vpl, value }).collect()
+        v.iter()
+            .map(|&(vpl, value)| CellEntry { vpl, value })
+            .collect()
     }
 
     #[test]
     fn neighbours_demote_and_add_and_a_lone_cell_keeps_its_sets() {
         let down = [0.0, 0.0, -1.0];
         let vpls = [
-            vpl([0.0, 0.0, 1.0], down),     // 0
-            vpl([0.0, 0.0, 1.0], down),     // 1
-            vpl([0.0, 0.0, 1.0], down),     // 2
-            vpl([0.0, 0.0, 1.0], down),     // 3
-            vpl([0.0, 0.0, 1.0], down),     // 4
-            vpl([0.0, 0.0, 1.0], down),     // 5
-            vpl([0.0, 0.0, 1.0], down),     // 6
-            vpl([0.0, 0.0, 1.0], down),     // 7: faces cell 0
+            vpl([0.0, 0.0, 1.0], down),            // 0
+            vpl([0.0, 0.0, 1.0], down),            // 1
+            vpl([0.0, 0.0, 1.0], down),            // 2
+            vpl([0.0, 0.0, 1.0], down),            // 3
+            vpl([0.0, 0.0, 1.0], down),            // 4
+            vpl([0.0, 0.0, 1.0], down),            // 5
+            vpl([0.0, 0.0, 1.0], down),            // 6
+            vpl([0.0, 0.0, 1.0], down),            // 7: faces cell 0
             vpl([0.0, 0.0, 1.0], [0.0, 0.0, 1.0]), // 8: faces away from the plane
             // 9: lights -x, so only points left of x = -0.05: cell 0's
             // sample at -0.1, not its SSP.

@@ -79,7 +79,10 @@ mod tests {
         assert_eq!(e.len(), 5);
         assert_eq!(e[..3].iter().map(|x| x.vpl).collect::<Vec<_>>(), [2, 5, 9]);
         assert!((f64::from(e[0].value) - w[0] / sum).abs() < 1e-6, "{e:?}");
-        assert!((f64::from(e[1].value) - (w[0] + w[1]) / sum).abs() < 1e-6, "{e:?}");
+        assert!(
+            (f64::from(e[1].value) - (w[0] + w[1]) / sum).abs() < 1e-6,
+            "{e:?}"
+        );
         assert_eq!(e[2].value, 1.0);
         assert_eq!(e[3..], partial);
         assert_eq!((info.n_full, info.n_partial, info.full_total), (3, 2, 4.0));
@@ -119,7 +122,11 @@ mod tests {
             assert_eq!(e[n - 1].value, 1.0, "case {case}");
             let total: f32 = full.iter().map(|f| f.1).sum();
             assert_eq!(info.full_total, total);
-            let floor = if total > 0.0 { 0.01 * f64::from(total) / n as f64 } else { 1.0 };
+            let floor = if total > 0.0 {
+                0.01 * f64::from(total) / n as f64
+            } else {
+                1.0
+            };
             let wsum: f64 = full.iter().map(|f| f64::from(f.1) + floor).sum();
             let mut prev = 0.0f32;
             for (x, f) in e.iter().zip(&full) {

@@ -332,3 +332,280 @@ impl OccluderCache {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lightsets::testing::{direction, point, rng, uniform};
+    use lls_core::ray::{SurfacePoint, intersect_triangle};
+    use lls_core::sampling::Rng;
+
+    fn tri(v: [Vec3; 3]) -> Triangle {
+        Triangle {
+            v: v.map(|p| p.to_array()),
+        }
+    }
+
+    fn surface_point(p: Vec3, n: Vec3) -> SurfacePoint {
+        SurfacePoint {
+            p,
+            p_err: Vec3::ZERO,
+            ng: n,
+            triangle: 0,
+        }
+    }
+
+    /// A point of the ball: mostly on its surface, where the extreme
+    /// segments start.
+    fn in_ball(r: &mut Rng, b: &Ball) -> Vec3 {
+        let s = if r.next_f32() < 0.75 {
+            1.0
+        } else {
+            r.next_f64().cbrt()
+        };
+        (b.center + direction(r).as_dvec3() * (b.radius * s)).as_vec3()
+    }
+
+    /// Largest coordinate magnitude of the balls' points.
+    fn scale(a: &Ball, b: &Ball) -> f64 {
+        (a.center.abs().max_element() + a.radius).max(b.center.abs().max_element() + b.radius)
+    }
+
+    fn blocks(t: &Triangle, a: &Ball, b: &Ball) -> bool {
+        let origins = FanOrigins::new(&[]);
+        Blocker::new(0, t, a, &origins).blocks_balls(a, b, scale(a, b))
+    }
+
+    #[test]
+    fn a_ball_blocker_crosses_every_segment_between_the_balls() {
+        let mut r = rng(10);
+        let mut said_blocks = 0;
+        for case in 0..20_000 {
+            let s = 10f32.powi((r.next_u64() % 5) as i32 - 2);
+            let t = tri([point(&mut r, s), point(&mut r, s), point(&mut r, s)]);
+            // Balls on both sides of the plane, near the triangle: about
+            // half the cases are blocked.
+            let v = t.v.map(Vec3::from);
+            let n = (v[1] - v[0]).cross(v[2] - v[0]).normalize();
+            let centroid = (v[0] + v[1] + v[2]) / 3.0;
+            let mut ball = |side: f32| Ball {
+                center: (centroid
+                    + n * (side * uniform(&mut r, 0.0, 2.0 * s))
+                    + point(&mut r, 0.3 * s))
+                .as_dvec3(),
+                radius: f64::from(uniform(&mut r, 0.0, 0.3 * s)),
+            };
+            let (a, b) = (ball(1.0), ball(-1.0));
+            let (a, b) = if r.next_f32() < 0.5 { (a, b) } else { (b, a) };
+            if !blocks(&t, &a, &b) {
+                continue;
+            }
+            said_blocks += 1;
+            for _ in 0..64 {
+                let (x, y) = (in_ball(&mut r, &a), in_ball(&mut r, &b));
+                let hit = intersect_triangle(&t, x, y - x, 1.0);
+                assert!(
+                    hit.is_some(),
+                    "case {case}: {t:?} misses {x} -> {y} ({a:?}, {b:?})"
+                );
+            }
+        }
+        assert!(said_blocks > 2000, "only {said_blocks} cases blocked");
+    }
+
+    #[test]
+    fn a_ball_blocker_says_blocks_in_clear_cases_only() {
+        // A big triangle in the plane z = 0 around the origin.
+        let t = tri([
+            Vec3::new(-10.0, -10.0, 0.0),
+            Vec3::new(10.0, -10.0, 0.0),
+            Vec3::new(0.0, 10.0, 0.0),
+        ]);
+        let ball = |x: f64, y: f64, z: f64, radius: f64| Ball {
+            center: DVec3::new(x, y, z),
+            radius,
+        };
+        // Small balls on the axis, on either side, either way round.
+        assert!(blocks(
+            &t,
+            &ball(0.0, 0.0, 1.0, 0.1),
+            &ball(0.0, 0.0, -1.0, 0.1)
+        ));
+        assert!(blocks(
+            &t,
+            &ball(0.0, 0.0, -1.0, 0.1),
+            &ball(0.0, 0.0, 1.0, 0.1)
+        ));
+        assert!(blocks(
+            &t,
+            &ball(1.0, 2.0, -5.0, 0.0),
+            &ball(-3.0, 0.0, 3.0, 1.0)
+        ));
+        // The same side; a ball touching the plane; a segment that can pass
+        // an edge; beside the triangle.
+        assert!(!blocks(
+            &t,
+            &ball(0.0, 0.0, 1.0, 0.1),
+            &ball(0.0, 0.0, 2.0, 0.1)
+        ));
+        assert!(!blocks(
+            &t,
+            &ball(0.0, 0.0, 1.0, 1.0),
+            &ball(0.0, 0.0, -1.0, 0.1)
+        ));
+        assert!(!blocks(
+            &t,
+            &ball(0.0, -9.0, 1.0, 1.5),
+            &ball(0.0, -9.0, -1.0, 0.1)
+        ));
+        assert!(!blocks(
+            &t,
+            &ball(30.0, 0.0, 1.0, 0.1),
+            &ball(30.0, 0.0, -1.0, 0.1)
+        ));
+        // A degenerate triangle blocks nothing.
+        let flat = tri([Vec3::ZERO, Vec3::X, Vec3::X * 2.0]);
+        assert!(!blocks(
+            &flat,
+            &ball(0.5, 0.0, 1.0, 0.0),
+            &ball(0.5, 0.0, -1.0, 0.0)
+        ));
+    }
+
+    #[test]
+    fn a_plane_side_test_never_separates_a_crossing_segment() {
+        let mut r = rng(11);
+        let mut separated = 0;
+        for _ in 0..20_000 {
+            let t = tri([point(&mut r, 1.0), point(&mut r, 1.0), point(&mut r, 1.0)]);
+            let (x, y) = (point(&mut r, 2.0), point(&mut r, 2.0));
+            let scale = f64::from(x.abs().max(y.abs()).max_element());
+            if Plane::of(0, &t).one_side(x.as_dvec3(), y.as_dvec3(), scale) {
+                separated += 1;
+                assert!(
+                    intersect_triangle(&t, x, y - x, 1.0).is_none(),
+                    "{t:?} {x} {y}"
+                );
+            }
+        }
+        assert!(separated > 5000, "only {separated}");
+    }
+
+    #[test]
+    fn behind_or_on_is_the_side_of_all_three_vertices() {
+        let t = tri([Vec3::ZERO, Vec3::X, Vec3::Y]);
+        assert!(behind_or_on(&t, Vec3::ZERO, Vec3::Z));
+        assert!(behind_or_on(&t, Vec3::new(0.0, 0.0, -1.0), -Vec3::Z));
+        assert!(!behind_or_on(&t, Vec3::new(0.0, 0.0, -1.0), Vec3::Z));
+        assert!(!behind_or_on(&t, Vec3::new(0.5, 0.0, 0.0), Vec3::X));
+    }
+
+    /// Triangle `i` sits in the plane z = 0 around x = 10 i; [`segment`]`(i)`
+    /// crosses it and no other.
+    fn row_of_triangles(n: u32) -> Vec<Triangle> {
+        (0..n)
+            .map(|i| {
+                let x = 10.0 * i as f32;
+                tri([
+                    Vec3::new(x - 1.0, -1.0, 0.0),
+                    Vec3::new(x + 1.0, -1.0, 0.0),
+                    Vec3::new(x, 1.0, 0.0),
+                ])
+            })
+            .collect()
+    }
+
+    fn segment(i: u32) -> Segment {
+        let x = 10.0 * i as f32;
+        let from = surface_point(Vec3::new(x, 0.0, -1.0), Vec3::Z);
+        Segment::between(&from, Vec3::new(x, 0.0, 1.0), Vec3::ZERO, -Vec3::Z).unwrap()
+    }
+
+    #[test]
+    fn the_occluder_cache_keeps_the_most_recent_and_evicts_the_least() {
+        let tris = row_of_triangles(12);
+        let cell = Ball {
+            center: DVec3::new(10.0, 0.0, -1.0),
+            radius: 0.01,
+        };
+        let origins = FanOrigins::new(&[surface_point(Vec3::new(10.0, 0.0, -1.0), Vec3::Z)]);
+        let mut cache = OccluderCache::default();
+        assert!(cache.is_empty());
+        for t in 0..8 {
+            cache.insert(t, &tris[t as usize], &cell, &origins);
+        }
+        assert_eq!(cache.recent(), [7, 6, 5, 4, 3, 2, 1, 0]);
+        assert_eq!(cache.len(), RAY_CACHE);
+        // Full: the least recent makes room.
+        cache.insert(8, &tris[8], &cell, &origins);
+        assert_eq!(cache.recent(), [8, 7, 6, 5, 4, 3, 2, 1]);
+        // Known: moved to the front, not added twice.
+        cache.insert(3, &tris[3], &cell, &origins);
+        assert_eq!(cache.recent(), [3, 8, 7, 6, 5, 4, 2, 1]);
+        // A ray blocked by one of the first RAY_CACHE: found, and moved.
+        assert!(cache.blocks(&segment(7), &tris));
+        assert_eq!(cache.recent(), [7, 3, 8, 6, 5, 4, 2, 1]);
+        // One beyond them, or not cached: not found, nothing moves.
+        assert!(!cache.blocks(&segment(4), &tris));
+        assert!(!cache.blocks(&segment(11), &tris));
+        assert_eq!(cache.recent(), [7, 3, 8, 6, 5, 4, 2, 1]);
+        // Balls are tried against all of them: only triangle 1 blocks the
+        // cell's ball (at x = 10, z = -1) from one at x = 10, z = 1.
+        let b = Ball {
+            center: DVec3::new(10.0, 0.0, 1.0),
+            radius: 0.01,
+        };
+        assert!(cache.blocks_balls(&cell, &b, 10.0));
+        assert_eq!(cache.recent(), [1, 7, 3, 8, 6, 5, 4, 2]);
+        // The next eviction takes the least recent, 2, not the oldest.
+        cache.insert(9, &tris[9], &cell, &origins);
+        assert_eq!(cache.recent(), [9, 1, 7, 3, 8, 6, 5, 4]);
+        assert_eq!(cache.slots.len(), OCCLUDER_CACHE);
+    }
+
+    #[test]
+    fn the_fan_test_of_the_cache_agrees_with_the_segment_test() {
+        // Rays from a few origins toward one apex, against a cache of
+        // random triangles: the same verdicts and the same order after.
+        let mut r = rng(12);
+        let pts: Vec<SurfacePoint> = (0..16)
+            .map(|_| surface_point(point(&mut r, 0.2), Vec3::Z))
+            .collect();
+        let origins = FanOrigins::new(&pts);
+        let cell = Ball {
+            center: pts[0].p.as_dvec3(),
+            radius: 1.0,
+        };
+        let tris: Vec<Triangle> = (0..40)
+            .map(|_| {
+                let c = point(&mut r, 1.0) + Vec3::new(0.0, 0.0, 2.0);
+                tri([
+                    c + point(&mut r, 0.6),
+                    c + point(&mut r, 0.6),
+                    c + point(&mut r, 0.6),
+                ])
+            })
+            .collect();
+        let (mut by_seg, mut by_fan) = (OccluderCache::default(), OccluderCache::default());
+        let mut hits = 0;
+        for pair in 1..200u64 {
+            let t = (r.next_u64() % 40) as u32;
+            by_seg.insert(t, &tris[t as usize], &cell, &origins);
+            by_fan.insert(t, &tris[t as usize], &cell, &origins);
+            let apex = point(&mut r, 1.0) + Vec3::new(0.0, 0.0, 4.0);
+            let fan = Fan::new(&origins, apex, Vec3::ZERO, -Vec3::Z);
+            for (i, p) in pts.iter().enumerate() {
+                let seg = Segment::between(p, apex, Vec3::ZERO, -Vec3::Z);
+                let a = seg.is_some_and(|s| by_seg.blocks(&s, &tris));
+                let b = match fan.ray(i) {
+                    Some(ray) => by_fan.blocks_fan(&ray, &fan, pair, &tris, &mut || seg),
+                    None => seg.is_some_and(|s| by_fan.blocks(&s, &tris)),
+                };
+                assert_eq!(a, b, "pair {pair} ray {i}");
+                assert_eq!(by_seg.recent(), by_fan.recent());
+                hits += usize::from(a);
+            }
+        }
+        assert!(hits > 100, "only {hits} rays blocked");
+    }
+}

@@ -122,7 +122,10 @@ mod tests {
         let order = spatial_order(&vpls);
         let mut seen = order.clone();
         seen.sort_unstable();
-        assert!(seen.iter().copied().eq(0..vpls.len() as u32), "not a permutation");
+        assert!(
+            seen.iter().copied().eq(0..vpls.len() as u32),
+            "not a permutation"
+        );
         // The reference keys, with the same quantisation over the box.
         let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
         for v in &vpls {
@@ -142,7 +145,12 @@ mod tests {
         assert!(in_spatial_order(&sorted));
         assert!(!in_spatial_order(&vpls));
         // Sorted input: the identity.
-        assert!(spatial_order(&sorted).iter().copied().eq(0..vpls.len() as u32));
+        assert!(
+            spatial_order(&sorted)
+                .iter()
+                .copied()
+                .eq(0..vpls.len() as u32)
+        );
     }
 
     #[test]
@@ -150,12 +158,13 @@ mod tests {
         // Corner (x, y, z) of the unit cube is number x + 2 y + 4 z on the
         // curve; given in reverse, with a duplicate of the first corner.
         let mut r = rng(2);
-        let corner = |i: u32| {
+        let mut corner = |i: u32| {
             let mut v = random_vpl(&mut r, 1.0);
             v.pos = [(i & 1) as f32, ((i >> 1) & 1) as f32, (i >> 2) as f32];
             v
         };
-        let vpls: Vec<Vpl> = (0..8).rev().map(corner).chain([corner(0)]).collect();
+        let mut vpls: Vec<Vpl> = (0..8).rev().map(&mut corner).collect();
+        vpls.push(corner(0));
         // Ties keep the input order.
         assert_eq!(spatial_order(&vpls), [7, 8, 6, 5, 4, 3, 2, 1, 0]);
     }
@@ -163,7 +172,13 @@ mod tests {
     #[test]
     fn clusters_cover_the_vpls_in_runs_and_contain_them() {
         let mut r = rng(3);
-        for (n, scale) in [(1, 1.0), (16, 1e-3), (17, 1.0), (1000, 100.0), (333, 1e4)] {
+        for (n, scale) in [
+            (1usize, 1.0f32),
+            (16, 1e-3),
+            (17, 1.0),
+            (1000, 100.0),
+            (333, 1e4),
+        ] {
             let mut vpls: Vec<Vpl> = (0..n).map(|_| random_vpl(&mut r, scale)).collect();
             for v in vpls.iter_mut().step_by(3) {
                 v.pos_err = [0.0; 3]; // the radius must hold the point itself
@@ -182,7 +197,11 @@ mod tests {
                     // The VPL and its error box, in exact arithmetic.
                     let err = Vec3::from(v.pos_err).as_dvec3().length();
                     let d = (Vec3::from(v.pos).as_dvec3() - center).length() + err;
-                    assert!(d <= f64::from(c.radius), "{d} > {} ({n}, {scale})", c.radius);
+                    assert!(
+                        d <= f64::from(c.radius),
+                        "{d} > {} ({n}, {scale})",
+                        c.radius
+                    );
                 }
             }
             assert_eq!(next as usize, n);
