@@ -659,12 +659,22 @@ mod tests {
         }
     }
 
+    /// A floor point whose side normal leans toward +x (as if on a bump),
+    /// so that it faces away from a VPL high above the roof's edge.
+    fn leaning_point(x: f32, y: f32) -> SidePoint {
+        SidePoint {
+            normal: Vec3::new(0.95, 0.0, 0.3).normalize(),
+            ..floor_point(x, y)
+        }
+    }
+
     /// One cell on the floor: its SSP at (0.25, 0) and samples across the
-    /// roof's edge.
+    /// roof's edge, the last one leaning.
     fn cell_set() -> CellSet {
-        let samples: Vec<SidePoint> = [(-1.0, 0.0), (-0.5, 0.3), (0.5, -0.2), (1.0, 0.1)]
+        let mut samples: Vec<SidePoint> = [(-1.0, 0.0), (-0.5, 0.3), (0.5, -0.2)]
             .map(|(x, y)| floor_point(x, y))
             .to_vec();
+        samples.push(leaning_point(1.0, 0.1));
         let ssps = vec![Ssp {
             pos: [0.25, 0.0, 0.0],
             normal: [0.0, 0.0, 1.0],
@@ -724,7 +734,8 @@ mod tests {
         let cells = cell_set();
         // Flux tells the VPLs apart after sorting.
         let given = [
-            vpl(Vec3::new(0.0, 0.0, 3.0), -Vec3::Z, 1.0), // rays from x < 0 hit the roof
+            // Rays from x < 0 hit the roof; the leaning point faces away.
+            vpl(Vec3::new(0.0, 0.0, 3.0), -Vec3::Z, 1.0),
             vpl(Vec3::new(4.0, 0.0, 0.5), -Vec3::X, 2.0), // under the roof's height: all see it
             vpl(Vec3::new(0.0, 0.0, 3.0), Vec3::Z, 3.0),  // faces away
             vpl(Vec3::new(-3.0, 0.0, 3.0), -Vec3::Z, 4.0), // behind the roof from everywhere
@@ -747,7 +758,8 @@ mod tests {
                 .iter()
                 .map(|x| {
                     let w = pv - x.point.p;
-                    let g = w.z * w.x / (w.length_squared() * w.length_squared().max(0.01));
+                    let g =
+                        x.normal.dot(w) * w.x / (w.length_squared() * w.length_squared().max(0.01));
                     2.0 * g / 5.0
                 })
                 .sum();
@@ -758,14 +770,18 @@ mod tests {
                 "{:?} vs {e}",
                 r.full_set
             );
-            // Seen from the SSP and the two samples at x > 0.
+            // Seen from the SSP and the sample at x = 0.5, of the four
+            // samples that face it.
             assert_eq!(
                 r.partial_set,
                 [CellEntry {
                     vpl: index(1.0),
-                    value: 3.0 / 5.0
+                    value: 2.0 / 4.0
                 }]
             );
+            // Rays from the facing points only (the one behind the roof may
+            // be blocked ball to ball, without rays).
+            assert_eq!(r.rays, 4 + 5 + 4 - 4 * r.vpl_blocks);
             assert_eq!((r.full, r.partial, r.occluded, r.culled), (1, 1, 1, 2));
         }
     }

@@ -476,9 +476,19 @@ mod tests {
     fn a_plane_side_test_never_separates_a_crossing_segment() {
         let mut r = rng(11);
         let mut separated = 0;
-        for _ in 0..20_000 {
+        for case in 0..20_000 {
             let t = tri([point(&mut r, 1.0), point(&mut r, 1.0), point(&mut r, 1.0)]);
-            let (x, y) = (point(&mut r, 2.0), point(&mut r, 2.0));
+            let (x, mut y) = (point(&mut r, 2.0), point(&mut r, 2.0));
+            if case % 2 == 0 {
+                // A segment that ends just across the triangle from `x`,
+                // closer to its plane than the margin.
+                let v = t.v.map(Vec3::from);
+                let n = (v[1] - v[0]).cross(v[2] - v[0]).normalize();
+                let (b1, b2) = (r.next_f32() * 0.5, r.next_f32() * 0.5);
+                let on = v[0] + (v[1] - v[0]) * b1 + (v[2] - v[0]) * b2;
+                let side = n.dot(x - v[0]).signum();
+                y = on - n * (side * 1e-6);
+            }
             let scale = f64::from(x.abs().max(y.abs()).max_element());
             if Plane::of(0, &t).one_side(x.as_dvec3(), y.as_dvec3(), scale) {
                 separated += 1;
