@@ -2,10 +2,11 @@
 //!
 //! Bake time depends on the cells' size (a bigger cell's shafts are more
 //! crowded), so a bake with fewer cells is not a faithful small copy of a
-//! big one. This builds the VPLs and *all* the cells of the given
-//! configuration, then classifies only every `STRIDE`-th cell (no
-//! dilation), and prints the time, the counters and a hash of the light
-//! sets (which must not change when the classification is sped up).
+//! big one. This builds the VPLs (as the bake does, in Morton order) and
+//! *all* the cells of the given configuration, then classifies only every
+//! `STRIDE`-th cell (no dilation), and prints the time, the counters and a
+//! hash of the light sets (which must not change when the classification is
+//! sped up).
 //!
 //! `cargo run --release -p lls-bake --example lsbench -- SCENE.obj LIGHT_PATHS CELLS CELL_SAMPLES STRIDE`
 //! (for example `scenes/office-floor/office-floor.obj 4200 150000 25 16`).

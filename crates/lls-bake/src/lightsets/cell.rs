@@ -100,7 +100,7 @@ struct CellPoints {
     /// The sample points' positions and side normals, for the facing test.
     cols: Vec<(f32, f32, f32, f32, f32, f32)>,
     /// Number of sample points (the divisor of expected contributions).
-    k: f32,
+    n_points: f32,
     /// The SSP's position.
     ssp: Vec3,
     /// Largest distance from the SSP to a sample point.
@@ -151,7 +151,7 @@ impl CellPoints {
         };
         let origins = FanOrigins::new(pts.iter().map(|x| &x.point));
         CellPoints {
-            k: pts.len() as f32,
+            n_points: pts.len() as f32,
             pts,
             cols,
             ssp,
@@ -609,7 +609,7 @@ impl<'a> CellClassifier<'a> {
             self.out.occluded += 1;
         } else if visible == facing {
             self.out.full += 1;
-            let e = e / self.cell.k;
+            let e = e / self.cell.n_points;
             let e = if e.is_finite() { e } else { 0.0 };
             self.out.full_set.push((vpl.index, e));
         } else {
