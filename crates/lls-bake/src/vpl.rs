@@ -290,6 +290,8 @@ mod tests {
         let a = generate(&scene, &emitters, &tracer, &p1, &crate::progress::Silent);
         let b = generate(&scene, &emitters, &tracer, &p1, &crate::progress::Silent);
         assert_eq!(a, b);
+        // In the order the light-set classification relies on.
+        assert!(lightsets::in_spatial_order(&a));
         let p2 = BakeParams { seed: 2, ..p1 };
         let c = generate(&scene, &emitters, &tracer, &p2, &crate::progress::Silent);
         assert_ne!(a, c);
