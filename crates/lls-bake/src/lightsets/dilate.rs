@@ -9,7 +9,8 @@ use lls_core::light::Coupling;
 use lls_core::records::{CellEntry, Vpl};
 use rayon::prelude::*;
 
-/// Neighbours consulted by [`dilate`].
+/// Neighbours whose sets widen each cell's (the dilation of
+/// [`super::classify`]).
 pub const NEIGHBOURS: usize = 6;
 
 /// A cell's sets after [`dilate`].

@@ -18,6 +18,12 @@
 //! `E_i + 0.01 * mean(E)`: the small uniform share keeps every fully visible
 //! VPL's probability above zero, so sampling stays unbiased even where the
 //! samples under-estimate a VPL.
+//!
+//! Here: [`classify`], the whole phase. Its parts: `cell` classifies one
+//! cell (and finds the verdicts fast), `occluders` holds what a cell knows
+//! of its occluders, `order` the VPLs' Morton order and clusters, `dilate`
+//! widens the sets by the neighbours', `entries` builds a cell's stored
+//! entries.
 
 mod cell;
 mod dilate;
