@@ -37,6 +37,9 @@ fn bake_cornell(dir: &std::path::Path, name: &str, extra: &[&str]) -> std::path:
 
 /// Renders `cache` with `camera` in lls and all-vpls mode (with `extra`
 /// flags), returning both images and both stats objects, lls first.
+/// Renders `lls` and `all-vpls` from one cache: the VPL sums alone (no
+/// compensation gather rays, whose sampling differs between the two modes),
+/// so that the two estimate the same sum.
 fn render_lls_and_all(
     d: &std::path::Path,
     cache: &std::path::Path,
@@ -58,6 +61,7 @@ fn render_lls_and_all(
             mode,
             "--stats",
             s(&st),
+            "--no-compensation",
         ];
         args.extend_from_slice(extra);
         ok(&render(&args));

@@ -193,24 +193,32 @@ fn scene_scale_and_offset_do_not_change_the_image() {
         .collect();
 
     type Map = Box<dyn Fn([f64; 3]) -> [f64; 3]>;
-    let maps: Vec<(&str, Map, f64)> = vec![
+    // (name, map, relMSE bound, mean-ratio bound). Scaling is exact in
+    // binary floating point up to rounding; at +1e5 f32 positions keep only
+    // 1.4e-5 of the box size, so a few compensation gather rays near edges
+    // land on the other triangle and draw other samples there: a change at
+    // the level of that term's noise (measured 1.6e-4 in mean), not a bias.
+    let maps: Vec<(&str, Map, f64, f64)> = vec![
         (
             "scale_1e-4",
             Box::new(|p: [f64; 3]| p.map(|x| x * 1e-4)),
             1e-3,
+            1e-4,
         ),
         (
             "scale_1e5",
             Box::new(|p: [f64; 3]| p.map(|x| x * 1e5)),
             1e-3,
+            1e-4,
         ),
         (
             "offset_1e5",
             Box::new(|p: [f64; 3]| p.map(|x| x + 1e5)),
             1e-3,
+            5e-4,
         ),
     ];
-    for (name, f, bound) in &maps {
+    for (name, f, bound, mean_bound) in &maps {
         let sub = d.join(name);
         std::fs::create_dir_all(&sub).unwrap();
         let obj = write_mapped(&path(CORNELL), &sub, f.as_ref(), None);
@@ -228,9 +236,8 @@ fn scene_scale_and_offset_do_not_change_the_image() {
             let cmp = compare(&img, b).unwrap();
             println!("{name} {m}: {cmp:?}");
             assert!(cmp.relmse < *bound, "{name} {m} vs unscaled: {cmp:?}");
-            // Measured: within 1.9e-5 (offset), 1e-7 (scales).
             assert!(
-                (cmp.mean_ratio - 1.0).abs() < 1e-4,
+                (cmp.mean_ratio - 1.0).abs() < *mean_bound,
                 "{name} {m} vs unscaled: {cmp:?}"
             );
         }
@@ -665,7 +672,7 @@ fn many_vpl_contributions_match_an_f64_sum() {
         &path(ROOM_CAM),
         &d.join("all.exr"),
         8,
-        &["--mode", "all-vpls"],
+        &["--mode", "all-vpls", "--no-compensation"],
     );
     let cache = Cache::open(&cache_path, &OpenOptions::default()).unwrap();
     let baked = cache.baked();

@@ -13,7 +13,7 @@
 
 use lls_bake::cells::CellSet;
 use lls_bake::progress::Silent;
-use lls_bake::{BakeParams, bounding_sphere, cells, lightsets, shaft, vpl};
+use lls_bake::{BakeParams, bounding_sphere, cells, lightsets, vpl};
 use lls_core::bvh::{Tracer, build_bvh};
 use lls_core::obj::load_obj;
 use std::collections::BTreeMap;
@@ -60,9 +60,8 @@ fn main() {
         sub.samples.extend_from_slice(&all.samples[lo..hi]);
         sub.offsets.push(sub.samples.len() as u32);
     }
-    let shaft = shaft::ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles);
     let t = Instant::now();
-    let sets = lightsets::classify(&tracer, Some(&shaft), &vpls, &sub, radius, &params, &Silent);
+    let sets = lightsets::classify(&tracer, &vpls, &sub, radius, &params, &Silent);
     let secs = t.elapsed().as_secs_f64();
     let mut h = DefaultHasher::new();
     for c in &sets.cells {

@@ -26,7 +26,6 @@
 
 pub mod cells;
 pub mod lightsets;
-pub mod shaft;
 pub mod vpl;
 
 use lls_core::baked::{Baked, BakedFrame};
@@ -238,16 +237,7 @@ pub fn bake(
     cellset.add_stats(&mut stats);
 
     let t = Instant::now();
-    let shaft = shaft::ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles);
-    let sets = lightsets::classify(
-        &tracer,
-        (!params.brute_force).then_some(&shaft),
-        &vpls,
-        &cellset,
-        radius,
-        params,
-        progress,
-    );
+    let sets = lightsets::classify(&tracer, &vpls, &cellset, radius, params, progress);
     timings.insert("lightsets", t.elapsed().as_secs_f64());
     sets.add_stats(&mut stats);
 

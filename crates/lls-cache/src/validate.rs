@@ -19,132 +19,161 @@ use crate::{Baked, CacheError};
 /// one length, `ssps`, `kd_nodes`, `cells` another.
 pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError> {
     let v = Validator { path };
-    v.counts(
-        Sec::TriMaterial,
-        c.tri_material.len(),
-        Sec::Triangles,
-        c.triangles.len(),
-    )?;
-    v.counts(Sec::KdNodes, c.kd_nodes.len(), Sec::Ssps, c.ssps.len())?;
-    v.counts(Sec::Cells, c.cells.len(), Sec::Ssps, c.ssps.len())?;
+    v.shapes(c)?;
+    v.geometry(c)?;
+    v.lights(c)?;
+    v.cells(c)
+}
 
-    let n_tri = c.triangles.len();
-    let f = &c.frame;
-    let meta_floats = [
-        f.rule.normal_cos,
-        f.rule.plane_slope,
-        f.rule.max_dist,
-        f.scene_radius,
-    ]
-    .into_iter()
-    .chain(f.scene_center);
-    v.finite(Sec::Meta, 0, meta_floats)?;
-
-    for (i, t) in c.triangles.iter().enumerate() {
-        v.finite(Sec::Triangles, i, t.v.iter().flatten().copied())?;
-    }
-    for (i, &m) in c.tri_material.iter().enumerate() {
-        v.index(
+impl Validator<'_> {
+    /// The cross-array counts and the frame's scalars.
+    fn shapes(&self, c: &Baked) -> Result<(), CacheError> {
+        let v = self;
+        v.counts(
             Sec::TriMaterial,
-            i,
-            "material index",
-            m,
-            Sec::Materials,
-            c.materials.len(),
-        )?;
-    }
-    for (i, m) in c.materials.iter().enumerate() {
-        v.finite(Sec::Materials, i, m.kd.into_iter().chain(m.ke))?;
-    }
-    for (i, &p) in c.bvh_prims.iter().enumerate() {
-        v.index(Sec::BvhPrims, i, "triangle index", p, Sec::Triangles, n_tri)?;
-    }
-    for (i, e) in c.emitters.iter().enumerate() {
-        v.index(
-            Sec::Emitters,
-            i,
-            "triangle index",
-            e.triangle,
+            c.tri_material.len(),
             Sec::Triangles,
-            n_tri,
+            c.triangles.len(),
         )?;
-        v.finite(Sec::Emitters, i, [e.area, e.power, e.cdf])?;
+        v.counts(Sec::KdNodes, c.kd_nodes.len(), Sec::Ssps, c.ssps.len())?;
+        v.counts(Sec::Cells, c.cells.len(), Sec::Ssps, c.ssps.len())?;
+
+        let f = &c.frame;
+        let meta_floats = [
+            f.rule.normal_cos,
+            f.rule.plane_slope,
+            f.rule.max_dist,
+            f.scene_radius,
+        ]
+        .into_iter()
+        .chain(f.scene_center);
+        v.finite(Sec::Meta, 0, meta_floats)
     }
-    for (i, p) in c.vpls.iter().enumerate() {
-        v.index(
-            Sec::Vpls,
-            i,
-            "triangle index",
-            p.triangle,
-            Sec::Triangles,
-            n_tri,
-        )?;
-        let floats = p
-            .pos
-            .into_iter()
-            .chain(p.pos_err)
-            .chain(p.normal)
-            .chain(p.flux);
-        v.finite(Sec::Vpls, i, floats)?;
-        if p.kind != lls_core::records::VPL_ON_LIGHT
-            && p.kind != lls_core::records::VPL_ON_REFLECTOR
-        {
-            return Err(v.bad(Sec::Vpls, i, format!("kind {}, expected 0 or 1", p.kind)));
+
+    /// Triangles, their materials, the BVH's triangle indices, emitters.
+    fn geometry(&self, c: &Baked) -> Result<(), CacheError> {
+        let v = self;
+        let n_tri = c.triangles.len();
+        for (i, t) in c.triangles.iter().enumerate() {
+            v.finite(Sec::Triangles, i, t.v.iter().flatten().copied())?;
         }
-    }
-    for (i, s) in c.ssps.iter().enumerate() {
-        v.index(
-            Sec::Ssps,
-            i,
-            "triangle index",
-            s.triangle,
-            Sec::Triangles,
-            n_tri,
-        )?;
-        v.index(
-            Sec::Ssps,
-            i,
-            "cell index",
-            s.cell,
-            Sec::Cells,
-            c.cells.len(),
-        )?;
-        v.finite(Sec::Ssps, i, s.pos.into_iter().chain(s.normal))?;
-    }
-    for (i, k) in c.kd_nodes.iter().enumerate() {
-        v.index(Sec::KdNodes, i, "ssp index", k.ssp, Sec::Ssps, c.ssps.len())?;
-        if k.axis > 3 {
-            return Err(v.bad(Sec::KdNodes, i, format!("axis {}, expected 0..=3", k.axis)));
+        for (i, &m) in c.tri_material.iter().enumerate() {
+            v.index(
+                Sec::TriMaterial,
+                i,
+                "material index",
+                m,
+                Sec::Materials,
+                c.materials.len(),
+            )?;
         }
-    }
-    let n_entries = c.cell_entries.len() as u64;
-    for (i, cell) in c.cells.iter().enumerate() {
-        let end = u64::from(cell.first) + u64::from(cell.n_full) + u64::from(cell.n_partial);
-        if end > n_entries {
-            return Err(CacheError::IndexOutOfRange {
-                path: path.to_path_buf(),
-                section: Sec::Cells.name(),
-                index: i as u64,
-                field: "entry range end",
-                value: end,
-                target: Sec::CellEntries.name(),
-                limit: n_entries,
-            });
+        for (i, m) in c.materials.iter().enumerate() {
+            v.finite(Sec::Materials, i, m.kd.into_iter().chain(m.ke))?;
         }
-        v.finite(Sec::Cells, i, [cell.full_total, cell.radius])?;
+        for (i, &p) in c.bvh_prims.iter().enumerate() {
+            v.index(Sec::BvhPrims, i, "triangle index", p, Sec::Triangles, n_tri)?;
+        }
+        for (i, e) in c.emitters.iter().enumerate() {
+            v.index(
+                Sec::Emitters,
+                i,
+                "triangle index",
+                e.triangle,
+                Sec::Triangles,
+                n_tri,
+            )?;
+            v.finite(Sec::Emitters, i, [e.area, e.power, e.cdf])?;
+        }
+        Ok(())
     }
-    for (i, e) in c.cell_entries.iter().enumerate() {
-        v.index(
-            Sec::CellEntries,
-            i,
-            "vpl index",
-            e.vpl,
-            Sec::Vpls,
-            c.vpls.len(),
-        )?;
-        v.finite(Sec::CellEntries, i, [e.value])?;
+
+    /// The VPLs: their triangles, finite fields and known kinds.
+    fn lights(&self, c: &Baked) -> Result<(), CacheError> {
+        let v = self;
+        let n_tri = c.triangles.len();
+        for (i, p) in c.vpls.iter().enumerate() {
+            v.index(
+                Sec::Vpls,
+                i,
+                "triangle index",
+                p.triangle,
+                Sec::Triangles,
+                n_tri,
+            )?;
+            let floats = p
+                .pos
+                .into_iter()
+                .chain(p.pos_err)
+                .chain(p.normal)
+                .chain(p.flux);
+            v.finite(Sec::Vpls, i, floats)?;
+            if p.kind != lls_core::records::VPL_ON_LIGHT
+                && p.kind != lls_core::records::VPL_ON_REFLECTOR
+            {
+                return Err(v.bad(Sec::Vpls, i, format!("kind {}, expected 0 or 1", p.kind)));
+            }
+        }
+        Ok(())
     }
-    Ok(())
+
+    /// SSPs, the kd-tree, cell headers and their entries.
+    fn cells(&self, c: &Baked) -> Result<(), CacheError> {
+        let v = self;
+        let n_tri = c.triangles.len();
+        for (i, s) in c.ssps.iter().enumerate() {
+            v.index(
+                Sec::Ssps,
+                i,
+                "triangle index",
+                s.triangle,
+                Sec::Triangles,
+                n_tri,
+            )?;
+            v.index(
+                Sec::Ssps,
+                i,
+                "cell index",
+                s.cell,
+                Sec::Cells,
+                c.cells.len(),
+            )?;
+            v.finite(Sec::Ssps, i, s.pos.into_iter().chain(s.normal))?;
+        }
+        for (i, k) in c.kd_nodes.iter().enumerate() {
+            v.index(Sec::KdNodes, i, "ssp index", k.ssp, Sec::Ssps, c.ssps.len())?;
+            if k.axis > 3 {
+                return Err(v.bad(Sec::KdNodes, i, format!("axis {}, expected 0..=3", k.axis)));
+            }
+        }
+        let n_entries = c.cell_entries.len() as u64;
+        for (i, cell) in c.cells.iter().enumerate() {
+            let end = u64::from(cell.first) + u64::from(cell.n_full) + u64::from(cell.n_partial);
+            if end > n_entries {
+                return Err(CacheError::IndexOutOfRange {
+                    path: self.path.to_path_buf(),
+                    section: Sec::Cells.name(),
+                    index: i as u64,
+                    field: "entry range end",
+                    value: end,
+                    target: Sec::CellEntries.name(),
+                    limit: n_entries,
+                });
+            }
+            v.finite(Sec::Cells, i, [cell.full_total, cell.radius])?;
+        }
+        for (i, e) in c.cell_entries.iter().enumerate() {
+            v.index(
+                Sec::CellEntries,
+                i,
+                "vpl index",
+                e.vpl,
+                Sec::Vpls,
+                c.vpls.len(),
+            )?;
+            v.finite(Sec::CellEntries, i, [e.value])?;
+        }
+        Ok(())
+    }
 }
 
 /// Error builders bound to one file.

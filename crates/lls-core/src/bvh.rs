@@ -703,10 +703,225 @@ impl<'a> Tracer<'a> {
         // Only a corrupted (but index-valid) array can list a triangle twice.
         out.dedup_by(|a, b| a.t == b.t && a.point.triangle == b.point.triangle);
     }
+
+    /// Collects into `out` every triangle whose bounding box comes within
+    /// `radius` (per axis) of the segment `a`-`b`: the capsule query of the
+    /// bake's shafts (every shadow ray from a cell toward one VPL lies in
+    /// the capsule around the segment from the cell's centre to the VPL).
+    /// Conservative: the child boxes are those of [`child_box`], grown by
+    /// the build's undershoot margin as the ray traversal's are, so a
+    /// triangle whose box qualifies is never missed; a few more may come.
+    /// Returns false, with `out` incomplete, as soon as more than `limit`
+    /// are found. `stack` is the caller's scratch (cleared first), so that
+    /// many queries allocate nothing.
+    pub fn triangles_near_segment(
+        &self,
+        a: Vec3,
+        b: Vec3,
+        radius: f32,
+        limit: usize,
+        out: &mut Vec<u32>,
+        stack: &mut Vec<u32>,
+    ) -> bool {
+        out.clear();
+        stack.clear();
+        if self.nodes.is_empty() {
+            return true;
+        }
+        let r = Vec3::splat(radius);
+        let seg = SegmentBox::new(a, b);
+        stack.push(0);
+        while let Some(ni) = stack.pop() {
+            let Some(node) = self.nodes.get(ni as usize) else {
+                continue;
+            };
+            for slot in 0..8 {
+                let meta = node.child_meta[slot];
+                if meta == 0 {
+                    continue;
+                }
+                let (lo, hi) = child_box(node, slot);
+                if !seg.meets_box(lo - r, hi + r) {
+                    continue;
+                }
+                if node.imask & (1 << slot) != 0 {
+                    let rel = (u32::from(node.imask) & ((1u32 << slot) - 1)).count_ones();
+                    stack.push(node.child_base_idx + rel);
+                    continue;
+                }
+                let first = node.primitive_base_idx + u32::from(meta & 0b1_1111);
+                for j in 0..(meta >> 5).count_ones() {
+                    let Some(&t) = self.prim_indices.get((first + j) as usize) else {
+                        continue;
+                    };
+                    let Some(tri) = self.tris.get(t as usize) else {
+                        continue;
+                    };
+                    let v = tri.v.map(Vec3::from);
+                    let (tlo, thi) = (v[0].min(v[1]).min(v[2]), v[0].max(v[1]).max(v[2]));
+                    if seg.meets_box(tlo - r, thi + r) {
+                        out.push(t);
+                        if out.len() > limit {
+                            return false;
+                        }
+                    }
+                }
+            }
+        }
+        true
+    }
+}
+
+/// The world-space box of child `slot` of `node`, conservative: the
+/// quantised bounds `p + e q` grown by [`BUILD_MARGIN_CELLS`] cells (the
+/// build's undershoot, as in [`intersect_node`]) and by the rounding of the
+/// decoding itself (a relative ulp or two of the coordinates).
+#[inline]
+fn child_box(node: &CwBvhNode, slot: usize) -> (Vec3, Vec3) {
+    let p = node.p;
+    let e = Vec3::from(node.compute_extent());
+    let q = |v: &[u8; 8]| f32::from(v[slot]);
+    let qlo = Vec3::new(
+        q(&node.child_min_x),
+        q(&node.child_min_y),
+        q(&node.child_min_z),
+    );
+    let qhi = Vec3::new(
+        q(&node.child_max_x),
+        q(&node.child_max_y),
+        q(&node.child_max_z),
+    );
+    let lo = p + e * (qlo - Vec3::splat(BUILD_MARGIN_CELLS));
+    let hi = p + e * (qhi + Vec3::splat(BUILD_MARGIN_CELLS));
+    let pad = lo.abs().max(hi.abs()) * (4.0 * f32::EPSILON);
+    (lo - pad, hi + pad)
+}
+
+/// A segment `a + t (b - a)`, `t` in `[0, 1]`, with its direction's
+/// reciprocals, for many box tests.
+#[derive(Clone, Copy)]
+struct SegmentBox {
+    origin: Vec3,
+    delta: Vec3,
+    inv: Vec3,
+}
+
+impl SegmentBox {
+    #[inline]
+    fn new(a: Vec3, b: Vec3) -> SegmentBox {
+        let delta = b - a;
+        SegmentBox {
+            origin: a,
+            delta,
+            inv: Vec3::ONE / delta,
+        }
+    }
+
+    /// Does the segment meet the box `[lo, hi]`? An axis-parallel segment
+    /// and NaN are safe: comparisons with NaN fail toward "meets" only
+    /// where the segment lies in the slab; the slab crossings are widened
+    /// by a few ulps, so a touching box is never cut.
+    #[inline]
+    fn meets_box(&self, lo: Vec3, hi: Vec3) -> bool {
+        let (a, d) = (self.origin, self.delta);
+        let mut t0 = 0.0f32;
+        let mut t1 = 1.0f32;
+        for k in 0..3 {
+            if d[k] == 0.0 {
+                if a[k] < lo[k] || a[k] > hi[k] {
+                    return false;
+                }
+                continue;
+            }
+            let inv = self.inv[k];
+            let (mut ta, mut tb) = ((lo[k] - a[k]) * inv, (hi[k] - a[k]) * inv);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            t0 = t0.max(ta - ta.abs() * 1e-6);
+            t1 = t1.min(tb + tb.abs() * 1e-6);
+            if !(t0 <= t1) {
+                return false;
+            }
+        }
+        true
+    }
 }
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn triangles_near_segment_match_brute_force_over_all_triangles() {
+        let mut rng = Rng::new(5, 0, 0);
+        let mut f = || rng.next_f32();
+        let mut tris = Vec::new();
+        for _ in 0..3000 {
+            let c = Vec3::new(f(), f(), f()) * 10.0;
+            let e = Vec3::new(f(), f(), f()) * 0.4;
+            let e2 = Vec3::new(f(), f(), f()) * 0.4;
+            tris.push(to_tri(c, c + e, c + e2));
+        }
+        let bvh = build_bvh(&tris);
+        let t = tracer(&bvh, &tris);
+        let (mut out, mut stack) = (Vec::new(), Vec::new());
+        for _ in 0..300 {
+            let a = Vec3::new(f(), f(), f()) * 10.0;
+            let b = Vec3::new(f(), f(), f()) * 10.0;
+            let r = f() * 0.5;
+            assert!(t.triangles_near_segment(a, b, r, usize::MAX, &mut out, &mut stack));
+            out.sort();
+            let rv = Vec3::splat(r);
+            let seg = SegmentBox::new(a, b);
+            let brute: Vec<u32> = (0..tris.len() as u32)
+                .filter(|&i| {
+                    let v = tris[i as usize].v.map(Vec3::from);
+                    seg.meets_box(v[0].min(v[1]).min(v[2]) - rv, v[0].max(v[1]).max(v[2]) + rv)
+                })
+                .collect();
+            assert_eq!(out, brute);
+        }
+        // Past the limit the query stops and says so.
+        let (a, b) = (Vec3::ZERO, Vec3::splat(10.0));
+        assert!(!t.triangles_near_segment(a, b, 1.0, 3, &mut out, &mut stack));
+        assert_eq!(out.len(), 4);
+    }
+
+    #[test]
+    fn child_boxes_hold_their_triangles_with_the_build_margin() {
+        // Every leaf triangle lies inside its child box as decoded for the
+        // capsule query, on scenes whose quantisation grids differ.
+        let mut rng = Rng::new(9, 0, 0);
+        for scale in [1e-3f32, 1.0, 1e4] {
+            let mut tris = Vec::new();
+            for _ in 0..2000 {
+                let c = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5) * 100.0;
+                let d = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+                let d2 = Vec3::new(d.y, d.z, d.x);
+                tris.push(to_tri(c * scale, (c + d) * scale, (c + d2) * scale));
+            }
+            let bvh = build_bvh(&tris);
+            for node in &bvh.nodes {
+                for slot in 0..8 {
+                    let meta = node.child_meta[slot];
+                    if meta == 0 || node.imask & (1 << slot) != 0 {
+                        continue;
+                    }
+                    let (lo, hi) = child_box(node, slot);
+                    let first = node.primitive_base_idx + u32::from(meta & 0b1_1111);
+                    for j in 0..(meta >> 5).count_ones() {
+                        let t = bvh.prim_indices[(first + j) as usize];
+                        for v in tris[t as usize].v.map(Vec3::from) {
+                            assert!(
+                                v.cmpge(lo).all() && v.cmple(hi).all(),
+                                "scale {scale}: {v} outside {lo}..{hi}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
     use super::*;
     use crate::ray::{intersect_triangle, offset_ray_origin};
     use crate::sampling::Rng;

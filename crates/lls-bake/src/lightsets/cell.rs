@@ -22,7 +22,6 @@ use super::CellResult;
 use super::occluders::{Ball, OccluderCache, Plane, behind_or_on};
 use super::order::Cluster;
 use crate::cells::{CellSet, SidePoint};
-use crate::shaft::ShaftQuery;
 use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
 use lls_core::light::Coupling;
@@ -38,9 +37,9 @@ const SHAFT_LIMIT: usize = 48;
 pub(super) struct Inputs<'a> {
     /// The scene's BVH and triangles.
     pub tracer: &'a Tracer<'a>,
-    /// The shaft query, or `None` for a brute-force bake (every ray traced
-    /// through the BVH, no occluder cache, no cluster culling).
-    pub shaft: Option<&'a ShaftQuery<'a>>,
+    /// Trace every ray through the BVH: no shaft queries, no occluder
+    /// cache, no cluster culling (the same sets, slower; for measurement).
+    pub brute_force: bool,
     /// The VPLs, in Morton order.
     pub vpls: &'a [Vpl],
     /// The VPLs' clusters, in order.
@@ -276,7 +275,7 @@ impl<'a> CellClassifier<'a> {
             inputs,
             cell,
             tris: inputs.tracer.triangles(),
-            brute_force: inputs.shaft.is_none(),
+            brute_force: inputs.brute_force,
             cache: OccluderCache::default(),
             facing: Vec::with_capacity(n),
             rays: PairRays {
@@ -455,14 +454,14 @@ impl<'a> CellClassifier<'a> {
     fn query_shaft(&mut self, vpl: &Target) -> bool {
         let s = &mut self.shaft;
         let try_shaft = s.crowded < 4 || s.crowded.is_multiple_of(16);
-        let Some(q) = self.inputs.shaft.filter(|_| try_shaft) else {
+        if self.inputs.brute_force || !try_shaft {
             s.crowded += 1;
             return false;
-        };
+        }
         let cell = self.cell;
         let margin = 4.0 * (cell.err + vpl.err.max_element()) + cell.radius * 1e-4;
         let radius = cell.radius + margin;
-        let ok = q.collect_with(
+        let ok = self.inputs.tracer.triangles_near_segment(
             cell.ssp,
             vpl.pos,
             radius,
@@ -712,12 +711,11 @@ mod tests {
     fn classify_both(tris: &[Triangle], vpls: &[Vpl], cells: &CellSet) -> [CellResult; 2] {
         let bvh = build_bvh(tris);
         let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, tris).unwrap();
-        let shaft = ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, tris);
         let clusters = clusters(vpls);
-        [Some(&shaft), None].map(|shaft| {
+        [false, true].map(|brute_force| {
             let inputs = Inputs {
                 tracer: &tracer,
-                shaft,
+                brute_force,
                 vpls,
                 clusters: &clusters,
                 cells,

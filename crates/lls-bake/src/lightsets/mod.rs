@@ -37,7 +37,6 @@ pub use dilate::NEIGHBOURS;
 pub use order::{CLUSTER, Cluster, clusters, in_spatial_order, spatial_order};
 
 use crate::cells::CellSet;
-use crate::shaft::ShaftQuery;
 use crate::{BakeParams, Progress};
 use lls_core::bvh::Tracer;
 use lls_core::records::{CellEntry, CellInfo, Vpl};
@@ -173,11 +172,10 @@ impl LightSets {
 /// `vpls` must be in Morton order ([`in_spatial_order`]; the bake's VPLs
 /// are, see [`crate::vpl::generate`]): the cells visit them in that order in
 /// [`Cluster`]s of consecutive ones, and the entries store their indices.
-/// `shaft` is `None` for a brute-force bake (every ray traced through the
-/// BVH); the light sets are the same either way.
+/// With `params.brute_force` every ray is traced through the BVH; the
+/// light sets are the same either way.
 pub fn classify(
     tracer: &Tracer,
-    shaft: Option<&ShaftQuery>,
     vpls: &[Vpl],
     cells: &CellSet,
     scene_radius: f32,
@@ -191,7 +189,7 @@ pub fn classify(
     let clusters = clusters(vpls);
     let inputs = cell::Inputs {
         tracer,
-        shaft,
+        brute_force: params.brute_force,
         vpls,
         clusters: &clusters,
         cells,

@@ -9,7 +9,7 @@
 //! conservative with margins far above the rounding of the ray tests.
 
 use glam::{DVec3, Vec3};
-use lls_core::ray::{Fan, FanBase, FanOrigins, FanRay, FanTriangle, Segment};
+use lls_core::ray::{Fan, FanBase, FanOrigins, FanRay, FanTriangle, SHADOW_EPSILON, Segment};
 use lls_core::records::Triangle;
 
 /// Size of the per-cell occluder cache.
@@ -149,8 +149,9 @@ impl Blocker {
         }
     }
 
-    /// Does the triangle cross every segment from a point of `a` to a point
-    /// of `b`? Conservative: the two balls lie strictly on opposite sides of
+    /// Does the triangle cross every shadow segment from a point of `a` to a
+    /// point of `b` (which stops `SHADOW_EPSILON` of its length short of
+    /// `b`)? Conservative: the two balls lie strictly on opposite sides of
     /// the plane, and the region where such segments can cross it lies
     /// inside the triangle: a segment from `a.center + u` to `b.center + w`
     /// crossing at ratio `l` does so within `(1-l)|u| + l|w|` of the centre
@@ -187,6 +188,12 @@ impl Blocker {
         // Crossing ratio along a -> b for x in a, y in b: fx / (fx + fy).
         let lmin = (fa - ra) / ((fa - ra) + (fb + rb));
         let lmax = (fa + ra) / ((fa + ra) + (fb - rb));
+        // A shadow ray stops short of its VPL by SHADOW_EPSILON of its
+        // length: every crossing must come before that, with the room the
+        // fans leave for rounding.
+        if !(lmax < f64::from(1.0 - SHADOW_EPSILON) - 4e-6) {
+            return false;
+        }
         for l in [lmin, lmax] {
             // Segments with crossing ratio l cross within (1-l) r_a + l r_b
             // of the centre line's point at l; the region is the hull of
@@ -403,7 +410,9 @@ mod tests {
             said_blocks += 1;
             for _ in 0..64 {
                 let (x, y) = (in_ball(&mut r, &a), in_ball(&mut r, &b));
-                let hit = intersect_triangle(&t, x, y - x, 1.0);
+                // The shadow ray's own extent: it stops short of the VPL.
+                let t_max = 1.0 - SHADOW_EPSILON;
+                let hit = intersect_triangle(&t, x, y - x, t_max).filter(|h| h.t < t_max);
                 assert!(
                     hit.is_some(),
                     "case {case}: {t:?} misses {x} -> {y} ({a:?}, {b:?})"
@@ -463,6 +472,24 @@ mod tests {
             &ball(30.0, 0.0, 1.0, 0.1),
             &ball(30.0, 0.0, -1.0, 0.1)
         ));
+        // An occluder just in front of the VPL, closer than the part of the
+        // shadow ray left out at its end (SHADOW_EPSILON of its length):
+        // the rays stop before it, so it blocks none of them.
+        let far = ball(0.0, 0.0, -1000.0, 0.1);
+        let vpl = ball(0.0, 0.0, 0.05, 0.0);
+        assert!(!blocks(&t, &far, &vpl));
+        assert!(
+            intersect_triangle(
+                &t,
+                Vec3::new(0.0, 0.0, -1000.0),
+                Vec3::new(0.0, 0.0, 1000.05),
+                1.0 - SHADOW_EPSILON
+            )
+            .is_none(),
+            "the ray does stop short of the triangle"
+        );
+        // Just beyond that part it blocks again.
+        assert!(blocks(&t, &far, &ball(0.0, 0.0, 0.5, 0.0)));
         // A degenerate triangle blocks nothing.
         let flat = tri([Vec3::ZERO, Vec3::X, Vec3::X * 2.0]);
         assert!(!blocks(
