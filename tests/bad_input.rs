@@ -255,12 +255,12 @@ fn damaged_caches_fail_cleanly() {
     let out = d.join("o.exr");
     let cache = Cache::open(&good, &OpenOptions::default()).unwrap();
     let sections = cache.sections();
-    assert_eq!(sections.len(), 12);
+    assert_eq!(sections.len(), 14);
     drop(cache);
 
     // Truncation at every section boundary, in each section's middle, and
     // at the header's and table's field boundaries.
-    let mut cuts: Vec<(String, usize)> = [8, 12, 32, 56, 63, 64, 65, 64 + 64 * 12 - 1]
+    let mut cuts: Vec<(String, usize)> = [8, 12, 32, 56, 63, 64, 65, 64 + 64 * 14 - 1]
         .iter()
         .map(|&c| (format!("header{c}"), c))
         .collect();
@@ -324,7 +324,7 @@ fn damaged_caches_fail_cleanly() {
     // steps 3 and 6), so the patched file needs no re-sealed checksum to
     // reach that check. A re-sealed newer version is covered by
     // crates/lls-cache/tests/corruption.rs (`version_and_endianness`).
-    for (v, needle) in [(2u32, "newer lls"), (0, "format version 0")] {
+    for (v, needle) in [(3u32, "newer lls"), (1, "format version 1")] {
         let mut b = bytes.clone();
         b[8..12].copy_from_slice(&v.to_le_bytes());
         let p = d.join(format!("v{v}.llsc"));

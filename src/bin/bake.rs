@@ -47,6 +47,11 @@ struct Args {
     /// measurement).
     #[arg(long)]
     brute_force: bool,
+    /// Cut error: each cluster of VPLs a cell's cut sums as one matches its
+    /// VPLs' exact sum to within this share of the cell's total light (0:
+    /// every fully visible VPL summed alone, exact).
+    #[arg(long, default_value_t = BakeParams::default().cut_error)]
+    cut_error: f32,
     /// Keep each cell's sets as its own samples found them, instead of
     /// widening them by its neighbours' (fewer shadow rays in render, more
     /// misclassified VPLs: missing light and leaks).
@@ -90,6 +95,7 @@ fn run() -> Result<()> {
         normal_cos: args.normal_cos,
         seed: args.seed,
         brute_force: args.brute_force,
+        cut_error: args.cut_error,
         dilate: !args.no_dilate,
         ..BakeParams::default()
     };
@@ -111,6 +117,7 @@ fn run() -> Result<()> {
         max_bounces: params.max_bounces,
         cells: params.cells,
         cell_samples: params.cell_samples,
+        cut_error: params.cut_error,
         stats: out.figures.clone(),
     };
     let size = write_cache(&args.output, &meta, &out.baked(&scene))?;
@@ -182,13 +189,20 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
         g("time_write_s"),
         g("time_total_s")
     );
-    use lls_core::records::{CellEntry, CellInfo, KdNode, Ssp};
+    use lls_core::records::{CellInfo, CutEntry, KdNode, PartialEntry, Ssp};
     let per_cell = (size_of::<CellInfo>() + size_of::<Ssp>() + size_of::<KdNode>()) as f64;
-    let set_bytes = g("cell_entries") * size_of::<CellEntry>() as f64 + cells * per_cell;
+    let set_bytes = g("cut_entries") * size_of::<CutEntry>() as f64
+        + g("partial_entries") * size_of::<PartialEntry>() as f64
+        + cells * per_cell;
     println!(
-        "size       {:.2} MiB; light sets {} entries, {:.0} bytes per cell",
+        "sets       cuts of {:.1} nodes per cell for {:.1} fully visible VPLs, {:.1} partly visible VPLs per cell",
+        g("cut_entries") / cells,
+        g("cut_vpls") / cells,
+        g("partial_entries") / cells
+    );
+    println!(
+        "size       {:.2} MiB; light sets {:.0} bytes per cell",
         g("cache_bytes") / (1024.0 * 1024.0),
-        g("cell_entries"),
         set_bytes / cells
     );
 }

@@ -9,8 +9,8 @@ use lls_core::camera::{Camera, CameraDesc};
 use lls_core::image::{Image, compare, compare_blocks};
 use lls_render::walk::CameraPath;
 use lls_render::{
-    Counters, DEFAULT_CLAMP, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_SHADOW_RAYS,
-    DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer,
+    Counters, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_SHADOW_RAYS, DEFAULT_SHADOW_RAYS, Mode,
+    RenderOptions, Renderer,
 };
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -70,9 +70,14 @@ struct Args {
     /// every one). Default: 64 in lls mode, 0 in all-vpls mode.
     #[arg(long)]
     shadow_rays: Option<u32>,
-    /// Singularity clamp, relative to the scene radius (0: off).
-    #[arg(long, default_value_t = DEFAULT_CLAMP)]
-    clamp: f32,
+    /// Singularity clamp distance everywhere, relative to the scene radius
+    /// (0: off). Default: each cell's own clamp distance, which follows the
+    /// density of the VPLs it sees.
+    #[arg(long)]
+    clamp: Option<f32>,
+    /// Factor on the cells' clamp distances (without --clamp).
+    #[arg(long, default_value_t = 1.0)]
+    clamp_scale: f32,
     /// Keep the clamp's bias: no compensation gather rays (classic clamped
     /// instant radiosity, the sketch's behaviour).
     #[arg(long)]
@@ -84,10 +89,7 @@ struct Args {
     /// Expected shadow rays where a compensation gather ray lands (0: all).
     #[arg(long, default_value_t = DEFAULT_GATHER_SHADOW_RAYS)]
     gather_shadow_rays: u32,
-    /// Final gather rays per sample: direct light from the VPLs on lights,
-    /// indirect light gathered from where these rays land (0: none).
-    #[arg(long, default_value_t = 0)]
-    final_gather: u32,
+
     /// Longest path of `--mode path`, in bounces.
     #[arg(long, default_value_t = 1000)]
     max_depth: u32,
@@ -130,8 +132,13 @@ fn run() -> Result<()> {
     if args.spp == 0 {
         bail!("--spp: must be at least 1");
     }
-    if !(args.clamp >= 0.0 && args.clamp.is_finite()) {
+    if let Some(c) = args.clamp
+        && !(c >= 0.0 && c.is_finite())
+    {
         bail!("--clamp: must be finite and >= 0");
+    }
+    if !(args.clamp_scale >= 0.0 && args.clamp_scale.is_finite()) {
+        bail!("--clamp-scale: must be finite and >= 0");
     }
     let mode = match args.mode {
         ModeArg::Lls => Mode::Lls,
@@ -148,11 +155,11 @@ fn run() -> Result<()> {
         seed: args.seed,
         is_samples: args.is_samples,
         clamp: args.clamp,
+        clamp_scale: args.clamp_scale,
         max_depth: args.max_depth,
         compensate: !args.no_compensation,
         gather_is_samples: args.gather_is_samples,
         gather_shadow_rays: args.gather_shadow_rays,
-        final_gather: args.final_gather,
     };
     let reference = match &args.compare {
         Some(p) => Some(Image::read_exr(p)?),
@@ -315,6 +322,7 @@ impl Ctx<'_> {
             "is_samples": self.opts.is_samples,
             "shadow_rays_budget": self.opts.shadow_rays,
             "clamp": self.opts.clamp,
+            "clamp_scale": self.opts.clamp_scale,
             "seconds": self.open_s + render_s,
             "cache_open_seconds": self.open_s,
             "render_seconds": render_s,

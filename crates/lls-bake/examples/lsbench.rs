@@ -67,7 +67,10 @@ fn main() {
     for c in &sets.cells {
         bytemuck::bytes_of(c).hash(&mut h);
     }
-    for e in &sets.entries {
+    for e in &sets.cuts {
+        bytemuck::bytes_of(e).hash(&mut h);
+    }
+    for e in &sets.partials {
         bytemuck::bytes_of(e).hash(&mut h);
     }
     let mut stats = BTreeMap::new();

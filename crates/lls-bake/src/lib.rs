@@ -26,11 +26,13 @@
 
 pub mod cells;
 pub mod lightsets;
+pub mod tree;
 pub mod vpl;
 
 use lls_core::baked::{Baked, BakedFrame};
 use lls_core::bvh::{BvhData, BvhError, Tracer, build_bvh};
-use lls_core::records::{CellEntry, CellInfo, Emitter, KdNode, Ssp, Vpl};
+use lls_core::cells::CELL_REACH;
+use lls_core::records::{CellInfo, CutEntry, Emitter, KdNode, LightNode, PartialEntry, Ssp, Vpl};
 use lls_core::scene::Scene;
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -82,6 +84,10 @@ pub struct BakeParams {
     /// The light sets are the same either way (a test checks it); `true`
     /// only measures the gain.
     pub brute_force: bool,
+    /// The cut error: each node of a cell's cut matches the exact sum of
+    /// its VPLs to within this share of the cell's total at every sample
+    /// point (0: no clusters, every fully visible VPL its own entry).
+    pub cut_error: f32,
     /// Widen each cell's sets by its neighbours' (see
     /// [`lightsets::NEIGHBOURS`]): VPLs a neighbour sees, or does not see
     /// fully, become partly visible, so that a sampling miss costs shadow
@@ -102,9 +108,28 @@ impl Default for BakeParams {
             plane_slope: 0.5,
             max_dist_spacings: 6.0,
             brute_force: false,
+            cut_error: DEFAULT_CUT_ERROR,
             dilate: true,
         }
     }
+}
+
+/// Default [`BakeParams::cut_error`].
+pub const DEFAULT_CUT_ERROR: f32 = 0.05;
+
+/// The median of the cells' clamp distances (the clamp of points no cell
+/// covers), or the largest clamp without cells.
+fn median_clamp(cells: &[CellInfo], radius: f32) -> f32 {
+    let mut c: Vec<f32> = cells
+        .iter()
+        .filter(|c| c.n_samples > 0)
+        .map(|c| c.clamp)
+        .collect();
+    if c.is_empty() {
+        return lightsets::MAX_CLAMP * radius;
+    }
+    let mid = c.len() / 2;
+    *c.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
 /// Why a bake failed.
@@ -147,8 +172,12 @@ pub struct BakeOutput {
     pub kd_nodes: Vec<KdNode>,
     /// One header per cell.
     pub cells: Vec<CellInfo>,
-    /// The cells' local light sets.
-    pub cell_entries: Vec<CellEntry>,
+    /// The light tree over the VPLs.
+    pub light_nodes: Vec<LightNode>,
+    /// The cells' cuts (their fully visible VPLs).
+    pub cell_cuts: Vec<CutEntry>,
+    /// The cells' partly visible VPLs.
+    pub cell_partials: Vec<PartialEntry>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// Summary figures by name: counts and shares, which depend only on the
@@ -171,10 +200,12 @@ impl BakeOutput {
             bvh_prims: &self.bvh.prim_indices,
             emitters: &self.emitters,
             vpls: &self.vpls,
+            light_nodes: &self.light_nodes,
             ssps: &self.ssps,
             kd_nodes: &self.kd_nodes,
             cells: &self.cells,
-            cell_entries: &self.cell_entries,
+            cell_cuts: &self.cell_cuts,
+            cell_partials: &self.cell_partials,
             frame: self.frame,
         }
     }
@@ -247,13 +278,17 @@ pub fn bake(
         vpls,
         ssps: cellset.ssps,
         kd_nodes: cellset.kd_nodes,
-        cells: sets.cells,
-        cell_entries: sets.entries,
         frame: BakedFrame {
             rule: cellset.rule,
+            cell_reach: CELL_REACH,
             scene_center: center.to_array(),
             scene_radius: radius,
+            fallback_clamp: median_clamp(&sets.cells, radius),
         },
+        cells: sets.cells,
+        light_nodes: sets.tree.nodes,
+        cell_cuts: sets.cuts,
+        cell_partials: sets.partials,
         figures: stats,
         timings,
     })
@@ -289,6 +324,9 @@ fn check_params(p: &BakeParams) -> Result<(), BakeError> {
     }
     if !(p.max_dist_spacings > 0.0 && p.max_dist_spacings.is_finite()) {
         return bad("max_dist_spacings", "must be finite and > 0");
+    }
+    if !(p.cut_error >= 0.0 && p.cut_error < 1.0) {
+        return bad("--cut-error", "must be in [0, 1)");
     }
     Ok(())
 }

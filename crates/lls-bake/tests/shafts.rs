@@ -1,6 +1,6 @@
-//! Accelerated visibility (cluster culling, occluder cache, shaft queries)
-//! must give exactly the light sets of a brute-force bake, which traces
-//! every ray through the BVH.
+//! Accelerated visibility (group culling and clearing, occluder cache,
+//! shaft queries) must give exactly the light sets of a brute-force bake,
+//! which traces every ray through the BVH.
 
 use lls_bake::progress::Silent;
 use lls_bake::{BakeParams, bake};
@@ -36,9 +36,13 @@ fn check(scene: &str, params: BakeParams) {
     assert_eq!(b.figures["shaft_queries"], 0.0);
     let mut differ = 0;
     for (i, (ca, cb)) in a.cells.iter().zip(&b.cells).enumerate() {
-        let ea = &a.cell_entries[ca.first as usize..(ca.first + ca.n_full + ca.n_partial) as usize];
-        let eb = &b.cell_entries[cb.first as usize..(cb.first + cb.n_full + cb.n_partial) as usize];
-        if (ca.n_full, ca.n_partial) != (cb.n_full, cb.n_partial) || ea != eb {
+        let sets = |o: &lls_bake::BakeOutput, c: &lls_core::records::CellInfo| {
+            let cut = &o.cell_cuts[c.cut_first as usize..(c.cut_first + c.n_cut) as usize];
+            let part = &o.cell_partials
+                [c.partial_first as usize..(c.partial_first + c.n_partial) as usize];
+            (cut.to_vec(), part.to_vec())
+        };
+        if ca != cb || sets(&a, ca) != sets(&b, cb) {
             differ += 1;
             if differ < 5 {
                 eprintln!("cell {i}: accelerated {ca:?} vs brute force {cb:?}");
@@ -47,7 +51,9 @@ fn check(scene: &str, params: BakeParams) {
     }
     assert_eq!(differ, 0, "{differ} of {} cells differ", a.cells.len());
     assert_eq!(a.cells, b.cells);
-    assert_eq!(a.cell_entries, b.cell_entries);
+    assert_eq!(a.cell_cuts, b.cell_cuts);
+    assert_eq!(a.cell_partials, b.cell_partials);
+    assert_eq!(a.light_nodes, b.light_nodes);
 }
 
 #[test]

@@ -5,7 +5,9 @@
 //! (or of a header / table entry) and every integer is little-endian.
 
 use lls_core::baked::{Baked, BakedFrame};
-use lls_core::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
+use lls_core::records::{
+    CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry, Ssp, Triangle, Vpl,
+};
 use obvhs::cwbvh::node::CwBvhNode;
 use xxhash_rust::xxh3::Xxh3;
 
@@ -80,7 +82,7 @@ pub(crate) mod ent {
 /// its row in `cache-format.md`).
 macro_rules! array_sections {
     ($($variant:ident $field:ident: $ty:ty),* $(,)?) => {
-        /// The sections of format version 1, in the order the writer lays
+        /// The sections of the format, in the order the writer lays
         /// them out.
         #[derive(Clone, Copy, Debug, PartialEq, Eq)]
         pub(crate) enum Sec {
@@ -88,7 +90,7 @@ macro_rules! array_sections {
             $($variant),*
         }
 
-        /// Number of sections in format version 1.
+        /// Number of sections of the format.
         pub(crate) const N_SECTIONS: usize = 1 $(+ { let _ = stringify!($field); 1 })*;
 
         /// Name and element size of each section, indexed by [`Sec`].
@@ -132,10 +134,12 @@ array_sections! {
     BvhPrims bvh_prims: u32,
     Emitters emitters: Emitter,
     Vpls vpls: Vpl,
+    LightNodes light_nodes: LightNode,
     Ssps ssps: Ssp,
     KdNodes kd_nodes: KdNode,
     Cells cells: CellInfo,
-    CellEntries cell_entries: CellEntry,
+    CellCuts cell_cuts: CutEntry,
+    CellPartials cell_partials: PartialEntry,
 }
 
 const _: () = {

@@ -41,7 +41,7 @@ pub use write::write_cache;
 pub use lls_core::baked::{Baked, BakedFrame};
 
 /// The cache format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Where a cache comes from: the program, scene and bake parameters that
 /// made it, and the bake's deterministic summary figures. Stored, together
@@ -65,6 +65,9 @@ pub struct CacheMeta {
     pub cells: u32,
     /// Visibility sample points per cell.
     pub cell_samples: u32,
+    /// The cut error bound the cells' cuts were built with (0: exact, every
+    /// fully visible VPL its own entry).
+    pub cut_error: f32,
     /// Bake summary figures: counts and shares, never timings (a
     /// `BTreeMap`, so the encoding is deterministic).
     pub stats: BTreeMap<String, f64>,

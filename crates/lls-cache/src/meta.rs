@@ -1,9 +1,10 @@
 //! The record of the `meta` section: bincode 2 (standard configuration,
 //! serde) of, in this order, the [`CacheMeta`] fields `producer`,
 //! `scene_name`, `scene_hash`, `seed`, `light_paths`, `max_bounces`,
-//! `cells`, `cell_samples`, then the [`BakedFrame`] (the cell rule's
-//! `normal_cos`, `plane_slope`, `max_dist`, then `scene_center`,
-//! `scene_radius`), then `stats`. `cache-format.md` documents each field.
+//! `cells`, `cell_samples`, `cut_error`, then the [`BakedFrame`] (the cell
+//! rule's `normal_cos`, `plane_slope`, `max_dist`, then `cell_reach`,
+//! `scene_center`, `scene_radius`, `fallback_clamp`), then `stats`.
+//! `cache-format.md` documents each field.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -12,7 +13,7 @@ use crate::format::META_LIMIT;
 use crate::{BakedFrame, CacheError, CacheMeta};
 
 /// The record as it is encoded (borrowed) and decoded (owned).
-type Record<S, M> = (S, S, u64, u64, u64, u32, u32, u32, BakedFrame, M);
+type Record<S, M> = (S, S, u64, u64, u64, u32, u32, u32, f32, BakedFrame, M);
 
 /// Encodes the `meta` section of a cache (`path` names it in errors).
 pub(crate) fn encode(
@@ -30,6 +31,7 @@ pub(crate) fn encode(
         m.max_bounces,
         m.cells,
         m.cell_samples,
+        m.cut_error,
         *frame,
         &m.stats,
     );
@@ -71,6 +73,7 @@ pub(crate) fn decode(path: &Path, bytes: &[u8]) -> Result<(CacheMeta, BakedFrame
     let (producer, scene_name, scene_hash, seed, light_paths, max_bounces, cells, cell_samples) = (
         record.0, record.1, record.2, record.3, record.4, record.5, record.6, record.7,
     );
+    let cut_error = record.8;
     let meta = CacheMeta {
         producer,
         scene_name,
@@ -80,7 +83,8 @@ pub(crate) fn decode(path: &Path, bytes: &[u8]) -> Result<(CacheMeta, BakedFrame
         max_bounces,
         cells,
         cell_samples,
-        stats: record.9,
+        cut_error,
+        stats: record.10,
     };
-    Ok((meta, record.8))
+    Ok((meta, record.9))
 }

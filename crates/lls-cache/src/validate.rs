@@ -43,7 +43,9 @@ impl Validator<'_> {
             f.rule.normal_cos,
             f.rule.plane_slope,
             f.rule.max_dist,
+            f.cell_reach,
             f.scene_radius,
+            f.fallback_clamp,
         ]
         .into_iter()
         .chain(f.scene_center);
@@ -113,6 +115,26 @@ impl Validator<'_> {
                 return Err(v.bad(Sec::Vpls, i, format!("kind {}, expected 0 or 1", p.kind)));
             }
         }
+        let n_vpls = c.vpls.len() as u64;
+        for (i, node) in c.light_nodes.iter().enumerate() {
+            let end = u64::from(node.first) + u64::from(node.count);
+            if node.count == 0 || end > n_vpls {
+                return Err(v.bad(
+                    Sec::LightNodes,
+                    i,
+                    format!(
+                        "VPL range {}..{end} is empty or past the {n_vpls} VPLs",
+                        node.first
+                    ),
+                ));
+            }
+            let floats = node
+                .pos
+                .into_iter()
+                .chain([node.radius, node.power])
+                .chain(node.flux_normal.into_iter().flatten());
+            v.finite(Sec::LightNodes, i, floats)?;
+        }
         Ok(())
     }
 
@@ -145,32 +167,46 @@ impl Validator<'_> {
                 return Err(v.bad(Sec::KdNodes, i, format!("axis {}, expected 0..=3", k.axis)));
             }
         }
-        let n_entries = c.cell_entries.len() as u64;
         for (i, cell) in c.cells.iter().enumerate() {
-            let end = u64::from(cell.first) + u64::from(cell.n_full) + u64::from(cell.n_partial);
-            if end > n_entries {
-                return Err(CacheError::IndexOutOfRange {
-                    path: self.path.to_path_buf(),
-                    section: Sec::Cells.name(),
-                    index: i as u64,
-                    field: "entry range end",
-                    value: end,
-                    target: Sec::CellEntries.name(),
-                    limit: n_entries,
-                });
-            }
-            v.finite(Sec::Cells, i, [cell.full_total, cell.radius])?;
+            self.range(
+                i,
+                "cut range end",
+                cell.cut_first,
+                cell.n_cut,
+                Sec::CellCuts,
+                c.cell_cuts.len(),
+            )?;
+            self.range(
+                i,
+                "partial range end",
+                cell.partial_first,
+                cell.n_partial,
+                Sec::CellPartials,
+                c.cell_partials.len(),
+            )?;
+            v.finite(Sec::Cells, i, [cell.full_total, cell.radius, cell.clamp])?;
         }
-        for (i, e) in c.cell_entries.iter().enumerate() {
+        for (i, e) in c.cell_cuts.iter().enumerate() {
             v.index(
-                Sec::CellEntries,
+                Sec::CellCuts,
+                i,
+                "node index",
+                e.node,
+                Sec::LightNodes,
+                c.light_nodes.len(),
+            )?;
+            v.finite(Sec::CellCuts, i, [e.cdf])?;
+        }
+        for (i, e) in c.cell_partials.iter().enumerate() {
+            v.index(
+                Sec::CellPartials,
                 i,
                 "vpl index",
                 e.vpl,
                 Sec::Vpls,
                 c.vpls.len(),
             )?;
-            v.finite(Sec::CellEntries, i, [e.value])?;
+            v.finite(Sec::CellPartials, i, [e.visible])?;
         }
         Ok(())
     }
@@ -182,6 +218,31 @@ struct Validator<'a> {
 }
 
 impl Validator<'_> {
+    /// `first + n <= limit` (in `u64`, so it cannot overflow) for cell `i`.
+    fn range(
+        &self,
+        i: usize,
+        field: &'static str,
+        first: u32,
+        n: u32,
+        target: Sec,
+        limit: usize,
+    ) -> Result<(), CacheError> {
+        let end = u64::from(first) + u64::from(n);
+        if end <= limit as u64 {
+            return Ok(());
+        }
+        Err(CacheError::IndexOutOfRange {
+            path: self.path.to_path_buf(),
+            section: Sec::Cells.name(),
+            index: i as u64,
+            field,
+            value: end,
+            target: target.name(),
+            limit: limit as u64,
+        })
+    }
+
     fn counts(&self, a: Sec, a_count: usize, b: Sec, b_count: usize) -> Result<(), CacheError> {
         if a_count == b_count {
             return Ok(());

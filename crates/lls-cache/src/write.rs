@@ -279,6 +279,7 @@ mod tests {
             max_bounces: 2,
             cells: 1,
             cell_samples: 4,
+            cut_error: 0.0,
             stats: Default::default(),
         }
     }
@@ -315,15 +316,19 @@ mod tests {
             ssps: &a.ssps,
             kd_nodes: &a.kd,
             cells: &a.cells,
-            cell_entries: &[],
+            light_nodes: &[],
+            cell_cuts: &[],
+            cell_partials: &[],
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,
                     plane_slope: 0.25,
                     max_dist: 0.75,
                 },
+                cell_reach: 1.5,
                 scene_center: [0.0; 3],
                 scene_radius: 1.0,
+                fallback_clamp: 0.05,
             },
         }
     }

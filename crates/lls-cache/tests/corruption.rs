@@ -200,7 +200,7 @@ fn version_and_endianness() {
             err,
             CacheError::NewerVersion {
                 found: 7,
-                supported: 1,
+                supported: 2,
                 ..
             }
         ),
@@ -208,7 +208,7 @@ fn version_and_endianness() {
     );
     assert!(
         err.to_string()
-            .contains("format version 7 was written by a newer lls; this build reads 1")
+            .contains("format version 7 was written by a newer lls; this build reads 2")
     );
     wr_u32(&mut b, 8, 0);
     reseal_header(&mut b);
@@ -391,8 +391,8 @@ fn record_edits_hit_index_validation() {
     let section = |name: &str| e[entry_index(&good, name)].clone();
     let open = |b: &[u8]| Cache::from_bytes(b, &OpenOptions::default()).unwrap_err();
 
-    // cell_entries[1].vpl = 99999.
-    let ce = section("cell_entries");
+    // cell_partials[1].vpl = 99999.
+    let ce = section("cell_partials");
     assert!(ce.count > 2);
     let mut b = good.clone();
     wr_u32(&mut b, ce.offset as usize + 8, 99999);
@@ -400,9 +400,36 @@ fn record_edits_hit_index_validation() {
     let err = open(&b);
     assert!(
         err.to_string()
-            .contains("vpl index 99999 out of range in cell_entries[1] (`vpls` has "),
+            .contains("vpl index 99999 out of range in cell_partials[1] (`vpls` has "),
         "{err}"
     );
+
+    // cell_cuts[1].node = 99999.
+    let cc = section("cell_cuts");
+    assert!(cc.count > 2);
+    let mut b = good.clone();
+    wr_u32(&mut b, cc.offset as usize + 8, 99999);
+    reseal_all(&mut b);
+    let err = open(&b);
+    assert!(
+        err.to_string()
+            .contains("node index 99999 out of range in cell_cuts[1] (`light_nodes` has "),
+        "{err}"
+    );
+
+    // A light node past the VPLs.
+    let ln = section("light_nodes");
+    let mut b = good.clone();
+    wr_u32(&mut b, ln.offset as usize + 60, 99999);
+    reseal_all(&mut b);
+    assert!(matches!(
+        open(&b),
+        CacheError::BadRecord {
+            section: "light_nodes",
+            index: 0,
+            ..
+        }
+    ));
 
     // kd axis 4.
     let kd = section("kd_nodes");
@@ -455,7 +482,7 @@ fn record_edits_hit_index_validation() {
     // non-zero padding, which verification would report first).
     let mut b = good.clone();
     let i = entry_index(&good, "cells");
-    wr_u64(&mut b, entry_field(i, 24), cells.length - 24);
+    wr_u64(&mut b, entry_field(i, 24), cells.length - 32);
     wr_u64(&mut b, entry_field(i, 32), cells.count - 1);
     reseal_all(&mut b);
     assert!(

@@ -19,7 +19,9 @@ fn assert_same(cache: &Cache, o: &Owned) {
     assert_eq!(c.ssps, &o.ssps[..]);
     assert_eq!(c.kd_nodes, &o.kd_nodes[..]);
     assert_eq!(c.cells, &o.cells[..]);
-    assert_eq!(c.cell_entries, &o.cell_entries[..]);
+    assert_eq!(c.light_nodes, &o.light_nodes[..]);
+    assert_eq!(c.cell_cuts, &o.cell_cuts[..]);
+    assert_eq!(c.cell_partials, &o.cell_partials[..]);
 }
 
 #[test]
@@ -70,10 +72,12 @@ fn zero_copy_arrays_point_into_the_mapping() {
         c.baked().bvh_prims.as_ptr() as usize,
         c.baked().emitters.as_ptr() as usize,
         c.baked().vpls.as_ptr() as usize,
+        c.baked().light_nodes.as_ptr() as usize,
         c.baked().ssps.as_ptr() as usize,
         c.baked().kd_nodes.as_ptr() as usize,
         c.baked().cells.as_ptr() as usize,
-        c.baked().cell_entries.as_ptr() as usize,
+        c.baked().cell_cuts.as_ptr() as usize,
+        c.baked().cell_partials.as_ptr() as usize,
     ];
     for (k, p) in ptrs.into_iter().enumerate() {
         let s = &c.sections()[k + 1];
@@ -122,7 +126,7 @@ fn documented_layout_holds() {
     assert_eq!(&b[12..16], &[4, 3, 2, 1]);
     assert_eq!(common::rd_u32(&b, 16), 64);
     assert_eq!(common::rd_u32(&b, 20), 64);
-    assert_eq!(common::section_count(&b), 12);
+    assert_eq!(common::section_count(&b), 14);
     assert_eq!(common::rd_u64(&b, 32), b.len() as u64);
     assert_eq!(common::rd_u64(&b, 40), 64);
     let names: Vec<_> = common::entries(&b).into_iter().map(|e| e.name).collect();
@@ -137,14 +141,16 @@ fn documented_layout_holds() {
             "bvh_prims",
             "emitters",
             "vpls",
+            "light_nodes",
             "ssps",
             "kd_nodes",
             "cells",
-            "cell_entries"
+            "cell_cuts",
+            "cell_partials"
         ]
     );
     let c = Cache::open(&path, &OpenOptions::default()).unwrap();
-    let mut prev_end: u64 = 64 + 12 * 64;
+    let mut prev_end: u64 = 64 + 14 * 64;
     for (e, s) in common::entries(&b).iter().zip(c.sections()) {
         assert_eq!(
             (e.offset, e.length, e.count, e.elem),
@@ -175,11 +181,14 @@ fn documented_layout_holds() {
         max_bounces: u32,
         cells: u32,
         cell_samples: u32,
+        cut_error: f32,
         normal_cos: f32,
         plane_slope: f32,
         cell_max_dist: f32,
+        cell_reach: f32,
         scene_center: [f32; 3],
         scene_radius: f32,
+        fallback_clamp: f32,
         stats: std::collections::BTreeMap<String, f64>,
     }
     let m = &common::entries(&b)[0];
@@ -198,6 +207,7 @@ fn documented_layout_holds() {
         max_bounces: d.max_bounces,
         cells: d.cells,
         cell_samples: d.cell_samples,
+        cut_error: d.cut_error,
         stats: d.stats,
     };
     assert_eq!(meta, o.meta);
@@ -207,13 +217,23 @@ fn documented_layout_holds() {
         (f.rule.normal_cos, f.rule.plane_slope, f.rule.max_dist)
     );
     assert_eq!(
-        (d.scene_center, d.scene_radius),
-        (f.scene_center, f.scene_radius)
+        (
+            d.cell_reach,
+            d.scene_center,
+            d.scene_radius,
+            d.fallback_clamp
+        ),
+        (
+            f.cell_reach,
+            f.scene_center,
+            f.scene_radius,
+            f.fallback_clamp
+        )
     );
     let text = c.describe();
     assert!(
         text.contains("cornell.obj")
-            && text.contains("cell_entries")
+            && text.contains("cell_partials")
             && text.contains("bake_seconds"),
         "{text}"
     );
@@ -232,10 +252,12 @@ fn empty_arrays_are_legal() {
         bvh_prims: &[],
         emitters: &[],
         vpls: &[],
+        light_nodes: &[],
         ssps: &[],
         kd_nodes: &[],
         cells: &[],
-        cell_entries: &[],
+        cell_cuts: &[],
+        cell_partials: &[],
         frame: o.frame,
     };
     let dir = scratch("empty");
@@ -245,7 +267,7 @@ fn empty_arrays_are_legal() {
     assert!(
         c.baked().vpls.is_empty()
             && c.baked().triangles.is_empty()
-            && c.baked().cell_entries.is_empty()
+            && c.baked().cell_cuts.is_empty()
     );
     assert_eq!(c.meta(), &o.meta);
     std::fs::remove_dir_all(&dir).unwrap();

@@ -6,7 +6,9 @@
 //! section to the cache format, nothing else.
 
 use crate::cells::CellRule;
-use crate::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
+use crate::records::{
+    CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry, Ssp, Triangle, Vpl,
+};
 use obvhs::cwbvh::node::CwBvhNode;
 use serde::{Deserialize, Serialize};
 
@@ -17,11 +19,17 @@ pub struct BakedFrame {
     /// The cell lookup rule the bake assigned its samples with; render must
     /// use the same.
     pub rule: CellRule,
+    /// How far from its SSP a cell's light set holds, in multiples of the
+    /// cell's radius (beyond it render borrows a nearer cell's set).
+    pub cell_reach: f32,
     /// Centre of the scene's bounding sphere.
     pub scene_center: [f32; 3],
     /// Radius of the scene's bounding sphere (the unit of every
     /// scale-invariant length).
     pub scene_radius: f32,
+    /// The clamp distance of points no cell covers (the median of the
+    /// cells' clamps).
+    pub fallback_clamp: f32,
 }
 
 /// Everything a bake produces, borrowed (from bake's vectors or from a
@@ -43,14 +51,19 @@ pub struct Baked<'a> {
     pub emitters: &'a [Emitter],
     /// Virtual point lights, in Morton order of position.
     pub vpls: &'a [Vpl],
+    /// The light tree over the VPLs: the leaves (node `i` is VPL `i`), then
+    /// each level's parents of consecutive pairs, the root last.
+    pub light_nodes: &'a [LightNode],
     /// Surface sampling points, one per cell.
     pub ssps: &'a [Ssp],
     /// Flat kd-tree over `ssps`, one node per SSP.
     pub kd_nodes: &'a [KdNode],
     /// Cell headers, one per SSP.
     pub cells: &'a [CellInfo],
-    /// The cells' local light sets, cell after cell.
-    pub cell_entries: &'a [CellEntry],
+    /// The cells' cuts (their fully visible VPLs), cell after cell.
+    pub cell_cuts: &'a [CutEntry],
+    /// The cells' partly visible VPLs, cell after cell.
+    pub cell_partials: &'a [PartialEntry],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

@@ -67,6 +67,33 @@ impl Coupling {
     }
 }
 
+/// The clamped geometry terms of a light-tree node at the receiver `(x,
+/// n_x)`, per colour channel: with `w = pos - x`, `max(0, n_x.w) max(0,
+/// -N_c.w) / (d2 max(d2, dmin2))` where `N_c` is the node's flux-weighted
+/// normal sum of channel `c` (see `records::LightNode`), so the flux is
+/// already in. For a single VPL this is its flux times [`Coupling::geometry`].
+#[inline(always)]
+pub fn node_terms(
+    x: Vec3,
+    n_x: Vec3,
+    pos: Vec3,
+    flux_normal: &[[f32; 3]; 3],
+    dmin2: f32,
+) -> [f32; 3] {
+    let w = pos - x;
+    let d2 = w.length_squared();
+    let cos_x = n_x.dot(w);
+    let den = d2 * d2.max(dmin2);
+    flux_normal.map(|nc| {
+        let cos_v = -Vec3::from(nc).dot(w);
+        if facing(cos_x, cos_v) & (den > 0.0) {
+            cos_x * cos_v / den
+        } else {
+            0.0
+        }
+    })
+}
+
 /// The facing test on the unnormalised cosines (see [`Coupling`]): both
 /// positive, NaN rejected. Branch-free, so that loops over many VPLs or
 /// sample points vectorise.
@@ -93,6 +120,24 @@ mod tests {
         let c = Coupling::new(Vec3::ZERO, Vec3::Y, y, -y.normalize());
         let g = c.geometry(0.0).unwrap();
         assert!((g - 0.5 / 4.0).abs() < 1e-6, "{g}");
+    }
+
+    #[test]
+    fn node_terms_of_one_vpl_are_its_flux_times_the_geometry_term() {
+        let (x, n) = (Vec3::new(0.1, 0.0, -0.2), Vec3::Y);
+        let (y, ny) = (
+            Vec3::new(1.0, 2.0, 0.5),
+            Vec3::new(-0.3, -1.0, 0.1).normalize(),
+        );
+        let flux = [2.0f32, 0.5, 0.0];
+        let fnorm = flux.map(|f| (ny * f).to_array());
+        let g = Coupling::new(x, n, y, ny).geometry(0.01).unwrap();
+        let t = node_terms(x, n, y, &fnorm, 0.01);
+        for c in 0..3 {
+            assert!((t[c] - flux[c] * g).abs() <= 1e-6 * g, "{t:?} vs {g}");
+        }
+        // Facing away: nothing.
+        assert_eq!(node_terms(x, -n, y, &fnorm, 0.01), [0.0; 3]);
     }
 
     #[test]

@@ -102,44 +102,92 @@ pub struct KdNode {
     pub axis: u32,
 }
 
+/// A node of the light tree: a cluster of VPLs consecutive in Morton order
+/// (`vpls[first .. first + count]`), aggregated so that one evaluation
+/// stands for all of them.
+///
+/// A VPL `i` at `p_i` with unit normal `n_i` and flux `F_i` lights a point
+/// `x` (normal `n`) through `n.w_i (-n_i.w_i) / d_i^4` times `F_i / pi^2`
+/// with `w_i = p_i - x`. Seen from far, the `w_i` are all `w = pos - x`, and
+/// the sum over the cluster is `n.w (-N_c.w) / d^4` per channel `c` with
+/// `N_c = sum_i F_i[c] n_i`: exact for one VPL (a leaf), and within the
+/// bake's cut error for the clusters a cell's cut uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct LightNode {
+    /// Representative position: the luminance-weighted centroid (the VPL's
+    /// position for a leaf).
+    pub pos: [f32; 3],
+    /// Radius of a ball about `pos` holding every VPL of the node.
+    pub radius: f32,
+    /// Per colour channel `c`, `sum_i F_i[c] n_i`: the flux-weighted sum of
+    /// the VPLs' normals.
+    pub flux_normal: [[f32; 3]; 3],
+    /// Total luminance of the VPLs' flux.
+    pub power: f32,
+    /// First VPL of the node.
+    pub first: u32,
+    /// Number of VPLs (1 for a leaf).
+    pub count: u32,
+}
+
 /// Per-cell header of the local light set.
 ///
-/// The cell's entries are `entries[first .. first + n_full + n_partial]`: the
-/// fully visible VPLs come first, then the partly visible ones.
+/// The cell's fully visible VPLs are represented by its *cut*,
+/// `cell_cuts[cut_first .. cut_first + n_cut]` (light-tree nodes whose VPLs
+/// are all fully visible, together exactly the fully visible ones); its
+/// partly visible VPLs are `cell_partials[partial_first .. partial_first +
+/// n_partial]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 #[repr(C)]
 pub struct CellInfo {
-    /// Index of the cell's first entry.
-    pub first: u32,
-    /// Number of fully visible VPLs.
-    pub n_full: u32,
+    /// Index of the cell's first cut entry.
+    pub cut_first: u32,
+    /// Number of cut entries.
+    pub n_cut: u32,
+    /// Index of the cell's first partly visible entry.
+    pub partial_first: u32,
     /// Number of partly visible VPLs.
     pub n_partial: u32,
     /// Number of sample points the visibility was estimated from (0: the cell
     /// has no usable light set and render falls back to all VPLs).
     pub n_samples: u32,
-    /// Sum of the expected contributions (luminance) of the fully visible VPLs.
+    /// Sum of the expected contributions (luminance) of the fully visible
+    /// VPLs.
     pub full_total: f32,
     /// Radius of the cell: the largest distance from the SSP to one of its
     /// sample points (0 where the cell has only its SSP).
     pub radius: f32,
+    /// The cell's singularity clamp distance: the geometry term of a point
+    /// in the cell uses `max(d^2, clamp^2)` (scaled by render's
+    /// `--clamp-scale`), and compensation restores what that drops. It
+    /// follows the density of the VPLs the cell sees (see the bake).
+    pub clamp: f32,
 }
 
-/// One VPL in a cell's local light set.
+/// One node of a cell's cut (its fully visible VPLs).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 #[repr(C)]
-pub struct CellEntry {
+pub struct CutEntry {
+    /// Index into the light-tree nodes.
+    pub node: u32,
+    /// The importance table: the inclusive CDF up to and including this
+    /// entry over the weights `E_i + 0.01 * mean(E)`, where `E_i` are the
+    /// entries' expected contributions over the cell (summing to
+    /// `full_total`), or over equal weights where `mean(E)` is 0;
+    /// accumulated in f64, exactly 1 at the cell's last entry.
+    pub cdf: f32,
+}
+
+/// One partly visible VPL of a cell.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct PartialEntry {
     /// Index into the VPL array.
     pub vpl: u32,
-    /// For a fully visible VPL: the importance table, the inclusive CDF up
-    /// to and including this entry over the weights `E_i + 0.01 * mean(E)`,
-    /// where `E_i` are the cell's fully visible entries' expected
-    /// contributions (summing to `full_total`), or over equal weights where
-    /// `mean(E)` is 0; accumulated in f64, and exactly 1 at the cell's last
-    /// fully visible entry. For a partly visible VPL: the fraction of the
-    /// cell's facing sample points that see it (0 for one added by
-    /// dilation, 1 for one demoted by it).
-    pub value: f32,
+    /// The fraction of the cell's facing sample points that see it (0 for
+    /// one added by dilation, 1 for one demoted by it).
+    pub visible: f32,
 }
 
 const _: () = {
@@ -149,6 +197,8 @@ const _: () = {
     assert!(size_of::<Vpl>() == 56);
     assert!(size_of::<Ssp>() == 32);
     assert!(size_of::<KdNode>() == 8);
-    assert!(size_of::<CellInfo>() == 24);
-    assert!(size_of::<CellEntry>() == 8);
+    assert!(size_of::<LightNode>() == 64);
+    assert!(size_of::<CellInfo>() == 32);
+    assert!(size_of::<CutEntry>() == 8);
+    assert!(size_of::<PartialEntry>() == 8);
 };

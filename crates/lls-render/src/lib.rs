@@ -19,16 +19,19 @@
     reason = "`!(x > 0.0)` rejects NaN together with the non-positive values, on purpose"
 )]
 
+mod budget;
+mod gather;
+mod path;
 pub mod shade;
 pub mod walk;
 
-use lls_core::baked::Baked;
+use lls_core::baked::{Baked, BakedFrame};
 use lls_core::bvh::{BvhError, Tracer};
 use lls_core::camera::Camera;
 use lls_core::cells::{CellRule, KdTree};
 use lls_core::image::Image;
 use lls_core::progress::Progress;
-use lls_core::records::{CellEntry, CellInfo, Emitter, Material, Vpl};
+use lls_core::records::{CellInfo, CutEntry, Emitter, LightNode, Material, PartialEntry, Vpl};
 use lls_core::sampling::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -74,9 +77,12 @@ pub struct RenderOptions {
     /// (and toward all VPLs where no cell fits), drawn by contribution and
     /// weighted to stay unbiased; 0 tests every one.
     pub shadow_rays: u32,
-    /// Singularity clamp of the VPL modes: the geometry term uses
-    /// `max(d^2, (clamp * scene_radius)^2)`; 0 switches it off.
-    pub clamp: f32,
+    /// Singularity clamp of the VPL modes: `None` uses each point's cell's
+    /// clamp distance (times `clamp_scale`); `Some(k)` uses `k` times the
+    /// scene radius everywhere (0 switches the clamp off).
+    pub clamp: Option<f32>,
+    /// Factor on the cells' clamp distances.
+    pub clamp_scale: f32,
     /// Longest path in `path` mode, in bounces (Russian roulette ends most
     /// paths much sooner).
     pub max_depth: u32,
@@ -89,27 +95,22 @@ pub struct RenderOptions {
     pub gather_is_samples: u32,
     /// Expected shadow rays where a compensation gather ray lands (0: all).
     pub gather_shadow_rays: u32,
-    /// Final gather rays per camera sample (0: none, the VPLs light the
-    /// camera's points directly).
-    pub final_gather: u32,
 }
 
 impl RenderOptions {
     /// The VPL budget at camera hits.
-    pub(crate) fn primary_budget(&self) -> shade::Budget {
-        shade::Budget {
+    pub(crate) fn primary_budget(&self) -> gather::Budget {
+        gather::Budget {
             is_samples: self.is_samples,
             shadow_rays: self.shadow_rays,
-            lights_only: false,
         }
     }
 
     /// The VPL budget where compensation gather rays land.
-    pub(crate) fn gather_budget(&self) -> shade::Budget {
-        shade::Budget {
+    pub(crate) fn gather_budget(&self) -> gather::Budget {
+        gather::Budget {
             is_samples: self.gather_is_samples,
             shadow_rays: self.gather_shadow_rays,
-            lights_only: false,
         }
     }
 }
@@ -122,12 +123,12 @@ impl Default for RenderOptions {
             seed: 1,
             is_samples: 0,
             shadow_rays: DEFAULT_SHADOW_RAYS,
-            clamp: DEFAULT_CLAMP,
+            clamp: None,
+            clamp_scale: 1.0,
             max_depth: 1000,
             compensate: true,
             gather_is_samples: DEFAULT_GATHER_IS_SAMPLES,
             gather_shadow_rays: DEFAULT_GATHER_SHADOW_RAYS,
-            final_gather: 0,
         }
     }
 }
@@ -141,10 +142,6 @@ pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 64;
 
 /// Default expected shadow rays where a compensation gather ray lands.
 pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 8;
-
-/// Default singularity clamp, relative to the scene radius (chosen by the
-/// error against `path`; see BENCHMARKS.md).
-pub const DEFAULT_CLAMP: f32 = 0.05;
 
 /// Counters of one frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -205,10 +202,12 @@ pub struct Renderer<'a> {
     pub(crate) emitter_power: f32,
     pub(crate) vpls: &'a [Vpl],
     pub(crate) kd: KdTree<'a>,
+    pub(crate) nodes: &'a [LightNode],
     pub(crate) cells: &'a [CellInfo],
-    pub(crate) entries: &'a [CellEntry],
+    pub(crate) cuts: &'a [CutEntry],
+    pub(crate) partials: &'a [PartialEntry],
     pub(crate) rule: CellRule,
-    pub(crate) scene_radius: f32,
+    pub(crate) frame: BakedFrame,
 }
 
 impl<'a> Renderer<'a> {
@@ -224,10 +223,12 @@ impl<'a> Renderer<'a> {
             emitter_power: baked.emitters.iter().map(|e| e.power).sum(),
             vpls: baked.vpls,
             kd: KdTree::new(baked.kd_nodes, baked.ssps),
+            nodes: baked.light_nodes,
             cells: baked.cells,
-            entries: baked.cell_entries,
+            cuts: baked.cell_cuts,
+            partials: baked.cell_partials,
             rule: baked.frame.rule,
-            scene_radius: baked.frame.scene_radius,
+            frame: baked.frame,
         })
     }
 
@@ -258,7 +259,7 @@ impl<'a> Renderer<'a> {
             .into_par_iter()
             // The gatherers' state (occluder memo, tables) only makes them
             // faster, never changes a result, so it may be per thread.
-            .map_init(shade::GatherState::new, |st, y| {
+            .map_init(gather::GatherState::new, |st, y| {
                 let mut c = Counters::default();
                 let mut row = Vec::with_capacity(w as usize);
                 let mut lit = Vec::with_capacity(w as usize);

@@ -26,7 +26,7 @@ use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
 use lls_core::light::Coupling;
 use lls_core::ray::{Fan, FanOrigins, FanRay, FanTriangle, Segment};
-use lls_core::records::{CellEntry, CellInfo, Triangle, Vpl};
+use lls_core::records::{CellInfo, PartialEntry, Triangle, Vpl};
 use lls_core::scene::luminance;
 
 /// Most triangles a shaft may collect before the cell's rays go through the
@@ -42,8 +42,9 @@ pub(super) struct Inputs<'a> {
     pub brute_force: bool,
     /// The VPLs, in Morton order.
     pub vpls: &'a [Vpl],
-    /// The VPLs' clusters, in order.
-    pub clusters: &'a [Cluster],
+    /// The VPLs' clusters and the groups of them, level by level (level 0
+    /// the clusters, see `order::cluster_levels`).
+    pub groups: &'a [Vec<Cluster>],
     /// The cells and their sample points.
     pub cells: &'a CellSet,
     /// The squared distance at which the geometry term is clamped.
@@ -65,8 +66,10 @@ pub(super) fn classify_cell(inputs: &Inputs, c: usize) -> CellResult {
         };
     }
     let mut classifier = CellClassifier::new(inputs, &cell);
-    for cl in inputs.clusters {
-        classifier.classify_cluster(cl);
+    if let Some(top) = inputs.groups.len().checked_sub(1) {
+        for i in 0..inputs.groups[top].len() {
+            classifier.classify_group(top, i);
+        }
     }
     classifier.finish()
 }
@@ -305,15 +308,100 @@ impl<'a> CellClassifier<'a> {
         self.out
     }
 
-    fn classify_cluster(&mut self, cl: &Cluster) {
-        if !self.brute_force && self.skip_cluster(cl) {
+    /// Classifies group `i` of level `level` (level 0: a cluster): whole,
+    /// where it is culled, blocked or unobstructed, else its halves, and a
+    /// cluster's VPLs one by one.
+    fn classify_group(&mut self, level: usize, i: usize) {
+        let cl = self.inputs.groups[level][i];
+        if !self.brute_force && self.skip_cluster(&cl) {
             return;
         }
         let vpls = self.inputs.vpls;
         let members = &vpls[cl.start as usize..cl.end as usize];
+        if !self.brute_force && self.unobstructed(&cl, members) {
+            self.out.cluster_clears += 1;
+            for (j, v) in (cl.start..cl.end).zip(members) {
+                self.file_unobstructed(j, v);
+            }
+            return;
+        }
+        if level > 0 {
+            let below = self.inputs.groups[level - 1].len();
+            for k in 2 * i..(2 * i + 2).min(below) {
+                self.classify_group(level - 1, k);
+            }
+            return;
+        }
         for (j, v) in (cl.start..cl.end).zip(members) {
             self.classify_vpl(j, v);
         }
+    }
+
+    /// Can no triangle block any shadow ray from the cell to the cluster's
+    /// VPLs? One capsule query around the segment from the SSP to the
+    /// cluster's centre, as wide as both balls, collects every triangle that
+    /// may (conservatively); each is then ruled out for every pair at once:
+    /// both balls clearly on one side of its plane, or it lies behind or on
+    /// every member VPL's plane (it cannot block a ray arriving at the VPL
+    /// from the front), or behind or on every sample's tangent plane (it
+    /// cannot block a ray leaving a sample to the front) — the per-ray
+    /// tests of [`CellClassifier::shaft_occluder`], made for all rays.
+    fn unobstructed(&mut self, cl: &Cluster, members: &[Vpl]) -> bool {
+        let cell = self.cell;
+        let center = Vec3::from(cl.center);
+        let ball = Ball {
+            center: center.as_dvec3(),
+            radius: f64::from(cl.radius),
+        };
+        let err = members
+            .iter()
+            .map(|v| Vec3::from(v.pos_err).max_element())
+            .fold(0.0f32, f32::max);
+        let margin = 4.0 * (cell.err + err) + (cell.radius + cl.radius) * 1e-4;
+        let s = &mut self.shaft;
+        self.out.cluster_shafts += 1;
+        let ok = self.inputs.tracer.triangles_near_segment(
+            cell.ssp,
+            center,
+            cell.radius + cl.radius + margin,
+            SHAFT_LIMIT,
+            &mut s.cands,
+            &mut s.stack,
+        );
+        if !ok {
+            return false;
+        }
+        let scale = cell
+            .scale
+            .max(f64::from(center.abs().max_element() + cl.radius));
+        let tris = self.tris;
+        s.cands.iter().all(|&t| {
+            let tri = &tris[t as usize];
+            Plane::of(t, tri).balls_one_side(&cell.ball, &ball, scale)
+                || members
+                    .iter()
+                    .all(|v| behind_or_on(tri, Vec3::from(v.pos), Vec3::from(v.normal)))
+                || cell
+                    .pts
+                    .iter()
+                    .all(|x| behind_or_on(tri, x.point.p, x.normal))
+        })
+    }
+
+    /// Files VPL `index` (`v`) of an unobstructed cluster: every facing
+    /// sample sees it, as its rays would have found.
+    fn file_unobstructed(&mut self, index: u32, v: &Vpl) {
+        let vpl = Target::new(index, v, self.cell);
+        self.find_facing(&vpl);
+        let n = self.rays.len();
+        if n == 0 {
+            self.out.culled += 1;
+            return;
+        }
+        self.out.rays += n as u64;
+        self.blocked.clear();
+        self.blocked.resize(n, false);
+        self.tally(&vpl);
     }
 
     /// Is the whole cluster invisible: behind every sample's tangent plane
@@ -613,9 +701,9 @@ impl<'a> CellClassifier<'a> {
             self.out.full_set.push((vpl.index, e));
         } else {
             self.out.partial += 1;
-            self.out.partial_set.push(CellEntry {
+            self.out.partial_set.push(PartialEntry {
                 vpl: vpl.index,
-                value: visible as f32 / facing as f32,
+                visible: visible as f32 / facing as f32,
             });
         }
     }
@@ -711,13 +799,13 @@ mod tests {
     fn classify_both(tris: &[Triangle], vpls: &[Vpl], cells: &CellSet) -> [CellResult; 2] {
         let bvh = build_bvh(tris);
         let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, tris).unwrap();
-        let clusters = clusters(vpls);
+        let groups = crate::lightsets::order::cluster_levels(&clusters(vpls));
         [false, true].map(|brute_force| {
             let inputs = Inputs {
                 tracer: &tracer,
                 brute_force,
                 vpls,
-                clusters: &clusters,
+                groups: &groups,
                 cells,
                 dmin2: 0.01,
                 min_samples: 4,
@@ -772,9 +860,9 @@ mod tests {
             // samples that face it.
             assert_eq!(
                 r.partial_set,
-                [CellEntry {
+                [PartialEntry {
                     vpl: index(1.0),
-                    value: 2.0 / 4.0
+                    visible: 2.0 / 4.0
                 }]
             );
             // Rays from the facing points only (the one behind the roof may

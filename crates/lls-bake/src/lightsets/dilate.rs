@@ -6,7 +6,7 @@ use crate::cells::CellSet;
 use glam::Vec3;
 use lls_core::cells::{CellRule, KdTree};
 use lls_core::light::Coupling;
-use lls_core::records::{CellEntry, Vpl};
+use lls_core::records::{PartialEntry, Vpl};
 use rayon::prelude::*;
 
 /// Neighbours whose sets widen each cell's (the dilation of
@@ -19,7 +19,7 @@ pub(super) struct Widened {
     /// Fully visible VPLs with their expected contributions, by VPL index.
     pub full: Vec<(u32, f32)>,
     /// Partly visible VPLs with their visible fractions, by VPL index.
-    pub partial: Vec<CellEntry>,
+    pub partial: Vec<PartialEntry>,
     /// Pairs demoted from fully to partly visible.
     pub demoted: u64,
     /// Pairs added (as partly visible) from invisible.
@@ -90,9 +90,9 @@ fn widen(
     };
     for &f in &r.full_set {
         if shadowed.binary_search(&f.0).is_ok() {
-            out.partial.push(CellEntry {
+            out.partial.push(PartialEntry {
                 vpl: f.0,
-                value: 1.0,
+                visible: 1.0,
             });
             out.demoted += 1;
         } else {
@@ -103,7 +103,10 @@ fn widen(
         let known = r.full_set.binary_search_by_key(&v, |x| x.0).is_ok()
             || r.partial_set.binary_search_by_key(&v, |e| e.vpl).is_ok();
         if !known && faces_cell(cells, c, vpls.get(v as usize)) {
-            out.partial.push(CellEntry { vpl: v, value: 0.0 });
+            out.partial.push(PartialEntry {
+                vpl: v,
+                visible: 0.0,
+            });
             out.added += 1;
         }
     }
@@ -190,7 +193,7 @@ mod tests {
             full_set: full.iter().map(|&v| (v, 0.5 + v as f32)).collect(),
             partial_set: partial
                 .iter()
-                .map(|&(vpl, value)| CellEntry { vpl, value })
+                .map(|&(vpl, visible)| PartialEntry { vpl, visible })
                 .collect(),
             ..CellResult::default()
         }
@@ -205,9 +208,9 @@ mod tests {
         }
     }
 
-    fn entries(v: &[(u32, f32)]) -> Vec<CellEntry> {
+    fn entries(v: &[(u32, f32)]) -> Vec<PartialEntry> {
         v.iter()
-            .map(|&(vpl, value)| CellEntry { vpl, value })
+            .map(|&(vpl, visible)| PartialEntry { vpl, visible })
             .collect()
     }
 

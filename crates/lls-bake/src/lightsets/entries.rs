@@ -1,51 +1,51 @@
-//! A cell's stored entries: the fully visible VPLs with their importance
-//! CDF, then the partly visible ones with their visible fractions.
+//! A cell's stored entries: the nodes of its cut with their importance
+//! CDF, and its partly visible VPLs with their visible fractions.
 
 use super::UNIFORM_SHARE;
-use lls_core::records::{CellEntry, CellInfo};
+use super::cut::CutNode;
+use lls_core::records::{CellInfo, CutEntry, PartialEntry};
 
-/// Builds a cell's entries from its (VPL-sorted) sets: the fully visible
-/// ones `(vpl, E)` with their importance CDF, then the partly visible ones
-/// as they are, and fills `info`'s counts and `full_total` (the sum of the
-/// `E`).
+/// Builds a cell's entries from its cut `(node, E)` (in tree order) and its
+/// (VPL-sorted) partly visible VPLs, and fills `info`'s counts and
+/// `full_total` (the sum of the `E`); the ranges' first indices are the
+/// caller's.
 ///
 /// The CDF is inclusive, over the weights `E_i + UNIFORM_SHARE * mean(E)`
-/// (all equal where the mean is 0), accumulated in f64; the last fully
-/// visible entry has exactly 1.
+/// (all equal where the mean is 0), accumulated in f64; the last entry has
+/// exactly 1.
 pub(super) fn cell_entries(
-    full: &[(u32, f32)],
-    partial: &[CellEntry],
+    cut: &[CutNode],
+    partial: &[PartialEntry],
     info: &mut CellInfo,
-) -> Vec<CellEntry> {
-    let total: f32 = full.iter().map(|f| f.1).sum();
-    let mean = if full.is_empty() {
+) -> (Vec<CutEntry>, Vec<PartialEntry>) {
+    let total: f32 = cut.iter().map(|f| f.expected).sum();
+    let mean = if cut.is_empty() {
         0.0
     } else {
-        total / full.len() as f32
+        total / cut.len() as f32
     };
     let floor = if mean > 0.0 {
         UNIFORM_SHARE * mean
     } else {
         1.0
     };
-    let wsum: f64 = full.iter().map(|f| f64::from(f.1 + floor)).sum();
+    let wsum: f64 = cut.iter().map(|f| f64::from(f.expected + floor)).sum();
     let mut acc = 0.0f64;
-    let nf = full.len();
-    let mut entries = Vec::with_capacity(nf + partial.len());
-    for (i, &(vpl, e)) in full.iter().enumerate() {
-        acc += f64::from(e + floor);
-        let cdf = if i + 1 == nf {
+    let n = cut.len();
+    let mut entries = Vec::with_capacity(n);
+    for (i, c) in cut.iter().enumerate() {
+        acc += f64::from(c.expected + floor);
+        let cdf = if i + 1 == n {
             1.0
         } else {
             (acc / wsum).min(1.0) as f32
         };
-        entries.push(CellEntry { vpl, value: cdf });
+        entries.push(CutEntry { node: c.node, cdf });
     }
-    entries.extend_from_slice(partial);
-    info.n_full = nf as u32;
+    info.n_cut = n as u32;
     info.n_partial = partial.len() as u32;
     info.full_total = total;
-    entries
+    (entries, partial.to_vec())
 }
 
 #[cfg(test)]
@@ -53,14 +53,19 @@ mod tests {
     use super::*;
     use crate::lightsets::testing::rng;
 
-    fn entries(full: &[(u32, f32)], partial: &[CellEntry]) -> (Vec<CellEntry>, CellInfo) {
+    fn entries(full: &[(u32, f32)], partial: &[PartialEntry]) -> (Vec<CutEntry>, CellInfo) {
         let mut info = CellInfo {
-            first: 7,
+            cut_first: 7,
             n_samples: 25,
             radius: 0.5,
             ..CellInfo::default()
         };
-        let e = cell_entries(full, partial, &mut info);
+        let cut: Vec<CutNode> = full
+            .iter()
+            .map(|&(node, expected)| CutNode { node, expected })
+            .collect();
+        let (e, p) = cell_entries(&cut, partial, &mut info);
+        assert_eq!(p, partial);
         (e, info)
     }
 
@@ -69,36 +74,45 @@ mod tests {
         // E = 0, 1, 3: mean 4/3, each weight E_i + mean / 100.
         let full = [(2, 0.0), (5, 1.0), (9, 3.0)];
         let partial = [
-            CellEntry { vpl: 1, value: 0.5 },
-            CellEntry { vpl: 4, value: 0.0 },
+            PartialEntry {
+                vpl: 1,
+                visible: 0.5,
+            },
+            PartialEntry {
+                vpl: 4,
+                visible: 0.0,
+            },
         ];
         let (e, info) = entries(&full, &partial);
         let floor = 0.01 * (4.0 / 3.0);
         let w = [floor, 1.0 + floor, 3.0 + floor];
         let sum: f64 = w.iter().sum();
-        assert_eq!(e.len(), 5);
-        assert_eq!(e[..3].iter().map(|x| x.vpl).collect::<Vec<_>>(), [2, 5, 9]);
-        assert!((f64::from(e[0].value) - w[0] / sum).abs() < 1e-6, "{e:?}");
+        assert_eq!(e.len(), 3);
+        assert_eq!(e.iter().map(|x| x.node).collect::<Vec<_>>(), [2, 5, 9]);
+        assert!((f64::from(e[0].cdf) - w[0] / sum).abs() < 1e-6, "{e:?}");
         assert!(
-            (f64::from(e[1].value) - (w[0] + w[1]) / sum).abs() < 1e-6,
+            (f64::from(e[1].cdf) - (w[0] + w[1]) / sum).abs() < 1e-6,
             "{e:?}"
         );
-        assert_eq!(e[2].value, 1.0);
-        assert_eq!(e[3..], partial);
-        assert_eq!((info.n_full, info.n_partial, info.full_total), (3, 2, 4.0));
+        assert_eq!(e[2].cdf, 1.0);
+        assert_eq!((info.n_cut, info.n_partial, info.full_total), (3, 2, 4.0));
         // The rest of the header is left alone.
-        assert_eq!((info.first, info.n_samples, info.radius), (7, 25, 0.5));
+        assert_eq!((info.cut_first, info.n_samples, info.radius), (7, 25, 0.5));
     }
 
     #[test]
     fn without_expected_light_the_cdf_is_uniform() {
         let (e, info) = entries(&[(0, 0.0), (1, 0.0), (2, 0.0), (3, 0.0)], &[]);
-        let cdf: Vec<f32> = e.iter().map(|x| x.value).collect();
+        let cdf: Vec<f32> = e.iter().map(|x| x.cdf).collect();
         assert_eq!(cdf, [0.25, 0.5, 0.75, 1.0]);
-        assert_eq!((info.n_full, info.n_partial, info.full_total), (4, 0, 0.0));
-        let (e, info) = entries(&[], &[CellEntry { vpl: 3, value: 1.0 }]);
-        assert_eq!(e, [CellEntry { vpl: 3, value: 1.0 }]);
-        assert_eq!((info.n_full, info.n_partial, info.full_total), (0, 1, 0.0));
+        assert_eq!((info.n_cut, info.n_partial, info.full_total), (4, 0, 0.0));
+        let one = PartialEntry {
+            vpl: 3,
+            visible: 1.0,
+        };
+        let (e, info) = entries(&[], &[one]);
+        assert!(e.is_empty());
+        assert_eq!((info.n_cut, info.n_partial, info.full_total), (0, 1, 0.0));
     }
 
     #[test]
@@ -119,7 +133,7 @@ mod tests {
                 .collect();
             let (e, info) = entries(&full, &[]);
             assert_eq!(e.len(), n);
-            assert_eq!(e[n - 1].value, 1.0, "case {case}");
+            assert_eq!(e[n - 1].cdf, 1.0, "case {case}");
             let total: f32 = full.iter().map(|f| f.1).sum();
             assert_eq!(info.full_total, total);
             let floor = if total > 0.0 {
@@ -130,13 +144,13 @@ mod tests {
             let wsum: f64 = full.iter().map(|f| f64::from(f.1) + floor).sum();
             let mut prev = 0.0f32;
             for (x, f) in e.iter().zip(&full) {
-                assert_eq!(x.vpl, f.0);
+                assert_eq!(x.node, f.0);
                 // Non-decreasing, and each VPL keeps at least (nearly) its
                 // uniform share of the probability.
-                assert!(x.value >= prev, "case {case}: {} after {prev}", x.value);
-                let p = f64::from(x.value) - f64::from(prev);
+                assert!(x.cdf >= prev, "case {case}: {} after {prev}", x.cdf);
+                let p = f64::from(x.cdf) - f64::from(prev);
                 assert!(p >= floor / wsum * 0.99 - 1e-6, "case {case}: step {p}");
-                prev = x.value;
+                prev = x.cdf;
             }
         }
     }

@@ -26,6 +26,7 @@
 //! entries.
 
 mod cell;
+mod cut;
 mod dilate;
 mod entries;
 mod occluders;
@@ -33,13 +34,17 @@ mod order;
 #[cfg(test)]
 mod testing;
 
+pub use cut::{CLAMP_NEIGHBOURS, MAX_CLAMP, MIN_CLAMP};
 pub use dilate::NEIGHBOURS;
 pub use order::{CLUSTER, Cluster, clusters, in_spatial_order, spatial_order};
 
-use crate::cells::CellSet;
+use crate::cells::{CellSet, SidePoint};
+use crate::tree::LightTree;
 use crate::{BakeParams, Progress};
+use glam::Vec3;
 use lls_core::bvh::Tracer;
-use lls_core::records::{CellEntry, CellInfo, Vpl};
+use lls_core::cells::CELL_REACH;
+use lls_core::records::{CellInfo, CutEntry, PartialEntry, Vpl};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
@@ -55,8 +60,14 @@ pub const UNIFORM_SHARE: f32 = 0.01;
 pub struct LightSets {
     /// One header per cell.
     pub cells: Vec<CellInfo>,
-    /// All cells' entries, cell after cell.
-    pub entries: Vec<CellEntry>,
+    /// All cells' cuts, cell after cell.
+    pub cuts: Vec<CutEntry>,
+    /// All cells' partly visible VPLs, cell after cell.
+    pub partials: Vec<PartialEntry>,
+    /// Fully visible (cell, VPL) pairs the cuts stand for.
+    pub cut_vpls: u64,
+    /// The light tree the cuts index.
+    pub tree: LightTree,
     /// Shadow rays resolved (one per facing sample point and VPL).
     pub shadow_rays: u64,
     /// Of those, rays traced through the BVH one by one.
@@ -71,6 +82,10 @@ pub struct LightSets {
     pub cluster_culls: u64,
     /// VPL clusters found invisible whole by one cached occluder.
     pub cluster_blocks: u64,
+    /// Capsule queries for whole clusters (can anything block them?).
+    pub cluster_shafts: u64,
+    /// VPL clusters no triangle can block (filed without a ray).
+    pub cluster_clears: u64,
     /// VPLs found invisible by one cached occluder, without a ray.
     pub vpl_blocks: u64,
     /// (cell, VPL) pairs found fully visible.
@@ -101,6 +116,8 @@ impl LightSets {
         stats.insert("shaft_triangle_tests".into(), self.tri_tests as f64);
         stats.insert("cluster_culls".into(), self.cluster_culls as f64);
         stats.insert("cluster_blocks".into(), self.cluster_blocks as f64);
+        stats.insert("cluster_shafts".into(), self.cluster_shafts as f64);
+        stats.insert("cluster_clears".into(), self.cluster_clears as f64);
         stats.insert("vpl_blocks".into(), self.vpl_blocks as f64);
         stats.insert("pairs_full".into(), self.pairs_full as f64);
         stats.insert("pairs_partial".into(), self.pairs_partial as f64);
@@ -118,7 +135,9 @@ impl LightSets {
         stats.insert("cells_without_set".into(), self.cells_without_set as f64);
         stats.insert("pairs_demoted".into(), self.pairs_demoted as f64);
         stats.insert("pairs_added".into(), self.pairs_added as f64);
-        stats.insert("cell_entries".into(), self.entries.len() as f64);
+        stats.insert("cut_entries".into(), self.cuts.len() as f64);
+        stats.insert("partial_entries".into(), self.partials.len() as f64);
+        stats.insert("cut_vpls".into(), self.cut_vpls as f64);
     }
 }
 
@@ -131,7 +150,7 @@ struct CellResult {
     /// Fully visible VPLs with their expected contributions, by VPL index.
     full_set: Vec<(u32, f32)>,
     /// Partly visible VPLs with their visible fractions, by VPL index.
-    partial_set: Vec<CellEntry>,
+    partial_set: Vec<PartialEntry>,
     /// The counters of [`LightSets`] (`full`, `partial`, `occluded` and
     /// `culled` count pairs).
     rays: u64,
@@ -141,6 +160,8 @@ struct CellResult {
     tri_tests: u64,
     cluster_culls: u64,
     cluster_blocks: u64,
+    cluster_shafts: u64,
+    cluster_clears: u64,
     vpl_blocks: u64,
     full: u64,
     partial: u64,
@@ -158,6 +179,8 @@ impl LightSets {
         self.tri_tests += r.tri_tests;
         self.cluster_culls += r.cluster_culls;
         self.cluster_blocks += r.cluster_blocks;
+        self.cluster_shafts += r.cluster_shafts;
+        self.cluster_clears += r.cluster_clears;
         self.vpl_blocks += r.vpl_blocks;
         self.pairs_full += r.full;
         self.pairs_partial += r.partial;
@@ -186,12 +209,12 @@ pub fn classify(
     let n = cells.ssps.len();
     progress.phase("light sets", n as u64);
     let dmin = IMPORTANCE_CLAMP * scene_radius;
-    let clusters = clusters(vpls);
+    let groups = order::cluster_levels(&clusters(vpls));
     let inputs = cell::Inputs {
         tracer,
         brute_force: params.brute_force,
         vpls,
-        clusters: &clusters,
+        groups: &groups,
         cells,
         dmin2: dmin * dmin,
         min_samples: params.min_cell_samples,
@@ -211,32 +234,90 @@ pub fn classify(
     } else {
         Vec::new()
     };
-    let total: usize = results
-        .iter()
-        .map(|r| r.full_set.len() + r.partial_set.len())
-        .sum();
-    let mut sets = LightSets {
-        cells: Vec::with_capacity(n),
-        entries: Vec::with_capacity(total),
-        ..LightSets::default()
-    };
-    for (c, r) in results.into_iter().enumerate() {
-        let mut info = r.info;
-        info.first = sets.entries.len() as u32;
-        if info.n_samples == 0 {
+    progress.phase("cuts", n as u64);
+    let tree = LightTree::build(vpls, params.seed);
+    let finished: Vec<(CellInfo, Vec<CutEntry>, Vec<PartialEntry>, u64)> = (0..n)
+        .into_par_iter()
+        .map(|c| {
+            let r = &results[c];
+            let (full, partial) = match widened.get(c) {
+                Some(w) => (&w.full, &w.partial),
+                None => (&r.full_set, &r.partial_set),
+            };
+            let out = finish_cell(
+                &tree,
+                vpls,
+                cells,
+                c,
+                r.info,
+                full,
+                partial,
+                scene_radius,
+                params,
+            );
+            progress.tick(1);
+            out
+        })
+        .collect();
+    progress.done();
+    let mut sets = LightSets::default();
+    for (c, r) in results.iter().enumerate() {
+        if r.info.n_samples == 0 {
             sets.cells_without_set += 1;
         }
-        let cell = match widened.get(c) {
-            Some(w) => {
-                sets.pairs_demoted += w.demoted;
-                sets.pairs_added += w.added;
-                entries::cell_entries(&w.full, &w.partial, &mut info)
-            }
-            None => entries::cell_entries(&r.full_set, &r.partial_set, &mut info),
-        };
-        sets.entries.extend_from_slice(&cell);
-        sets.cells.push(info);
-        sets.count(&r);
+        if let Some(w) = widened.get(c) {
+            sets.pairs_demoted += w.demoted;
+            sets.pairs_added += w.added;
+        }
+        sets.count(r);
     }
+    for (mut info, cut, partial, covered) in finished {
+        info.cut_first = sets.cuts.len() as u32;
+        info.partial_first = sets.partials.len() as u32;
+        sets.cuts.extend_from_slice(&cut);
+        sets.partials.extend_from_slice(&partial);
+        sets.cells.push(info);
+        sets.cut_vpls += covered;
+    }
+    sets.tree = tree;
     sets
+}
+
+/// Cell `c`'s clamp distance, cut and entries from its final sets.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one cell's sets and the bake's context"
+)]
+fn finish_cell(
+    tree: &LightTree,
+    vpls: &[Vpl],
+    cells: &CellSet,
+    c: usize,
+    mut info: CellInfo,
+    full: &[(u32, f32)],
+    partial: &[PartialEntry],
+    scene_radius: f32,
+    params: &BakeParams,
+) -> (CellInfo, Vec<CutEntry>, Vec<PartialEntry>, u64) {
+    let ssp = Vec3::from(cells.ssps[c].pos);
+    let ids: Vec<u32> = full.iter().map(|f| f.0).collect();
+    info.clamp = cut::cell_clamp(ssp, vpls, &ids, partial, scene_radius);
+    if info.n_samples == 0 {
+        return (info, Vec::new(), Vec::new(), 0);
+    }
+    let lo = cells.offsets[c] as usize;
+    let hi = cells.offsets[c + 1] as usize;
+    let mut pts: Vec<SidePoint> = std::iter::once(cells.ssp_points[c])
+        .chain(cells.samples[lo..hi].iter().copied())
+        .collect();
+    // The cut must hold wherever render uses the cell: up to its reach from
+    // the SSP, beyond the samples.
+    pts.extend(cut::reach_points(
+        &cells.ssp_points[c],
+        CELL_REACH * info.radius,
+    ));
+    let dmin2 = info.clamp * info.clamp;
+    let cut = cut::build_cut(tree, vpls, &pts, &ids, dmin2, params.cut_error);
+    let (cut_entries, partials) = entries::cell_entries(&cut, partial, &mut info);
+    (info, cut_entries, partials, ids.len() as u64)
 }

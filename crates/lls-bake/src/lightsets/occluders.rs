@@ -76,6 +76,18 @@ impl Plane {
         let sb = self.normal.dot(b) - self.offset;
         (sa > m && sb > m) || (sa < -m && sb < -m)
     }
+
+    /// Are the balls `a` and `b` both clearly on the same side of the plane
+    /// ([`Plane::one_side`] for every pair of their points)?
+    #[inline]
+    pub fn balls_one_side(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
+        let len = self.normal.length();
+        let m = self.margin * self.scale.max(scale).max(f64::MIN_POSITIVE);
+        let sa = self.normal.dot(a.center) - self.offset;
+        let sb = self.normal.dot(b.center) - self.offset;
+        let (ra, rb) = (len * a.radius + m, len * b.radius + m);
+        (sa > ra && sb > rb) || (sa < -ra && sb < -rb)
+    }
 }
 
 /// A ball: every point within `radius` of `center`.

@@ -59,6 +59,54 @@ pub fn clusters(vpls: &[Vpl]) -> Vec<Cluster> {
         .collect()
 }
 
+/// The clusters' hierarchy: level 0 is `clusters`, each next level the
+/// pairs of consecutive groups of the one below (an odd last group alone),
+/// each with a ball holding both of its halves' balls, up to one group of
+/// every VPL. A cell tests a whole group at once before its halves.
+pub fn cluster_levels(clusters: &[Cluster]) -> Vec<Vec<Cluster>> {
+    let mut levels = vec![clusters.to_vec()];
+    while levels.last().is_some_and(|l| l.len() > 1) {
+        let below = levels.last().map(Vec::as_slice).unwrap_or(&[]);
+        let next = below
+            .chunks(2)
+            .map(|pair| match pair {
+                [a, b] => enclose(a, b),
+                [a] => *a,
+                _ => unreachable!("chunks of two"),
+            })
+            .collect();
+        levels.push(next);
+    }
+    levels
+}
+
+/// The group of two adjacent groups, with a ball holding both balls.
+fn enclose(a: &Cluster, b: &Cluster) -> Cluster {
+    let (ca, cb) = (Vec3::from(a.center), Vec3::from(b.center));
+    let d = (cb - ca).length();
+    let (center, radius) = if d + b.radius <= a.radius {
+        (ca, a.radius)
+    } else if d + a.radius <= b.radius {
+        (cb, b.radius)
+    } else {
+        let r = (d + a.radius + b.radius) * 0.5;
+        let c = if d > 0.0 {
+            ca + (cb - ca) * ((r - a.radius) / d)
+        } else {
+            ca
+        };
+        (c, r)
+    };
+    // Round the radius up a little for the f32 arithmetic.
+    let radius = radius * (1.0 + 1e-5) + center.abs().max_element() * 1e-6;
+    Cluster {
+        start: a.start,
+        end: b.end,
+        center: center.to_array(),
+        radius,
+    }
+}
+
 /// The VPLs' Morton keys: positions quantised to 21 bits per axis over the
 /// VPLs' bounding box, the bits interleaved (x lowest).
 fn morton_keys(vpls: &[Vpl]) -> impl Iterator<Item = u64> + '_ {
@@ -100,8 +148,39 @@ pub fn in_spatial_order(vpls: &[Vpl]) -> bool {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn every_level_tiles_the_vpls_and_holds_the_level_below() {
+        let mut r = rng(2);
+        let v: Vec<Vpl> = (0..1000).map(|_| random_vpl(&mut r, 10.0)).collect();
+        let v = in_order(&v);
+        let cl = clusters(&v);
+        let levels = cluster_levels(&cl);
+        assert_eq!(levels.last().map(Vec::len), Some(1));
+        for (k, level) in levels.iter().enumerate() {
+            assert_eq!(level.first().map(|g| g.start), Some(0));
+            assert_eq!(level.last().map(|g| g.end), Some(1000));
+            assert!(level.windows(2).all(|w| w[0].end == w[1].start));
+            if k == 0 {
+                continue;
+            }
+            for (i, g) in level.iter().enumerate() {
+                for h in levels[k - 1][2 * i..(2 * i + 2).min(levels[k - 1].len())].iter() {
+                    let d = (Vec3::from(g.center) - Vec3::from(h.center)).length();
+                    assert!(d + h.radius <= g.radius, "level {k} group {i}");
+                }
+            }
+        }
+    }
+
     use super::*;
     use crate::lightsets::testing::{random_vpl, rng};
+
+    fn in_order(v: &[Vpl]) -> Vec<Vpl> {
+        spatial_order(v)
+            .into_iter()
+            .map(|i| v[i as usize])
+            .collect()
+    }
 
     /// The reference Morton key of a quantised point: bit `b` of axis `a`
     /// goes to bit `3 b + a`, one at a time.

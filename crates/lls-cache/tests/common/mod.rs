@@ -13,8 +13,8 @@ use std::path::PathBuf;
 use lls_cache::{Baked, BakedFrame, Cache, CacheError, CacheMeta, write_cache};
 use lls_core::cells::CellRule;
 use lls_core::records::{
-    CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR,
-    Vpl,
+    CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry, Ssp, Triangle,
+    VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
 };
 use obvhs::cwbvh::node::CwBvhNode;
 
@@ -60,10 +60,12 @@ pub struct Owned {
     pub bvh_prims: Vec<u32>,
     pub emitters: Vec<Emitter>,
     pub vpls: Vec<Vpl>,
+    pub light_nodes: Vec<LightNode>,
     pub ssps: Vec<Ssp>,
     pub kd_nodes: Vec<KdNode>,
     pub cells: Vec<CellInfo>,
-    pub cell_entries: Vec<CellEntry>,
+    pub cell_cuts: Vec<CutEntry>,
+    pub cell_partials: Vec<PartialEntry>,
 }
 
 impl Owned {
@@ -76,10 +78,12 @@ impl Owned {
             bvh_prims: &self.bvh_prims,
             emitters: &self.emitters,
             vpls: &self.vpls,
+            light_nodes: &self.light_nodes,
             ssps: &self.ssps,
             kd_nodes: &self.kd_nodes,
             cells: &self.cells,
-            cell_entries: &self.cell_entries,
+            cell_cuts: &self.cell_cuts,
+            cell_partials: &self.cell_partials,
             frame: self.frame,
         }
     }
@@ -160,26 +164,53 @@ pub fn synthetic(seed: u64) -> Owned {
             axis: if 2 * i + 1 < n_ssp { (i % 3) as u32 } else { 3 },
         })
         .collect();
+    // A light tree: the leaves, then one node over all VPLs.
+    let mut light_nodes: Vec<LightNode> = (0..n_vpl)
+        .map(|i| LightNode {
+            pos: r.v3(),
+            radius: r.f32(),
+            flux_normal: [r.v3(), r.v3(), r.v3()],
+            power: r.f32(),
+            first: i as u32,
+            count: 1,
+        })
+        .collect();
+    if n_vpl > 1 {
+        light_nodes.push(LightNode {
+            pos: r.v3(),
+            count: n_vpl as u32,
+            ..light_nodes[0]
+        });
+    }
     let mut cells = Vec::new();
-    let mut cell_entries = Vec::new();
+    let mut cell_cuts = Vec::new();
+    let mut cell_partials = Vec::new();
     for _ in 0..n_ssp {
-        let (n_full, n_partial) = if n_vpl == 0 {
+        let (n_cut, n_partial) = if n_vpl == 0 {
             (0, 0)
         } else {
             (r.below(6) as u32, r.below(4) as u32)
         };
         cells.push(CellInfo {
-            first: cell_entries.len() as u32,
-            n_full,
+            cut_first: cell_cuts.len() as u32,
+            n_cut,
+            partial_first: cell_partials.len() as u32,
             n_partial,
             n_samples: r.below(64) as u32,
             full_total: r.f32(),
             radius: r.f32(),
+            clamp: r.f32(),
         });
-        for _ in 0..n_full + n_partial {
-            cell_entries.push(CellEntry {
+        for _ in 0..n_cut {
+            cell_cuts.push(CutEntry {
+                node: r.below(light_nodes.len() as u64) as u32,
+                cdf: r.f32(),
+            });
+        }
+        for _ in 0..n_partial {
+            cell_partials.push(PartialEntry {
                 vpl: r.below(n_vpl as u64) as u32,
-                value: r.f32(),
+                visible: r.f32(),
             });
         }
     }
@@ -197,6 +228,7 @@ pub fn synthetic(seed: u64) -> Owned {
             max_bounces: 3,
             cells: n_ssp as u32,
             cell_samples: 16,
+            cut_error: 0.02,
             stats,
         },
         frame: BakedFrame {
@@ -205,8 +237,10 @@ pub fn synthetic(seed: u64) -> Owned {
                 plane_slope: 0.25,
                 max_dist: 0.75,
             },
+            cell_reach: 1.5,
             scene_center: [0.5, 1.0, -0.25],
             scene_radius: 2.0,
+            fallback_clamp: 0.1,
         },
         triangles,
         tri_material,
@@ -215,10 +249,12 @@ pub fn synthetic(seed: u64) -> Owned {
         bvh_prims,
         emitters,
         vpls,
+        light_nodes,
         ssps,
         kd_nodes,
         cells,
-        cell_entries,
+        cell_cuts,
+        cell_partials,
     }
 }
 
@@ -345,15 +381,21 @@ pub fn touch_everything(cache: &Cache) -> u64 {
     }
     for s in c.ssps {
         acc += c.triangles[s.triangle as usize].v[0][1].to_bits() as u64;
-        acc += c.cells[s.cell as usize].n_full as u64;
+        acc += c.cells[s.cell as usize].n_cut as u64;
     }
     for k in c.kd_nodes {
         acc += c.ssps[k.ssp as usize].cell as u64 + k.axis as u64;
     }
     for cell in c.cells {
-        let first = cell.first as usize;
-        let n = (cell.n_full + cell.n_partial) as usize;
-        for e in &c.cell_entries[first..first + n] {
+        let (first, n) = (cell.cut_first as usize, cell.n_cut as usize);
+        for e in &c.cell_cuts[first..first + n] {
+            let node = &c.light_nodes[e.node as usize];
+            for v in &c.vpls[node.first as usize..(node.first + node.count) as usize] {
+                acc += v.kind as u64;
+            }
+        }
+        let (first, n) = (cell.partial_first as usize, cell.n_partial as usize);
+        for e in &c.cell_partials[first..first + n] {
             acc += c.vpls[e.vpl as usize].kind as u64;
         }
     }

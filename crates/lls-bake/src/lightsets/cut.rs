@@ -1,0 +1,345 @@
+//! A cell's cut: the light-tree nodes that stand for its fully visible VPLs
+//! (Lightcuts, Walter et al. 2005, with the bound taken over the cell), and
+//! the cell's clamp distance.
+//!
+//! The cut covers exactly the fully visible VPLs: it is made of nodes all
+//! of whose VPLs are fully visible ("pure" nodes). Starting at the root,
+//! a node is kept if its aggregate (see [`LightNode`]) matches the exact sum
+//! of its VPLs, at every sample point of the cell and on a ring at the
+//! cell's reach, to within `eps` of that sum (or of [`NEGLIGIBLE`] of the
+//! cell's total there, for nodes that hardly matter); otherwise its
+//! children are tried. Holding each node to its own value rather than to
+//! the total, as Lightcuts does, matters because the errors of many nodes
+//! add up: measured, a bound of 1 % of the total per node darkened the
+//! Cornell box by 2 %. Leaves are exact, so `eps = 0` gives every fully
+//! visible VPL its own entry.
+//!
+//! The clamp distance of a cell follows the density of the VPLs it sees:
+//! the distance from its SSP to the [`CLAMP_NEIGHBOURS`]-th nearest of them,
+//! bounded by [`MIN_CLAMP`] and [`MAX_CLAMP`] times the scene radius. With
+//! more VPLs it shrinks, so the clamp's share of the light (restored by
+//! render's compensation) goes to zero as the VPL count grows.
+
+use crate::cells::SidePoint;
+use crate::tree::LightTree;
+use glam::Vec3;
+use lls_core::light::{Coupling, node_terms};
+use lls_core::records::{LightNode, PartialEntry, Vpl};
+use lls_core::scene::luminance;
+
+/// The neighbour whose distance is a cell's clamp distance.
+pub const CLAMP_NEIGHBOURS: usize = 16;
+
+/// Smallest clamp distance, relative to the scene radius.
+pub const MIN_CLAMP: f32 = 1e-4;
+
+/// Largest clamp distance, relative to the scene radius (where a cell sees
+/// fewer than [`CLAMP_NEIGHBOURS`] VPLs, or only far ones).
+pub const MAX_CLAMP: f32 = 0.05;
+
+/// A node of a cell's cut with its expected contribution over the cell
+/// (the mean over the sample points of its VPLs' exact sum, luminance).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct CutNode {
+    pub node: u32,
+    pub expected: f32,
+}
+
+/// The clamp distance of a cell whose SSP is at `ssp` and which sees the
+/// VPLs `full` (indices) and `partial`; `scene_radius` bounds it.
+pub(super) fn cell_clamp(
+    ssp: Vec3,
+    vpls: &[Vpl],
+    full: &[u32],
+    partial: &[PartialEntry],
+    scene_radius: f32,
+) -> f32 {
+    let mut d: Vec<f32> = full
+        .iter()
+        .copied()
+        .chain(partial.iter().map(|e| e.vpl))
+        .filter_map(|i| vpls.get(i as usize))
+        .map(|v| (Vec3::from(v.pos) - ssp).length())
+        .collect();
+    let hi = MAX_CLAMP * scene_radius;
+    let lo = MIN_CLAMP * scene_radius;
+    if d.len() < CLAMP_NEIGHBOURS {
+        return hi;
+    }
+    let (_, kth, _) = d.select_nth_unstable_by(CLAMP_NEIGHBOURS - 1, f32::total_cmp);
+    kth.clamp(lo, hi)
+}
+
+/// Luminance contribution of a node's aggregate at `(x, n)`: the exact one
+/// of a leaf.
+/// Points on a ring of radius `r` about the SSP in its tangent plane (with
+/// its normal), where render may shade through the cell though no sample
+/// fell there.
+pub(super) fn reach_points(ssp: &SidePoint, r: f32) -> impl Iterator<Item = SidePoint> + '_ {
+    let (t, b) = lls_core::sampling::orthonormal_basis(ssp.normal);
+    (0..RING).map(move |k| {
+        let a = std::f32::consts::TAU * k as f32 / RING as f32;
+        let mut x = *ssp;
+        x.point.p += (t * a.cos() + b * a.sin()) * r;
+        x
+    })
+}
+
+/// A node below this share of the total is held to `eps` of the share
+/// rather than of its own value (measured on the Cornell box at `eps`
+/// 0.05: 1e-3 gives 2.7x fewer nodes than VPLs at a mean ratio of 0.9994
+/// and an RMS error of 0.5 % against the exact sum at camera points, 1e-2
+/// 3.9x at 0.9971 and 0.65 %, 3e-2 4.7x at 0.9928 and 1.2 %).
+const NEGLIGIBLE: f64 = 1e-2;
+
+/// Points of the ring of [`reach_points`].
+const RING: usize = 8;
+
+/// Luminance of what render adds for `node` at `(x, n)`: its terms per
+/// channel ([`node_terms`]), so a leaf is exact.
+#[inline]
+fn node_at(node: &LightNode, x: Vec3, n: Vec3, dmin2: f32) -> f64 {
+    let t = node_terms(x, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+    f64::from(luminance(t))
+}
+
+/// The cut of a cell with sample points `pts` over its fully visible VPLs
+/// `full` (sorted VPL indices), with the geometry term clamped at `dmin2`;
+/// the nodes come in tree order (by first VPL).
+pub(super) fn build_cut(
+    tree: &LightTree,
+    vpls: &[Vpl],
+    pts: &[SidePoint],
+    full: &[u32],
+    dmin2: f32,
+    eps: f32,
+) -> Vec<CutNode> {
+    let Some(root) = tree.root() else {
+        return Vec::new();
+    };
+    if full.is_empty() {
+        return Vec::new();
+    }
+    let exact = ExactSums::new(vpls, pts, full, dmin2);
+    let mut out = Vec::new();
+    let mut stack = vec![root];
+    while let Some(n) = stack.pop() {
+        let node = &tree.nodes[n as usize];
+        let lo = full.partition_point(|&v| v < node.first);
+        let hi = full.partition_point(|&v| v < node.first + node.count);
+        if lo == hi {
+            continue;
+        }
+        let pure = hi - lo == node.count as usize;
+        if pure && (node.count == 1 || exact.accepts(node, pts, lo, hi, dmin2, eps)) {
+            out.push(CutNode {
+                node: n,
+                expected: exact.mean(lo, hi) as f32,
+            });
+            continue;
+        }
+        // Children in reverse, so that the cut comes out in tree order.
+        let kids: Vec<u32> = tree.children(n).collect();
+        stack.extend(kids.into_iter().rev());
+    }
+    out
+}
+
+/// The exact luminance contributions of a cell's fully visible VPLs at its
+/// sample points, as running sums over the VPLs (in their order) per point.
+struct ExactSums {
+    /// `sums[s * (m + 1) + k]`: sum over the first `k` VPLs at point `s`.
+    sums: Vec<f64>,
+    /// Number of VPLs.
+    m: usize,
+    /// Per point, the total and the threshold scale.
+    totals: Vec<f64>,
+}
+
+impl ExactSums {
+    fn new(vpls: &[Vpl], pts: &[SidePoint], full: &[u32], dmin2: f32) -> ExactSums {
+        let m = full.len();
+        let mut sums = Vec::with_capacity(pts.len() * (m + 1));
+        let mut totals = Vec::with_capacity(pts.len());
+        for x in pts {
+            let mut acc = 0.0f64;
+            sums.push(acc);
+            for &i in full {
+                let v = &vpls[i as usize];
+                let c = Coupling::new(x.point.p, x.normal, Vec3::from(v.pos), Vec3::from(v.normal));
+                if let Some(g) = c.geometry(dmin2) {
+                    acc += f64::from(luminance(v.flux)) * f64::from(g);
+                }
+                sums.push(acc);
+            }
+            totals.push(acc);
+        }
+        ExactSums { sums, m, totals }
+    }
+
+    /// The exact sum over VPLs `lo..hi` (of `full`) at point `s`.
+    #[inline]
+    fn range(&self, s: usize, lo: usize, hi: usize) -> f64 {
+        let row = s * (self.m + 1);
+        self.sums[row + hi] - self.sums[row + lo]
+    }
+
+    /// The mean over the points of the sum over `lo..hi`.
+    fn mean(&self, lo: usize, hi: usize) -> f64 {
+        let n = self.totals.len().max(1);
+        (0..self.totals.len())
+            .map(|s| self.range(s, lo, hi))
+            .sum::<f64>()
+            / n as f64
+    }
+
+    /// Does `node`'s aggregate (its VPLs are `full[lo..hi]`) match their
+    /// exact sum at every point to within `eps` of the point's total (or of
+    /// a tenth of the mean total, where a point's own is smaller)?
+    fn accepts(
+        &self,
+        node: &LightNode,
+        pts: &[SidePoint],
+        lo: usize,
+        hi: usize,
+        dmin2: f32,
+        eps: f32,
+    ) -> bool {
+        if !(eps > 0.0) {
+            return false;
+        }
+        let mean_total = self.totals.iter().sum::<f64>() / self.totals.len().max(1) as f64;
+        pts.iter().enumerate().all(|(s, x)| {
+            let approx = node_at(node, x.point.p, x.normal, dmin2);
+            let exact = self.range(s, lo, hi);
+            let total = self.totals[s].max(0.1 * mean_total);
+            let tol = f64::from(eps) * exact.max(NEGLIGIBLE * total);
+            (approx - exact).abs() <= tol
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lls_core::ray::SurfacePoint;
+    use lls_core::sampling::Rng;
+
+    fn point(p: Vec3, n: Vec3) -> SidePoint {
+        SidePoint {
+            point: SurfacePoint {
+                p,
+                p_err: Vec3::ZERO,
+                ng: n,
+                triangle: 0,
+            },
+            normal: n,
+        }
+    }
+
+    /// A cell on the floor near the origin, VPLs on a ceiling at height 2
+    /// facing down, in Morton-like (x) order.
+    fn setup(n: usize) -> (Vec<Vpl>, Vec<SidePoint>) {
+        let mut r = Rng::new(1, 0, 0);
+        let mut vpls: Vec<Vpl> = (0..n)
+            .map(|_| Vpl {
+                pos: [r.next_f32() * 8.0 - 4.0, 2.0, r.next_f32() * 8.0 - 4.0],
+                normal: [0.0, -1.0, 0.0],
+                flux: [r.next_f32(), r.next_f32(), 0.5],
+                ..Vpl::default()
+            })
+            .collect();
+        vpls.sort_by(|a, b| a.pos[0].total_cmp(&b.pos[0]));
+        let pts = (0..25)
+            .map(|i| {
+                let (x, z) = ((i % 5) as f32 * 0.05, (i / 5) as f32 * 0.05);
+                point(Vec3::new(x, 0.0, z), Vec3::Y)
+            })
+            .collect();
+        (vpls, pts)
+    }
+
+    fn cut_sum(tree: &LightTree, cut: &[CutNode], x: &SidePoint, dmin2: f32) -> f64 {
+        cut.iter()
+            .map(|c| {
+                let node = &tree.nodes[c.node as usize];
+                node_at(node, x.point.p, x.normal, dmin2)
+            })
+            .sum()
+    }
+
+    #[test]
+    fn a_cut_covers_exactly_the_fully_visible_vpls_and_is_within_its_bound() {
+        let (vpls, pts) = setup(500);
+        let tree = LightTree::build(&vpls, 1);
+        // The VPLs of one region (a run in their order) are not fully
+        // visible, and a few scattered others.
+        let full: Vec<u32> = (0..vpls.len() as u32)
+            .filter(|&i| !(100..180).contains(&i) && i % 37 != 5)
+            .collect();
+        for eps in [0.0f32, 0.01, 0.05] {
+            let cut = build_cut(&tree, &vpls, &pts, &full, 1e-4, eps);
+            let mut covered: Vec<u32> = cut
+                .iter()
+                .flat_map(|c| {
+                    let n = tree.nodes[c.node as usize];
+                    n.first..n.first + n.count
+                })
+                .collect();
+            covered.sort_unstable();
+            assert_eq!(covered, full, "eps {eps}: the cut covers other VPLs");
+            // In tree order.
+            assert!(cut.windows(2).all(
+                |w| tree.nodes[w[0].node as usize].first < tree.nodes[w[1].node as usize].first
+            ));
+            let exact = ExactSums::new(&vpls, &pts, &full, 1e-4);
+            for (s, x) in pts.iter().enumerate() {
+                let total = exact.totals[s];
+                let err = (cut_sum(&tree, &cut, x, 1e-4) - total).abs();
+                // Each node within eps of its own share (or of NEGLIGIBLE of
+                // the total), so the whole within eps of the total and that.
+                let bound = f64::from(eps) * total * (1.0 + NEGLIGIBLE * cut.len() as f64);
+                assert!(err <= bound + 1e-5 * total, "eps {eps}: {err} > {bound}");
+                if eps == 0.0 {
+                    assert_eq!(cut.len(), full.len(), "eps 0 is every VPL alone");
+                }
+            }
+            if eps >= 0.05 {
+                assert!(
+                    cut.len() * 4 < full.len() * 3,
+                    "{} nodes for {} VPLs",
+                    cut.len(),
+                    full.len()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_expected_contributions_are_the_mean_exact_sums() {
+        let (vpls, pts) = setup(64);
+        let tree = LightTree::build(&vpls, 1);
+        let full: Vec<u32> = (0..64).collect();
+        let cut = build_cut(&tree, &vpls, &pts, &full, 1e-4, 0.02);
+        let total: f64 = cut.iter().map(|c| f64::from(c.expected)).sum();
+        let exact = ExactSums::new(&vpls, &pts, &full, 1e-4);
+        let mean = exact.totals.iter().sum::<f64>() / pts.len() as f64;
+        assert!((total - mean).abs() < 1e-4 * mean, "{total} vs {mean}");
+        assert!(build_cut(&tree, &vpls, &pts, &[], 1e-4, 0.02).is_empty());
+    }
+
+    #[test]
+    fn the_clamp_follows_the_density_of_the_vpls() {
+        let (vpls, _) = setup(2000);
+        let all: Vec<u32> = (0..vpls.len() as u32).collect();
+        let dense = cell_clamp(Vec3::ZERO, &vpls, &all, &[], 100.0);
+        let sparse = cell_clamp(Vec3::ZERO, &vpls, &all[..200], &[], 100.0);
+        assert!(dense < sparse, "{dense} {sparse}");
+        assert!(dense >= 2.0, "the VPLs are 2 above the cell: {dense}");
+        // Too few VPLs: the largest clamp.
+        assert_eq!(
+            cell_clamp(Vec3::ZERO, &vpls, &all[..3], &[], 100.0),
+            MAX_CLAMP * 100.0
+        );
+    }
+}

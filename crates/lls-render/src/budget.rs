@@ -1,0 +1,212 @@
+//! Budgeted sampling of a set of terms: inclusion probabilities that
+//! spend about a given number of draws (capped at one, "water filling"),
+//! and systematic sampling that takes each item with exactly its
+//! probability from one uniform number. The shadow-ray budget and the
+//! importance sampling of a cell's cut both use them.
+
+/// Inclusion probabilities for at most `budget` expected draws among
+/// weights `w` (proportional to weight, capped at 1, the cap's excess
+/// handed on to the rest: "water filling"), written into `p`. Every
+/// positive weight gets a positive probability.
+pub(crate) fn inclusion_probabilities(w: &[f32], budget: u32, p: &mut Vec<f32>) {
+    p.clear();
+    let n = budget as usize;
+    if n == 0 || w.len() <= n {
+        p.resize(w.len(), 1.0);
+        return;
+    }
+    // -1 marks an item not (yet) at probability 1.
+    p.resize(w.len(), -1.0);
+    let mut left = n as f64;
+    let mut rest: f64 = w.iter().map(|&x| f64::from(x.max(0.0))).sum();
+    for _ in 0..16 {
+        if !(rest > 0.0) || !(left > 0.0) {
+            break;
+        }
+        let scale = left / rest;
+        let mut changed = false;
+        for (pi, &x) in p.iter_mut().zip(w) {
+            let x = f64::from(x.max(0.0));
+            if *pi < 0.0 && x * scale >= 1.0 {
+                *pi = 1.0;
+                left -= 1.0;
+                rest -= x;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    let scale = if rest > 0.0 && left > 0.0 {
+        left / rest
+    } else {
+        0.0
+    };
+    for (pi, &x) in p.iter_mut().zip(w) {
+        if *pi < 0.0 {
+            *pi = (f64::from(x.max(0.0)) * scale).min(1.0) as f32;
+        }
+    }
+}
+
+/// Systematic sampling: calls `take(i, p_i)` for the items whose share of
+/// the line `[0, sum p)` holds one of the points `u, u + 1, u + 2, ...`, so
+/// that item `i` is taken with probability exactly `p_i` (each at most 1)
+/// from a single uniform `u` in `[0, 1)`, and the number taken is within
+/// one of `sum p`.
+pub(crate) fn systematic(p: &[f32], u: f32, mut take: impl FnMut(usize, f32)) {
+    let mut next = f64::from(u);
+    let mut cum = 0.0f64;
+    for (i, &pi) in p.iter().enumerate() {
+        if !(pi > 0.0) {
+            continue;
+        }
+        cum += f64::from(pi.min(1.0));
+        if next < cum {
+            take(i, pi.min(1.0));
+            next += 1.0;
+        }
+    }
+}
+
+/// The running sums of `p` (each clamped to `[0, 1]`, NaN as 0), as
+/// [`systematic`] accumulates them.
+pub(crate) fn running_sums(p: &[f32], cum: &mut Vec<f64>) {
+    cum.clear();
+    let mut acc = 0.0f64;
+    for &pi in p {
+        if pi > 0.0 {
+            acc += f64::from(pi.min(1.0));
+        }
+        cum.push(acc);
+    }
+}
+
+/// [`systematic`] with the running sums precomputed ([`running_sums`]):
+/// the same items, found by stepping from one point to the next instead of
+/// adding up every probability.
+pub(crate) fn systematic_in(p: &[f32], cum: &[f64], u: f32, mut take: impl FnMut(usize, f32)) {
+    let total = cum.last().copied().unwrap_or(0.0);
+    let mut next = f64::from(u);
+    let mut i = 0usize;
+    while next < total {
+        // The first item whose running sum passes `next`; the points
+        // increase, so the search walks on from the last one.
+        while cum.get(i).is_some_and(|&c| c <= next) {
+            i += 1;
+        }
+        let Some(&pi) = p.get(i) else { break };
+        take(i, pi.min(1.0));
+        next += 1.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lls_core::sampling::Rng;
+
+    /// Deterministic pseudo-random weights in (0, 1], a few of them huge.
+    fn weights(n: usize) -> Vec<f32> {
+        let mut rng = Rng::new(7, 0, n as u64);
+        (0..n)
+            .map(|i| {
+                let w = rng.next_f32().max(1e-6);
+                if i % 17 == 3 { w * 1e4 } else { w }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn inclusion_probabilities_spend_the_budget_and_cap_at_one() {
+        let mut p = Vec::new();
+        for (n, budget) in [(100, 10u32), (1000, 64), (50, 49), (7, 3)] {
+            let w = weights(n);
+            inclusion_probabilities(&w, budget, &mut p);
+            assert_eq!(p.len(), n);
+            let sum: f64 = p.iter().map(|&x| f64::from(x)).sum();
+            assert!(
+                (sum - f64::from(budget)).abs() < 1e-3,
+                "n {n} budget {budget}: sum {sum}"
+            );
+            assert!(p.iter().all(|&x| x > 0.0 && x <= 1.0), "{p:?}");
+            // The huge weights are certain; the rest proportional.
+            if n >= 100 {
+                for i in (3..n).step_by(17) {
+                    assert_eq!(p[i], 1.0, "item {i}");
+                }
+            }
+            let free: Vec<(f32, f32)> = p
+                .iter()
+                .zip(&w)
+                .filter(|x| *x.0 < 1.0)
+                .map(|(&a, &b)| (a, b))
+                .collect();
+            if let Some(&(p0, w0)) = free.first() {
+                for &(pi, wi) in &free {
+                    assert!(
+                        (pi / wi - p0 / w0).abs() <= 1e-4 * (p0 / w0),
+                        "not proportional"
+                    );
+                }
+            }
+        }
+        // No budget, or a budget above the count: everything, certainly.
+        for budget in [0u32, 100, 1000] {
+            inclusion_probabilities(&weights(100), budget, &mut p);
+            assert!(p.iter().all(|&x| x == 1.0));
+        }
+        // Zero weights are never drawn; all-zero weights draw nothing.
+        inclusion_probabilities(&[0.0, 1.0, 0.0, 1.0, 2.0], 2, &mut p);
+        assert_eq!(p[0], 0.0);
+        assert_eq!(p[2], 0.0);
+        inclusion_probabilities(&[0.0; 8], 2, &mut p);
+        assert!(p.iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn systematic_sampling_takes_each_item_with_its_probability() {
+        let mut p = Vec::new();
+        inclusion_probabilities(&weights(40), 9, &mut p);
+        let n = 200_000;
+        let mut hits = vec![0u32; p.len()];
+        for j in 0..n {
+            let u = (j as f32 + 0.5) / n as f32;
+            let mut taken = 0;
+            systematic(&p, u, |i, pi| {
+                assert_eq!(pi, p[i]);
+                hits[i] += 1;
+                taken += 1;
+            });
+            assert!((8..=10).contains(&taken), "{taken} draws for a budget of 9");
+        }
+        for (i, &h) in hits.iter().enumerate() {
+            let f = f64::from(h) / f64::from(n);
+            assert!(
+                (f - f64::from(p[i])).abs() < 1e-4,
+                "item {i}: {f} vs {}",
+                p[i]
+            );
+        }
+        // The precomputed-sums variant takes the same items.
+        let mut cum = Vec::new();
+        running_sums(&p, &mut cum);
+        for j in 0..1000 {
+            let u = (j as f32 + 0.25) / 1000.0;
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            systematic(&p, u, |i, _| a.push(i));
+            systematic_in(&p, &cum, u, |i, _| b.push(i));
+            assert_eq!(a, b, "u {u}");
+        }
+        // Unbiased: the mean of sum_taken x_i / p_i is sum x_i.
+        let x: Vec<f64> = (0..p.len()).map(|i| (i as f64).sin().abs() + 0.1).collect();
+        let mut est = 0.0f64;
+        for j in 0..n {
+            let u = (j as f32 + 0.5) / n as f32;
+            systematic(&p, u, |i, pi| est += x[i] / f64::from(pi));
+        }
+        let sum: f64 = x.iter().sum();
+        assert!((est / f64::from(n) / sum - 1.0).abs() < 1e-3);
+    }
+}

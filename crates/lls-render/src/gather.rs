@@ -1,0 +1,458 @@
+//! VPL gathering at a shading point: through the point's local light set
+//! (its cell's cut of fully visible VPLs, summed without shadow rays, and
+//! its partly visible VPLs, shadow-tested) or over every VPL (all-vpls),
+//! with the budgeted estimators of [`crate::budget`].
+
+use crate::budget::{inclusion_probabilities, running_sums, systematic, systematic_in};
+use crate::shade::{INV_PI2, Shading, add, to_f32, vpl_contribution};
+use crate::{Counters, Mode, RenderOptions, Renderer};
+use glam::Vec3;
+use lls_core::bvh::Tracer;
+use lls_core::light::node_terms;
+use lls_core::ray::{Segment, SurfacePoint};
+use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
+use lls_core::sampling::Rng;
+
+/// How many VPLs a gather evaluates: importance samples among the cut's
+/// nodes (0: all) and expected shadow rays among the partly visible VPLs
+/// (all VPLs in all-vpls mode; 0: all).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Budget {
+    pub is_samples: u32,
+    pub shadow_rays: u32,
+}
+
+/// Working state of the VPL gatherers, one per worker thread: the last
+/// occluder found for each VPL (direct-mapped), the scratch lists of
+/// shadow-ray candidates, and recent cells' sampling tables.
+///
+/// Neighbouring pixels' shadow rays toward one VPL are usually blocked by
+/// the same triangle, which is tested before a BVH traversal. A hit is a
+/// hit, so the verdicts are those of tracing every ray, and a table is a
+/// function of its cell: the state changes how fast a pixel is shaded,
+/// never its value, so images do not depend on how rows are scheduled.
+pub(crate) struct GatherState {
+    slots: Vec<(u32, u32)>,
+    cands: Vec<Candidate>,
+    weights: Vec<f32>,
+    probs: Vec<f32>,
+    /// Inclusion probabilities of recently sampled cells' cut nodes,
+    /// direct-mapped by cell: neighbouring pixels mostly share a cell.
+    tables: Vec<Table>,
+}
+
+/// Inclusion probabilities of one cell's cut nodes for a number of draws,
+/// and their running sums.
+#[derive(Default)]
+struct Table {
+    key: Option<(usize, u32)>,
+    p: Vec<f32>,
+    cum: Vec<f64>,
+}
+
+/// Slots of [`GatherState`]'s table cache.
+const TABLE_SLOTS: usize = 256;
+
+/// Added to `f (1 - f)`, the spread of a partly visible VPL's visibility
+/// over its cell, when choosing which to shadow-test: the bake's fraction
+/// comes from a few samples (and is 0 or 1 for VPLs widened in by
+/// dilation), so no candidate is treated as certain. The value had the
+/// lowest error of 0–0.25 on the office and Cornell box (BENCHMARKS.md).
+const VISIBILITY_SPREAD: f32 = 0.05;
+
+/// A VPL that needs a shadow ray: its index, unshadowed contribution and
+/// the visibility the bake measured for it (0 where none is known).
+#[derive(Clone, Copy, Debug)]
+struct Candidate {
+    vpl: u32,
+    c: [f32; 3],
+    f: f32,
+}
+
+const MEMO_SLOTS: usize = 1024;
+
+/// Compatible cells a point without a usable cell of its own may borrow
+/// a light set from (the nearest first).
+const BORROW_CELLS: usize = 4;
+
+/// The cell a shading point is shaded through.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum CellOf {
+    /// Its own cell (the nearest compatible SSP's).
+    Own(usize),
+    /// A neighbouring compatible cell's, its own having no usable set.
+    Borrowed(usize),
+    /// No usable compatible cell near: every VPL is tested.
+    None,
+}
+
+impl CellOf {
+    fn index(self) -> Option<usize> {
+        match self {
+            CellOf::Own(i) | CellOf::Borrowed(i) => Some(i),
+            CellOf::None => None,
+        }
+    }
+}
+
+impl GatherState {
+    pub(crate) fn new() -> Self {
+        GatherState {
+            slots: vec![(u32::MAX, 0); MEMO_SLOTS],
+            cands: Vec::new(),
+            weights: Vec::new(),
+            probs: Vec::new(),
+            tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
+        }
+    }
+
+    /// Is VPL `v` (index `vi`) unblocked from surface point `p`?
+    #[inline]
+    fn visible(&mut self, tracer: &Tracer, p: &SurfacePoint, v: &Vpl, vi: u32) -> bool {
+        let Some(seg) = Segment::between(
+            p,
+            Vec3::from(v.pos),
+            Vec3::from(v.pos_err),
+            Vec3::from(v.normal),
+        ) else {
+            return true;
+        };
+        let slot = vi as usize % MEMO_SLOTS;
+        let (key, t) = self.slots[slot];
+        if key == vi
+            && tracer
+                .triangles()
+                .get(t as usize)
+                .is_some_and(|tri| seg.blocked_by(tri))
+        {
+            return false;
+        }
+        match tracer.occluder(&seg) {
+            Some(t) => {
+                self.slots[slot] = (vi, t);
+                false
+            }
+            None => true,
+        }
+    }
+}
+
+impl Renderer<'_> {
+    /// The VPL estimate of the radiance leaving `s` (toward its side), and
+    /// the clamp distance it used: through the point's local light set in
+    /// `lls` mode, over every VPL in `all-vpls` mode. The clamp distance is
+    /// the point's cell's (times `--clamp-scale`) unless `--clamp` fixes it.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    pub(crate) fn vpl_radiance(
+        &self,
+        s: &Shading,
+        budget: Budget,
+        opts: &RenderOptions,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+    ) -> ([f32; 3], f32) {
+        let cell = self.cell_of(s);
+        let dmin = match opts.clamp {
+            Some(k) => k * self.frame.scene_radius,
+            None => {
+                let own = cell.index().map(|i| self.cells[i].clamp);
+                own.unwrap_or(self.frame.fallback_clamp) * opts.clamp_scale
+            }
+        };
+        let dmin2 = dmin * dmin;
+        let g = match (opts.mode, cell) {
+            (Mode::Lls, CellOf::Own(i) | CellOf::Borrowed(i)) => {
+                c.cell_points += 1;
+                c.borrowed_cells += u64::from(matches!(cell, CellOf::Borrowed(_)));
+                self.gather_cell(s, i, budget, dmin2, rng, c, st)
+            }
+            (Mode::Lls, CellOf::None) => {
+                c.fallback_points += 1;
+                self.gather_all(s, budget, dmin2, rng, c, st)
+            }
+            _ => self.gather_all(s, budget, dmin2, rng, c, st),
+        };
+        (g, dmin)
+    }
+
+    /// Every VPL, each shadow-tested (classic instant radiosity); with a
+    /// `budget`, about that many of them, drawn by contribution.
+    pub(crate) fn gather_all(
+        &self,
+        s: &Shading,
+        budget: Budget,
+        dmin2: f32,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+    ) -> [f32; 3] {
+        let mut acc = [0.0f64; 3];
+        st.cands.clear();
+        for (i, v) in self.vpls.iter().enumerate() {
+            c.vpl_evaluations += 1;
+            if let Some(contrib) = vpl_contribution(v, s, dmin2) {
+                st.cands.push(Candidate {
+                    vpl: i as u32,
+                    c: contrib,
+                    f: 0.0,
+                });
+            }
+        }
+        self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
+        to_f32(acc)
+    }
+
+    /// Adds the shadowed contributions of `st.cands` to `acc`: each one
+    /// tested, or with a `budget` about that many tested, each with
+    /// probability `p` proportional to its contribution (capped at 1) and
+    /// weighted by `1/p`, chosen by systematic sampling. The estimate is
+    /// unbiased with respect to testing them all, and it uses the bake's
+    /// visibility `f` as a control variate: `c f` is added for every
+    /// candidate and `c (V - f) / p` for each tested one, so that where the
+    /// bake's fraction is right, the untested ones cost no noise.
+    fn shadow_test(
+        &self,
+        s: &Shading,
+        budget: u32,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+        acc: &mut [f64; 3],
+    ) {
+        let cands = std::mem::take(&mut st.cands);
+        if budget == 0 || cands.len() <= budget as usize {
+            for k in &cands {
+                c.shadow_rays += 1;
+                if st.visible(&self.tracer, &s.point, &self.vpls[k.vpl as usize], k.vpl) {
+                    add(acc, k.c, 1.0);
+                }
+            }
+        } else {
+            let mut weights = std::mem::take(&mut st.weights);
+            let mut probs = std::mem::take(&mut st.probs);
+            weights.clear();
+            weights.extend(cands.iter().map(|k| {
+                (k.c[0] + k.c[1] + k.c[2]) * (k.f * (1.0 - k.f) + VISIBILITY_SPREAD).sqrt()
+            }));
+            inclusion_probabilities(&weights, budget, &mut probs);
+            for k in &cands {
+                add(acc, k.c, k.f);
+            }
+            systematic(&probs, rng.next_f32(), |i, p| {
+                let k = &cands[i];
+                c.shadow_rays += 1;
+                let vis = st.visible(&self.tracer, &s.point, &self.vpls[k.vpl as usize], k.vpl);
+                let v = if vis { 1.0 } else { 0.0 };
+                add(acc, k.c, (v - k.f) / p);
+            });
+            st.weights = weights;
+            st.probs = probs;
+        }
+        st.cands = cands;
+    }
+
+    /// Can cell `i` shade a point at distance `d` from its SSP: it has a
+    /// light set, and the point lies within its sampled extent (beyond it
+    /// the sets say nothing)?
+    fn usable(&self, i: u32, d: f32) -> bool {
+        self.cells
+            .get(i as usize)
+            .is_some_and(|cell| cell.n_samples > 0 && d <= self.frame.cell_reach * cell.radius)
+    }
+
+    /// The cell of a shading point: its own (the nearest compatible SSP's)
+    /// if usable, else the nearest of the next few compatible cells that is
+    /// (a cell too small to hold a light set borrows its neighbour's), else
+    /// none.
+    pub(crate) fn cell_of(&self, s: &Shading) -> CellOf {
+        let Some(i) = self.kd.nearest_compatible(s.point.p, s.n, &self.rule) else {
+            return CellOf::None;
+        };
+        let d = |i: u32| {
+            self.kd
+                .ssp(i as usize)
+                .map_or(f32::INFINITY, |x| (s.point.p - Vec3::from(x.pos)).length())
+        };
+        if self.usable(i, d(i)) {
+            return CellOf::Own(i as usize);
+        }
+        let mut near = Vec::with_capacity(BORROW_CELLS);
+        self.kd
+            .k_nearest_compatible(s.point.p, s.n, &self.rule, BORROW_CELLS, &mut near);
+        match near.iter().map(|&(_, j)| j).find(|&j| self.usable(j, d(j))) {
+            Some(j) => CellOf::Borrowed(j as usize),
+            None => CellOf::None,
+        }
+    }
+
+    /// Local light sets: the cell's cut (its fully visible VPLs) without
+    /// shadow rays (every node, or `is_samples` drawn by expected
+    /// contribution), its partly visible VPLs shadow-tested (all, or
+    /// `shadow_rays` of them by contribution); the rest skipped.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    fn gather_cell(
+        &self,
+        s: &Shading,
+        ci: usize,
+        budget: Budget,
+        dmin2: f32,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+    ) -> [f32; 3] {
+        let cell = self.cells[ci];
+        let (cut, partial) = self.sets(&cell);
+        let mut acc = [0.0f64; 3];
+        let m = budget.is_samples as usize;
+        if m == 0 || m >= cut.len() {
+            c.vpl_evaluations += cut.len() as u64;
+            self.sum_cut(s, cut, dmin2, &mut acc);
+        } else {
+            self.sample_cut(s, ci, cut, budget.is_samples, dmin2, rng, c, st, &mut acc);
+        }
+        st.cands.clear();
+        for e in partial {
+            c.vpl_evaluations += 1;
+            let Some(v) = self.vpls.get(e.vpl as usize) else {
+                continue;
+            };
+            if let Some(contrib) = vpl_contribution(v, s, dmin2) {
+                st.cands.push(Candidate {
+                    vpl: e.vpl,
+                    c: contrib,
+                    f: e.visible,
+                });
+            }
+        }
+        self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
+        to_f32(acc)
+    }
+
+    /// A cell's cut and partly visible entries (empty where a corrupted
+    /// range would not fit; the cache's validation rules that out).
+    fn sets(&self, cell: &CellInfo) -> (&[CutEntry], &[lls_core::records::PartialEntry]) {
+        let cut = self
+            .cuts
+            .get(cell.cut_first as usize..(cell.cut_first + cell.n_cut) as usize)
+            .unwrap_or(&[]);
+        let partial = self
+            .partials
+            .get(cell.partial_first as usize..(cell.partial_first + cell.n_partial) as usize)
+            .unwrap_or(&[]);
+        (cut, partial)
+    }
+
+    /// Adds the unshadowed contributions of the cut's nodes at `s` to `acc`,
+    /// summed in f32 over short runs (four independent lanes, so that the
+    /// arithmetic vectorises) and in f64 across them.
+    fn sum_cut(&self, s: &Shading, cut: &[CutEntry], dmin2: f32, acc: &mut [f64; 3]) {
+        let p = s.point.p;
+        let n = s.n;
+        let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
+        for run in cut.chunks(64) {
+            let mut lanes = [[0.0f32; 4]; 3];
+            let mut quads = run.chunks_exact(4);
+            for q in &mut quads {
+                let nodes = [0, 1, 2, 3].map(|l| self.node(&q[l]));
+                for (l, node) in nodes.iter().enumerate() {
+                    let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+                    for j in 0..3 {
+                        lanes[j][l] += t[j];
+                    }
+                }
+            }
+            let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
+            for e in quads.remainder() {
+                let node = self.node(e);
+                let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+                for (s, x) in sum.iter_mut().zip(t) {
+                    *s += x;
+                }
+            }
+            if sum.iter().all(|x| x.is_finite()) {
+                for j in 0..3 {
+                    acc[j] += f64::from(sum[j] * k[j]);
+                }
+            } else {
+                // An overflowing run: add its finite terms one by one.
+                for e in run {
+                    let node = self.node(e);
+                    let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+                    let c = [t[0] * k[0], t[1] * k[1], t[2] * k[2]];
+                    if c.iter().all(|x| x.is_finite()) {
+                        add(acc, c, 1.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds an unbiased estimate of the cut's sum from about `m` of its
+    /// nodes: each is taken with a probability proportional to its
+    /// expected contribution in the cell (capped at 1, so the strongest are
+    /// always taken and cost no noise) and weighted by its inverse; the
+    /// draws are systematic (one random offset, evenly spaced).
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    fn sample_cut(
+        &self,
+        s: &Shading,
+        cell: usize,
+        cut: &[CutEntry],
+        m: u32,
+        dmin2: f32,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+        acc: &mut [f64; 3],
+    ) {
+        let mut weights = std::mem::take(&mut st.weights);
+        let table = &mut st.tables[cell % TABLE_SLOTS];
+        if table.key != Some((cell, m)) {
+            weights.clear();
+            let mut lo = 0.0f32;
+            for e in cut {
+                weights.push((e.cdf - lo).max(0.0));
+                lo = e.cdf;
+            }
+            inclusion_probabilities(&weights, m, &mut table.p);
+            running_sums(&table.p, &mut table.cum);
+            table.key = Some((cell, m));
+        }
+        st.weights = weights;
+        let table = &st.tables[cell % TABLE_SLOTS];
+        // Summed locally (in registers), then added to the pixel's total.
+        let mut sum = [0.0f32; 3];
+        let mut evals = 0u64;
+        let (p, n) = (s.point.p, s.n);
+        systematic_in(&table.p, &table.cum, rng.next_f32(), |i, pi| {
+            evals += 1;
+            let node = self.node(&cut[i]);
+            let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+            let w = INV_PI2 / pi;
+            for k in 0..3 {
+                sum[k] += s.kd[k] * t[k] * w;
+            }
+        });
+        c.vpl_evaluations += evals;
+        if sum.iter().all(|x| x.is_finite()) {
+            add(acc, sum, 1.0);
+        }
+    }
+
+    /// The light-tree node of a cut entry (a zero node where a corrupted
+    /// index would not fit; the cache's validation rules that out).
+    #[inline]
+    fn node(&self, e: &CutEntry) -> LightNode {
+        self.nodes.get(e.node as usize).copied().unwrap_or_default()
+    }
+}
