@@ -98,6 +98,8 @@ fn lls_equals_all_vpls_where_nothing_is_occluded() {
         "200",
         "--cells",
         "1500",
+        "--cut-error",
+        "0",
     ]));
     let (imgs, stats) = render_lls_and_all(&d, &cache, &path(ROOM_CAM), &[]);
     let m = compare(&imgs[0], &imgs[1]).unwrap();

@@ -196,8 +196,10 @@ fn scene_scale_and_offset_do_not_change_the_image() {
     // (name, map, relMSE bound, mean-ratio bound). Scaling is exact in
     // binary floating point up to rounding; at +1e5 f32 positions keep only
     // 1.4e-5 of the box size, so a few compensation gather rays near edges
-    // land on the other triangle and draw other samples there: a change at
-    // the level of that term's noise (measured 1.6e-4 in mean), not a bias.
+    // land on the other triangle and draw other samples there, and the
+    // cells' clamp distances and cuts, decided from those positions, differ
+    // a little: changes at the level of noise and of the cut error
+    // (measured 5.1e-4 in mean), not a bias.
     let maps: Vec<(&str, Map, f64, f64)> = vec![
         (
             "scale_1e-4",
@@ -215,7 +217,7 @@ fn scene_scale_and_offset_do_not_change_the_image() {
             "offset_1e5",
             Box::new(|p: [f64; 3]| p.map(|x| x + 1e5)),
             1e-3,
-            5e-4,
+            1e-3,
         ),
     ];
     for (name, f, bound, mean_bound) in &maps {
@@ -447,9 +449,11 @@ fn a_million_light_paths() {
     let size = std::fs::metadata(&cache).unwrap().len();
     println!("1M light paths: {vpls} VPLs, cache {size} bytes");
     assert!(vpls >= 2_000_000, "{vpls} VPLs");
+    // 56 bytes per VPL, and at most one internal light-tree node of 64
+    // bytes per VPL (the leaves are the VPLs themselves).
     let vpl_bytes = vpls * 56;
     assert!(
-        size >= vpl_bytes && size <= vpl_bytes + 64 * 1024,
+        size >= vpl_bytes && size <= vpl_bytes + vpls * 64 + 64 * 1024,
         "cache {size} bytes for {vpls} VPLs ({vpl_bytes} bytes of VPLs)"
     );
     let (img, st) = render_to(
@@ -672,7 +676,7 @@ fn many_vpl_contributions_match_an_f64_sum() {
         &path(ROOM_CAM),
         &d.join("all.exr"),
         8,
-        &["--mode", "all-vpls", "--no-compensation"],
+        &["--mode", "all-vpls", "--no-compensation", "--clamp", "0.05"],
     );
     let cache = Cache::open(&cache_path, &OpenOptions::default()).unwrap();
     let baked = cache.baked();

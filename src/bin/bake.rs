@@ -25,8 +25,11 @@ struct Args {
     #[arg(short, long)]
     output: PathBuf,
     /// Light paths; each leaves one VPL on a light and one per bounce.
-    #[arg(long, default_value_t = BakeParams::default().light_paths)]
-    light_paths: u64,
+    /// Default: chosen from the scene, so that every lit point sees about
+    /// a thousand VPLs (a pilot of 256 paths measures how many a point sees
+    /// per path), within a budget of 1e8 (cell, VPL) pairs.
+    #[arg(long)]
+    light_paths: Option<u64>,
     /// Most bounces (reflector VPLs) per light path.
     #[arg(long, default_value_t = BakeParams::default().max_bounces)]
     max_bounces: u32,
@@ -113,7 +116,7 @@ fn run() -> Result<()> {
         scene_name,
         scene_hash,
         seed: params.seed,
-        light_paths: params.light_paths,
+        light_paths: out.light_paths,
         max_bounces: params.max_bounces,
         cells: params.cells,
         cell_samples: params.cell_samples,
@@ -147,10 +150,23 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
     let cells = g("cells").max(1.0);
     println!("cache      {}", path.display());
     println!(
-        "vpls       {} ({} on lights, {} bounced)",
+        "vpls       {} ({} on lights, {} bounced) from {} light paths{}",
         g("vpls"),
         g("vpls_on_lights"),
-        g("vpls_bounced")
+        g("vpls_bounced"),
+        g("light_paths"),
+        if s.contains_key("budget_wanted_paths") {
+            format!(
+                " (chosen: a lit point sees {:.2} VPLs per path; {} paths would give it {}, the budget of {:.0e} cell-VPL pairs allows {})",
+                g("budget_visible_per_path"),
+                g("budget_wanted_paths"),
+                lls_bake::budget::VISIBLE_TARGET,
+                lls_bake::budget::PAIR_BUDGET,
+                g("light_paths")
+            )
+        } else {
+            String::new()
+        }
     );
     println!(
         "cells      {} ({} added to cover missed surfaces, {} without a light set), samples per cell mean {:.1} min {} max {}, {} unassigned",

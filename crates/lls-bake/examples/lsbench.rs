@@ -29,7 +29,7 @@ fn main() {
     let num = |i: usize| -> u64 { args[i].parse().expect("a number") };
     let (scene, _) = load_obj(std::path::Path::new(&args[1])).expect("load scene");
     let params = BakeParams {
-        light_paths: num(2),
+        light_paths: Some(num(2)),
         cells: num(3) as u32,
         cell_samples: num(4) as u32,
         dilate: false,

@@ -24,6 +24,7 @@
     reason = "`!(x > 0.0)` rejects NaN together with the non-positive values, on purpose"
 )]
 
+pub mod budget;
 pub mod cells;
 pub mod lightsets;
 pub mod tree;
@@ -48,6 +49,8 @@ pub mod streams {
     pub const SSP_LINES: u64 = 2;
     /// Global lines that give each cell its sample points.
     pub const SAMPLE_LINES: u64 = 3;
+    /// Global lines of the VPL budget's pilot points.
+    pub const PILOT_LINES: u64 = 5;
 }
 
 /// What the bake is asked to do. The defaults are the measured ones that the
@@ -55,8 +58,9 @@ pub mod streams {
 #[derive(Clone, Debug, PartialEq)]
 pub struct BakeParams {
     /// Number of light paths; each deposits one VPL on a light and one per
-    /// diffuse bounce.
-    pub light_paths: u64,
+    /// diffuse bounce. `None`: chosen from the scene ([`budget`]: every
+    /// lit point should see about a thousand VPLs).
+    pub light_paths: Option<u64>,
     /// Most reflector VPLs per light path (Russian roulette on albedo ends
     /// most paths sooner).
     pub max_bounces: u32,
@@ -98,7 +102,7 @@ pub struct BakeParams {
 impl Default for BakeParams {
     fn default() -> Self {
         BakeParams {
-            light_paths: 1024,
+            light_paths: None,
             max_bounces: 16,
             cells: 8192,
             cell_samples: 25,
@@ -117,13 +121,13 @@ impl Default for BakeParams {
 /// Default [`BakeParams::cut_error`].
 pub const DEFAULT_CUT_ERROR: f32 = 0.05;
 
-/// The median of the cells' clamp distances (the clamp of points no cell
-/// covers), or the largest clamp without cells.
-fn median_clamp(cells: &[CellInfo], radius: f32) -> f32 {
+/// The median over the cells of one of their clamp distances (the clamp of
+/// points no cell covers), or the largest clamp without cells.
+fn median_clamp(cells: &[CellInfo], radius: f32, clamp: impl Fn(&CellInfo) -> f32) -> f32 {
     let mut c: Vec<f32> = cells
         .iter()
         .filter(|c| c.n_samples > 0)
-        .map(|c| c.clamp)
+        .map(clamp)
         .collect();
     if c.is_empty() {
         return lightsets::MAX_CLAMP * radius;
@@ -172,7 +176,8 @@ pub struct BakeOutput {
     pub kd_nodes: Vec<KdNode>,
     /// One header per cell.
     pub cells: Vec<CellInfo>,
-    /// The light tree over the VPLs.
+    /// The light tree's internal nodes (node `|vpls| + i`; the leaves are
+    /// the VPLs themselves).
     pub light_nodes: Vec<LightNode>,
     /// The cells' cuts (their fully visible VPLs).
     pub cell_cuts: Vec<CutEntry>,
@@ -180,6 +185,8 @@ pub struct BakeOutput {
     pub cell_partials: Vec<PartialEntry>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
+    /// The light paths traced (given, or chosen from the scene).
+    pub light_paths: u64,
     /// Summary figures by name: counts and shares, which depend only on the
     /// inputs (they go into the cache).
     pub figures: BTreeMap<String, f64>,
@@ -252,6 +259,23 @@ pub fn bake(
     let (center, radius) = bounding_sphere(scene);
 
     let t = Instant::now();
+    let light_paths = match params.light_paths {
+        Some(n) => n,
+        None => {
+            progress.phase("budget", 1);
+            let b = budget::light_paths(scene, &emitters, &tracer, center, radius, params);
+            progress.done();
+            stats.insert("budget_visible_per_path".into(), b.visible_per_path);
+            stats.insert("budget_lit_points".into(), b.lit_points as f64);
+            stats.insert("budget_wanted_paths".into(), b.wanted as f64);
+            b.light_paths
+        }
+    };
+    stats.insert("light_paths".into(), light_paths as f64);
+    let params = &BakeParams {
+        light_paths: Some(light_paths),
+        ..params.clone()
+    };
     let vpls = vpl::generate(scene, &emitters, &tracer, params, progress);
     timings.insert("vpls", t.elapsed().as_secs_f64());
     let on_light = vpls
@@ -272,6 +296,7 @@ pub fn bake(
     timings.insert("lightsets", t.elapsed().as_secs_f64());
     sets.add_stats(&mut stats);
 
+    let internal = sets.tree.nodes.get(vpls.len()..).unwrap_or(&[]).to_vec();
     Ok(BakeOutput {
         bvh,
         emitters,
@@ -283,14 +308,16 @@ pub fn bake(
             cell_reach: CELL_REACH,
             scene_center: center.to_array(),
             scene_radius: radius,
-            fallback_clamp: median_clamp(&sets.cells, radius),
+            fallback_clamp: median_clamp(&sets.cells, radius, |c| c.clamp),
+            fallback_light_clamp: median_clamp(&sets.cells, radius, |c| c.light_clamp),
         },
         cells: sets.cells,
-        light_nodes: sets.tree.nodes,
+        light_nodes: internal,
         cell_cuts: sets.cuts,
         cell_partials: sets.partials,
         figures: stats,
         timings,
+        light_paths,
     })
 }
 
@@ -301,10 +328,10 @@ fn check_params(p: &BakeParams) -> Result<(), BakeError> {
             why: why.to_string(),
         })
     };
-    if p.light_paths == 0 {
+    if p.light_paths == Some(0) {
         return bad("--light-paths", "must be at least 1");
     }
-    if p.light_paths > (1 << 32) {
+    if p.light_paths.is_some_and(|n| n > (1 << 32)) {
         return bad("--light-paths", "must be at most 2^32");
     }
     if p.cells == 0 {

@@ -19,9 +19,9 @@
 //! cluster.
 
 use glam::{DVec3, Vec3};
+use lls_core::light::leaf_node;
 use lls_core::records::{LightNode, Vpl};
 use lls_core::sampling::hash3;
-use lls_core::scene::luminance;
 
 /// The light tree's nodes and the offset of each level.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -36,7 +36,7 @@ impl LightTree {
     /// The tree over `vpls` (which should be in Morton order, so that a
     /// node's VPLs are close together).
     pub fn build(vpls: &[Vpl], seed: u64) -> LightTree {
-        let mut nodes: Vec<LightNode> = vpls.iter().enumerate().map(|(i, v)| leaf(i, v)).collect();
+        let mut nodes: Vec<LightNode> = (0u32..).zip(vpls).map(|(i, v)| leaf_node(i, v)).collect();
         let mut levels = vec![0u32];
         let mut start = 0usize;
         let mut len = nodes.len();
@@ -76,19 +76,6 @@ impl LightTree {
             (first, (first + 2).min(start))
         };
         lo..hi
-    }
-}
-
-/// The node of VPL `i` alone: exact.
-fn leaf(i: usize, v: &Vpl) -> LightNode {
-    let n = Vec3::from(v.normal);
-    LightNode {
-        pos: v.pos,
-        radius: Vec3::from(v.pos_err).length(),
-        flux_normal: v.flux.map(|f| (n * f).to_array()),
-        power: luminance(v.flux),
-        first: i as u32,
-        count: 1,
     }
 }
 
@@ -133,6 +120,7 @@ const LIGHT_TREE_STREAM: u64 = 4;
 mod tests {
     use super::*;
     use lls_core::sampling::Rng;
+    use lls_core::scene::luminance;
 
     fn vpls(n: usize) -> Vec<Vpl> {
         let mut r = Rng::new(3, 0, 0);

@@ -53,7 +53,8 @@ impl PathSampler {
     }
 }
 
-/// Generates the VPLs of `params.light_paths` light paths, in Morton order
+/// Generates the VPLs of `params.light_paths` light paths (1 if `None`: the
+/// bake resolves it first), in Morton order
 /// of position ([`lightsets::spatial_order`]): consecutive VPLs are close in
 /// space, which the light-set classification relies on, and so are
 /// consecutive entries of every light set (sorted by VPL index), which lets
@@ -65,7 +66,7 @@ pub fn generate(
     params: &BakeParams,
     progress: &dyn Progress,
 ) -> Vec<Vpl> {
-    let n = params.light_paths;
+    let n = params.light_paths.unwrap_or(1);
     progress.phase("vpls", n);
     let chunk = 4096u64;
     let chunks: Vec<Vec<Vpl>> = (0..n.div_ceil(chunk))
@@ -118,7 +119,8 @@ fn trace_path(
     let (b0, b1, b2) = uniform_triangle(s.get(1), s.get(2));
     let sp = SurfacePoint::from_barycentric(tri, tri_index, b0, b1, b2);
     let ke = scene.material_of(tri_index).ke;
-    let flux = scale(ke, PI * em.area / (p_e * params.light_paths as f32));
+    let paths = params.light_paths.unwrap_or(1);
+    let flux = scale(ke, PI * em.area / (p_e * paths as f32));
     if !flux.iter().all(|c| c.is_finite()) {
         return;
     }
@@ -178,7 +180,7 @@ pub fn local_to_world(n: Vec3, l: Vec3) -> Vec3 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use lls_core::bvh::build_bvh;
     use lls_core::records::{Material, Triangle};
@@ -239,7 +241,7 @@ mod tests {
         let bvh = build_bvh(&scene.triangles);
         let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).unwrap();
         let params = BakeParams {
-            light_paths: 20000,
+            light_paths: Some(20000),
             max_bounces: 64,
             ..BakeParams::default()
         };
@@ -284,7 +286,7 @@ mod tests {
         let bvh = build_bvh(&scene.triangles);
         let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).unwrap();
         let p1 = BakeParams {
-            light_paths: 300,
+            light_paths: Some(300),
             ..BakeParams::default()
         };
         let a = generate(&scene, &emitters, &tracer, &p1, &crate::progress::Silent);

@@ -14,7 +14,7 @@ fn every_sampled_surface_has_a_cell() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/office-floor/office-floor.obj");
     let (scene, _) = load_obj(&path).expect("load scene");
     let params = BakeParams {
-        light_paths: 8,
+        light_paths: Some(8),
         cells: 40_000,
         cell_samples: 4,
         ..BakeParams::default()

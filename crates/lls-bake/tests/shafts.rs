@@ -61,7 +61,7 @@ fn accelerated_equals_brute_force_on_the_cornell_box() {
     check(
         "scenes/cornell-box/cornell.obj",
         BakeParams {
-            light_paths: 128,
+            light_paths: Some(128),
             cells: 1024,
             cell_samples: 16,
             ..BakeParams::default()
@@ -74,7 +74,7 @@ fn accelerated_equals_brute_force_in_the_office() {
     check(
         "scenes/office-floor/office-floor.obj",
         BakeParams {
-            light_paths: 200,
+            light_paths: Some(200),
             cells: 1500,
             cell_samples: 12,
             ..BakeParams::default()

@@ -3,7 +3,8 @@
 //! `scene_name`, `scene_hash`, `seed`, `light_paths`, `max_bounces`,
 //! `cells`, `cell_samples`, `cut_error`, then the [`BakedFrame`] (the cell
 //! rule's `normal_cos`, `plane_slope`, `max_dist`, then `cell_reach`,
-//! `scene_center`, `scene_radius`, `fallback_clamp`), then `stats`.
+//! `scene_center`, `scene_radius`, `fallback_clamp`,
+//! `fallback_light_clamp`), then `stats`.
 //! `cache-format.md` documents each field.
 
 use std::collections::BTreeMap;

@@ -46,6 +46,7 @@ impl Validator<'_> {
             f.cell_reach,
             f.scene_radius,
             f.fallback_clamp,
+            f.fallback_light_clamp,
         ]
         .into_iter()
         .chain(f.scene_center);
@@ -114,6 +115,21 @@ impl Validator<'_> {
             {
                 return Err(v.bad(Sec::Vpls, i, format!("kind {}, expected 0 or 1", p.kind)));
             }
+        }
+        // The VPLs on lights come first (render tells a light-tree node's
+        // kind by its range).
+        let lights = c
+            .vpls
+            .partition_point(|p| p.kind == lls_core::records::VPL_ON_LIGHT);
+        if let Some(i) = c.vpls[lights..]
+            .iter()
+            .position(|p| p.kind == lls_core::records::VPL_ON_LIGHT)
+        {
+            return Err(v.bad(
+                Sec::Vpls,
+                lights + i,
+                "a VPL on a light after the VPLs on reflectors".into(),
+            ));
         }
         let n_vpls = c.vpls.len() as u64;
         for (i, node) in c.light_nodes.iter().enumerate() {
@@ -184,7 +200,11 @@ impl Validator<'_> {
                 Sec::CellPartials,
                 c.cell_partials.len(),
             )?;
-            v.finite(Sec::Cells, i, [cell.full_total, cell.radius, cell.clamp])?;
+            v.finite(
+                Sec::Cells,
+                i,
+                [cell.full_total, cell.radius, cell.clamp, cell.light_clamp],
+            )?;
         }
         for (i, e) in c.cell_cuts.iter().enumerate() {
             v.index(
@@ -193,7 +213,7 @@ impl Validator<'_> {
                 "node index",
                 e.node,
                 Sec::LightNodes,
-                c.light_nodes.len(),
+                c.vpls.len() + c.light_nodes.len(),
             )?;
             v.finite(Sec::CellCuts, i, [e.cdf])?;
         }

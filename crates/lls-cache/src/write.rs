@@ -329,6 +329,7 @@ mod tests {
                 scene_center: [0.0; 3],
                 scene_radius: 1.0,
                 fallback_clamp: 0.05,
+                fallback_light_clamp: 0.02,
             },
         }
     }

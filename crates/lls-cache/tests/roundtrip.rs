@@ -189,6 +189,7 @@ fn documented_layout_holds() {
         scene_center: [f32; 3],
         scene_radius: f32,
         fallback_clamp: f32,
+        fallback_light_clamp: f32,
         stats: std::collections::BTreeMap<String, f64>,
     }
     let m = &common::entries(&b)[0];
@@ -217,18 +218,12 @@ fn documented_layout_holds() {
         (f.rule.normal_cos, f.rule.plane_slope, f.rule.max_dist)
     );
     assert_eq!(
-        (
-            d.cell_reach,
-            d.scene_center,
-            d.scene_radius,
-            d.fallback_clamp
-        ),
-        (
-            f.cell_reach,
-            f.scene_center,
-            f.scene_radius,
-            f.fallback_clamp
-        )
+        (d.cell_reach, d.scene_center, d.scene_radius),
+        (f.cell_reach, f.scene_center, f.scene_radius)
+    );
+    assert_eq!(
+        (d.fallback_clamp, d.fallback_light_clamp),
+        (f.fallback_clamp, f.fallback_light_clamp)
     );
     let text = c.describe();
     assert!(

@@ -30,6 +30,9 @@ pub struct BakedFrame {
     /// The clamp distance of points no cell covers (the median of the
     /// cells' clamps).
     pub fallback_clamp: f32,
+    /// The same for the VPLs on lights (the median of the cells'
+    /// `light_clamp`).
+    pub fallback_light_clamp: f32,
 }
 
 /// Everything a bake produces, borrowed (from bake's vectors or from a
@@ -51,8 +54,10 @@ pub struct Baked<'a> {
     pub emitters: &'a [Emitter],
     /// Virtual point lights, in Morton order of position.
     pub vpls: &'a [Vpl],
-    /// The light tree over the VPLs: the leaves (node `i` is VPL `i`), then
-    /// each level's parents of consecutive pairs, the root last.
+    /// The light tree's internal nodes: node `|vpls| + i` is
+    /// `light_nodes[i]` (each level's parents of consecutive pairs, the root
+    /// last); the leaves, nodes `0 .. |vpls|`, are the VPLs themselves (see
+    /// `light::light_node`).
     pub light_nodes: &'a [LightNode],
     /// Surface sampling points, one per cell.
     pub ssps: &'a [Ssp],

@@ -13,7 +13,34 @@
 //! singularity clamp bounds `G` by replacing one `d^2` with
 //! `max(d^2, d_min^2)`; `d_min = 0` switches it off.
 
+use crate::records::{LightNode, Vpl};
+use crate::scene::luminance;
 use glam::Vec3;
+
+/// The light-tree node of VPL `i` alone (a leaf): exact.
+pub fn leaf_node(i: u32, v: &Vpl) -> LightNode {
+    let n = Vec3::from(v.normal);
+    LightNode {
+        pos: v.pos,
+        radius: Vec3::from(v.pos_err).length(),
+        flux_normal: v.flux.map(|f| (n * f).to_array()),
+        power: luminance(v.flux),
+        first: i,
+        count: 1,
+    }
+}
+
+/// Light-tree node `i`: the leaves are the VPLs themselves (node `i <
+/// |vpls|` is VPL `i`, see [`leaf_node`]), the rest `internal[i - |vpls|]`;
+/// `None` past both.
+#[inline]
+pub fn light_node(i: u32, vpls: &[Vpl], internal: &[LightNode]) -> Option<LightNode> {
+    let i = i as usize;
+    match vpls.get(i) {
+        Some(v) => Some(leaf_node(i as u32, v)),
+        None => internal.get(i - vpls.len()).copied(),
+    }
+}
 
 /// The unnormalised cosines and the squared distance between a receiver
 /// and a VPL: `cos_x = n_x . w`, `cos_v = -n_v . w`, `d2 = w . w` with

@@ -158,11 +158,17 @@ pub struct CellInfo {
     /// Radius of the cell: the largest distance from the SSP to one of its
     /// sample points (0 where the cell has only its SSP).
     pub radius: f32,
-    /// The cell's singularity clamp distance: the geometry term of a point
-    /// in the cell uses `max(d^2, clamp^2)` (scaled by render's
-    /// `--clamp-scale`), and compensation restores what that drops. It
-    /// follows the density of the VPLs the cell sees (see the bake).
+    /// The cell's singularity clamp distance for VPLs on reflectors: the
+    /// geometry term of a point in the cell uses `max(d^2, clamp^2)`
+    /// (scaled by render's `--clamp-scale`), and compensation restores what
+    /// that drops. It follows the density of the VPLs the cell sees (see
+    /// the bake).
     pub clamp: f32,
+    /// The same for the VPLs on lights (direct light), at most `clamp`: it
+    /// follows the density of the VPLs on lights the cell sees, so that
+    /// little direct light is left to compensation's gather rays, whose
+    /// hits on small bright emitters are noisy.
+    pub light_clamp: f32,
 }
 
 /// One node of a cell's cut (its fully visible VPLs).
@@ -198,7 +204,7 @@ const _: () = {
     assert!(size_of::<Ssp>() == 32);
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<LightNode>() == 64);
-    assert!(size_of::<CellInfo>() == 32);
+    assert!(size_of::<CellInfo>() == 36);
     assert!(size_of::<CutEntry>() == 8);
     assert!(size_of::<PartialEntry>() == 8);
 };

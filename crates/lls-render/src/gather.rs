@@ -8,10 +8,37 @@ use crate::shade::{INV_PI2, Shading, add, to_f32, vpl_contribution};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
-use lls_core::light::node_terms;
+use lls_core::light::{light_node, node_terms};
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
 use lls_core::sampling::Rng;
+
+/// A shading point's two clamp distances: for the VPLs on reflectors and
+/// for those on lights (direct light); the VPLs `0..lights` are on lights.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Clamps {
+    pub reflect: f32,
+    pub light: f32,
+    pub lights: u32,
+}
+
+impl Clamps {
+    /// The squared clamp of VPL `i` (or of a pure node starting at `i`).
+    #[inline]
+    pub(crate) fn sq(&self, i: u32) -> f32 {
+        let d = if i < self.lights {
+            self.light
+        } else {
+            self.reflect
+        };
+        d * d
+    }
+
+    /// The longest of the two.
+    pub(crate) fn max(&self) -> f32 {
+        self.reflect.max(self.light)
+    }
+}
 
 /// How many VPLs a gather evaluates: importance samples among the cut's
 /// nodes (0: all) and expected shadow rays among the partly visible VPLs
@@ -139,9 +166,10 @@ impl GatherState {
 
 impl Renderer<'_> {
     /// The VPL estimate of the radiance leaving `s` (toward its side), and
-    /// the clamp distance it used: through the point's local light set in
-    /// `lls` mode, over every VPL in `all-vpls` mode. The clamp distance is
-    /// the point's cell's (times `--clamp-scale`) unless `--clamp` fixes it.
+    /// the clamp distances it used: through the point's local light set in
+    /// `lls` mode, over every VPL in `all-vpls` mode. The clamp distances
+    /// are the point's cell's (times `--clamp-scale`) unless `--clamp`
+    /// fixes one for both kinds.
     #[allow(
         clippy::too_many_arguments,
         reason = "the gatherer's state, passed down"
@@ -154,29 +182,37 @@ impl Renderer<'_> {
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
-    ) -> ([f32; 3], f32) {
+    ) -> ([f32; 3], Clamps) {
         let cell = self.cell_of(s);
-        let dmin = match opts.clamp {
-            Some(k) => k * self.frame.scene_radius,
+        let (reflect, light) = match opts.clamp {
+            Some(k) => (k * self.frame.scene_radius, k * self.frame.scene_radius),
             None => {
-                let own = cell.index().map(|i| self.cells[i].clamp);
-                own.unwrap_or(self.frame.fallback_clamp) * opts.clamp_scale
+                let own = cell
+                    .index()
+                    .map(|i| (self.cells[i].clamp, self.cells[i].light_clamp));
+                let (r, l) =
+                    own.unwrap_or((self.frame.fallback_clamp, self.frame.fallback_light_clamp));
+                (r * opts.clamp_scale, l * opts.clamp_scale)
             }
         };
-        let dmin2 = dmin * dmin;
+        let clamps = Clamps {
+            reflect,
+            light,
+            lights: self.lights,
+        };
         let g = match (opts.mode, cell) {
             (Mode::Lls, CellOf::Own(i) | CellOf::Borrowed(i)) => {
                 c.cell_points += 1;
                 c.borrowed_cells += u64::from(matches!(cell, CellOf::Borrowed(_)));
-                self.gather_cell(s, i, budget, dmin2, rng, c, st)
+                self.gather_cell(s, i, budget, &clamps, rng, c, st)
             }
             (Mode::Lls, CellOf::None) => {
                 c.fallback_points += 1;
-                self.gather_all(s, budget, dmin2, rng, c, st)
+                self.gather_all(s, budget, &clamps, rng, c, st)
             }
-            _ => self.gather_all(s, budget, dmin2, rng, c, st),
+            _ => self.gather_all(s, budget, &clamps, rng, c, st),
         };
-        (g, dmin)
+        (g, clamps)
     }
 
     /// Every VPL, each shadow-tested (classic instant radiosity); with a
@@ -185,7 +221,7 @@ impl Renderer<'_> {
         &self,
         s: &Shading,
         budget: Budget,
-        dmin2: f32,
+        clamps: &Clamps,
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
@@ -194,7 +230,7 @@ impl Renderer<'_> {
         st.cands.clear();
         for (i, v) in self.vpls.iter().enumerate() {
             c.vpl_evaluations += 1;
-            if let Some(contrib) = vpl_contribution(v, s, dmin2) {
+            if let Some(contrib) = vpl_contribution(v, s, clamps.sq(i as u32)) {
                 st.cands.push(Candidate {
                     vpl: i as u32,
                     c: contrib,
@@ -302,7 +338,7 @@ impl Renderer<'_> {
         s: &Shading,
         ci: usize,
         budget: Budget,
-        dmin2: f32,
+        clamps: &Clamps,
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
@@ -313,9 +349,9 @@ impl Renderer<'_> {
         let m = budget.is_samples as usize;
         if m == 0 || m >= cut.len() {
             c.vpl_evaluations += cut.len() as u64;
-            self.sum_cut(s, cut, dmin2, &mut acc);
+            self.sum_cut(s, cut, clamps, &mut acc);
         } else {
-            self.sample_cut(s, ci, cut, budget.is_samples, dmin2, rng, c, st, &mut acc);
+            self.sample_cut(s, ci, cut, budget.is_samples, clamps, rng, c, st, &mut acc);
         }
         st.cands.clear();
         for e in partial {
@@ -323,7 +359,7 @@ impl Renderer<'_> {
             let Some(v) = self.vpls.get(e.vpl as usize) else {
                 continue;
             };
-            if let Some(contrib) = vpl_contribution(v, s, dmin2) {
+            if let Some(contrib) = vpl_contribution(v, s, clamps.sq(e.vpl)) {
                 st.cands.push(Candidate {
                     vpl: e.vpl,
                     c: contrib,
@@ -352,7 +388,7 @@ impl Renderer<'_> {
     /// Adds the unshadowed contributions of the cut's nodes at `s` to `acc`,
     /// summed in f32 over short runs (four independent lanes, so that the
     /// arithmetic vectorises) and in f64 across them.
-    fn sum_cut(&self, s: &Shading, cut: &[CutEntry], dmin2: f32, acc: &mut [f64; 3]) {
+    fn sum_cut(&self, s: &Shading, cut: &[CutEntry], clamps: &Clamps, acc: &mut [f64; 3]) {
         let p = s.point.p;
         let n = s.n;
         let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
@@ -362,6 +398,7 @@ impl Renderer<'_> {
             for q in &mut quads {
                 let nodes = [0, 1, 2, 3].map(|l| self.node(&q[l]));
                 for (l, node) in nodes.iter().enumerate() {
+                    let dmin2 = clamps.sq(node.first);
                     let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
                     for j in 0..3 {
                         lanes[j][l] += t[j];
@@ -371,6 +408,7 @@ impl Renderer<'_> {
             let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
             for e in quads.remainder() {
                 let node = self.node(e);
+                let dmin2 = clamps.sq(node.first);
                 let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
                 for (s, x) in sum.iter_mut().zip(t) {
                     *s += x;
@@ -384,6 +422,7 @@ impl Renderer<'_> {
                 // An overflowing run: add its finite terms one by one.
                 for e in run {
                     let node = self.node(e);
+                    let dmin2 = clamps.sq(node.first);
                     let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
                     let c = [t[0] * k[0], t[1] * k[1], t[2] * k[2]];
                     if c.iter().all(|x| x.is_finite()) {
@@ -409,7 +448,7 @@ impl Renderer<'_> {
         cell: usize,
         cut: &[CutEntry],
         m: u32,
-        dmin2: f32,
+        clamps: &Clamps,
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
@@ -437,6 +476,7 @@ impl Renderer<'_> {
         systematic_in(&table.p, &table.cum, rng.next_f32(), |i, pi| {
             evals += 1;
             let node = self.node(&cut[i]);
+            let dmin2 = clamps.sq(node.first);
             let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
             let w = INV_PI2 / pi;
             for k in 0..3 {
@@ -453,6 +493,6 @@ impl Renderer<'_> {
     /// index would not fit; the cache's validation rules that out).
     #[inline]
     fn node(&self, e: &CutEntry) -> LightNode {
-        self.nodes.get(e.node as usize).copied().unwrap_or_default()
+        light_node(e.node, self.vpls, self.nodes).unwrap_or_default()
     }
 }

@@ -31,7 +31,9 @@ use lls_core::camera::Camera;
 use lls_core::cells::{CellRule, KdTree};
 use lls_core::image::Image;
 use lls_core::progress::Progress;
-use lls_core::records::{CellInfo, CutEntry, Emitter, LightNode, Material, PartialEntry, Vpl};
+use lls_core::records::{
+    CellInfo, CutEntry, Emitter, LightNode, Material, PartialEntry, VPL_ON_LIGHT, Vpl,
+};
 use lls_core::sampling::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -208,6 +210,8 @@ pub struct Renderer<'a> {
     pub(crate) partials: &'a [PartialEntry],
     pub(crate) rule: CellRule,
     pub(crate) frame: BakedFrame,
+    /// The VPLs `0..lights` are on lights (the bake stores them first).
+    pub(crate) lights: u32,
 }
 
 impl<'a> Renderer<'a> {
@@ -229,6 +233,7 @@ impl<'a> Renderer<'a> {
             partials: baked.cell_partials,
             rule: baked.frame.rule,
             frame: baked.frame,
+            lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,
         })
     }
 

@@ -18,7 +18,7 @@
 //! The gathering itself is in [`crate::gather`], the path tracer in
 //! [`crate::path`].
 
-use crate::gather::GatherState;
+use crate::gather::{Clamps, GatherState};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::light::Coupling;
@@ -115,9 +115,10 @@ impl Renderer<'_> {
         let s = Shading { point: p, n, kd };
         let g = match opts.mode {
             Mode::Lls | Mode::AllVpls => {
-                let (mut g, dmin) = self.vpl_radiance(&s, opts.primary_budget(), opts, rng, c, st);
+                let (mut g, clamps) =
+                    self.vpl_radiance(&s, opts.primary_budget(), opts, rng, c, st);
                 if opts.compensate {
-                    let r = self.compensation(&s, dmin, 0, opts, rng, c, st);
+                    let r = self.compensation(&s, &clamps, 0, opts, rng, c, st);
                     for k in 0..3 {
                         g[k] += r[k];
                     }
@@ -138,13 +139,17 @@ impl Renderer<'_> {
     /// Bias compensation of the clamp (Kollig & Keller 2004): the energy the
     /// clamped geometry term drops, `G max(0, 1 - d^2 / dmin^2)` for every
     /// pair of points closer than `dmin`, estimated by one cosine-sampled
-    /// gather ray no longer than `dmin`. Where it hits `y` at distance `d`,
-    /// it adds `Kd(x) w(d) L(y -> x)` with `w(d) = 1 - d^2 / dmin^2`, where
-    /// `L(y -> x)` is `y`'s emission (its front face) plus the radiance it
-    /// reflects: its own VPL estimate (through its own cell, with the
-    /// gather budget) and, by Russian roulette, its own compensation. The
-    /// sum of the clamped VPL estimate and this term has the unclamped
-    /// estimate's expectation, whatever `dmin`.
+    /// gather ray no longer than the longer of the point's two clamp
+    /// distances (one for the VPLs on reflectors, one for those on lights:
+    /// see [`Clamps`]). Where it hits `y` at distance `d`, it adds
+    /// `Kd(x) (w_l(d) Le(y) + w_r(d) Lr(y))` with `w(d) = max(0, 1 - d^2 /
+    /// dmin^2)` for each kind's `dmin`: `Le(y)` is `y`'s emission (its front
+    /// face), which the VPLs on lights stand for, `Lr(y)` the radiance it
+    /// reflects, which the VPLs on reflectors stand for: its own VPL
+    /// estimate (through its own cell, with the gather budget) and, by
+    /// Russian roulette, its own compensation. The sum of the clamped VPL
+    /// estimate and this term has the unclamped estimate's expectation,
+    /// whatever the clamps.
     #[allow(
         clippy::too_many_arguments,
         reason = "the gatherer's state, passed down"
@@ -152,7 +157,7 @@ impl Renderer<'_> {
     pub(crate) fn compensation(
         &self,
         s: &Shading,
-        dmin: f32,
+        clamps: &Clamps,
         depth: u32,
         opts: &RenderOptions,
         rng: &mut Rng,
@@ -160,7 +165,8 @@ impl Renderer<'_> {
         st: &mut GatherState,
     ) -> [f32; 3] {
         let (u1, u2) = (rng.next_f32(), rng.next_f32());
-        if !(dmin > 0.0) || depth >= MAX_COMPENSATION_DEPTH {
+        let dmax = clamps.max();
+        if !(dmax > 0.0) || depth >= MAX_COMPENSATION_DEPTH {
             return [0.0; 3];
         }
         let (t, b) = orthonormal_basis(s.n);
@@ -169,45 +175,50 @@ impl Renderer<'_> {
         let x = s.point.p;
         let o = offset_ray_origin(x, s.point.p_err, s.n, dir);
         c.gather_rays += 1;
-        // The origin's offset is far below dmin; hits beyond dmin weigh 0.
-        let reach = dmin + (o - x).length() * 2.0;
+        // The origin's offset is far below the clamps; hits beyond weigh 0.
+        let reach = dmax + (o - x).length() * 2.0;
         let Some(hit) = self.tracer.closest_hit(o, dir, reach) else {
             return [0.0; 3];
         };
         let y = hit.point;
         let d2 = (y.p - x).length_squared();
-        let w = 1.0 - d2 / (dmin * dmin);
-        if !(w > 0.0) {
+        let weight = |dmin: f32| (1.0 - d2 / (dmin * dmin)).max(0.0);
+        let (w_light, w_reflect) = (weight(clamps.light), weight(clamps.reflect));
+        if !(w_light > 0.0 || w_reflect > 0.0) {
             return [0.0; 3];
         }
         c.gather_hits += 1;
         let (kd_y, ke_y) = self.material(y.triangle);
         let front = y.ng.dot(dir) < 0.0;
-        let mut lo = if front { ke_y } else { [0.0; 3] };
+        let mut out = [0.0f32; 3];
+        if front && w_light > 0.0 {
+            for k in 0..3 {
+                out[k] += s.kd[k] * ke_y[k] * w_light;
+            }
+        }
+        if !(w_reflect > 0.0) {
+            return out;
+        }
         let n_y = if front { y.ng } else { -y.ng };
         let sy = Shading {
             point: y,
             n: n_y,
             kd: kd_y,
         };
-        let (lr, dmin_y) = self.vpl_radiance(&sy, opts.gather_budget(), opts, rng, c, st);
-        for k in 0..3 {
-            lo[k] += lr[k];
-        }
+        let (mut lr, clamps_y) = self.vpl_radiance(&sy, opts.gather_budget(), opts, rng, c, st);
         // The reflected radiance at y lacks its own clamped share too: go on
         // with probability q (its albedo), weighted by 1/q.
         let q = kd_y[0].max(kd_y[1]).max(kd_y[2]).min(0.95);
         if rng.next_f32() < q {
-            let r = self.compensation(&sy, dmin_y, depth + 1, opts, rng, c, st);
+            let r = self.compensation(&sy, &clamps_y, depth + 1, opts, rng, c, st);
             for k in 0..3 {
-                lo[k] += r[k] / q;
+                lr[k] += r[k] / q;
             }
         }
-        [
-            s.kd[0] * lo[0] * w,
-            s.kd[1] * lo[1] * w,
-            s.kd[2] * lo[2] * w,
-        ]
+        for k in 0..3 {
+            out[k] += s.kd[k] * lr[k] * w_reflect;
+        }
+        out
     }
 }
 

@@ -114,6 +114,8 @@ struct CellPoints {
     /// The ball that holds every shadow ray's first end: the samples and
     /// their ray offsets.
     ball: Ball,
+    /// Per sample point, the ball that holds its shadow rays' first ends.
+    point_balls: Vec<Ball>,
     /// The sample points as the origins of the fans of shadow rays toward
     /// each VPL.
     origins: FanOrigins,
@@ -152,7 +154,15 @@ impl CellPoints {
             radius: f64::from(radius) + 4.0 * f64::from(err) * 3f64.sqrt(),
         };
         let origins = FanOrigins::new(pts.iter().map(|x| &x.point));
+        let point_balls = pts
+            .iter()
+            .map(|x| Ball {
+                center: x.point.p.as_dvec3(),
+                radius: 4.0 * f64::from(x.point.p_err.max_element()) * 3f64.sqrt(),
+            })
+            .collect();
         CellPoints {
+            point_balls,
             n_points: pts.len() as f32,
             pts,
             cols,
@@ -247,6 +257,8 @@ struct ShaftState {
     fan_tris: Vec<Lazy<Option<FanTriangle>>>,
     /// Consecutive crowded shaft queries of this cell.
     crowded: u32,
+    /// Consecutive groups of this cell found obstructed (or not tried).
+    clear_misses: u32,
 }
 
 /// Classifies the VPLs for one cell; scratch space is reused from pair to
@@ -347,6 +359,21 @@ impl<'a> CellClassifier<'a> {
     /// cannot block a ray leaving a sample to the front) — the per-ray
     /// tests of [`CellClassifier::shaft_occluder`], made for all rays.
     fn unobstructed(&mut self, cl: &Cluster, members: &[Vpl]) -> bool {
+        // Where this cell's recent groups were all obstructed (a cell in a
+        // room of many), try only every 16th: the query costs more than
+        // it saves there.
+        let misses = self.shaft.clear_misses;
+        if misses >= 4 && !misses.is_multiple_of(16) {
+            self.shaft.clear_misses += 1;
+            return false;
+        }
+        let clear = self.query_unobstructed(cl, members);
+        self.shaft.clear_misses = if clear { 0 } else { misses + 1 };
+        clear
+    }
+
+    /// The query of [`CellClassifier::unobstructed`].
+    fn query_unobstructed(&mut self, cl: &Cluster, members: &[Vpl]) -> bool {
         let cell = self.cell;
         let center = Vec3::from(cl.center);
         let ball = Ball {
@@ -427,6 +454,9 @@ impl<'a> CellClassifier<'a> {
         if self
             .cache
             .blocks_balls(&self.cell.ball, &ball, self.cell.scale)
+            || self
+                .cache
+                .blocks_from_each(&self.cell.point_balls, &ball, self.cell.scale)
         {
             self.out.occluded += n;
             self.out.cluster_blocks += 1;

@@ -15,8 +15,9 @@
 //! visible VPL its own entry.
 //!
 //! The clamp distance of a cell follows the density of the VPLs it sees:
-//! the distance from its SSP to the [`CLAMP_NEIGHBOURS`]-th nearest of them,
-//! bounded by [`MIN_CLAMP`] and [`MAX_CLAMP`] times the scene radius. With
+//! the distance from its SSP to the [`CLAMP_NEIGHBOURS`]-th nearest of them
+//! (the farthest, where it sees fewer), bounded by [`MIN_CLAMP`] and
+//! [`MAX_CLAMP`] times the scene radius. With
 //! more VPLs it shrinks, so the clamp's share of the light (restored by
 //! render's compensation) goes to zero as the VPL count grows.
 
@@ -30,12 +31,37 @@ use lls_core::scene::luminance;
 /// The neighbour whose distance is a cell's clamp distance.
 pub const CLAMP_NEIGHBOURS: usize = 16;
 
+/// The neighbour among the VPLs on lights whose distance is a cell's clamp
+/// distance for direct light.
+pub const LIGHT_CLAMP_NEIGHBOURS: usize = 4;
+
+/// A cell's two clamp distances and where the VPLs on lights end (they come
+/// first): the VPLs `0..lights` use `light2`, the rest `reflect2`
+/// (squared distances).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Clamps {
+    pub reflect2: f32,
+    pub light2: f32,
+    pub lights: u32,
+}
+
+impl Clamps {
+    /// The squared clamp of VPL (or pure node's first VPL) `i`.
+    #[inline]
+    pub fn of(&self, i: u32) -> f32 {
+        if i < self.lights {
+            self.light2
+        } else {
+            self.reflect2
+        }
+    }
+}
+
 /// Smallest clamp distance, relative to the scene radius.
 pub const MIN_CLAMP: f32 = 1e-4;
 
-/// Largest clamp distance, relative to the scene radius (where a cell sees
-/// fewer than [`CLAMP_NEIGHBOURS`] VPLs, or only far ones).
-pub const MAX_CLAMP: f32 = 0.05;
+/// Largest clamp distance, relative to the scene radius.
+pub const MAX_CLAMP: f32 = 0.15;
 
 /// A node of a cell's cut with its expected contribution over the cell
 /// (the mean over the sample points of its VPLs' exact sum, luminance).
@@ -45,29 +71,42 @@ pub(super) struct CutNode {
     pub expected: f32,
 }
 
-/// The clamp distance of a cell whose SSP is at `ssp` and which sees the
-/// VPLs `full` (indices) and `partial`; `scene_radius` bounds it.
-pub(super) fn cell_clamp(
+/// The clamp distances of a cell whose SSP is at `ssp` and which sees the
+/// VPLs `full` (indices) and `partial`: for the VPLs on reflectors, the
+/// distance to the [`CLAMP_NEIGHBOURS`]-th nearest of all it sees (the
+/// farthest, where it sees fewer); for the VPLs on lights, the distance to
+/// the [`LIGHT_CLAMP_NEIGHBOURS`]-th nearest of those on lights, at most
+/// the first. `scene_radius` bounds both.
+pub(super) fn cell_clamps(
     ssp: Vec3,
     vpls: &[Vpl],
     full: &[u32],
     partial: &[PartialEntry],
     scene_radius: f32,
-) -> f32 {
-    let mut d: Vec<f32> = full
-        .iter()
-        .copied()
-        .chain(partial.iter().map(|e| e.vpl))
-        .filter_map(|i| vpls.get(i as usize))
-        .map(|v| (Vec3::from(v.pos) - ssp).length())
+) -> (f32, f32) {
+    let seen = || {
+        full.iter()
+            .copied()
+            .chain(partial.iter().map(|e| e.vpl))
+            .filter_map(|i| vpls.get(i as usize))
+    };
+    let dist = |v: &Vpl| (Vec3::from(v.pos) - ssp).length();
+    let mut all: Vec<f32> = seen().map(dist).collect();
+    let mut lights: Vec<f32> = seen()
+        .filter(|v| v.kind == lls_core::records::VPL_ON_LIGHT)
+        .map(dist)
         .collect();
-    let hi = MAX_CLAMP * scene_radius;
-    let lo = MIN_CLAMP * scene_radius;
-    if d.len() < CLAMP_NEIGHBOURS {
-        return hi;
-    }
-    let (_, kth, _) = d.select_nth_unstable_by(CLAMP_NEIGHBOURS - 1, f32::total_cmp);
-    kth.clamp(lo, hi)
+    let (lo, hi) = (MIN_CLAMP * scene_radius, MAX_CLAMP * scene_radius);
+    let reflect = kth_nearest(&mut all, CLAMP_NEIGHBOURS).map_or(hi, |d| d.clamp(lo, hi));
+    let light =
+        kth_nearest(&mut lights, LIGHT_CLAMP_NEIGHBOURS).map_or(reflect, |d| d.clamp(lo, reflect));
+    (reflect, light)
+}
+
+/// The `k`-th smallest of `d` (the largest, where there are fewer).
+fn kth_nearest(d: &mut [f32], k: usize) -> Option<f32> {
+    let k = k.min(d.len()).checked_sub(1)?;
+    Some(*d.select_nth_unstable_by(k, f32::total_cmp).1)
 }
 
 /// Luminance contribution of a node's aggregate at `(x, n)`: the exact one
@@ -98,20 +137,22 @@ const RING: usize = 8;
 /// Luminance of what render adds for `node` at `(x, n)`: its terms per
 /// channel ([`node_terms`]), so a leaf is exact.
 #[inline]
-fn node_at(node: &LightNode, x: Vec3, n: Vec3, dmin2: f32) -> f64 {
+fn node_at(node: &LightNode, x: Vec3, n: Vec3, clamps: &Clamps) -> f64 {
+    let dmin2 = clamps.of(node.first);
     let t = node_terms(x, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
     f64::from(luminance(t))
 }
 
 /// The cut of a cell with sample points `pts` over its fully visible VPLs
-/// `full` (sorted VPL indices), with the geometry term clamped at `dmin2`;
-/// the nodes come in tree order (by first VPL).
+/// `full` (sorted VPL indices), with the geometry term clamped as `clamps`
+/// says; the nodes come in tree order (by first VPL), none mixes the VPLs
+/// on lights with the others.
 pub(super) fn build_cut(
     tree: &LightTree,
     vpls: &[Vpl],
     pts: &[SidePoint],
     full: &[u32],
-    dmin2: f32,
+    clamps: &Clamps,
     eps: f32,
 ) -> Vec<CutNode> {
     let Some(root) = tree.root() else {
@@ -120,7 +161,7 @@ pub(super) fn build_cut(
     if full.is_empty() {
         return Vec::new();
     }
-    let exact = ExactSums::new(vpls, pts, full, dmin2);
+    let exact = ExactSums::new(vpls, pts, full, clamps);
     let mut out = Vec::new();
     let mut stack = vec![root];
     while let Some(n) = stack.pop() {
@@ -130,8 +171,9 @@ pub(super) fn build_cut(
         if lo == hi {
             continue;
         }
-        let pure = hi - lo == node.count as usize;
-        if pure && (node.count == 1 || exact.accepts(node, pts, lo, hi, dmin2, eps)) {
+        let mixed = node.first < clamps.lights && node.first + node.count > clamps.lights;
+        let pure = hi - lo == node.count as usize && !mixed;
+        if pure && (node.count == 1 || exact.accepts(node, pts, lo, hi, clamps, eps)) {
             out.push(CutNode {
                 node: n,
                 expected: exact.mean(lo, hi) as f32,
@@ -157,7 +199,7 @@ struct ExactSums {
 }
 
 impl ExactSums {
-    fn new(vpls: &[Vpl], pts: &[SidePoint], full: &[u32], dmin2: f32) -> ExactSums {
+    fn new(vpls: &[Vpl], pts: &[SidePoint], full: &[u32], clamps: &Clamps) -> ExactSums {
         let m = full.len();
         let mut sums = Vec::with_capacity(pts.len() * (m + 1));
         let mut totals = Vec::with_capacity(pts.len());
@@ -167,7 +209,7 @@ impl ExactSums {
             for &i in full {
                 let v = &vpls[i as usize];
                 let c = Coupling::new(x.point.p, x.normal, Vec3::from(v.pos), Vec3::from(v.normal));
-                if let Some(g) = c.geometry(dmin2) {
+                if let Some(g) = c.geometry(clamps.of(i)) {
                     acc += f64::from(luminance(v.flux)) * f64::from(g);
                 }
                 sums.push(acc);
@@ -202,7 +244,7 @@ impl ExactSums {
         pts: &[SidePoint],
         lo: usize,
         hi: usize,
-        dmin2: f32,
+        clamps: &Clamps,
         eps: f32,
     ) -> bool {
         if !(eps > 0.0) {
@@ -210,7 +252,7 @@ impl ExactSums {
         }
         let mean_total = self.totals.iter().sum::<f64>() / self.totals.len().max(1) as f64;
         pts.iter().enumerate().all(|(s, x)| {
-            let approx = node_at(node, x.point.p, x.normal, dmin2);
+            let approx = node_at(node, x.point.p, x.normal, clamps);
             let exact = self.range(s, lo, hi);
             let total = self.totals[s].max(0.1 * mean_total);
             let tol = f64::from(eps) * exact.max(NEGLIGIBLE * total);
@@ -259,14 +301,20 @@ mod tests {
         (vpls, pts)
     }
 
-    fn cut_sum(tree: &LightTree, cut: &[CutNode], x: &SidePoint, dmin2: f32) -> f64 {
+    fn cut_sum(tree: &LightTree, cut: &[CutNode], x: &SidePoint, clamps: &Clamps) -> f64 {
         cut.iter()
             .map(|c| {
                 let node = &tree.nodes[c.node as usize];
-                node_at(node, x.point.p, x.normal, dmin2)
+                node_at(node, x.point.p, x.normal, clamps)
             })
             .sum()
     }
+
+    const CLAMPS: Clamps = Clamps {
+        reflect2: 1e-4,
+        light2: 1e-4,
+        lights: 0,
+    };
 
     #[test]
     fn a_cut_covers_exactly_the_fully_visible_vpls_and_is_within_its_bound() {
@@ -278,7 +326,7 @@ mod tests {
             .filter(|&i| !(100..180).contains(&i) && i % 37 != 5)
             .collect();
         for eps in [0.0f32, 0.01, 0.05] {
-            let cut = build_cut(&tree, &vpls, &pts, &full, 1e-4, eps);
+            let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, eps);
             let mut covered: Vec<u32> = cut
                 .iter()
                 .flat_map(|c| {
@@ -292,10 +340,10 @@ mod tests {
             assert!(cut.windows(2).all(
                 |w| tree.nodes[w[0].node as usize].first < tree.nodes[w[1].node as usize].first
             ));
-            let exact = ExactSums::new(&vpls, &pts, &full, 1e-4);
+            let exact = ExactSums::new(&vpls, &pts, &full, &CLAMPS);
             for (s, x) in pts.iter().enumerate() {
                 let total = exact.totals[s];
-                let err = (cut_sum(&tree, &cut, x, 1e-4) - total).abs();
+                let err = (cut_sum(&tree, &cut, x, &CLAMPS) - total).abs();
                 // Each node within eps of its own share (or of NEGLIGIBLE of
                 // the total), so the whole within eps of the total and that.
                 let bound = f64::from(eps) * total * (1.0 + NEGLIGIBLE * cut.len() as f64);
@@ -320,26 +368,38 @@ mod tests {
         let (vpls, pts) = setup(64);
         let tree = LightTree::build(&vpls, 1);
         let full: Vec<u32> = (0..64).collect();
-        let cut = build_cut(&tree, &vpls, &pts, &full, 1e-4, 0.02);
+        let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, 0.02);
         let total: f64 = cut.iter().map(|c| f64::from(c.expected)).sum();
-        let exact = ExactSums::new(&vpls, &pts, &full, 1e-4);
+        let exact = ExactSums::new(&vpls, &pts, &full, &CLAMPS);
         let mean = exact.totals.iter().sum::<f64>() / pts.len() as f64;
         assert!((total - mean).abs() < 1e-4 * mean, "{total} vs {mean}");
-        assert!(build_cut(&tree, &vpls, &pts, &[], 1e-4, 0.02).is_empty());
+        assert!(build_cut(&tree, &vpls, &pts, &[], &CLAMPS, 0.02).is_empty());
     }
 
     #[test]
     fn the_clamp_follows_the_density_of_the_vpls() {
         let (vpls, _) = setup(2000);
         let all: Vec<u32> = (0..vpls.len() as u32).collect();
-        let dense = cell_clamp(Vec3::ZERO, &vpls, &all, &[], 100.0);
-        let sparse = cell_clamp(Vec3::ZERO, &vpls, &all[..200], &[], 100.0);
+        let dense = cell_clamps(Vec3::ZERO, &vpls, &all, &[], 100.0).0;
+        let sparse = cell_clamps(Vec3::ZERO, &vpls, &all[..200], &[], 100.0).0;
         assert!(dense < sparse, "{dense} {sparse}");
         assert!(dense >= 2.0, "the VPLs are 2 above the cell: {dense}");
-        // Too few VPLs: the largest clamp.
+        // Too few VPLs: the farthest of them; none: the largest clamp.
+        let far = all[..3]
+            .iter()
+            .map(|&i| Vec3::from(vpls[i as usize].pos).length())
+            .fold(0.0f32, f32::max);
+        assert_eq!(cell_clamps(Vec3::ZERO, &vpls, &all[..3], &[], 100.0).0, far);
         assert_eq!(
-            cell_clamp(Vec3::ZERO, &vpls, &all[..3], &[], 100.0),
-            MAX_CLAMP * 100.0
+            cell_clamps(Vec3::ZERO, &vpls, &[], &[], 100.0),
+            (MAX_CLAMP * 100.0, MAX_CLAMP * 100.0)
         );
+        // The VPLs on lights get their own, nearer clamp.
+        let mut mixed = vpls.clone();
+        for v in &mut mixed[..100] {
+            v.kind = lls_core::records::VPL_ON_LIGHT;
+        }
+        let (reflect, light) = cell_clamps(Vec3::ZERO, &mixed, &all, &[], 100.0);
+        assert!(light <= reflect, "{light} > {reflect}");
     }
 }

@@ -301,7 +301,7 @@ fn finish_cell(
 ) -> (CellInfo, Vec<CutEntry>, Vec<PartialEntry>, u64) {
     let ssp = Vec3::from(cells.ssps[c].pos);
     let ids: Vec<u32> = full.iter().map(|f| f.0).collect();
-    info.clamp = cut::cell_clamp(ssp, vpls, &ids, partial, scene_radius);
+    (info.clamp, info.light_clamp) = cut::cell_clamps(ssp, vpls, &ids, partial, scene_radius);
     if info.n_samples == 0 {
         return (info, Vec::new(), Vec::new(), 0);
     }
@@ -316,8 +316,12 @@ fn finish_cell(
         &cells.ssp_points[c],
         CELL_REACH * info.radius,
     ));
-    let dmin2 = info.clamp * info.clamp;
-    let cut = cut::build_cut(tree, vpls, &pts, &ids, dmin2, params.cut_error);
+    let clamps = cut::Clamps {
+        reflect2: info.clamp * info.clamp,
+        light2: info.light_clamp * info.light_clamp,
+        lights: vpls.partition_point(|v| v.kind == lls_core::records::VPL_ON_LIGHT) as u32,
+    };
+    let cut = cut::build_cut(tree, vpls, &pts, &ids, &clamps, params.cut_error);
     let (cut_entries, partials) = entries::cell_entries(&cut, partial, &mut info);
     (info, cut_entries, partials, ids.len() as u64)
 }

@@ -173,11 +173,22 @@ impl Blocker {
     /// occluder was made for.
     #[inline]
     pub fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
+        self.blocks_balls_at(self.cell_dist, a, b, scale)
+    }
+
+    /// [`Blocker::blocks_balls`] for any ball `a` (not only the cell's).
+    #[inline]
+    pub fn blocks_from(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
+        self.blocks_balls_at(self.normal.dot(a.center) - self.offset, a, b, scale)
+    }
+
+    /// [`Blocker::blocks_balls`] with `a`'s signed distance to the plane.
+    #[inline]
+    fn blocks_balls_at(&self, fa: f64, a: &Ball, b: &Ball, scale: f64) -> bool {
         if !self.valid {
             return false;
         }
         let eps = 1e-5 * self.scale.max(scale).max(f64::MIN_POSITIVE);
-        let fa = self.cell_dist;
         let fb = self.normal.dot(b.center) - self.offset;
         // Orient so that `a` is on the positive side.
         let (fa, fb) = if fa > 0.0 { (fa, -fb) } else { (-fa, fb) };
@@ -316,6 +327,19 @@ impl OccluderCache {
             }
         }
         false
+    }
+
+    /// Does, for every ball of `from`, one occluder block every segment
+    /// from it to `b` (different occluders for different balls allowed)?
+    /// A group behind a wall split into several triangles is blocked so,
+    /// though no one triangle covers the whole cell.
+    pub fn blocks_from_each(&self, from: &[Ball], b: &Ball, scale: f64) -> bool {
+        !self.order.is_empty()
+            && from.iter().all(|a| {
+                self.order
+                    .iter()
+                    .any(|&k| self.slots[usize::from(k)].blocks_from(a, b, scale))
+            })
     }
 
     /// Makes `t` (triangle `tri`) the most recent occluder of the cell

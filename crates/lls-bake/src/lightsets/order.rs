@@ -8,7 +8,7 @@
 //! which lets render's systematic sampling stratify them.
 
 use glam::Vec3;
-use lls_core::records::Vpl;
+use lls_core::records::{VPL_ON_LIGHT, Vpl};
 
 /// A run of consecutive VPLs (in their Morton order), with a ball around
 /// them.
@@ -107,8 +107,9 @@ fn enclose(a: &Cluster, b: &Cluster) -> Cluster {
     }
 }
 
-/// The VPLs' Morton keys: positions quantised to 21 bits per axis over the
-/// VPLs' bounding box, the bits interleaved (x lowest).
+/// The VPLs' order keys: the kind (on lights first) in the top bit, then
+/// the Morton key: positions quantised to 21 bits per axis over the VPLs'
+/// bounding box, the bits interleaved (x lowest).
 fn morton_keys(vpls: &[Vpl]) -> impl Iterator<Item = u64> + '_ {
     let mut lo = Vec3::splat(f32::INFINITY);
     let mut hi = Vec3::splat(f32::NEG_INFINITY);
@@ -129,12 +130,16 @@ fn morton_keys(vpls: &[Vpl]) -> impl Iterator<Item = u64> + '_ {
     vpls.iter().map(move |v| {
         let q = ((Vec3::from(v.pos) - lo) / ext * 2_097_151.0)
             .clamp(Vec3::ZERO, Vec3::splat(2_097_151.0));
-        spread(q.x as u32) | (spread(q.y as u32) << 1) | (spread(q.z as u32) << 2)
+        let on_light = u64::from(v.kind != VPL_ON_LIGHT) << 63;
+        on_light | spread(q.x as u32) | (spread(q.y as u32) << 1) | (spread(q.z as u32) << 2)
     })
 }
 
-/// The Morton order of the VPLs (a Morton curve over their bounding box;
-/// ties keep the input order): `vpls[order[0]]` comes first.
+/// The order the bake stores its VPLs in: the VPLs on lights first, then
+/// those on reflectors, each run in Morton order (a Morton curve over all
+/// the VPLs' bounding box; ties keep the input order): `vpls[order[0]]`
+/// comes first. Render clamps the two kinds apart, so no light-tree node a
+/// cut uses mixes them.
 pub fn spatial_order(vpls: &[Vpl]) -> Vec<u32> {
     let mut keyed: Vec<(u64, u32)> = morton_keys(vpls).zip(0u32..).collect();
     keyed.sort_unstable();

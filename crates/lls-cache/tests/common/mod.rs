@@ -142,7 +142,8 @@ pub fn synthetic(seed: u64) -> Owned {
             pos_err: r.v3(),
             normal: r.v3(),
             flux: r.v3(),
-            kind: if i % 3 == 0 {
+            // The VPLs on lights first, as the bake stores them.
+            kind: if i < n_vpl / 3 {
                 VPL_ON_LIGHT
             } else {
                 VPL_ON_REFLECTOR
@@ -164,24 +165,21 @@ pub fn synthetic(seed: u64) -> Owned {
             axis: if 2 * i + 1 < n_ssp { (i % 3) as u32 } else { 3 },
         })
         .collect();
-    // A light tree: the leaves, then one node over all VPLs.
-    let mut light_nodes: Vec<LightNode> = (0..n_vpl)
-        .map(|i| LightNode {
+    // A light tree's internal nodes (the leaves are the VPLs): one over
+    // all of them.
+    let light_nodes: Vec<LightNode> = if n_vpl > 1 {
+        vec![LightNode {
             pos: r.v3(),
             radius: r.f32(),
             flux_normal: [r.v3(), r.v3(), r.v3()],
             power: r.f32(),
-            first: i as u32,
-            count: 1,
-        })
-        .collect();
-    if n_vpl > 1 {
-        light_nodes.push(LightNode {
-            pos: r.v3(),
+            first: 0,
             count: n_vpl as u32,
-            ..light_nodes[0]
-        });
-    }
+        }]
+    } else {
+        Vec::new()
+    };
+    let n_nodes = n_vpl + light_nodes.len();
     let mut cells = Vec::new();
     let mut cell_cuts = Vec::new();
     let mut cell_partials = Vec::new();
@@ -200,10 +198,11 @@ pub fn synthetic(seed: u64) -> Owned {
             full_total: r.f32(),
             radius: r.f32(),
             clamp: r.f32(),
+            light_clamp: r.f32(),
         });
         for _ in 0..n_cut {
             cell_cuts.push(CutEntry {
-                node: r.below(light_nodes.len() as u64) as u32,
+                node: r.below(n_nodes as u64) as u32,
                 cdf: r.f32(),
             });
         }
@@ -241,6 +240,7 @@ pub fn synthetic(seed: u64) -> Owned {
             scene_center: [0.5, 1.0, -0.25],
             scene_radius: 2.0,
             fallback_clamp: 0.1,
+            fallback_light_clamp: 0.05,
         },
         triangles,
         tri_material,
@@ -389,7 +389,7 @@ pub fn touch_everything(cache: &Cache) -> u64 {
     for cell in c.cells {
         let (first, n) = (cell.cut_first as usize, cell.n_cut as usize);
         for e in &c.cell_cuts[first..first + n] {
-            let node = &c.light_nodes[e.node as usize];
+            let node = lls_core::light::light_node(e.node, c.vpls, c.light_nodes).unwrap();
             for v in &c.vpls[node.first as usize..(node.first + node.count) as usize] {
                 acc += v.kind as u64;
             }
