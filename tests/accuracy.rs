@@ -146,8 +146,8 @@ fn reference(cache: &Path, cam: &Path, d: &Path) -> (Image, f64) {
         .collect();
     let mut r = parts[0].clone();
     for (k, p) in r.pixels.iter_mut().enumerate() {
-        for c in 0..3 {
-            p[c] = parts.iter().map(|q| q.pixels[k][c]).sum::<f32>() / parts.len() as f32;
+        for (c, v) in p.iter_mut().enumerate() {
+            *v = parts.iter().map(|q| q.pixels[k][c]).sum::<f32>() / parts.len() as f32;
         }
     }
     let means: Vec<f64> = parts.iter().map(mean).collect();
