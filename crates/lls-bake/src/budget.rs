@@ -36,7 +36,7 @@ use lls_core::scene::Scene;
 use rayon::prelude::*;
 
 /// VPLs a lit point should see.
-pub const VISIBLE_TARGET: f64 = 1000.0;
+pub const VISIBLE_TARGET: f64 = 4000.0;
 
 /// Light paths of the pilot.
 pub const PILOT_PATHS: u64 = 256;

@@ -203,7 +203,9 @@ impl Validator<'_> {
             v.finite(
                 Sec::Cells,
                 i,
-                [cell.full_total, cell.radius, cell.clamp, cell.light_clamp],
+                [cell.full_total, cell.radius, cell.clamp, cell.light_clamp]
+                    .into_iter()
+                    .chain(cell.partial_cv),
             )?;
         }
         for (i, e) in c.cell_cuts.iter().enumerate() {
@@ -226,7 +228,7 @@ impl Validator<'_> {
                 Sec::Vpls,
                 c.vpls.len(),
             )?;
-            v.finite(Sec::CellPartials, i, [e.visible])?;
+            v.finite(Sec::CellPartials, i, [e.visible, e.geometry, e.cdf])?;
         }
         Ok(())
     }

@@ -395,7 +395,7 @@ fn record_edits_hit_index_validation() {
     let ce = section("cell_partials");
     assert!(ce.count > 2);
     let mut b = good.clone();
-    wr_u32(&mut b, ce.offset as usize + 8, 99999);
+    wr_u32(&mut b, ce.offset as usize + 16, 99999);
     reseal_all(&mut b);
     let err = open(&b);
     assert!(
@@ -482,7 +482,7 @@ fn record_edits_hit_index_validation() {
     // non-zero padding, which verification would report first).
     let mut b = good.clone();
     let i = entry_index(&good, "cells");
-    wr_u64(&mut b, entry_field(i, 24), cells.length - 36);
+    wr_u64(&mut b, entry_field(i, 24), cells.length - 48);
     wr_u64(&mut b, entry_field(i, 32), cells.count - 1);
     reseal_all(&mut b);
     assert!(

@@ -17,6 +17,13 @@ use crate::records::{LightNode, Vpl};
 use crate::scene::luminance;
 use glam::Vec3;
 
+/// Added to `f (1 - f)`, the spread of a partly visible VPL's visibility
+/// over its cell, when choosing which to shadow-test: the bake's fraction
+/// comes from a few samples (and is 0 or 1 for VPLs widened in by
+/// dilation), so no candidate is treated as certain. The value had the
+/// lowest error of 0–0.25 on the office and Cornell box (BENCHMARKS.md).
+pub const VISIBILITY_SPREAD: f32 = 0.05;
+
 /// The light-tree node of VPL `i` alone (a leaf): exact.
 pub fn leaf_node(i: u32, v: &Vpl) -> LightNode {
     let n = Vec3::from(v.normal);

@@ -169,6 +169,11 @@ pub struct CellInfo {
     /// little direct light is left to compensation's gather rays, whose
     /// hits on small bright emitters are noisy.
     pub light_clamp: f32,
+    /// Per colour channel, the sum over the partly visible VPLs of `flux
+    /// geometry visible` (see [`PartialEntry`]): the cell's expected
+    /// shadowed light from them, render's control variate when it
+    /// shadow-tests only a few.
+    pub partial_cv: [f32; 3],
 }
 
 /// One node of a cell's cut (its fully visible VPLs).
@@ -194,6 +199,14 @@ pub struct PartialEntry {
     /// The fraction of the cell's facing sample points that see it (0 for
     /// one added by dilation, 1 for one demoted by it).
     pub visible: f32,
+    /// The mean over the cell's sample points of its clamped geometry term
+    /// (0 where it does not face a point).
+    pub geometry: f32,
+    /// The importance table of shadow-ray draws: the inclusive CDF over
+    /// `lum(flux) geometry sqrt(visible (1 - visible) + 0.05)` plus a
+    /// uniform share of 0.01 of their mean, exactly 1 at the cell's last
+    /// partly visible entry.
+    pub cdf: f32,
 }
 
 const _: () = {
@@ -204,7 +217,7 @@ const _: () = {
     assert!(size_of::<Ssp>() == 32);
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<LightNode>() == 64);
-    assert!(size_of::<CellInfo>() == 36);
+    assert!(size_of::<CellInfo>() == 48);
     assert!(size_of::<CutEntry>() == 8);
-    assert!(size_of::<PartialEntry>() == 8);
+    assert!(size_of::<PartialEntry>() == 16);
 };

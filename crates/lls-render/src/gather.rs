@@ -8,7 +8,7 @@ use crate::shade::{INV_PI2, Shading, add, to_f32, vpl_contribution};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
-use lls_core::light::{light_node, node_terms};
+use lls_core::light::{Coupling, VISIBILITY_SPREAD, light_node, node_terms};
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
 use lls_core::sampling::Rng;
@@ -66,6 +66,8 @@ pub(crate) struct GatherState {
     /// Inclusion probabilities of recently sampled cells' cut nodes,
     /// direct-mapped by cell: neighbouring pixels mostly share a cell.
     tables: Vec<Table>,
+    /// The same for the cells' partly visible VPLs.
+    partial_tables: Vec<Table>,
 }
 
 /// Inclusion probabilities of one cell's cut nodes for a number of draws,
@@ -79,13 +81,6 @@ struct Table {
 
 /// Slots of [`GatherState`]'s table cache.
 const TABLE_SLOTS: usize = 256;
-
-/// Added to `f (1 - f)`, the spread of a partly visible VPL's visibility
-/// over its cell, when choosing which to shadow-test: the bake's fraction
-/// comes from a few samples (and is 0 or 1 for VPLs widened in by
-/// dilation), so no candidate is treated as certain. The value had the
-/// lowest error of 0–0.25 on the office and Cornell box (BENCHMARKS.md).
-const VISIBILITY_SPREAD: f32 = 0.05;
 
 /// A VPL that needs a shadow ray: its index, unshadowed contribution and
 /// the visibility the bake measured for it (0 where none is known).
@@ -130,6 +125,7 @@ impl GatherState {
             weights: Vec::new(),
             probs: Vec::new(),
             tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
+            partial_tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
         }
     }
 
@@ -353,22 +349,112 @@ impl Renderer<'_> {
         } else {
             self.sample_cut(s, ci, cut, budget.is_samples, clamps, rng, c, st, &mut acc);
         }
-        st.cands.clear();
-        for e in partial {
-            c.vpl_evaluations += 1;
+        let budget_rays = budget.shadow_rays as usize;
+        if budget_rays == 0 || partial.len() <= budget_rays {
+            // Every partly visible VPL tested (exact lls).
+            st.cands.clear();
+            for e in partial {
+                c.vpl_evaluations += 1;
+                let Some(v) = self.vpls.get(e.vpl as usize) else {
+                    continue;
+                };
+                if let Some(contrib) = vpl_contribution(v, s, clamps.sq(e.vpl)) {
+                    st.cands.push(Candidate {
+                        vpl: e.vpl,
+                        c: contrib,
+                        f: e.visible,
+                    });
+                }
+            }
+            self.shadow_test(s, 0, rng, c, st, &mut acc);
+        } else {
+            self.sample_partial(
+                s,
+                ci,
+                &cell,
+                partial,
+                budget.shadow_rays,
+                clamps,
+                rng,
+                c,
+                st,
+                &mut acc,
+            );
+        }
+        to_f32(acc)
+    }
+
+    /// Adds an unbiased estimate of the partly visible VPLs' shadowed sum
+    /// from about `m` shadow rays: the cell's control variate `A = sum_i
+    /// flux_i g_i f_i` (`g_i` the VPL's mean geometry term over the cell,
+    /// `f_i` its visible fraction, both from the bake) plus, for each VPL
+    /// drawn with inclusion probability `p_i` from the cell's stored
+    /// importance table, `(flux_i G_i(x) V_i - flux_i g_i f_i) / p_i`. Where
+    /// the bake's means describe the point well, the untested VPLs cost no
+    /// noise; and the cost is that of the draws, whatever the number of
+    /// partly visible VPLs (a point in a cathedral sees thousands).
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    fn sample_partial(
+        &self,
+        s: &Shading,
+        ci: usize,
+        cell: &CellInfo,
+        partial: &[lls_core::records::PartialEntry],
+        m: u32,
+        clamps: &Clamps,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+        acc: &mut [f64; 3],
+    ) {
+        let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
+        for j in 0..3 {
+            acc[j] += f64::from(k[j] * cell.partial_cv[j]);
+        }
+        let mut weights = std::mem::take(&mut st.weights);
+        let table = &mut st.partial_tables[ci % TABLE_SLOTS];
+        if table.key != Some((ci, m)) {
+            weights.clear();
+            let mut lo = 0.0f32;
+            for e in partial {
+                weights.push((e.cdf - lo).max(0.0));
+                lo = e.cdf;
+            }
+            inclusion_probabilities(&weights, m, &mut table.p);
+            running_sums(&table.p, &mut table.cum);
+            table.key = Some((ci, m));
+        }
+        st.weights = weights;
+        let table = std::mem::take(&mut st.partial_tables[ci % TABLE_SLOTS]);
+        let mut sum = [0.0f64; 3];
+        systematic_in(&table.p, &table.cum, rng.next_f32(), |i, p| {
+            let e = &partial[i];
             let Some(v) = self.vpls.get(e.vpl as usize) else {
-                continue;
+                return;
             };
+            c.vpl_evaluations += 1;
+            let mut shadowed = [0.0f32; 3];
             if let Some(contrib) = vpl_contribution(v, s, clamps.sq(e.vpl)) {
-                st.cands.push(Candidate {
-                    vpl: e.vpl,
-                    c: contrib,
-                    f: e.visible,
-                });
+                c.shadow_rays += 1;
+                if st.visible(&self.tracer, &s.point, v, e.vpl) {
+                    shadowed = contrib;
+                }
+            }
+            let w = 1.0 / f64::from(p);
+            for j in 0..3 {
+                let cv = f64::from(k[j] * v.flux[j] * e.geometry * e.visible);
+                sum[j] += (f64::from(shadowed[j]) - cv) * w;
+            }
+        });
+        st.partial_tables[ci % TABLE_SLOTS] = table;
+        if sum.iter().all(|x| x.is_finite()) {
+            for j in 0..3 {
+                acc[j] += sum[j];
             }
         }
-        self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
-        to_f32(acc)
     }
 
     /// A cell's cut and partly visible entries (empty where a corrupted
@@ -396,10 +482,8 @@ impl Renderer<'_> {
             let mut lanes = [[0.0f32; 4]; 3];
             let mut quads = run.chunks_exact(4);
             for q in &mut quads {
-                let nodes = [0, 1, 2, 3].map(|l| self.node(&q[l]));
-                for (l, node) in nodes.iter().enumerate() {
-                    let dmin2 = clamps.sq(node.first);
-                    let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+                for l in 0..4 {
+                    let t = self.entry_terms(&q[l], p, n, clamps);
                     for j in 0..3 {
                         lanes[j][l] += t[j];
                     }
@@ -407,9 +491,7 @@ impl Renderer<'_> {
             }
             let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
             for e in quads.remainder() {
-                let node = self.node(e);
-                let dmin2 = clamps.sq(node.first);
-                let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+                let t = self.entry_terms(e, p, n, clamps);
                 for (s, x) in sum.iter_mut().zip(t) {
                     *s += x;
                 }
@@ -421,14 +503,31 @@ impl Renderer<'_> {
             } else {
                 // An overflowing run: add its finite terms one by one.
                 for e in run {
-                    let node = self.node(e);
-                    let dmin2 = clamps.sq(node.first);
-                    let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+                    let t = self.entry_terms(e, p, n, clamps);
                     let c = [t[0] * k[0], t[1] * k[1], t[2] * k[2]];
                     if c.iter().all(|x| x.is_finite()) {
                         add(acc, c, 1.0);
                     }
                 }
+            }
+        }
+    }
+
+    /// The clamped terms of cut entry `e` at `(p, n)` per channel, flux
+    /// included: a leaf straight from its VPL (the geometry term times the
+    /// flux), an internal node through its aggregate ([`node_terms`]).
+    #[inline(always)]
+    fn entry_terms(&self, e: &CutEntry, p: Vec3, n: Vec3, clamps: &Clamps) -> [f32; 3] {
+        let dmin2 = clamps.sq(e.node);
+        match self.vpls.get(e.node as usize) {
+            Some(v) => {
+                let c = Coupling::new(p, n, Vec3::from(v.pos), Vec3::from(v.normal));
+                let g = c.geometry(dmin2).unwrap_or(0.0);
+                v.flux.map(|f| f * g)
+            }
+            None => {
+                let node = self.node(e);
+                node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2)
             }
         }
     }
@@ -475,9 +574,7 @@ impl Renderer<'_> {
         let (p, n) = (s.point.p, s.n);
         systematic_in(&table.p, &table.cum, rng.next_f32(), |i, pi| {
             evals += 1;
-            let node = self.node(&cut[i]);
-            let dmin2 = clamps.sq(node.first);
-            let t = node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
+            let t = self.entry_terms(&cut[i], p, n, clamps);
             let w = INV_PI2 / pi;
             for k in 0..3 {
                 sum[k] += s.kd[k] * t[k] * w;

@@ -19,6 +19,7 @@
 //! where a test needs it.
 
 use super::CellResult;
+use super::Partial;
 use super::occluders::{Ball, OccluderCache, Plane, behind_or_on};
 use super::order::Cluster;
 use crate::cells::{CellSet, SidePoint};
@@ -26,7 +27,7 @@ use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
 use lls_core::light::Coupling;
 use lls_core::ray::{Fan, FanOrigins, FanRay, FanTriangle, Segment};
-use lls_core::records::{CellInfo, PartialEntry, Triangle, Vpl};
+use lls_core::records::{CellInfo, Triangle, Vpl};
 use lls_core::scene::luminance;
 
 /// Most triangles a shaft may collect before the cell's rays go through the
@@ -731,7 +732,7 @@ impl<'a> CellClassifier<'a> {
             self.out.full_set.push((vpl.index, e));
         } else {
             self.out.partial += 1;
-            self.out.partial_set.push(PartialEntry {
+            self.out.partial_set.push(Partial {
                 vpl: vpl.index,
                 visible: visible as f32 / facing as f32,
             });
@@ -890,7 +891,7 @@ mod tests {
             // samples that face it.
             assert_eq!(
                 r.partial_set,
-                [PartialEntry {
+                [Partial {
                     vpl: index(1.0),
                     visible: 2.0 / 4.0
                 }]

@@ -21,11 +21,12 @@
 //! more VPLs it shrinks, so the clamp's share of the light (restored by
 //! render's compensation) goes to zero as the VPL count grows.
 
+use super::Partial;
 use crate::cells::SidePoint;
 use crate::tree::LightTree;
 use glam::Vec3;
 use lls_core::light::{Coupling, node_terms};
-use lls_core::records::{LightNode, PartialEntry, Vpl};
+use lls_core::records::{LightNode, Vpl};
 use lls_core::scene::luminance;
 
 /// The neighbour whose distance is a cell's clamp distance.
@@ -81,7 +82,7 @@ pub(super) fn cell_clamps(
     ssp: Vec3,
     vpls: &[Vpl],
     full: &[u32],
-    partial: &[PartialEntry],
+    partial: &[Partial],
     scene_radius: f32,
 ) -> (f32, f32) {
     let seen = || {
@@ -133,6 +134,32 @@ const NEGLIGIBLE: f64 = 1e-2;
 
 /// Points of the ring of [`reach_points`].
 const RING: usize = 8;
+
+/// Per partly visible VPL, the mean over the cell's sample points `pts` of
+/// its clamped geometry term (0 where it does not face a point): with its
+/// visible fraction, render's control variate for it.
+pub(super) fn mean_geometry(
+    vpls: &[Vpl],
+    pts: &[SidePoint],
+    partial: &[Partial],
+    clamps: &Clamps,
+) -> Vec<f32> {
+    partial
+        .iter()
+        .map(|e| {
+            let v = &vpls[e.vpl as usize];
+            let (y, ny) = (Vec3::from(v.pos), Vec3::from(v.normal));
+            let sum: f64 = pts
+                .iter()
+                .filter_map(|x| {
+                    Coupling::new(x.point.p, x.normal, y, ny).geometry(clamps.of(e.vpl))
+                })
+                .map(f64::from)
+                .sum();
+            (sum / pts.len().max(1) as f64) as f32
+        })
+        .collect()
+}
 
 /// Luminance of what render adds for `node` at `(x, n)`: its terms per
 /// channel ([`node_terms`]), so a leaf is exact.

@@ -2,11 +2,12 @@
 //! neighbours', so that a sampling miss costs shadow rays rather than light.
 
 use super::CellResult;
+use super::Partial;
 use crate::cells::CellSet;
 use glam::Vec3;
 use lls_core::cells::{CellRule, KdTree};
 use lls_core::light::Coupling;
-use lls_core::records::{PartialEntry, Vpl};
+use lls_core::records::Vpl;
 use rayon::prelude::*;
 
 /// Neighbours whose sets widen each cell's (the dilation of
@@ -19,7 +20,7 @@ pub(super) struct Widened {
     /// Fully visible VPLs with their expected contributions, by VPL index.
     pub full: Vec<(u32, f32)>,
     /// Partly visible VPLs with their visible fractions, by VPL index.
-    pub partial: Vec<PartialEntry>,
+    pub partial: Vec<Partial>,
     /// Pairs demoted from fully to partly visible.
     pub demoted: u64,
     /// Pairs added (as partly visible) from invisible.
@@ -90,7 +91,7 @@ fn widen(
     };
     for &f in &r.full_set {
         if shadowed.binary_search(&f.0).is_ok() {
-            out.partial.push(PartialEntry {
+            out.partial.push(Partial {
                 vpl: f.0,
                 visible: 1.0,
             });
@@ -103,7 +104,7 @@ fn widen(
         let known = r.full_set.binary_search_by_key(&v, |x| x.0).is_ok()
             || r.partial_set.binary_search_by_key(&v, |e| e.vpl).is_ok();
         if !known && faces_cell(cells, c, vpls.get(v as usize)) {
-            out.partial.push(PartialEntry {
+            out.partial.push(Partial {
                 vpl: v,
                 visible: 0.0,
             });
@@ -193,7 +194,7 @@ mod tests {
             full_set: full.iter().map(|&v| (v, 0.5 + v as f32)).collect(),
             partial_set: partial
                 .iter()
-                .map(|&(vpl, visible)| PartialEntry { vpl, visible })
+                .map(|&(vpl, visible)| Partial { vpl, visible })
                 .collect(),
             ..CellResult::default()
         }
@@ -208,9 +209,9 @@ mod tests {
         }
     }
 
-    fn entries(v: &[(u32, f32)]) -> Vec<PartialEntry> {
+    fn entries(v: &[(u32, f32)]) -> Vec<Partial> {
         v.iter()
-            .map(|&(vpl, visible)| PartialEntry { vpl, visible })
+            .map(|&(vpl, visible)| Partial { vpl, visible })
             .collect()
     }
 

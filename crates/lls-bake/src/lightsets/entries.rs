@@ -1,51 +1,93 @@
 //! A cell's stored entries: the nodes of its cut with their importance
-//! CDF, and its partly visible VPLs with their visible fractions.
+//! CDF, and its partly visible VPLs with their visible fractions, mean
+//! geometry terms and their own importance CDF, and the cell's control
+//! variate over them.
 
-use super::UNIFORM_SHARE;
 use super::cut::CutNode;
-use lls_core::records::{CellInfo, CutEntry, PartialEntry};
+use super::{Partial, UNIFORM_SHARE};
+use lls_core::light::VISIBILITY_SPREAD;
+use lls_core::records::{CellInfo, CutEntry, PartialEntry, Vpl};
+use lls_core::scene::luminance;
 
 /// Builds a cell's entries from its cut `(node, E)` (in tree order) and its
-/// (VPL-sorted) partly visible VPLs, and fills `info`'s counts and
-/// `full_total` (the sum of the `E`); the ranges' first indices are the
-/// caller's.
+/// (VPL-sorted) partly visible VPLs with their mean geometry terms `g`, and
+/// fills `info`'s counts, `full_total` (the sum of the `E`) and
+/// `partial_cv` (the sum over the partly visible VPLs of `flux g f`, `f`
+/// the visible fraction: render's control variate); the ranges' first
+/// indices are the caller's.
 ///
-/// The CDF is inclusive, over the weights `E_i + UNIFORM_SHARE * mean(E)`
-/// (all equal where the mean is 0), accumulated in f64; the last entry has
-/// exactly 1.
+/// The cut's CDF is inclusive, over the weights `E_i + UNIFORM_SHARE *
+/// mean(E)`; the partly visible VPLs', over `lum(flux) g sqrt(f (1 - f) +
+/// VISIBILITY_SPREAD)` with the same uniform share (the spread of a VPL's
+/// visibility over the cell, where shadow rays are worth spending); all
+/// equal where the mean is 0, accumulated in f64, the last entry exactly 1.
 pub(super) fn cell_entries(
     cut: &[CutNode],
-    partial: &[PartialEntry],
+    partial: &[Partial],
+    geometry: &[f32],
+    vpls: &[Vpl],
     info: &mut CellInfo,
 ) -> (Vec<CutEntry>, Vec<PartialEntry>) {
     let total: f32 = cut.iter().map(|f| f.expected).sum();
-    let mean = if cut.is_empty() {
-        0.0
-    } else {
-        total / cut.len() as f32
-    };
+    let cut_cdf = cdf(cut.iter().map(|c| c.expected));
+    let entries = cut
+        .iter()
+        .zip(cut_cdf)
+        .map(|(c, cdf)| CutEntry { node: c.node, cdf })
+        .collect();
+    let weights = partial.iter().zip(geometry).map(|(e, &g)| {
+        let f = e.visible;
+        luminance(vpls[e.vpl as usize].flux) * g * (f * (1.0 - f) + VISIBILITY_SPREAD).sqrt()
+    });
+    let partial_cdf = cdf(weights);
+    let mut cv = [0.0f64; 3];
+    let partials = partial
+        .iter()
+        .zip(geometry)
+        .zip(partial_cdf)
+        .map(|((e, &g), cdf)| {
+            let flux = vpls[e.vpl as usize].flux;
+            for (c, f) in cv.iter_mut().zip(flux) {
+                *c += f64::from(f) * f64::from(g) * f64::from(e.visible);
+            }
+            PartialEntry {
+                vpl: e.vpl,
+                visible: e.visible,
+                geometry: g,
+                cdf,
+            }
+        })
+        .collect();
+    info.n_cut = cut.len() as u32;
+    info.n_partial = partial.len() as u32;
+    info.full_total = total;
+    info.partial_cv = cv.map(|c| c as f32);
+    (entries, partials)
+}
+
+/// The inclusive CDF over `w_i + UNIFORM_SHARE * mean(w)` (over equal
+/// weights where the mean is 0), accumulated in f64, exactly 1 at the end.
+fn cdf(w: impl Iterator<Item = f32> + Clone) -> Vec<f32> {
+    let n = w.clone().count();
+    let total: f64 = w.clone().map(f64::from).sum();
+    let mean = if n == 0 { 0.0 } else { total / n as f64 };
     let floor = if mean > 0.0 {
-        UNIFORM_SHARE * mean
+        f64::from(UNIFORM_SHARE) * mean
     } else {
         1.0
     };
-    let wsum: f64 = cut.iter().map(|f| f64::from(f.expected + floor)).sum();
+    let wsum: f64 = w.clone().map(|x| f64::from(x) + floor).sum();
     let mut acc = 0.0f64;
-    let n = cut.len();
-    let mut entries = Vec::with_capacity(n);
-    for (i, c) in cut.iter().enumerate() {
-        acc += f64::from(c.expected + floor);
-        let cdf = if i + 1 == n {
-            1.0
-        } else {
-            (acc / wsum).min(1.0) as f32
-        };
-        entries.push(CutEntry { node: c.node, cdf });
-    }
-    info.n_cut = n as u32;
-    info.n_partial = partial.len() as u32;
-    info.full_total = total;
-    (entries, partial.to_vec())
+    w.enumerate()
+        .map(|(i, x)| {
+            acc += f64::from(x) + floor;
+            if i + 1 == n {
+                1.0
+            } else {
+                (acc / wsum).min(1.0) as f32
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

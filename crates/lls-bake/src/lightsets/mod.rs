@@ -141,6 +141,15 @@ impl LightSets {
     }
 }
 
+/// A partly visible VPL of a cell as classification finds it: its index and
+/// the fraction of the cell's facing samples that see it (0 for one added
+/// by dilation, 1 for one demoted by it).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(super) struct Partial {
+    pub vpl: u32,
+    pub visible: f32,
+}
+
 /// One cell's classification (before dilation) and its counters.
 #[derive(Default)]
 struct CellResult {
@@ -150,7 +159,7 @@ struct CellResult {
     /// Fully visible VPLs with their expected contributions, by VPL index.
     full_set: Vec<(u32, f32)>,
     /// Partly visible VPLs with their visible fractions, by VPL index.
-    partial_set: Vec<PartialEntry>,
+    partial_set: Vec<Partial>,
     /// The counters of [`LightSets`] (`full`, `partial`, `occluded` and
     /// `culled` count pairs).
     rays: u64,
@@ -295,7 +304,7 @@ fn finish_cell(
     c: usize,
     mut info: CellInfo,
     full: &[(u32, f32)],
-    partial: &[PartialEntry],
+    partial: &[Partial],
     scene_radius: f32,
     params: &BakeParams,
 ) -> (CellInfo, Vec<CutEntry>, Vec<PartialEntry>, u64) {
@@ -310,6 +319,7 @@ fn finish_cell(
     let mut pts: Vec<SidePoint> = std::iter::once(cells.ssp_points[c])
         .chain(cells.samples[lo..hi].iter().copied())
         .collect();
+    let n_samples = pts.len();
     // The cut must hold wherever render uses the cell: up to its reach from
     // the SSP, beyond the samples.
     pts.extend(cut::reach_points(
@@ -322,6 +332,7 @@ fn finish_cell(
         lights: vpls.partition_point(|v| v.kind == lls_core::records::VPL_ON_LIGHT) as u32,
     };
     let cut = cut::build_cut(tree, vpls, &pts, &ids, &clamps, params.cut_error);
-    let (cut_entries, partials) = entries::cell_entries(&cut, partial, &mut info);
+    let geometry = cut::mean_geometry(vpls, &pts[..n_samples], partial, &clamps);
+    let (cut_entries, partials) = entries::cell_entries(&cut, partial, &geometry, vpls, &mut info);
     (info, cut_entries, partials, ids.len() as u64)
 }

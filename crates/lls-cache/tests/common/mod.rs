@@ -199,6 +199,7 @@ pub fn synthetic(seed: u64) -> Owned {
             radius: r.f32(),
             clamp: r.f32(),
             light_clamp: r.f32(),
+            partial_cv: r.v3(),
         });
         for _ in 0..n_cut {
             cell_cuts.push(CutEntry {
@@ -210,6 +211,8 @@ pub fn synthetic(seed: u64) -> Owned {
             cell_partials.push(PartialEntry {
                 vpl: r.below(n_vpl as u64) as u32,
                 visible: r.f32(),
+                geometry: r.f32(),
+                cdf: r.f32(),
             });
         }
     }
