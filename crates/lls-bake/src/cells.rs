@@ -126,7 +126,7 @@ fn global_line(
 /// Casts global lines of `stream` in index order, in parallel batches, until
 /// at least `want` hits are found (or a line budget runs out: an empty or
 /// tiny scene). Returns the first `want` hits and the number of lines cast.
-fn line_hits(
+pub(crate) fn line_hits(
     tracer: &Tracer,
     center: Vec3,
     radius: f32,

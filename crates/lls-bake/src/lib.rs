@@ -26,6 +26,7 @@
 
 pub mod cells;
 pub mod lightsets;
+pub mod memory;
 pub mod tree;
 pub mod vpl;
 
@@ -37,7 +38,9 @@ use lls_core::scene::Scene;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+pub use lightsets::{FirstPass, Shard};
 pub use lls_core::progress::{self, Progress};
+pub use memory::{MemoryEstimate, memory_estimate};
 
 /// Streams of the counter-based generator, one per kind of random decision,
 /// so that changing one phase's sample count never shifts another's numbers.
@@ -114,6 +117,73 @@ impl Default for BakeParams {
     }
 }
 
+impl BakeParams {
+    /// Every parameter by name (its `bake` flag, or its field name where it
+    /// has none) with its value as text that [`BakeParams::from_record`]
+    /// reads back exactly (floats print their shortest exact form). A
+    /// sharded bake's parts store it, and the merge bakes with it.
+    pub fn to_record(&self) -> BTreeMap<String, String> {
+        let p = self;
+        [
+            ("--light-paths", p.light_paths.to_string()),
+            ("--max-bounces", p.max_bounces.to_string()),
+            ("--cells", p.cells.to_string()),
+            ("--cell-samples", p.cell_samples.to_string()),
+            ("--min-cell-samples", p.min_cell_samples.to_string()),
+            ("--seed", p.seed.to_string()),
+            ("--normal-cos", p.normal_cos.to_string()),
+            ("plane_slope", p.plane_slope.to_string()),
+            ("max_dist_spacings", p.max_dist_spacings.to_string()),
+            ("--brute-force", p.brute_force.to_string()),
+            ("--cut-error", p.cut_error.to_string()),
+            ("--no-dilate", (!p.dilate).to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+
+    /// The parameters [`BakeParams::to_record`] wrote; every name must be
+    /// there, once, and nothing else.
+    pub fn from_record(r: &BTreeMap<String, String>) -> Result<BakeParams, BakeError> {
+        fn get<T: std::str::FromStr>(
+            r: &BTreeMap<String, String>,
+            name: &'static str,
+        ) -> Result<T, BakeError> {
+            let v = r.get(name).ok_or_else(|| BakeError::BadParam {
+                name,
+                why: "missing".into(),
+            })?;
+            v.parse().map_err(|_| BakeError::BadParam {
+                name,
+                why: format!("cannot read {v:?}"),
+            })
+        }
+        let p = BakeParams {
+            light_paths: get(r, "--light-paths")?,
+            max_bounces: get(r, "--max-bounces")?,
+            cells: get(r, "--cells")?,
+            cell_samples: get(r, "--cell-samples")?,
+            min_cell_samples: get(r, "--min-cell-samples")?,
+            seed: get(r, "--seed")?,
+            normal_cos: get(r, "--normal-cos")?,
+            plane_slope: get(r, "plane_slope")?,
+            max_dist_spacings: get(r, "max_dist_spacings")?,
+            brute_force: get(r, "--brute-force")?,
+            cut_error: get(r, "--cut-error")?,
+            dilate: !get::<bool>(r, "--no-dilate")?,
+        };
+        if let Some(k) = r.keys().find(|k| !p.to_record().contains_key(*k)) {
+            return Err(BakeError::BadParam {
+                name: "parameters",
+                why: format!("unknown parameter {k:?}"),
+            });
+        }
+        check_params(&p)?;
+        Ok(p)
+    }
+}
+
 /// Default [`BakeParams::cut_error`].
 pub const DEFAULT_CUT_ERROR: f32 = 0.05;
 
@@ -151,6 +221,9 @@ pub enum BakeError {
         /// What is wrong with it.
         why: String,
     },
+    /// The shards of a sharded bake do not fit together.
+    #[error("shards: {0}")]
+    Shards(String),
     /// The BVH could not be used (an internal error: the bake built it).
     #[error(transparent)]
     Bvh(#[from] BvhError),
@@ -184,7 +257,9 @@ pub struct BakeOutput {
     /// inputs (they go into the cache).
     pub figures: BTreeMap<String, f64>,
     /// Seconds per phase, by phase name (`bvh`, `vpls`, `cells`,
-    /// `lightsets`): they vary run to run, so they stay out of the cache.
+    /// `lightsets`, which is `lightsets_first_pass` plus
+    /// `lightsets_finish`): they vary run to run, so they stay out of the
+    /// cache.
     pub timings: BTreeMap<&'static str, f64>,
 }
 
@@ -226,12 +301,45 @@ pub fn bounding_sphere(scene: &Scene) -> (glam::Vec3, f32) {
 }
 
 /// Runs the whole precompute. `progress` receives phase starts, ticks and
-/// ends (see [`Progress`]).
+/// ends (see [`Progress`]). The same as [`prepare`], then
+/// [`Prepared::first_pass`] over every cell, then [`Prepared::finish`].
 pub fn bake(
     scene: &Scene,
     params: &BakeParams,
     progress: &dyn Progress,
 ) -> Result<BakeOutput, BakeError> {
+    let mut prepared = prepare(scene, params, progress)?;
+    let first = prepared.first_pass(scene, params, Shard::ALL, progress)?;
+    prepared.finish(params, first, progress)
+}
+
+/// What the bake computes before the light sets: the BVH, VPLs and cells.
+/// Every shard of a sharded bake, and its merge, compute it identically.
+pub struct Prepared {
+    /// The BVH over the scene's triangles.
+    pub bvh: BvhData,
+    /// Emitting triangles with their power CDF.
+    pub emitters: Vec<Emitter>,
+    /// Virtual point lights in Morton order of position.
+    pub vpls: Vec<Vpl>,
+    /// The cells and their sample points.
+    pub cells: cells::CellSet,
+    /// The scene's bounding sphere.
+    pub center: glam::Vec3,
+    /// Its radius.
+    pub radius: f32,
+    /// The figures so far (VPLs and cells).
+    pub figures: BTreeMap<String, f64>,
+    /// Seconds per phase so far.
+    pub timings: BTreeMap<&'static str, f64>,
+}
+
+/// The BVH, VPLs and cells of a bake (the phases before the light sets).
+pub fn prepare(
+    scene: &Scene,
+    params: &BakeParams,
+    progress: &dyn Progress,
+) -> Result<Prepared, BakeError> {
     if scene.triangles.is_empty() {
         return Err(BakeError::EmptyScene);
     }
@@ -266,32 +374,120 @@ pub fn bake(
     let cellset = cells::build(scene, &tracer, center, radius, params, progress);
     timings.insert("cells", t.elapsed().as_secs_f64());
     cellset.add_stats(&mut stats);
-
-    let t = Instant::now();
-    let sets = lightsets::classify(&tracer, &vpls, &cellset, radius, params, progress);
-    timings.insert("lightsets", t.elapsed().as_secs_f64());
-    sets.add_stats(&mut stats);
-
-    Ok(BakeOutput {
+    Ok(Prepared {
         bvh,
         emitters,
         vpls,
-        ssps: cellset.ssps,
-        kd_nodes: cellset.kd_nodes,
-        frame: BakedFrame {
-            rule: cellset.rule,
-            cell_reach: CELL_REACH,
-            scene_center: center.to_array(),
-            scene_radius: radius,
-            fallback_clamp: median_clamp(&sets.cells, radius),
-        },
-        cells: sets.cells,
-        light_nodes: sets.tree.nodes,
-        cell_cuts: sets.cuts,
-        cell_partials: sets.partials,
+        cells: cellset,
+        center,
+        radius,
         figures: stats,
         timings,
     })
+}
+
+impl Prepared {
+    /// The light sets' first pass over `shard`'s cells (the expensive part
+    /// of the bake, see [`lightsets::first_pass`]).
+    pub fn first_pass(
+        &mut self,
+        scene: &Scene,
+        params: &BakeParams,
+        shard: Shard,
+        progress: &dyn Progress,
+    ) -> Result<FirstPass, BakeError> {
+        let t = Instant::now();
+        let tracer = Tracer::new(&self.bvh.nodes, &self.bvh.prim_indices, &scene.triangles)?;
+        let first = lightsets::first_pass(
+            &tracer,
+            &self.vpls,
+            &self.cells,
+            self.radius,
+            params,
+            shard,
+            progress,
+        );
+        self.timings
+            .insert("lightsets_first_pass", t.elapsed().as_secs_f64());
+        Ok(first)
+    }
+
+    /// The bake's output from every cell's first pass (one machine's, or
+    /// the merged shards'): dilation, cuts and entries.
+    pub fn finish(
+        self,
+        params: &BakeParams,
+        first: FirstPass,
+        progress: &dyn Progress,
+    ) -> Result<BakeOutput, BakeError> {
+        let Prepared {
+            bvh,
+            emitters,
+            vpls,
+            cells: cellset,
+            center,
+            radius,
+            figures: mut stats,
+            mut timings,
+        } = self;
+        let t = Instant::now();
+        let sets = lightsets::finish(first, &vpls, &cellset, radius, params, progress)
+            .map_err(|e| BakeError::Shards(e.to_string()))?;
+        let finish_s = t.elapsed().as_secs_f64();
+        timings.insert("lightsets_finish", finish_s);
+        let first_s = timings.get("lightsets_first_pass").copied().unwrap_or(0.0);
+        timings.insert("lightsets", first_s + finish_s);
+        sets.add_stats(&mut stats);
+        Ok(BakeOutput {
+            bvh,
+            emitters,
+            vpls,
+            ssps: cellset.ssps,
+            kd_nodes: cellset.kd_nodes,
+            frame: BakedFrame {
+                rule: cellset.rule,
+                cell_reach: CELL_REACH,
+                scene_center: center.to_array(),
+                scene_radius: radius,
+                fallback_clamp: median_clamp(&sets.cells, radius),
+            },
+            cells: sets.cells,
+            light_nodes: sets.tree.nodes,
+            cell_cuts: sets.cuts,
+            cell_partials: sets.partials,
+            figures: stats,
+            timings,
+        })
+    }
+
+    /// A hash of everything the first pass reads besides the scene and the
+    /// parameters (BVH, VPLs, cells and their samples): every shard of a
+    /// bake and its merge must compute the same, and a build that rounds
+    /// differently (such as `make native`) would not.
+    pub fn inputs_hash(&self) -> u64 {
+        let mut h = xxhash_rust::xxh3::Xxh3::new();
+        let mut put = |b: &[u8]| {
+            h.update(&(b.len() as u64).to_le_bytes());
+            h.update(b);
+        };
+        put(bytemuck::cast_slice(&self.bvh.nodes));
+        put(bytemuck::cast_slice(&self.bvh.prim_indices));
+        put(bytemuck::cast_slice(&self.emitters));
+        put(bytemuck::cast_slice(&self.vpls));
+        put(bytemuck::cast_slice(&self.cells.ssps));
+        put(bytemuck::cast_slice(&self.cells.kd_nodes));
+        put(bytemuck::cast_slice(&self.cells.offsets));
+        let mut pts = Vec::with_capacity(10 * (self.cells.samples.len() + self.cells.ssps.len()));
+        for x in self.cells.ssp_points.iter().chain(&self.cells.samples) {
+            let p = &x.point;
+            for v in [p.p, p.p_err, p.ng, x.normal] {
+                pts.extend(v.to_array().map(f32::to_bits));
+            }
+            pts.push(p.triangle);
+        }
+        put(bytemuck::cast_slice(&pts));
+        h.digest()
+    }
 }
 
 fn check_params(p: &BakeParams) -> Result<(), BakeError> {

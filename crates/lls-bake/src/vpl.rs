@@ -97,7 +97,7 @@ fn mul(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 }
 
 /// Appends the VPLs of light path `i` to `out`.
-fn trace_path(
+pub(crate) fn trace_path(
     scene: &Scene,
     emitters: &[Emitter],
     tracer: &Tracer,

@@ -20,6 +20,8 @@
 //! - [`image`]: linear RGB images, EXR and PNG output, error metrics.
 //! - [`sampling`]: counter-based random numbers, Halton sequences, warps.
 //! - [`spline`]: the Catmull–Rom interpolation of camera walkthroughs.
+//! - [`shard`]: the plain-data records of a sharded bake's partial files
+//!   (one shard's first-pass light sets).
 //! - [`report`]: one-line error reports for the binaries.
 //! - [`progress`]: the interface long work reports its progress to.
 #![deny(missing_docs)]
@@ -38,6 +40,7 @@ pub mod records;
 pub mod report;
 pub mod sampling;
 pub mod scene;
+pub mod shard;
 pub mod spline;
 #[cfg(test)]
 mod test_draws;

@@ -19,7 +19,10 @@
 //! VPL's probability above zero, so sampling stays unbiased even where the
 //! samples under-estimate a VPL.
 //!
-//! Here: [`classify`], the whole phase. Its parts: `cell` classifies one
+//! Here: [`classify`], the whole phase, in two steps a sharded bake runs
+//! apart: [`first_pass`] (each cell on its own, the expensive part; a shard
+//! does its [`Shard`]'s cells) and [`finish`] (dilation, which needs every
+//! cell's first pass, and the cuts). Its parts: `cell` classifies one
 //! cell (and finds the verdicts fast), `occluders` holds what a cell knows
 //! of its occluders, `order` the VPLs' Morton order and clusters, `dilate`
 //! widens the sets by the neighbours', `entries` builds a cell's stored
@@ -45,6 +48,7 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
 use lls_core::records::{CellInfo, CutEntry, PartialEntry, Vpl};
+use lls_core::shard::{FirstPassCell, FirstPassRecords, FullEntry};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
@@ -169,9 +173,89 @@ struct CellResult {
     culled: u64,
 }
 
-impl LightSets {
+/// The first pass's counters (the [`LightSets`] figures that the per-cell
+/// classification finds), summed over a set of cells. Integer sums, so a
+/// sharded bake's merge adds its parts' to exactly the one-machine figures.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counters {
+    /// [`LightSets::shadow_rays`].
+    pub shadow_rays: u64,
+    /// [`LightSets::traversals`].
+    pub traversals: u64,
+    /// [`LightSets::shaft_queries`].
+    pub shaft_queries: u64,
+    /// [`LightSets::shaft_overflows`].
+    pub shaft_overflows: u64,
+    /// [`LightSets::tri_tests`].
+    pub tri_tests: u64,
+    /// [`LightSets::cluster_culls`].
+    pub cluster_culls: u64,
+    /// [`LightSets::cluster_blocks`].
+    pub cluster_blocks: u64,
+    /// [`LightSets::cluster_shafts`].
+    pub cluster_shafts: u64,
+    /// [`LightSets::cluster_clears`].
+    pub cluster_clears: u64,
+    /// [`LightSets::vpl_blocks`].
+    pub vpl_blocks: u64,
+    /// [`LightSets::pairs_full`].
+    pub pairs_full: u64,
+    /// [`LightSets::pairs_partial`].
+    pub pairs_partial: u64,
+    /// [`LightSets::pairs_occluded`].
+    pub pairs_occluded: u64,
+    /// [`LightSets::pairs_culled`].
+    pub pairs_culled: u64,
+}
+
+impl Counters {
+    /// Every counter with its name (the names partial files store).
+    pub fn fields(&self) -> [(&'static str, u64); 14] {
+        [
+            ("shadow_rays", self.shadow_rays),
+            ("traversals", self.traversals),
+            ("shaft_queries", self.shaft_queries),
+            ("shaft_overflows", self.shaft_overflows),
+            ("tri_tests", self.tri_tests),
+            ("cluster_culls", self.cluster_culls),
+            ("cluster_blocks", self.cluster_blocks),
+            ("cluster_shafts", self.cluster_shafts),
+            ("cluster_clears", self.cluster_clears),
+            ("vpl_blocks", self.vpl_blocks),
+            ("pairs_full", self.pairs_full),
+            ("pairs_partial", self.pairs_partial),
+            ("pairs_occluded", self.pairs_occluded),
+            ("pairs_culled", self.pairs_culled),
+        ]
+    }
+
+    /// The counters from their [`Counters::fields`] names; `None` when one
+    /// is missing or an unknown name is present.
+    pub fn from_fields(map: &BTreeMap<String, u64>) -> Option<Counters> {
+        let mut c = Counters::default();
+        if map.len() != c.fields().len() {
+            return None;
+        }
+        let get = |k: &str| map.get(k).copied();
+        c.shadow_rays = get("shadow_rays")?;
+        c.traversals = get("traversals")?;
+        c.shaft_queries = get("shaft_queries")?;
+        c.shaft_overflows = get("shaft_overflows")?;
+        c.tri_tests = get("tri_tests")?;
+        c.cluster_culls = get("cluster_culls")?;
+        c.cluster_blocks = get("cluster_blocks")?;
+        c.cluster_shafts = get("cluster_shafts")?;
+        c.cluster_clears = get("cluster_clears")?;
+        c.vpl_blocks = get("vpl_blocks")?;
+        c.pairs_full = get("pairs_full")?;
+        c.pairs_partial = get("pairs_partial")?;
+        c.pairs_occluded = get("pairs_occluded")?;
+        c.pairs_culled = get("pairs_culled")?;
+        Some(c)
+    }
+
     /// Adds one cell's counters.
-    fn count(&mut self, r: &CellResult) {
+    fn add_cell(&mut self, r: &CellResult) {
         self.shadow_rays += r.rays;
         self.traversals += r.traversals;
         self.shaft_queries += r.shaft_queries;
@@ -187,10 +271,190 @@ impl LightSets {
         self.pairs_occluded += r.occluded;
         self.pairs_culled += r.culled;
     }
+
+    /// Adds another set of cells' counters (saturating: parts read from
+    /// files cannot make it overflow).
+    pub fn add(&mut self, o: &Counters) {
+        let sum = |a: &mut u64, b: u64| *a = a.saturating_add(b);
+        sum(&mut self.shadow_rays, o.shadow_rays);
+        sum(&mut self.traversals, o.traversals);
+        sum(&mut self.shaft_queries, o.shaft_queries);
+        sum(&mut self.shaft_overflows, o.shaft_overflows);
+        sum(&mut self.tri_tests, o.tri_tests);
+        sum(&mut self.cluster_culls, o.cluster_culls);
+        sum(&mut self.cluster_blocks, o.cluster_blocks);
+        sum(&mut self.cluster_shafts, o.cluster_shafts);
+        sum(&mut self.cluster_clears, o.cluster_clears);
+        sum(&mut self.vpl_blocks, o.vpl_blocks);
+        sum(&mut self.pairs_full, o.pairs_full);
+        sum(&mut self.pairs_partial, o.pairs_partial);
+        sum(&mut self.pairs_occluded, o.pairs_occluded);
+        sum(&mut self.pairs_culled, o.pairs_culled);
+    }
+}
+
+/// Which cells a shard of a sharded bake classifies: cell `c` belongs to
+/// shard `c % count` (interleaved, so every shard gets a like mix of
+/// cheap and expensive cells, and of the coverage cells, which come last).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    index: u32,
+    count: u32,
+}
+
+impl Shard {
+    /// The whole bake: one shard of one.
+    pub const ALL: Shard = Shard { index: 0, count: 1 };
+
+    /// Shard `index` of `count` (`index < count`, `count >= 1`).
+    pub fn new(index: u32, count: u32) -> Option<Shard> {
+        (index < count).then_some(Shard { index, count })
+    }
+
+    /// Its index.
+    pub fn index(self) -> u32 {
+        self.index
+    }
+
+    /// The number of shards.
+    pub fn count(self) -> u32 {
+        self.count
+    }
+
+    /// Its cells among `n`, in increasing order.
+    pub fn cells(self, n: usize) -> impl Iterator<Item = usize> {
+        (self.index as usize..n).step_by(self.count as usize)
+    }
+}
+
+/// The first pass of [`classify`] over some cells (a [`Shard`]'s, or all):
+/// each cell's fully and partly visible VPLs as its own samples found them,
+/// before dilation, and the counters. What a shard of a sharded bake
+/// computes and stores ([`FirstPass::to_records`]); the merge puts the
+/// shards' together ([`FirstPass::merge`]) and [`finish`]es them.
+#[derive(Default)]
+pub struct FirstPass {
+    /// The cells, increasing.
+    cells: Vec<u32>,
+    /// Their results, in the same order.
+    results: Vec<CellResult>,
+    /// The counters summed over them.
+    counters: Counters,
+}
+
+/// Why first-pass records cannot be used.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct RecordsError(String);
+
+impl FirstPass {
+    /// The cells it covers, increasing.
+    pub fn cells(&self) -> &[u32] {
+        &self.cells
+    }
+
+    /// The counters summed over its cells.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Its cells' sets as plain records (for a partial file).
+    pub fn to_records(&self) -> FirstPassRecords {
+        let mut out = FirstPassRecords {
+            cells: Vec::with_capacity(self.cells.len()),
+            full: Vec::with_capacity(self.results.iter().map(|r| r.full_set.len()).sum()),
+            partial: Vec::with_capacity(self.results.iter().map(|r| r.partial_set.len()).sum()),
+        };
+        for (&cell, r) in self.cells.iter().zip(&self.results) {
+            out.cells.push(FirstPassCell {
+                cell,
+                n_full: r.full_set.len() as u32,
+                n_partial: r.partial_set.len() as u32,
+                reserved: 0,
+                info: r.info,
+            });
+            out.full
+                .extend(r.full_set.iter().map(|&(vpl, contribution)| FullEntry {
+                    vpl,
+                    contribution,
+                }));
+            out.partial.extend_from_slice(&r.partial_set);
+        }
+        out
+    }
+
+    /// The first pass that `records` and `counters` describe (read back from
+    /// a partial file, which validated them; inconsistent records are an
+    /// error, never a panic).
+    pub fn from_records(
+        records: &FirstPassRecords,
+        counters: Counters,
+    ) -> Result<FirstPass, RecordsError> {
+        let mut out = FirstPass {
+            cells: Vec::with_capacity(records.cells.len()),
+            results: Vec::with_capacity(records.cells.len()),
+            counters,
+        };
+        let (mut f, mut p) = (0usize, 0usize);
+        for c in &records.cells {
+            let full = f
+                .checked_add(c.n_full as usize)
+                .and_then(|end| records.full.get(f..end))
+                .ok_or_else(|| RecordsError(format!("cell {}: full entries past the end", c.cell)))?;
+            let partial = p
+                .checked_add(c.n_partial as usize)
+                .and_then(|end| records.partial.get(p..end))
+                .ok_or_else(|| {
+                    RecordsError(format!("cell {}: partial entries past the end", c.cell))
+                })?;
+            f += full.len();
+            p += partial.len();
+            out.cells.push(c.cell);
+            out.results.push(CellResult {
+                info: c.info,
+                full_set: full.iter().map(|e| (e.vpl, e.contribution)).collect(),
+                partial_set: partial.to_vec(),
+                ..CellResult::default()
+            });
+        }
+        if f != records.full.len() || p != records.partial.len() {
+            return Err(RecordsError("entries left over after the last cell".into()));
+        }
+        Ok(out)
+    }
+
+    /// The first passes of disjoint sets of cells (the shards of one bake)
+    /// as one over cells `0..n`, which they must cover exactly once.
+    pub fn merge(parts: Vec<FirstPass>, n: usize) -> Result<FirstPass, RecordsError> {
+        let mut results: Vec<Option<CellResult>> = (0..n).map(|_| None).collect();
+        let mut counters = Counters::default();
+        for part in parts {
+            counters.add(&part.counters);
+            for (c, r) in part.cells.into_iter().zip(part.results) {
+                let slot = results
+                    .get_mut(c as usize)
+                    .ok_or_else(|| RecordsError(format!("cell {c} out of range (of {n})")))?;
+                if slot.replace(r).is_some() {
+                    return Err(RecordsError(format!("cell {c} appears twice")));
+                }
+            }
+        }
+        let results = results
+            .into_iter()
+            .enumerate()
+            .map(|(c, r)| r.ok_or_else(|| RecordsError(format!("cell {c} missing"))))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(FirstPass {
+            cells: (0..n as u32).collect(),
+            results,
+            counters,
+        })
+    }
 }
 
 /// Classifies every VPL for every cell, then dilates the sets (if
-/// `params.dilate`) and builds the cells' entries.
+/// `params.dilate`) and builds the cells' entries: [`first_pass`] over all
+/// cells, then [`finish`].
 ///
 /// `vpls` must be in Morton order ([`in_spatial_order`]; the bake's VPLs
 /// are, see [`crate::vpl::generate`]): the cells visit them in that order in
@@ -205,9 +469,28 @@ pub fn classify(
     params: &BakeParams,
     progress: &dyn Progress,
 ) -> LightSets {
+    let first = first_pass(tracer, vpls, cells, scene_radius, params, Shard::ALL, progress);
+    match finish(first, vpls, cells, scene_radius, params, progress) {
+        Ok(sets) => sets,
+        Err(never) => unreachable!("a whole first pass covers every cell: {never}"),
+    }
+}
+
+/// The expensive, per-cell part of [`classify`] for `shard`'s cells: each
+/// cell's VPLs classified from its own samples (in parallel, gathered in
+/// cell order).
+pub fn first_pass(
+    tracer: &Tracer,
+    vpls: &[Vpl],
+    cells: &CellSet,
+    scene_radius: f32,
+    params: &BakeParams,
+    shard: Shard,
+    progress: &dyn Progress,
+) -> FirstPass {
     debug_assert!(in_spatial_order(vpls), "the VPLs are not in Morton order");
-    let n = cells.ssps.len();
-    progress.phase("light sets", n as u64);
+    let ids: Vec<u32> = shard.cells(cells.ssps.len()).map(|c| c as u32).collect();
+    progress.phase("light sets", ids.len() as u64);
     let dmin = IMPORTANCE_CLAMP * scene_radius;
     let groups = order::cluster_levels(&clusters(vpls));
     let inputs = cell::Inputs {
@@ -219,16 +502,46 @@ pub fn classify(
         dmin2: dmin * dmin,
         min_samples: params.min_cell_samples,
     };
-    let results: Vec<CellResult> = (0..n)
-        .into_par_iter()
-        .map(|c| {
-            let r = cell::classify_cell(&inputs, c);
+    let results: Vec<CellResult> = ids
+        .par_iter()
+        .map(|&c| {
+            let r = cell::classify_cell(&inputs, c as usize);
             progress.tick(1);
             r
         })
         .collect();
     progress.done();
+    let mut counters = Counters::default();
+    for r in &results {
+        counters.add_cell(r);
+    }
+    FirstPass {
+        cells: ids,
+        results,
+        counters,
+    }
+}
 
+/// The rest of [`classify`] from every cell's [`first_pass`]: dilation (if
+/// `params.dilate`; it reads every cell's neighbours' first pass), the
+/// light tree and each cell's clamp, cut and entries. Fails if `first`
+/// does not cover every cell of `cells`.
+pub fn finish(
+    first: FirstPass,
+    vpls: &[Vpl],
+    cells: &CellSet,
+    scene_radius: f32,
+    params: &BakeParams,
+    progress: &dyn Progress,
+) -> Result<LightSets, RecordsError> {
+    let n = cells.ssps.len();
+    if first.results.len() != n || first.cells.iter().zip(0u32..).any(|(&a, b)| a != b) {
+        return Err(RecordsError(format!(
+            "the first pass covers {} of the {n} cells",
+            first.results.len()
+        )));
+    }
+    let results = first.results;
     let widened = if params.dilate {
         dilate::dilate(&results, cells, vpls)
     } else {
@@ -269,8 +582,8 @@ pub fn classify(
             sets.pairs_demoted += w.demoted;
             sets.pairs_added += w.added;
         }
-        sets.count(r);
     }
+    sets.count(&first.counters);
     for (mut info, cut, partial, covered) in finished {
         info.cut_first = sets.cuts.len() as u32;
         info.partial_first = sets.partials.len() as u32;
@@ -280,7 +593,27 @@ pub fn classify(
         sets.cut_vpls += covered;
     }
     sets.tree = tree;
-    sets
+    Ok(sets)
+}
+
+impl LightSets {
+    /// Sets the first pass's counters.
+    fn count(&mut self, c: &Counters) {
+        self.shadow_rays = c.shadow_rays;
+        self.traversals = c.traversals;
+        self.shaft_queries = c.shaft_queries;
+        self.shaft_overflows = c.shaft_overflows;
+        self.tri_tests = c.tri_tests;
+        self.cluster_culls = c.cluster_culls;
+        self.cluster_blocks = c.cluster_blocks;
+        self.cluster_shafts = c.cluster_shafts;
+        self.cluster_clears = c.cluster_clears;
+        self.vpl_blocks = c.vpl_blocks;
+        self.pairs_full = c.pairs_full;
+        self.pairs_partial = c.pairs_partial;
+        self.pairs_occluded = c.pairs_occluded;
+        self.pairs_culled = c.pairs_culled;
+    }
 }
 
 /// Cell `c`'s clamp distance, cut and entries from its final sets.
