@@ -117,7 +117,22 @@ struct Args {
     /// Skip checksum verification when opening the cache.
     #[arg(long)]
     no_verify: bool,
+    /// Refuse a frame whose estimated memory (the mapped cache plus the
+    /// frame's buffers) exceeds SIZE (e.g. 512M, 8G). Default: what the
+    /// machine has available (MemAvailable, the cgroup limit, ulimit -v).
+    #[arg(long, value_name = "SIZE")]
+    max_memory: Option<String>,
 }
+
+/// The render's own footprint besides the cache and the frame buffers.
+const RENDER_BASE: u64 = 32 << 20;
+/// Frame-buffer bytes per pixel at a frame's peak: the rows and the image
+/// (12 bytes of RGB each, 1 of the emitter flag), the EXR encoder's copy
+/// and the PNG's bytes, with room for their encoders (measured: 24 at
+/// 2048x2048).
+const BYTES_PER_PIXEL: u64 = 48;
+/// And with `--compare`: the reference image and the emitter mask.
+const COMPARE_BYTES_PER_PIXEL: u64 = 16;
 
 /// Side of the blocks `--compare` averages over for its block metrics.
 const COMPARE_BLOCK: u32 = 4;
@@ -183,6 +198,7 @@ fn run() -> Result<()> {
     )?;
     let renderer =
         Renderer::new(cache.baked()).with_context(|| args.cache.display().to_string())?;
+    let memory_limit = lls::memory_limit(args.max_memory.as_deref())?;
     let open_s = t_open.elapsed().as_secs_f64();
 
     let ctx = Ctx {
@@ -191,6 +207,8 @@ fn run() -> Result<()> {
         renderer: &renderer,
         open_s,
         reference: reference.as_ref(),
+        cache_bytes: cache.file_size(),
+        memory_limit: memory_limit.as_ref(),
     };
     if let Some(cam) = &args.camera {
         let Some(out) = &args.output else {
@@ -237,6 +255,8 @@ struct Ctx<'a> {
     renderer: &'a Renderer<'a>,
     open_s: f64,
     reference: Option<&'a Image>,
+    cache_bytes: u64,
+    memory_limit: Option<&'a lls::MemoryLimit>,
 }
 
 impl Ctx<'_> {
@@ -250,6 +270,24 @@ impl Ctx<'_> {
         let width = self.args.width.or(desc.width).unwrap_or(640);
         let height = self.args.height.or(desc.height).unwrap_or(480);
         let camera = Camera::new(desc, width, height)?;
+        let px = u64::from(width) * u64::from(height);
+        let per_px = BYTES_PER_PIXEL
+            + if self.reference.is_some() {
+                COMPARE_BYTES_PER_PIXEL
+            } else {
+                0
+            };
+        let need = RENDER_BASE + self.cache_bytes + px * per_px;
+        lls::check_memory(
+            need,
+            &format!(
+                "a {width}x{height} frame's buffers {} and the {} cache",
+                lls::format_bytes(px * per_px),
+                lls::format_bytes(self.cache_bytes)
+            ),
+            self.memory_limit,
+            "--width and --height",
+        )?;
         let t = Instant::now();
         let out = self
             .renderer

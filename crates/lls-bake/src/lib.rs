@@ -340,14 +340,8 @@ pub fn prepare(
     params: &BakeParams,
     progress: &dyn Progress,
 ) -> Result<Prepared, BakeError> {
-    if scene.triangles.is_empty() {
-        return Err(BakeError::EmptyScene);
-    }
-    check_params(params)?;
+    check_inputs(scene, params)?;
     let emitters = scene.emitters();
-    if emitters.is_empty() {
-        return Err(BakeError::NoLight);
-    }
     let mut stats = BTreeMap::new();
     let mut timings = BTreeMap::new();
 
@@ -488,6 +482,19 @@ impl Prepared {
         put(bytemuck::cast_slice(&pts));
         h.digest()
     }
+}
+
+/// The checks [`bake`] and [`prepare`] make before any work: the scene
+/// has triangles and a light, and the parameters are in range.
+pub fn check_inputs(scene: &Scene, params: &BakeParams) -> Result<(), BakeError> {
+    if scene.triangles.is_empty() {
+        return Err(BakeError::EmptyScene);
+    }
+    check_params(params)?;
+    if scene.emitters().is_empty() {
+        return Err(BakeError::NoLight);
+    }
+    Ok(())
 }
 
 fn check_params(p: &BakeParams) -> Result<(), BakeError> {

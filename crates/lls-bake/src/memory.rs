@@ -9,9 +9,8 @@
 //! cells and the light-set phase's vectors. Each is a count times the bytes
 //! the code keeps per item, Vec growth included:
 //!
-//! - VPLs: `light_paths` x the expected path length, `1 + q + q^2 + ...`
-//!   up to `max_bounces` terms with `q` the largest albedo (Russian roulette
-//!   continues with probability `max(Kd)`), with a margin for chance;
+//! - VPLs: `light_paths` x the VPLs per path of the probe (below), with a
+//!   margin for chance;
 //! - cells: `cells` (plus the coverage cells, at most 1/8 + 16 more) x
 //!   `cell_samples` sample points;
 //! - light sets: cells x VPLs x the share of (cell, VPL) pairs a cell keeps
@@ -20,8 +19,9 @@
 //!   it is measured by a small probe: the first [`PROBE_PATHS`] light paths
 //!   and the first [`PROBE_CELLS`] SSPs of the bake itself (the same
 //!   counter-based draws), one shadow ray per facing (SSP, VPL) pair. The
-//!   estimate keeps twice the probe's share plus 2 % (partly visible pairs
-//!   seen by other samples than the SSP, dilation, the probe's own noise).
+//!   estimate keeps 1.5 times the probe's share plus 2 % (partly visible
+//!   pairs seen by other samples than the SSP, dilation, the probe's own
+//!   noise).
 
 use crate::cells::line_hits;
 use crate::lightsets::Shard;
@@ -34,7 +34,7 @@ use lls_core::scene::Scene;
 use rayon::prelude::*;
 
 /// Light paths of the visibility probe.
-pub const PROBE_PATHS: u64 = 128;
+pub const PROBE_PATHS: u64 = 256;
 /// SSPs of the visibility probe.
 pub const PROBE_CELLS: usize = 256;
 
@@ -56,9 +56,17 @@ const CELL_PHASE_PER_SAMPLE: u64 = 2 * SAMPLE + 8 + 1 + 16 + SAMPLE;
 /// Cell bytes kept per cell: SSP, its point, kd node, offset.
 const CELL: u64 = size_of::<Ssp>() as u64 + SAMPLE + size_of::<KdNode>() as u64 + 4;
 /// Light-set bytes per kept (cell, VPL) pair at the phase's peak: the first
-/// pass's sets (grown by doubling), the dilated copy, the cell's entries and
-/// the gathered output (grown by doubling).
-const PER_PAIR: u64 = 16 + 12 + 8 + 12;
+/// pass's sets, the dilated copy, the cell's entries and the gathered
+/// output (measured: 25 on the Cornell box, where the sets dominate).
+const PER_PAIR: u64 = 32;
+/// A shard's bytes per kept pair: its first-pass sets and their records.
+const SHARD_PER_PAIR: u64 = 20;
+/// The kept share of pairs is at most this times the probe's visible share
+/// plus [`SHARE_MARGIN`] (partly visible pairs seen from other samples
+/// than the SSP, dilation, the probe's noise).
+const SHARE_FACTOR: f64 = 1.5;
+/// See [`SHARE_FACTOR`].
+const SHARE_MARGIN: f64 = 0.02;
 /// Light-set bytes per cell besides its pairs: its first-pass result, its
 /// dilated sets, its finished entries and its header.
 const PER_CELL_SETS: u64 = 192 + 64 + 88 + size_of::<CellInfo>() as u64;
@@ -71,10 +79,15 @@ pub enum Job {
     /// One shard: the first pass over its cells, written as a part.
     Shard(Shard),
     /// The merge of a sharded bake, whose parts hold this many first-pass
-    /// entries (fully and partly visible pairs) in all.
+    /// entries (fully and partly visible pairs) in all, of this many VPLs
+    /// and cells (the parts say).
     Merge {
         /// The parts' entries, summed.
         entries: u64,
+        /// The bake's VPLs.
+        vpls: u64,
+        /// The bake's cells.
+        cells: u64,
     },
 }
 
@@ -117,66 +130,98 @@ pub enum Dominant {
 }
 
 impl MemoryEstimate {
-    /// Which part of the estimate is largest.
-    pub fn dominant(&self) -> Dominant {
-        let samples = self.samples * SAMPLE;
-        let vpls = self.vpl_bytes.max(self.vpls * size_of::<Vpl>() as u64);
-        let sets = self.pairs * PER_PAIR;
-        let parts = [
-            (self.scene_bytes, Dominant::Scene),
-            (vpls, Dominant::Vpls),
-            (samples, Dominant::Samples),
-            (sets, Dominant::LightSets),
+    /// The parts of the estimate, largest first, with the `bake` flags that
+    /// lower each.
+    fn terms(&self) -> [(u64, Dominant, &'static [&'static str]); 4] {
+        let mut t = [
+            (self.scene_bytes, Dominant::Scene, &[][..]),
+            (
+                self.vpl_bytes.max(self.vpls * size_of::<Vpl>() as u64),
+                Dominant::Vpls,
+                &["--light-paths", "--max-bounces"][..],
+            ),
+            (
+                self.samples.saturating_mul(SAMPLE),
+                Dominant::Samples,
+                &["--cell-samples", "--cells"][..],
+            ),
+            (
+                self.pairs.saturating_mul(PER_PAIR),
+                Dominant::LightSets,
+                &["--cells", "--light-paths"][..],
+            ),
         ];
-        parts
-            .iter()
-            .max_by_key(|p| p.0)
-            .map_or(Dominant::Scene, |p| p.1)
+        t.sort_by(|a, b| b.0.cmp(&a.0));
+        t
     }
 
-    /// The `bake` flags that lower the dominant part.
-    pub fn flags_to_lower(&self) -> &'static str {
-        match self.dominant() {
-            Dominant::Scene => "a smaller scene (its triangles and BVH alone do not fit)",
-            Dominant::Vpls => "--light-paths (or --max-bounces)",
-            Dominant::Samples => "--cell-samples or --cells",
-            Dominant::LightSets => "--cells or --light-paths",
+    /// Which part of the estimate is largest.
+    pub fn dominant(&self) -> Dominant {
+        self.terms()[0].1
+    }
+
+    /// The `bake` flags to lower so that the bake fits in `limit` bytes:
+    /// those of every part that alone exceeds it (of the largest part if
+    /// none does), the flag that lowers most of them first, e.g.
+    /// `--light-paths (or --cells, --max-bounces)`.
+    pub fn flags_to_lower(&self, limit: u64) -> String {
+        let terms = self.terms();
+        let over: Vec<_> = terms.iter().filter(|t| t.0 > limit).collect();
+        let over = if over.is_empty() {
+            vec![&terms[0]]
+        } else {
+            over
+        };
+        // Flags in order of first appearance, with how many parts each
+        // lowers.
+        let mut flags: Vec<(&str, usize)> = Vec::new();
+        for t in &over {
+            for &f in t.2 {
+                match flags.iter_mut().find(|x| x.0 == f) {
+                    Some(x) => x.1 += 1,
+                    None => flags.push((f, 1)),
+                }
+            }
+        }
+        // Stable: ties keep the order of the largest part first.
+        flags.sort_by(|a, b| b.1.cmp(&a.1));
+        match flags.split_first() {
+            None => "the scene (its triangles and BVH alone do not fit)".to_string(),
+            Some((first, [])) => first.0.to_string(),
+            Some((first, rest)) => {
+                let rest: Vec<&str> = rest.iter().map(|f| f.0).collect();
+                format!("{} (or {})", first.0, rest.join(", "))
+            }
         }
     }
 }
 
-/// The expected number of VPLs of `params` in `scene`, an upper estimate:
-/// `light_paths` times the expected path length with the largest albedo
-/// as the roulette's continuation probability, plus a margin for chance,
-/// and never more than one VPL per path and bounce.
-pub fn expected_vpls(scene: &Scene, params: &BakeParams) -> u64 {
-    let q = scene
-        .materials
-        .iter()
-        .map(|m| m.kd.iter().fold(0.0f32, |a, &b| a.max(b)))
-        .fold(0.0f32, f32::max)
-        .clamp(0.0, 1.0);
-    let q = f64::from(q);
-    let mut len = 1.0;
-    let mut term = 1.0;
-    for _ in 0..params.max_bounces {
-        term *= q;
-        len += term;
-        if term < 1e-9 {
-            break;
-        }
-    }
+/// The expected number of VPLs of `params`, an upper estimate: the
+/// probe's VPLs per path (its paths are the bake's first ones) times
+/// `light_paths`, plus a margin for chance, and never more than one VPL
+/// per path and bounce.
+pub fn expected_vpls(params: &BakeParams, vpls_per_path: f64) -> u64 {
     let paths = params.light_paths as f64;
-    let expected = paths * len;
+    let expected = paths * vpls_per_path;
     let most = paths * (1.0 + f64::from(params.max_bounces));
-    let margin = 1.05 * expected + 8.0 * expected.sqrt() + 64.0;
+    let margin = 1.1 * expected + 8.0 * expected.sqrt() + 64.0;
     margin.min(most).ceil() as u64
 }
 
-/// The share of (SSP, VPL) pairs of the bake that face each other and see
-/// each other, from its first [`PROBE_PATHS`] light paths and first
-/// [`PROBE_CELLS`] SSPs (1 where the probe finds none).
-pub fn probe_share(scene: &Scene, tracer: &Tracer, emitters: &[Emitter], params: &BakeParams) -> f64 {
+/// What the probe found: the VPLs per light path, and the share of (SSP,
+/// VPL) pairs that face and see each other.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Probe {
+    /// VPLs per light path over the probe's paths.
+    pub vpls_per_path: f64,
+    /// Share of the probe's (SSP, VPL) pairs visible (1 where it has none).
+    pub share: f64,
+}
+
+/// The bake's first [`PROBE_PATHS`] light paths and first [`PROBE_CELLS`]
+/// SSPs (the same counter-based draws as the bake's): VPLs per path, and
+/// the share of (SSP, VPL) pairs that face each other and see each other.
+pub fn probe(scene: &Scene, tracer: &Tracer, emitters: &[Emitter], params: &BakeParams) -> Probe {
     let (center, radius) = bounding_sphere(scene);
     let mut vpls = Vec::new();
     for i in 0..PROBE_PATHS.min(params.light_paths) {
@@ -192,9 +237,14 @@ pub fn probe_share(scene: &Scene, tracer: &Tracer, emitters: &[Emitter], params:
         want,
         &Silent,
     );
+    let paths = PROBE_PATHS.min(params.light_paths).max(1);
+    let vpls_per_path = vpls.len() as f64 / paths as f64;
     let pairs = (ssps.len() * vpls.len()) as u64;
     if pairs == 0 {
-        return 1.0;
+        return Probe {
+            vpls_per_path,
+            share: 1.0,
+        };
     }
     let seen: u64 = ssps
         .par_iter()
@@ -208,7 +258,10 @@ pub fn probe_share(scene: &Scene, tracer: &Tracer, emitters: &[Emitter], params:
                 .count() as u64
         })
         .sum();
-    seen as f64 / pairs as f64
+    Probe {
+        vpls_per_path,
+        share: seen as f64 / pairs as f64,
+    }
 }
 
 /// The estimated peak resident memory of a whole bake of `scene` with
@@ -218,47 +271,58 @@ pub fn memory_estimate(scene: &Scene, params: &BakeParams) -> MemoryEstimate {
 }
 
 /// The estimated peak resident memory of `job` (see the module doc). It
-/// builds the scene's BVH for the visibility probe (small next to what it
-/// guards) and allocates nothing that grows with the parameters.
+/// builds the scene's BVH for the probe (small next to what it guards) and
+/// allocates nothing that grows with the parameters.
 pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> MemoryEstimate {
     let tris = scene.triangles.len() as u64;
     let scene_bytes = tris * (SCENE_PER_TRIANGLE + BVH_PER_TRIANGLE)
         + (scene.materials.len() * 24) as u64
         + tris * size_of::<Triangle>() as u64;
-    let vpls = expected_vpls(scene, params);
-    let cells = u64::from(params.cells) + u64::from(params.cells) / 8 + 16;
+    let cell_bound = u64::from(params.cells) + u64::from(params.cells) / 8 + 16;
     let samples = u64::from(params.cells) * u64::from(params.cell_samples.saturating_sub(1));
-    let probe = match job {
-        Job::Merge { .. } => 0.0,
-        _ => {
+    let (vpls, cells, share, pairs, set_cells) = match job {
+        Job::Merge {
+            entries,
+            vpls,
+            cells,
+        } => (vpls, cells, 0.0, entries + entries / 8, cells),
+        Job::Whole | Job::Shard(_) => {
             let bvh = build_bvh(&scene.triangles);
             let emitters = scene.emitters();
-            match Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles) {
-                Ok(t) if !emitters.is_empty() => probe_share(scene, &t, &emitters, params),
-                _ => 1.0,
+            let p = match Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles) {
+                Ok(t) if !emitters.is_empty() => probe(scene, &t, &emitters, params),
+                // No light: the bake fails before it allocates anything.
+                _ => Probe {
+                    vpls_per_path: 0.0,
+                    share: 0.0,
+                },
+            };
+            let vpls = expected_vpls(params, p.vpls_per_path);
+            let kept = (SHARE_FACTOR * p.share + SHARE_MARGIN).min(1.0);
+            let pairs = (cell_bound as f64 * vpls as f64 * kept).ceil() as u64;
+            match job {
+                Job::Shard(s) => {
+                    let n = u64::from(s.count());
+                    (
+                        vpls,
+                        cell_bound,
+                        p.share,
+                        pairs.div_ceil(n),
+                        cell_bound.div_ceil(n),
+                    )
+                }
+                _ => (vpls, cell_bound, p.share, pairs, cell_bound),
             }
         }
-    };
-    let share = (2.0 * probe + 0.02).min(1.0);
-    let all_pairs = (cells as f64 * vpls as f64 * share).ceil() as u64;
-    let (pairs, set_cells) = match job {
-        Job::Whole => (all_pairs, cells),
-        Job::Shard(s) => (
-            all_pairs.div_ceil(u64::from(s.count())),
-            cells.div_ceil(u64::from(s.count())),
-        ),
-        Job::Merge { entries } => (entries.saturating_mul(2), cells),
     };
     let vpl_kept = vpls * size_of::<Vpl>() as u64;
     let vpl_bytes = vpls.saturating_mul(VPL_PHASE);
     let cell_kept = samples.saturating_mul(SAMPLE) + cells * CELL;
-    let cell_bytes = vpl_kept
-        + samples.saturating_mul(CELL_PHASE_PER_SAMPLE)
-        + cells * CELL;
+    let cell_bytes = vpl_kept + samples.saturating_mul(CELL_PHASE_PER_SAMPLE) + cells * CELL;
     let sets = match job {
         // A shard keeps its cells' first-pass sets (grown by doubling) and
         // their records for the part file.
-        Job::Shard(_) => pairs.saturating_mul(16 + 8) + set_cells * (192 + 48),
+        Job::Shard(_) => pairs.saturating_mul(SHARD_PER_PAIR) + set_cells * (192 + 48),
         _ => {
             pairs.saturating_mul(PER_PAIR)
                 + set_cells * PER_CELL_SETS
@@ -271,7 +335,7 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
         vpls,
         cells,
         samples,
-        probe_share: probe,
+        probe_share: share,
         pairs,
         scene_bytes,
         vpl_bytes,

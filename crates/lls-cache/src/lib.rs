@@ -13,6 +13,11 @@
 //!   and then hands the arrays back in place as a [`Baked`] view
 //!   ([`Cache::baked`]), without copying.
 //!
+//! - [`write_part`] and [`read_part`] do the same for a sharded bake's
+//!   *partial files* (one shard's first-pass light sets,
+//!   `docs/shard-format.md`), and [`check_parts`] checks that a set of
+//!   them is the shards of one bake.
+//!
 //! After a successful open, indexing one array with an index stored in
 //! another (for example `vpls[cell_entries[i].vpl]`) cannot go out of range;
 //! see [`Cache::open`] for the full list of guarantees.
@@ -27,6 +32,7 @@ compile_error!(
 mod format;
 mod meta;
 mod mmap;
+mod part;
 mod read;
 mod validate;
 mod write;
@@ -35,6 +41,9 @@ use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
+pub use part::{
+    PART_VERSION, Part, PartError, PartMeta, check_parts, read_part, read_part_meta, write_part,
+};
 pub use read::Cache;
 pub use write::write_cache;
 

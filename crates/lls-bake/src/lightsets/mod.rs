@@ -373,11 +373,11 @@ impl FirstPass {
                 reserved: 0,
                 info: r.info,
             });
-            out.full
-                .extend(r.full_set.iter().map(|&(vpl, contribution)| FullEntry {
-                    vpl,
-                    contribution,
-                }));
+            out.full.extend(
+                r.full_set
+                    .iter()
+                    .map(|&(vpl, contribution)| FullEntry { vpl, contribution }),
+            );
             out.partial.extend_from_slice(&r.partial_set);
         }
         out
@@ -400,7 +400,9 @@ impl FirstPass {
             let full = f
                 .checked_add(c.n_full as usize)
                 .and_then(|end| records.full.get(f..end))
-                .ok_or_else(|| RecordsError(format!("cell {}: full entries past the end", c.cell)))?;
+                .ok_or_else(|| {
+                    RecordsError(format!("cell {}: full entries past the end", c.cell))
+                })?;
             let partial = p
                 .checked_add(c.n_partial as usize)
                 .and_then(|end| records.partial.get(p..end))
@@ -469,7 +471,15 @@ pub fn classify(
     params: &BakeParams,
     progress: &dyn Progress,
 ) -> LightSets {
-    let first = first_pass(tracer, vpls, cells, scene_radius, params, Shard::ALL, progress);
+    let first = first_pass(
+        tracer,
+        vpls,
+        cells,
+        scene_radius,
+        params,
+        Shard::ALL,
+        progress,
+    );
     match finish(first, vpls, cells, scene_radius, params, progress) {
         Ok(sets) => sets,
         Err(never) => unreachable!("a whole first pass covers every cell: {never}"),
