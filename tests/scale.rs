@@ -102,10 +102,10 @@ fn bakes_that_cannot_fit_fail_before_allocating() {
     let d = scratch("scale-memory");
     let out = d.join("x.llsc");
     let cases = [
-        (["--light-paths", "4000000000"], "lower --light-paths"),
+        (["--light-paths", "4000000000"], "lower --light-paths (or"),
         (
             ["--cell-samples", "100000"],
-            "lower --cell-samples or --cells",
+            "lower --cell-samples (or --cells)",
         ),
     ];
     for (flags, needle) in cases {
@@ -128,7 +128,7 @@ fn bakes_that_cannot_fit_fail_before_allocating() {
         }
     }
     let o = bake(&[CORNELL, "-o", s(&out), "--max-memory", "lots"]);
-    fails_with(&o, "--max-memory lots: expected a positive size");
+    fails_with(&o, "--max-memory lots: unknown unit");
     // A bake that fits runs, says what it expected and what it used.
     let stats = d.join("s.json");
     let mut args = vec![

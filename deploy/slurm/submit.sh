@@ -44,6 +44,6 @@ tasks=$(( (LLS_FRAMES + per_task - 1) / per_task ))
 # shellcheck disable=SC2086 # sbatch_flags is a list of flags
 sb() { sbatch --parsable --chdir="$LLS_WORK/logs" $sbatch_flags "$@"; }
 bake_job=$(sb --array="0-$((shards - 1))" "$here/bake-shard.sbatch")
-merge_job=$(sb --dependency="afterok:$bake_job" "$here/merge.sbatch")
-render_job=$(sb --dependency="afterok:$merge_job" --array="0-$((tasks - 1))" "$here/render-frames.sbatch")
+merge_job=$(sb --dependency="afterok:$bake_job" --kill-on-invalid-dep=yes "$here/merge.sbatch")
+render_job=$(sb --dependency="afterok:$merge_job" --kill-on-invalid-dep=yes --array="0-$((tasks - 1))" "$here/render-frames.sbatch")
 echo "bake $bake_job merge $merge_job render $render_job"

@@ -19,7 +19,7 @@
 //!   it is measured by a small probe: the first [`PROBE_PATHS`] light paths
 //!   and the first [`PROBE_CELLS`] SSPs of the bake itself (the same
 //!   counter-based draws), one shadow ray per facing (SSP, VPL) pair. The
-//!   estimate keeps 1.5 times the probe's share plus 2 % (partly visible
+//!   estimate keeps twice the probe's share plus 2 % of all pairs (partly visible
 //!   pairs seen by other samples than the SSP, dilation, the probe's own
 //!   noise).
 
@@ -64,7 +64,7 @@ const SHARD_PER_PAIR: u64 = 20;
 /// The kept share of pairs is at most this times the probe's visible share
 /// plus [`SHARE_MARGIN`] (partly visible pairs seen from other samples
 /// than the SSP, dilation, the probe's noise).
-const SHARE_FACTOR: f64 = 1.5;
+const SHARE_FACTOR: f64 = 2.0;
 /// See [`SHARE_FACTOR`].
 const SHARE_MARGIN: f64 = 0.02;
 /// Light-set bytes per cell besides its pairs: its first-pass result, its
@@ -298,7 +298,14 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
                 },
             };
             let vpls = expected_vpls(params, p.vpls_per_path);
-            let kept = (SHARE_FACTOR * p.share + SHARE_MARGIN).min(1.0);
+            // Cells of only their SSP have no light set below
+            // `min_cell_samples` 2 (the `--cell-samples 1` bakes).
+            let no_sets = params.cell_samples <= 1 && params.min_cell_samples > 1;
+            let kept = if no_sets {
+                0.0
+            } else {
+                (SHARE_FACTOR * p.share + SHARE_MARGIN).min(1.0)
+            };
             let pairs = (cell_bound as f64 * vpls as f64 * kept).ceil() as u64;
             match job {
                 Job::Shard(s) => {
@@ -342,5 +349,122 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
         cell_bytes,
         lightset_bytes,
         peak,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lls_core::obj::load_obj;
+    use std::path::PathBuf;
+
+    fn scene(rel: &str) -> Scene {
+        let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(rel);
+        load_obj(&p).unwrap().0
+    }
+
+    /// The estimate bounds the peak resident set of real bakes, measured
+    /// with `/usr/bin/time -v target/release/bake SCENE -o X --light-paths
+    /// P --cells C --cell-samples K` (maximum resident set size, KiB), and
+    /// is not wildly above it.
+    #[test]
+    fn the_estimate_bounds_measured_peaks() {
+        const CORNELL: &str = "scenes/cornell-box/cornell.obj";
+        let cases: [(&str, u64, u32, u32, u64); 6] = [
+            (CORNELL, 256, 2048, 25, 24_540),
+            (CORNELL, 1024, 8192, 25, 211_160),
+            (CORNELL, 1_000_000, 64, 1, 536_548),
+            (CORNELL, 64, 2048, 200, 72_132),
+            ("tests/data/room.obj", 256, 2048, 25, 30_992),
+            (
+                "scenes/office-floor/office-floor.obj",
+                400,
+                12_500,
+                25,
+                53_392,
+            ),
+        ];
+        for (path, light_paths, cells, cell_samples, peak_kb) in cases {
+            let params = BakeParams {
+                light_paths,
+                cells,
+                cell_samples,
+                ..BakeParams::default()
+            };
+            let est = memory_estimate(&scene(path), &params);
+            let peak = peak_kb * 1024;
+            let ratio = est.peak as f64 / peak as f64;
+            eprintln!(
+                "{path} {light_paths}/{cells}/{cell_samples}: estimate {} KiB, measured {peak_kb} KiB ({ratio:.2}x)",
+                est.peak / 1024
+            );
+            assert!(
+                (1.0..6.0).contains(&ratio),
+                "{path} {light_paths}/{cells}/{cell_samples}: estimate {} for a measured peak of {peak} ({ratio:.2}x): {est:?}",
+                est.peak
+            );
+        }
+    }
+
+    #[test]
+    fn shards_need_less_and_merges_count_what_the_parts_hold() {
+        let s = scene("scenes/cornell-box/cornell.obj");
+        let params = BakeParams {
+            light_paths: 1024,
+            cells: 100_000,
+            ..BakeParams::default()
+        };
+        let whole = memory_estimate(&s, &params);
+        let shard = memory_estimate_for(&s, &params, Job::Shard(Shard::new(0, 4).unwrap()));
+        assert!(shard.pairs * 4 >= whole.pairs && shard.pairs < whole.pairs / 3);
+        assert!(shard.peak < whole.peak);
+        let merge = memory_estimate_for(
+            &s,
+            &params,
+            Job::Merge {
+                entries: 1000,
+                vpls: 3000,
+                cells: 100_000,
+            },
+        );
+        assert_eq!(
+            (merge.vpls, merge.cells, merge.pairs),
+            (3000, 100_000, 1125)
+        );
+        // What to lower: what alone does not fit.
+        let huge = BakeParams {
+            light_paths: 4_000_000_000,
+            ..BakeParams::default()
+        };
+        let e = memory_estimate(&s, &huge);
+        assert_eq!(e.dominant(), Dominant::LightSets);
+        assert_eq!(
+            e.flags_to_lower(8 << 30),
+            "--light-paths (or --cells, --max-bounces)"
+        );
+        let e = memory_estimate(
+            &s,
+            &BakeParams {
+                cell_samples: 100_000,
+                ..BakeParams::default()
+            },
+        );
+        assert_eq!(e.flags_to_lower(8 << 30), "--cell-samples (or --cells)");
+        assert!(e.peak > 100 << 30, "{e:?}");
+    }
+
+    #[test]
+    fn expected_vpls_follow_the_probe_within_their_bounds() {
+        let p = BakeParams {
+            light_paths: 10_000,
+            max_bounces: 2,
+            ..BakeParams::default()
+        };
+        let v = expected_vpls(&p, 2.0);
+        assert!((22_000..24_000).contains(&v), "{v}");
+        // Never more than one VPL per path and bounce.
+        assert_eq!(expected_vpls(&p, 3.0), 30_000);
     }
 }
