@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick native determinism scenes clean
+.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick native determinism scenes clean cluster-test openjd-test
 
 build:
 	$(CARGO) build --release --locked
@@ -37,6 +37,16 @@ determinism: build
 	$(BIN)/bake $(SCENE)/cornell.obj -o $(OUT)/det-j2.llsc -j 2 --cells 2048 --light-paths 256
 	@a=$$(sha256sum < $(OUT)/det-j1.llsc); b=$$(sha256sum < $(OUT)/det-j2.llsc); \
 	 echo "j1 $$a"; echo "j2 $$b"; [ "$$a" = "$$b" ] || { echo "determinism: caches differ"; exit 1; }
+
+## Sharded bakes on real schedulers (deploy/README.md): a one-node Slurm
+## cluster on loopback (installs slurm-wlm and munge if missing; root), and
+## `openjd run` of the Open Job Description template (installs openjd-cli).
+## Each checks the merged cache and the frames against one machine's.
+cluster-test: build
+	bash deploy/cluster-test.sh
+
+openjd-test: build
+	bash deploy/openjd-test.sh
 
 ## Regenerate the project's own scenes, and the Sibenik edit (into out/, from ../shared).
 scenes:

@@ -41,8 +41,8 @@ cleanup() {
   for pidfile in "$scratch/slurmd.pid" "$scratch/slurmctld.pid"; do
     if [ -s "$pidfile" ]; then kill "$(cat "$pidfile")" 2>/dev/null || true; fi
   done
-  if [ "$started_munge" = 1 ] && [ -s "$scratch/munge/munged.pid" ]; then
-    kill "$(cat "$scratch/munge/munged.pid")" 2>/dev/null || true
+  if [ "$started_munge" = 1 ] && [ -s "$scratch/munge-run/munged.pid" ]; then
+    kill "$(cat "$scratch/munge-run/munged.pid")" 2>/dev/null || true
   fi
   sleep 1
   if [ "$rc" != 0 ]; then
@@ -56,14 +56,17 @@ trap cleanup EXIT INT TERM
 
 # munge: our own key, socket and daemon (as the munge user) in the scratch
 # folder, so that nothing of the machine's is touched.
-mkdir -p "$scratch/munge"
+# (The key's folder private to munge; the socket's open to all, as munged
+# requires.)
+mkdir -p "$scratch/munge" "$scratch/munge-run"
 head -c 1024 /dev/urandom > "$scratch/munge/munge.key"
-chown -R munge:munge "$scratch/munge"
+chown -R munge:munge "$scratch/munge" "$scratch/munge-run"
 chmod 700 "$scratch/munge"
+chmod 755 "$scratch/munge-run"
 chmod 400 "$scratch/munge/munge.key"
-socket=$scratch/munge/munge.socket
+socket=$scratch/munge-run/munge.socket
 runuser -u munge -- munged --key-file="$scratch/munge/munge.key" --socket="$socket" \
-  --pid-file="$scratch/munge/munged.pid" --log-file="$scratch/munge/munged.log" \
+  --pid-file="$scratch/munge-run/munged.pid" --log-file="$scratch/munge/munged.log" \
   --seed-file="$scratch/munge/munged.seed"
 started_munge=1
 
@@ -134,21 +137,5 @@ for j in $2 $4 $6; do
   case "$state" in *FAILED*|*CANCELLED*|*TIMEOUT*) say "a task of job $j failed"; exit 1 ;; esac
 done
 
-# The same inputs on one machine.
-ref=$scratch/ref
-mkdir -p "$ref"
-# shellcheck disable=SC2086 # flag lists
-"$bin/bake" "$scene" -o "$ref/cache.llsc" $bake_flags >/dev/null 2>&1
-# shellcheck disable=SC2086
-"$bin/render" "$ref/cache.llsc" --path "$path" --out-dir "$ref/frames" $render_flags >/dev/null 2>&1
-want=$(cd "$ref" && sha256sum cache.llsc)
-got=$(cat "$work/cache.llsc.sha256")
-say "merged cache   $got"
-say "one machine    $want"
-[ "$got" = "$want" ] || { say "the merged cache differs from the one-machine bake"; exit 1; }
-frames=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["frames"])' "$path")
-cat "$work"/frames/sha256_*.txt | sort > "$scratch/got.txt"
-(cd "$ref/frames" && for f in $(seq 0 $((frames - 1))); do sha256sum "$(printf 'frame_%04d.exr' "$f")"; done) | sort > "$scratch/want.txt"
-[ "$(wc -l < "$scratch/got.txt")" = "$frames" ] || { say "expected $frames frame hashes"; exit 1; }
-diff "$scratch/want.txt" "$scratch/got.txt" || { say "frames differ from the one-machine render"; exit 1; }
-say "OK: $shards shards merged to the one-machine cache, $frames frames identical ($(( $(date +%s) - t0 )) s on the cluster)"
+"$root/deploy/compare-with-one-machine.sh" "$work" "$bin" "$scene" "$path" "$bake_flags" "$render_flags"
+say "OK: $shards shards merged on Slurm ($(( $(date +%s) - t0 )) s on the cluster)"

@@ -264,6 +264,12 @@ pub fn check_memory(need: u64, what: &str, limit: Option<&MemoryLimit>, lower: &
     Ok(())
 }
 
+/// The process's resident set size in bytes (Linux `/proc/self/status`),
+/// or 0 where it cannot be read.
+pub fn resident_bytes() -> u64 {
+    status_kb("VmRSS:").map_or(0, |kb| kb * 1024)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -318,18 +324,4 @@ mod tests {
             assert!(l.bytes > 0, "{l:?}");
         }
     }
-}
-
-/// The process's resident set size in bytes (Linux `/proc/self/status`),
-/// or 0 where it cannot be read.
-pub fn resident_bytes() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|kb| kb.parse::<u64>().ok())
-        })
-        .map_or(0, |kb| kb * 1024)
 }

@@ -533,3 +533,118 @@ fn check_params(p: &BakeParams) -> Result<(), BakeError> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lls_core::obj::load_obj;
+    use lls_core::progress::Silent;
+
+    fn cornell() -> Scene {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../scenes/cornell-box/cornell.obj");
+        load_obj(&p).unwrap().0
+    }
+
+    fn small() -> BakeParams {
+        BakeParams {
+            light_paths: 64,
+            cells: 256,
+            cell_samples: 8,
+            ..BakeParams::default()
+        }
+    }
+
+    /// Shards' first passes, through their records (as a partial file
+    /// stores them) and merged, finish to exactly the one-machine bake.
+    #[test]
+    fn sharded_first_passes_merge_to_the_whole_bake() {
+        let scene = cornell();
+        let params = small();
+        let whole = bake(&scene, &params, &Silent).unwrap();
+        let mut prepared = prepare(&scene, &params, &Silent).unwrap();
+        let n = prepared.cells.ssps.len();
+        let mut parts = Vec::new();
+        let mut counters = lightsets::Counters::default();
+        for i in (0..3).rev() {
+            let first = prepared
+                .first_pass(&scene, &params, Shard::new(i, 3).unwrap(), &Silent)
+                .unwrap();
+            assert!(first.cells().iter().all(|&c| c % 3 == i));
+            counters.add(first.counters());
+            let back = FirstPass::from_records(&first.to_records(), *first.counters()).unwrap();
+            assert_eq!(back.to_records(), first.to_records());
+            parts.push(back);
+        }
+        let again = prepare(&scene, &params, &Silent).unwrap();
+        assert_eq!(again.inputs_hash(), prepared.inputs_hash());
+        let merged = FirstPass::merge(parts, n).unwrap();
+        assert_eq!(merged.counters(), &counters);
+        let out = prepared.finish(&params, merged, &Silent).unwrap();
+        assert_eq!(out.figures, whole.figures);
+        assert_eq!(out.vpls, whole.vpls);
+        assert_eq!(out.ssps, whole.ssps);
+        assert_eq!(out.kd_nodes, whole.kd_nodes);
+        assert_eq!(out.cells, whole.cells);
+        assert_eq!(out.light_nodes, whole.light_nodes);
+        assert_eq!(out.cell_cuts, whole.cell_cuts);
+        assert_eq!(out.cell_partials, whole.cell_partials);
+        assert_eq!(out.frame, whole.frame);
+    }
+
+    #[test]
+    fn incomplete_first_passes_are_refused() {
+        let scene = cornell();
+        let params = small();
+        let mut prepared = prepare(&scene, &params, &Silent).unwrap();
+        let n = prepared.cells.ssps.len();
+        let a = prepared
+            .first_pass(&scene, &params, Shard::new(0, 2).unwrap(), &Silent)
+            .unwrap();
+        let b = FirstPass::from_records(&a.to_records(), *a.counters()).unwrap();
+        let e = FirstPass::merge(vec![a], n).err().unwrap();
+        assert_eq!(e.to_string(), "cell 1 missing");
+        let c = FirstPass::from_records(&b.to_records(), *b.counters()).unwrap();
+        let e = FirstPass::merge(vec![b, c], n).err().unwrap();
+        assert_eq!(e.to_string(), "cell 0 appears twice");
+        let half = prepared
+            .first_pass(&scene, &params, Shard::new(1, 2).unwrap(), &Silent)
+            .unwrap();
+        let e = prepared.finish(&params, half, &Silent).err().unwrap();
+        assert!(
+            e.to_string().starts_with("shards: the first pass covers"),
+            "{e}"
+        );
+        assert_eq!(Shard::new(2, 2), None);
+        assert_eq!(
+            Shard::new(1, 3).unwrap().cells(7).collect::<Vec<_>>(),
+            [1, 4]
+        );
+    }
+
+    #[test]
+    fn parameters_round_trip_through_their_record() {
+        let p = BakeParams {
+            normal_cos: 0.123_456_79,
+            cut_error: 0.1,
+            dilate: false,
+            brute_force: true,
+            seed: u64::MAX,
+            ..small()
+        };
+        let r = p.to_record();
+        assert_eq!(r["--no-dilate"], "true");
+        assert_eq!(BakeParams::from_record(&r).unwrap(), p);
+        let mut missing = r.clone();
+        missing.remove("--seed");
+        let e = BakeParams::from_record(&missing).unwrap_err().to_string();
+        assert_eq!(e, "bad parameter --seed: missing");
+        let mut extra = r.clone();
+        extra.insert("--colour".into(), "red".into());
+        assert!(BakeParams::from_record(&extra).is_err());
+        let mut bad = r;
+        bad.insert("--cells".into(), "0".into());
+        let e = BakeParams::from_record(&bad).unwrap_err().to_string();
+        assert_eq!(e, "bad parameter --cells: must be at least 1");
+    }
+}

@@ -151,7 +151,7 @@ impl MemoryEstimate {
                 &["--cells", "--light-paths"][..],
             ),
         ];
-        t.sort_by(|a, b| b.0.cmp(&a.0));
+        t.sort_by_key(|b| std::cmp::Reverse(b.0));
         t
     }
 
@@ -184,7 +184,7 @@ impl MemoryEstimate {
             }
         }
         // Stable: ties keep the order of the largest part first.
-        flags.sort_by(|a, b| b.1.cmp(&a.1));
+        flags.sort_by_key(|b| std::cmp::Reverse(b.1));
         match flags.split_first() {
             None => "the scene (its triangles and BVH alone do not fit)".to_string(),
             Some((first, [])) => first.0.to_string(),
