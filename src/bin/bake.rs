@@ -127,6 +127,7 @@ fn main() {
         let mut argv: Vec<std::ffi::OsString> = std::env::args_os().collect();
         if argv.get(1).is_some_and(|a| a == "merge") {
             argv.remove(1);
+            argv[0] = "bake merge".into();
             merge(MergeArgs::parse_from(argv))
         } else {
             run(Args::parse_from(argv))
