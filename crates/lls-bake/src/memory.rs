@@ -186,7 +186,7 @@ impl MemoryEstimate {
         // Stable: ties keep the order of the largest part first.
         flags.sort_by_key(|b| std::cmp::Reverse(b.1));
         match flags.split_first() {
-            None => "the scene (its triangles and BVH alone do not fit)".to_string(),
+            None => "the scene's size (its triangles and BVH alone do not fit)".to_string(),
             Some((first, [])) => first.0.to_string(),
             Some((first, rest)) => {
                 let rest: Vec<&str> = rest.iter().map(|f| f.0).collect();
