@@ -398,7 +398,9 @@ fn lls_is_close_to_all_vpls_in_the_occluded_office() {
         &d,
         &cache,
         &path("scenes/office-floor/camera.json"),
-        &["--width", "64", "--height", "48"],
+        // Every partly visible VPL tested: the classification alone, not
+        // the sampling noise of a shadow-ray budget, is compared.
+        &["--width", "64", "--height", "48", "--shadow-rays", "0"],
     );
     let rays: Vec<u64> = stats
         .iter()

@@ -750,7 +750,7 @@ fn sampled_estimators_converge_to_exact_lls() {
             &cam,
             &d.join(format!("e{spp}.exr")),
             24,
-            &["--spp", spp],
+            &["--spp", spp, "--shadow-rays", "0"],
         );
         let flags = ["--spp", spp, "--shadow-rays", "8", "--is-samples", "32"];
         let (img, st) = render_to(&cache, &cam, &d.join(format!("s{spp}.exr")), 24, &flags);

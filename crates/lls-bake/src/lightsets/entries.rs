@@ -95,7 +95,35 @@ mod tests {
     use super::*;
     use crate::lightsets::testing::rng;
 
-    fn entries(full: &[(u32, f32)], partial: &[PartialEntry]) -> (Vec<CutEntry>, CellInfo) {
+    /// Ten VPLs, VPL `i` of flux `i + 1` in every channel.
+    fn vpls() -> Vec<Vpl> {
+        (0..10)
+            .map(|i| Vpl {
+                flux: [(i + 1) as f32; 3],
+                ..Vpl::default()
+            })
+            .collect()
+    }
+
+    fn partial(vpl: u32, visible: f32) -> Partial {
+        Partial { vpl, visible }
+    }
+
+    fn entries(full: &[(u32, f32)], partial: &[Partial]) -> (Vec<CutEntry>, CellInfo) {
+        let g = vec![1.0; partial.len()];
+        let (e, p, info) = entries_with(full, partial, &g);
+        assert_eq!(p.len(), partial.len());
+        for (p, q) in p.iter().zip(partial) {
+            assert_eq!((p.vpl, p.visible, p.geometry), (q.vpl, q.visible, 1.0));
+        }
+        (e, info)
+    }
+
+    fn entries_with(
+        full: &[(u32, f32)],
+        partial: &[Partial],
+        geometry: &[f32],
+    ) -> (Vec<CutEntry>, Vec<PartialEntry>, CellInfo) {
         let mut info = CellInfo {
             cut_first: 7,
             n_samples: 25,
@@ -106,25 +134,39 @@ mod tests {
             .iter()
             .map(|&(node, expected)| CutNode { node, expected })
             .collect();
-        let (e, p) = cell_entries(&cut, partial, &mut info);
-        assert_eq!(p, partial);
-        (e, info)
+        let (e, p) = cell_entries(&cut, partial, geometry, &vpls(), &mut info);
+        (e, p, info)
+    }
+
+    #[test]
+    fn partly_visible_vpls_are_drawn_by_flux_geometry_and_visibility_spread() {
+        // VPL 1 (flux 2) half visible, VPL 4 (flux 5) never seen, VPL 6
+        // (flux 7) always seen, geometry 1, 2, 0.5.
+        let partial = [partial(1, 0.5), partial(4, 0.0), partial(6, 1.0)];
+        let g = [1.0, 2.0, 0.5];
+        let (_, p, info) = entries_with(&[], &partial, &g);
+        let s = VISIBILITY_SPREAD;
+        let w = [
+            2.0 * 1.0 * (0.25 + s).sqrt(),
+            5.0 * 2.0 * s.sqrt(),
+            7.0 * 0.5 * s.sqrt(),
+        ];
+        let floor = UNIFORM_SHARE * w.iter().sum::<f32>() / 3.0;
+        let sum: f32 = w.iter().map(|x| x + floor).sum();
+        assert!((p[0].cdf - (w[0] + floor) / sum).abs() < 1e-6, "{p:?}");
+        assert!((p[1].cdf - (w[0] + w[1] + 2.0 * floor) / sum).abs() < 1e-6);
+        assert_eq!(p[2].cdf, 1.0);
+        // The control variate: sum of flux g f per channel.
+        let cv = 2.0 * 1.0 * 0.5 + 0.0 + 7.0 * 0.5 * 1.0;
+        assert_eq!(info.partial_cv, [cv; 3]);
+        assert_eq!(p.iter().map(|e| e.geometry).collect::<Vec<_>>(), g.to_vec());
     }
 
     #[test]
     fn the_cdf_has_the_uniform_share_and_ends_at_one() {
         // E = 0, 1, 3: mean 4/3, each weight E_i + mean / 100.
         let full = [(2, 0.0), (5, 1.0), (9, 3.0)];
-        let partial = [
-            PartialEntry {
-                vpl: 1,
-                visible: 0.5,
-            },
-            PartialEntry {
-                vpl: 4,
-                visible: 0.0,
-            },
-        ];
+        let partial = [partial(1, 0.5), partial(4, 0.0)];
         let (e, info) = entries(&full, &partial);
         let floor = 0.01 * (4.0 / 3.0);
         let w = [floor, 1.0 + floor, 3.0 + floor];
@@ -148,11 +190,7 @@ mod tests {
         let cdf: Vec<f32> = e.iter().map(|x| x.cdf).collect();
         assert_eq!(cdf, [0.25, 0.5, 0.75, 1.0]);
         assert_eq!((info.n_cut, info.n_partial, info.full_total), (4, 0, 0.0));
-        let one = PartialEntry {
-            vpl: 3,
-            visible: 1.0,
-        };
-        let (e, info) = entries(&[], &[one]);
+        let (e, info) = entries(&[], &[partial(3, 1.0)]);
         assert!(e.is_empty());
         assert_eq!((info.n_cut, info.n_partial, info.full_total), (0, 1, 0.0));
     }
