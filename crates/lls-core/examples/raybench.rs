@@ -45,8 +45,8 @@
 //!
 //! # Tracing (`--rays`)
 //!
-//! Builds the BVH ([`build_bvh`], one thread; the build time is printed as
-//! a JSON line), then traces every ray with [`Tracer::occluded`] (any hit,
+//! Builds the BVH ([`build_bvh`], on the `--threads` pool; the build time is
+//! printed as a JSON line), then traces every ray with [`Tracer::occluded`] (any hit,
 //! early exit) and with [`Tracer::closest_hit`], each the best of 5 runs,
 //! and prints one JSON line per query:
 //!
@@ -485,20 +485,21 @@ fn trace(
     threads: usize,
     hits_out: Option<&Path>,
 ) -> Result<(), String> {
-    let t0 = Instant::now();
-    let data = build_bvh(tris);
-    let build = t0.elapsed().as_secs_f64();
-    let tracer = Tracer::new(&data.nodes, &data.prim_indices, tris).map_err(|e| e.to_string())?;
-    println!(
-        "{{\"build\": \"cwbvh (obvhs medium_build, 1 thread)\", \"triangles\": {}, \"nodes\": {}, \"seconds\": {build:.4}, \"tracer\": \"lls\"}}",
-        tris.len(),
-        data.nodes.len()
-    );
-    let queries: Vec<Query> = records.iter().map(Query::new).collect();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .map_err(|e| format!("thread pool: {e}"))?;
+    let t0 = Instant::now();
+    let data = pool.install(|| build_bvh(tris));
+    let build = t0.elapsed().as_secs_f64();
+    let tracer = Tracer::new(&data.nodes, &data.packs, tris).map_err(|e| e.to_string())?;
+    println!(
+        "{{\"build\": \"bvh4 (binned SAH)\", \"triangles\": {}, \"nodes\": {}, \"packs\": {}, \"seconds\": {build:.4}, \"threads\": {threads}, \"tracer\": \"lls\"}}",
+        tris.len(),
+        data.nodes.len(),
+        data.packs.len()
+    );
+    let queries: Vec<Query> = records.iter().map(Query::new).collect();
     let occluded = |q: &Query| tracer.occluded(q.o, q.d, q.t_max);
     let closest = |q: &Query| tracer.closest_hit(q.o, q.d, q.t_max).is_some();
     for (name, query) in [

@@ -6,8 +6,9 @@
 //! section to the cache format, nothing else.
 
 use crate::cells::CellRule;
-use crate::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
-use obvhs::cwbvh::node::CwBvhNode;
+use crate::records::{
+    BvhNode, CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, TriPack, Triangle, Vpl,
+};
 use serde::{Deserialize, Serialize};
 
 /// The scalars of a bake that render needs beside its arrays: the rule that
@@ -35,10 +36,10 @@ pub struct Baked<'a> {
     pub tri_material: &'a [u32],
     /// Materials.
     pub materials: &'a [Material],
-    /// CWBVH nodes over the triangles.
-    pub bvh_nodes: &'a [CwBvhNode],
-    /// CWBVH primitive slots (triangle indices).
-    pub bvh_prims: &'a [u32],
+    /// 4-wide BVH nodes over the triangles.
+    pub bvh_nodes: &'a [BvhNode],
+    /// The BVH leaves' triangles, four per pack.
+    pub bvh_tris: &'a [TriPack],
     /// Emitting triangles with their power distribution.
     pub emitters: &'a [Emitter],
     /// Virtual point lights, in Morton order of position.

@@ -1,26 +1,58 @@
-//! Closest-hit, occlusion and all-hits queries over an obvhs compressed wide
-//! BVH (CWBVH) that can live in borrowed (memory-mapped) arrays.
+//! Closest-hit, occlusion, all-hits and capsule queries over a 4-wide BVH
+//! that can live in borrowed (memory-mapped) arrays.
 //!
-//! The build is obvhs's PLOC + reinsertion + BVH8 collapse, run single
-//! threaded so that the same triangles always give the same bytes. Tracing
-//! uses obvhs's `traverse!` macro for the node walk, with two parts of our
-//! own:
+//! # Layout
 //!
-//! - The primitive test is [`crate::ray`]'s watertight triangle test (obvhs's
-//!   Möller–Trumbore leaks through shared edges).
-//! - The node test is a conservative rewrite of obvhs's
-//!   `CwBvhNode::intersect_ray`. obvhs clamps the box entry distance to an
-//!   absolute `1e-4` (which culls every box that ends within `t < 1e-4` of
-//!   the origin: whole scenes at millimetre scale) and clamps tiny direction
-//!   components in `Ray::new`. Instead of rescaling rays to dodge those
-//!   constants, the test here works in the node's quantisation grid (units
-//!   of one cell, `e` per axis), enlarges every child box by a margin that
-//!   bounds all rounding of the build and of the test itself (see
-//!   [`intersect_node`]), and never produces a NaN. The margin is relative
-//!   to the node, so the test is scale invariant.
+//! Two arrays, both plain records of [`crate::records`]:
 //!
-//! [`Tracer::new`] checks every index of the arrays once, so that queries on
-//! arrays read back from a file can neither panic nor loop.
+//! - [`BvhNode`]s (128 bytes, two cache lines): the exact `f32` boxes of a
+//!   node's four children in structure-of-arrays form and the four child
+//!   references (inner node, leaf, or empty). Node 0 is the root; a child
+//!   comes after its parent.
+//! - [`TriPack`]s (160 bytes): a leaf's triangles, four per pack, their
+//!   vertices stored (bit-identical copies of the scene's) as structure of
+//!   arrays so that the watertight test's `f32` edge test runs on four
+//!   triangles at once, with each lane's triangle index. A leaf is a run of
+//!   1 to 8 consecutive packs. Degenerate (zero-area or non-finite)
+//!   triangles, which the watertight test never reports, are left out.
+//!
+//! # Tests on four lanes
+//!
+//! Both the box test and the edge test are written as lane loops over
+//! `[f32; 4]` ([`F4`]) that LLVM turns into SSE2 instructions (the x86_64
+//! baseline: no `target-cpu` flag, no `unsafe`), and that compute exactly
+//! what the scalar code says on any target: the same IEEE operations in the
+//! same order, no fused multiply-add. So the edge test of a lane is bit for
+//! bit [`crate::ray`]'s, and the `f64` distance computation of its
+//! candidates is the very same function: a hit's `t` and triangle do not
+//! depend on the layout.
+//!
+//! The box test is the slab test in world space with a relative margin
+//! that bounds its rounding (see [`NodeRay`]): scale invariant, no absolute
+//! epsilon, and a direction component of zero is handled without
+//! special cases (the NaN of `0 * inf` is ignored by the min/max order).
+//!
+//! # Queries
+//!
+//! Occlusion stops at the first hit; closest hit visits children near first
+//! and shrinks its limit as hits are found, skipping stacked subtrees that
+//! start beyond it. Exactly equal distances are resolved toward the lower
+//! triangle index, so every answer equals the brute-force one.
+//!
+//! # Build
+//!
+//! A binned SAH builder (32 or 16 bins on the three axes, costs counted in
+//! packs of four triangles) that fills each node with up to four children
+//! by splitting the child of largest area, as Embree's builders do. The
+//! subtrees are built in parallel (rayon) but each is a pure function of
+//! its triangles, and the tree is laid out (depth first) in one serial pass,
+//! so the bytes do not depend on the number of threads. Below a fixed depth
+//! (which SAH splits reach only for pathological input) it splits at the
+//! median, which bounds the depth.
+//!
+//! [`Tracer::new`] checks every index of the arrays once (and that the
+//! packs hold exactly the scene's vertices), so that queries on arrays read
+//! back from a file can neither panic nor loop.
 // Comparisons are written `!(x > y)` where a NaN must take the rejecting
 // branch; `partial_cmp` would obscure that.
 #![allow(
@@ -28,126 +60,269 @@
     reason = "negated comparisons deliberately send NaN to the rejecting branch"
 )]
 
-use std::time::Duration;
+use glam::Vec3;
 
-use glam::{UVec2, Vec3, Vec3A, Vec4, vec3a};
-use obvhs::{
-    BvhBuildParams,
-    aabb::Aabb,
-    cwbvh::{builder::build_cwbvh, node::CwBvhNode, node::extract_byte64},
-    faststack::StackStack,
+use crate::ray::{
+    RayPre, Segment, SurfacePoint, TriHit, intersect_candidate, is_degenerate, shadow_segment,
 };
+use crate::records::{BVH_EMPTY, BVH_LEAF, BvhNode, TriPack, Triangle};
 
-use crate::ray::{RayPre, Segment, SurfacePoint, TriHit, intersect_pre, shadow_segment};
-use crate::records::Triangle;
-
-/// Owned BVH as produced by the build; stored in the cache as two raw
-/// arrays.
+/// Owned BVH as produced by the build; stored in the cache as two arrays
+/// (`bvh_nodes`, `bvh_tris`).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct BvhData {
-    /// The CWBVH nodes; node 0 is the root (empty when there are no
-    /// triangles).
-    pub nodes: Vec<CwBvhNode>,
-    /// Triangle index of every leaf primitive slot.
-    pub prim_indices: Vec<u32>,
+    /// The nodes; node 0 is the root (empty when no triangle can be hit).
+    pub nodes: Vec<BvhNode>,
+    /// The leaves' triangles, four per pack.
+    pub packs: Vec<TriPack>,
 }
 
-/// The build preset.
-///
-/// Measured with `examples/raybench.rs` (release, on a shared, loaded
-/// 2-core machine): on a 2M-triangle terrain `medium_build` builds in
-/// 1.5 s against 1.3 s for `fast_build` and 1.0 s for `very_fast_build`,
-/// and traced closest hits at 0.39 Mray/s against 0.29 and 0.34 (one
-/// thread); on the Cornell box the presets are within noise. Spatial pre-splits (`slow_build`) are ruled out:
-/// they clip primitive boxes (so a leaf box need not contain its whole
-/// triangle, which the conservative node test relies on) and put a triangle
-/// in several leaves.
-fn build_params() -> BvhBuildParams {
-    BvhBuildParams::medium_build()
-}
+// ---------------------------------------------------------------------------
+// Four lanes.
 
-/// Builds the BVH over `tris` (deterministic: same input, same bytes; no
-/// threads). Empty input gives an empty [`BvhData`]. A triangle with a
-/// non-finite coordinate (which can never be hit) gets a point box at the
-/// corner of the others, so the build never sees a NaN.
-pub fn build_bvh(tris: &[Triangle]) -> BvhData {
-    if tris.is_empty() {
-        return BvhData::default();
+/// Four `f32` lanes. Every operation is a lane loop that LLVM compiles to
+/// one SSE instruction; `max`/`min` are written `if a > b { a } else { b }`,
+/// which is exactly `maxps` (the second operand wins when either is NaN).
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
+struct F4([f32; 4]);
+
+impl F4 {
+    #[inline(always)]
+    fn splat(x: f32) -> F4 {
+        F4([x; 4])
     }
-    let fallback = tris
-        .iter()
-        .flat_map(|t| t.v.iter())
-        .map(|&v| Vec3A::from(v))
-        .filter(|v| v.is_finite())
-        .fold(None, |acc: Option<Vec3A>, v| {
-            Some(acc.map_or(v, |a| a.min(v)))
-        })
-        .unwrap_or(Vec3A::ZERO);
-    let aabbs: Vec<Aabb> = tris
-        .iter()
-        .map(|t| {
-            let [a, b, c] = t.v.map(Vec3A::from);
-            if a.is_finite() && b.is_finite() && c.is_finite() {
-                Aabb::new(a.min(b).min(c), a.max(b).max(c))
+    #[inline(always)]
+    fn sub(self, o: F4) -> F4 {
+        F4(std::array::from_fn(|i| self.0[i] - o.0[i]))
+    }
+    #[inline(always)]
+    fn add(self, o: F4) -> F4 {
+        F4(std::array::from_fn(|i| self.0[i] + o.0[i]))
+    }
+    #[inline(always)]
+    fn mul(self, o: F4) -> F4 {
+        F4(std::array::from_fn(|i| self.0[i] * o.0[i]))
+    }
+    /// `self > o ? self : o` per lane (a NaN in `self` yields `o`).
+    #[inline(always)]
+    fn max(self, o: F4) -> F4 {
+        F4(std::array::from_fn(|i| {
+            if self.0[i] > o.0[i] {
+                self.0[i]
             } else {
-                Aabb::new(fallback, fallback)
+                o.0[i]
             }
-        })
-        .collect();
-    let cw = build_cwbvh(&aabbs, build_params(), &mut Duration::default());
-    BvhData {
-        nodes: cw.nodes,
-        prim_indices: cw.primitive_indices,
+        }))
+    }
+    /// `self < o ? self : o` per lane (a NaN in `self` yields `o`).
+    #[inline(always)]
+    fn min(self, o: F4) -> F4 {
+        F4(std::array::from_fn(|i| {
+            if self.0[i] < o.0[i] {
+                self.0[i]
+            } else {
+                o.0[i]
+            }
+        }))
+    }
+    /// Bit `i` set where `self[i] <= o[i]`.
+    #[inline(always)]
+    fn le_mask(self, o: F4) -> u32 {
+        let mut m = 0;
+        for i in 0..4 {
+            m |= u32::from(self.0[i] <= o.0[i]) << i;
+        }
+        m
     }
 }
+
+// ---------------------------------------------------------------------------
+// Node test.
+
+/// Relative margin of the box test, `1 + 2^-20`: the far distances are
+/// scaled up by it (see [`NodeRay`]).
+const FAR_SCALE: f32 = 1.0 + 1.0 / (1u32 << 20) as f32;
+
+/// Per-ray data of the box test.
+///
+/// A slab plane `b` is crossed at `t = (b - o) / d`, computed as
+/// `fl(fl(b - o) * fl(1/d))`: three roundings, so the computed value is
+/// within a factor `(1 ± u)^3` of the exact one (`u = 2^-24`) while nothing
+/// over- or underflows. The far distances use `fl(fl(1/d) * S)` with
+/// [`FAR_SCALE`] `S = 1 + 2^-20 = 1 + 16u` instead, and the limit `t_max` is
+/// scaled by `S` too: then every computed far distance is at least
+/// `(1 - u)^4 S > (1 + u)^3` times the exact one, above every computed near
+/// distance whenever the exact interval is non-empty, so a box the ray
+/// meets in `[0, t_max]` is never culled. An absolute `2^-126` added to the
+/// far side covers the underflow of distances below the normal range.
+/// Directions with a component of magnitude below `2^-126` or above
+/// `2^125` (where `1/d` is not a normal number) test every box as hit.
+#[derive(Clone, Copy, Debug)]
+struct NodeRay {
+    o: [F4; 3],
+    inv_near: [F4; 3],
+    inv_far: [F4; 3],
+    /// 1 where `d < 0` (the near plane is the maximum), else 0.
+    neg: [usize; 3],
+}
+
+/// Smallest positive normal `f32`: the absolute part of the box margin.
+const TINY: f32 = f32::MIN_POSITIVE;
+
+impl NodeRay {
+    #[inline(always)]
+    fn new(o: Vec3, d: Vec3) -> NodeRay {
+        // Adding +0.0 turns -0.0 into +0.0 (so 1/d is +inf and the sign test
+        // agrees) and leaves everything else alone.
+        let d = d + Vec3::ZERO;
+        let ok = |x: f32| x == 0.0 || (x.abs() >= f32::MIN_POSITIVE && x.abs() <= 2f32.powi(125));
+        let neg = [
+            usize::from(d.x < 0.0),
+            usize::from(d.y < 0.0),
+            usize::from(d.z < 0.0),
+        ];
+        if !(ok(d.x) && ok(d.y) && ok(d.z) && o.is_finite()) {
+            // Every distance is 0 (or NaN, which is ignored): every box hit.
+            return NodeRay {
+                o: [F4::splat(0.0); 3],
+                inv_near: [F4::splat(0.0); 3],
+                inv_far: [F4::splat(0.0); 3],
+                neg,
+            };
+        }
+        let inv = Vec3::ONE / d;
+        NodeRay {
+            o: [F4::splat(o.x), F4::splat(o.y), F4::splat(o.z)],
+            inv_near: [F4::splat(inv.x), F4::splat(inv.y), F4::splat(inv.z)],
+            inv_far: [
+                F4::splat(inv.x * FAR_SCALE),
+                F4::splat(inv.y * FAR_SCALE),
+                F4::splat(inv.z * FAR_SCALE),
+            ],
+            neg,
+        }
+    }
+}
+
+/// The limit the box test compares with: `t_max` scaled by [`FAR_SCALE`]
+/// (see [`NodeRay`]).
+#[inline(always)]
+fn node_limit(t_max: f32) -> F4 {
+    F4::splat(t_max * FAR_SCALE)
+}
+
+/// Tests `r` against the four child boxes of `n` for `t` in
+/// `[0, limit]` (`limit` from [`node_limit`]): the hit mask (bit `i` for
+/// slot `i`) and the entry distances.
+#[inline(always)]
+fn intersect_node(n: &BvhNode, r: &NodeRay, limit: F4) -> (u32, F4) {
+    let b = |k: usize| F4(n.bounds[k]);
+    let [nx, ny, nz] = r.neg;
+    // The NaN of a zero direction component against a plane through the
+    // origin must be ignored: each distance is the first operand of its
+    // max/min, so a NaN yields the accumulated value.
+    let tnz = b(4 + (nz & 1)).sub(r.o[2]).mul(r.inv_near[2]);
+    let tny = b(2 + (ny & 1)).sub(r.o[1]).mul(r.inv_near[1]);
+    let tnx = b(nx & 1).sub(r.o[0]).mul(r.inv_near[0]);
+    let tfz = b(5 - (nz & 1)).sub(r.o[2]).mul(r.inv_far[2]);
+    let tfy = b(3 - (ny & 1)).sub(r.o[1]).mul(r.inv_far[1]);
+    let tfx = b(1 - (nx & 1)).sub(r.o[0]).mul(r.inv_far[0]);
+    let tn = tnx.max(tny.max(tnz.max(F4::splat(0.0))));
+    let tf = tfx.min(tfy.min(tfz.min(limit)));
+    (tn.le_mask(tf.add(F4::splat(TINY))), tn)
+}
+
+// ---------------------------------------------------------------------------
+// Triangle test.
+
+/// Per-ray data of the four-lane edge test: [`RayPre`]'s `f32` part.
+#[derive(Clone, Copy, Debug)]
+struct TriRay {
+    kx: usize,
+    ky: usize,
+    kz: usize,
+    o: [F4; 3],
+    sx: F4,
+    sy: F4,
+}
+
+impl TriRay {
+    #[inline(always)]
+    fn new(p: &RayPre) -> TriRay {
+        TriRay {
+            kx: p.kx,
+            ky: p.ky,
+            kz: p.kz,
+            o: p.o32.map(F4::splat),
+            sx: F4::splat(p.sx32),
+            sy: F4::splat(p.sy32),
+        }
+    }
+}
+
+/// [`crate::ray::edge_test_f32`] on the four lanes of `p`: bit `i` set where lane `i`
+/// passes (the same operations, lane by lane).
+#[inline(always)]
+fn edge_test4(p: &TriPack, r: &TriRay) -> u32 {
+    let [ox, oy, oz] = r.o;
+    let q = |k: usize| {
+        let v = &p.v[k];
+        let qz = F4(v[r.kz]).sub(oz);
+        let qx = F4(v[r.kx]).sub(ox).add(r.sx.mul(qz));
+        let qy = F4(v[r.ky]).sub(oy).add(r.sy.mul(qz));
+        (qx, qy)
+    };
+    let (q0x, q0y) = q(0);
+    let (q1x, q1y) = q(1);
+    let (q2x, q2y) = q(2);
+    let e0 = q1x.mul(q2y).sub(q1y.mul(q2x));
+    let e1 = q2x.mul(q0y).sub(q2y.mul(q0x));
+    let e2 = q0x.mul(q1y).sub(q0y.mul(q1x));
+    let sum = e0.add(e1).add(e2);
+    let mut m = 0;
+    for i in 0..4 {
+        let (a, b, c) = (e0.0[i], e1.0[i], e2.0[i]);
+        // Bitwise operators (the same truth values as the scalar test's
+        // `||` and `&&`) keep the lanes branch free.
+        let mixed = ((a < 0.0) | (b < 0.0) | (c < 0.0)) & ((a > 0.0) | (b > 0.0) | (c > 0.0));
+        m |= u32::from(!mixed & (sum.0[i] != 0.0)) << i;
+    }
+    m
+}
+
+/// Lane `i`'s vertices.
+#[inline(always)]
+fn lane_vertices(p: &TriPack, i: usize) -> [[f32; 3]; 3] {
+    std::array::from_fn(|k| std::array::from_fn(|a| p.v[k][a][i]))
+}
+
+// ---------------------------------------------------------------------------
+// Errors and validation.
 
 /// A structural defect in BVH arrays (for example read from a corrupted
 /// cache file).
 #[derive(Debug, thiserror::Error)]
 pub enum BvhError {
-    /// The BVH has no nodes but there are triangles.
-    #[error("BVH has no nodes but the scene has {tris} triangles")]
+    /// The BVH has no nodes but has triangle packs.
+    #[error("BVH has no nodes but {packs} triangle packs")]
     Empty {
-        /// Number of triangles.
-        tris: usize,
+        /// Number of packs.
+        packs: usize,
     },
-    /// The number of primitive indices differs from the number of triangles.
-    #[error("BVH has {indices} primitive indices but the scene has {tris} triangles")]
-    PrimCount {
-        /// Number of primitive indices.
-        indices: usize,
-        /// Number of triangles.
-        tris: usize,
+    /// The BVH has nodes but no triangle packs.
+    #[error("BVH has {nodes} nodes but no triangle packs")]
+    NoPacks {
+        /// Number of nodes.
+        nodes: usize,
     },
-    /// A node's origin is not finite.
-    #[error("BVH node {node} has a non-finite origin")]
-    NodeOrigin {
-        /// Node index.
-        node: usize,
-    },
-    /// A node's scale exponent is outside the range where its grid is exact.
-    #[error("BVH node {node} has scale exponent {exponent} on axis {axis}, outside 1..=253")]
-    NodeExponent {
-        /// Node index.
-        node: usize,
-        /// Axis (0, 1, 2).
-        axis: usize,
-        /// The stored exponent byte.
-        exponent: u8,
-    },
-    /// A child slot's metadata byte is inconsistent.
-    #[error(
-        "BVH node {node} child slot {slot} has invalid metadata {meta:#010b} (imask {imask:#010b})"
-    )]
-    ChildMeta {
-        /// Node index.
-        node: usize,
-        /// Child slot (0..8).
-        slot: usize,
-        /// The metadata byte.
-        meta: u8,
-        /// The node's internal-child mask.
-        imask: u8,
+    /// The BVH has more nodes or packs than child references can address.
+    #[error("BVH has {nodes} nodes and {packs} packs, more than references can address")]
+    TooLarge {
+        /// Number of nodes.
+        nodes: usize,
+        /// Number of packs.
+        packs: usize,
     },
     /// A child node index is out of range.
     #[error("BVH node {node} child index {index} out of range ({len} nodes)")]
@@ -173,29 +348,40 @@ pub enum BvhError {
         /// Node index.
         node: usize,
     },
-    /// A leaf's primitive range runs past the primitive indices.
-    #[error(
-        "BVH node {node} child slot {slot} has primitives up to {end}, past the {len} primitive indices"
-    )]
-    PrimRange {
+    /// A leaf's pack range runs past the packs.
+    #[error("BVH node {node} child slot {slot} has packs up to {end}, past the {len} packs")]
+    PackRange {
         /// Node index.
         node: usize,
         /// Child slot.
         slot: usize,
-        /// One past the last primitive slot.
+        /// One past the last pack.
         end: u64,
-        /// Number of primitive indices.
+        /// Number of packs.
         len: usize,
     },
-    /// A primitive index refers to a triangle that does not exist.
-    #[error("BVH primitive index {position} refers to triangle {index} ({len} triangles)")]
-    PrimIndex {
-        /// Position in the primitive index array.
-        position: usize,
+    /// A pack lane refers to a triangle that does not exist.
+    #[error("BVH pack {pack} lane {lane} refers to triangle {index} ({len} triangles)")]
+    PackIndex {
+        /// Pack index.
+        pack: usize,
+        /// Lane.
+        lane: usize,
         /// The triangle index stored there.
         index: u32,
         /// Number of triangles.
         len: usize,
+    },
+    /// A pack lane's vertices are not its triangle's, or the triangle is
+    /// degenerate.
+    #[error("BVH pack {pack} lane {lane} does not hold triangle {index} (or it is degenerate)")]
+    PackVertices {
+        /// Pack index.
+        pack: usize,
+        /// Lane.
+        lane: usize,
+        /// The triangle index stored there.
+        index: u32,
     },
     /// The tree is deeper than the traversal stack.
     #[error("BVH node {node} is at depth {depth}, deeper than the traversal stack allows ({max})")]
@@ -209,216 +395,115 @@ pub enum BvhError {
     },
 }
 
-/// Capacity of the traversal stack. The traversal pushes at most one entry
-/// per tree level, so [`Tracer::new`] rejects trees deeper than this (obvhs's
-/// own traversal state has 32 entries and silently overwrites the last one
-/// when full, so a deep tree would lose subtrees).
-const STACK_SIZE: usize = 64;
-/// Deepest node level accepted (the root is level 0).
-const MAX_DEPTH: usize = STACK_SIZE - 2;
+/// Deepest inner-node level accepted (the root is level 0).
+const MAX_DEPTH: usize = 48;
+/// Capacity of the traversal stacks: a visit pushes at most three of a
+/// node's four children, once per level of the current path.
+const STACK_SIZE: usize = 3 * MAX_DEPTH + 4;
 
 /// Marks a node not (yet) claimed as anyone's child in `Tracer::new`.
 const UNCLAIMED: u8 = u8::MAX;
 /// Marks a node claimed by a node the root cannot reach.
 const UNREACHABLE: u8 = u8::MAX - 1;
 
-/// Traversal state with the fields obvhs's `traverse!` macro uses.
-struct State {
-    stack: StackStack<UVec2, STACK_SIZE>,
-    current_group: UVec2,
-    primitive_group: UVec2,
-    oct_inv4: u32,
-    primitive_id: u32,
-    hitmask: u32,
-}
+/// Largest pack index a leaf reference can hold (exclusive).
+const MAX_PACKS: usize = 1 << 28;
 
-impl State {
-    #[inline(always)]
-    fn new(oct_inv4: u32) -> State {
-        State {
-            stack: StackStack::default(),
-            current_group: UVec2::new(0, 0x8000_0000),
-            primitive_group: UVec2::ZERO,
-            oct_inv4,
-            primitive_id: 0,
-            hitmask: 0,
-        }
-    }
-}
-
-/// Per-ray data of the node test.
-struct NodeRay {
-    /// Origin.
-    o: Vec3A,
-    /// `1/d` per axis (infinite where `d` is zero; `-0.0` is made `+0.0`
-    /// first so that the sign agrees with `neg`).
-    inv_d: Vec3A,
-    /// `+1` where `d >= 0`, `-1` where `d < 0`.
-    sgn: Vec3A,
-    /// `d < 0` per axis.
-    neg: [bool; 3],
-    /// obvhs's octant code (child traversal order), matching `neg`.
-    oct_inv4: u32,
-}
-
-impl NodeRay {
-    #[inline(always)]
-    fn new(o: Vec3, d: Vec3) -> NodeRay {
-        // Adding +0.0 turns -0.0 into +0.0 and leaves everything else alone.
-        let d = Vec3A::from(d) + Vec3A::ZERO;
-        let neg = [d.x < 0.0, d.y < 0.0, d.z < 0.0];
-        let sgn = vec3a(
-            if neg[0] { -1.0 } else { 1.0 },
-            if neg[1] { -1.0 } else { 1.0 },
-            if neg[2] { -1.0 } else { 1.0 },
-        );
-        let oct_inv4 = (if neg[0] { 0 } else { 0x0404_0404 })
-            | (if neg[1] { 0 } else { 0x0202_0202 })
-            | (if neg[2] { 0 } else { 0x0101_0101 });
-        NodeRay {
-            o: Vec3A::from(o),
-            inv_d: Vec3A::ONE / d,
-            sgn,
-            neg,
-            oct_inv4,
-        }
-    }
-}
-
-/// Fixed part of the node-test margin, in cells of the node's grid.
-///
-/// It covers the build's rounding: obvhs quantises a child box as
-/// `floor((min - p) / e)` and `ceil((max - p) / e)` after a rounded
-/// subtraction (off by at most half an ulp of 255 cells, ~1e-5 cells), and
-/// picks `e = exp2(ceil(log2(extent / 255)))` with a rounded `log2`, which
-/// can round `k + r` down to `k` when `r < 2^-17` for grids with `|k| <
-/// 128`, so the clamped top plane may fall short of the true maximum by a
-/// relative `2^-17 / ln 2` of the extent, i.e. 255 * 1.1e-5 = 2.8e-3 cells.
-/// `1/64` cell is 5.6 times that, and costs nothing measurable in culling.
-const BUILD_MARGIN_CELLS: f32 = 1.0 / 64.0;
-
-/// Conservative ray test against the eight quantised child boxes of `node`
-/// for `t` in `[0, t_max]`; returns obvhs's hit mask.
-///
-/// Everything is in the node's grid: with `p` the node origin and `e` its
-/// power-of-two cell size, the ray origin is `o_l = (o - p) / e` (one
-/// rounding: the division by `e` is exact) and a plane at grid coordinate `q`
-/// is crossed at `t = (q - o_l) * (e / d)`. The rounding of the test (the
-/// origin, the subtraction, `1/d`, the product) moves the crossing by at
-/// most `gamma(4) * (256 + |o_l|)` cells, and the build by less than
-/// [`BUILD_MARGIN_CELLS`], so growing each box by their sum on every side
-/// makes the computed interval contain the exact one. Products are of
-/// finite numbers (`e/d` is clamped to `±f32::MAX`, which only moves a
-/// crossing that is already beyond any finite `t`), so they may overflow
-/// to infinity but are never NaN.
+/// The leaf reference's pack range.
 #[inline(always)]
-fn intersect_node(node: &CwBvhNode, r: &NodeRay, t_max: f32) -> u32 {
-    let p = Vec3A::from(node.p);
-    let e = node.compute_extent();
-    // Exact reciprocal of the power of two 2^(b-127): 2^(127-b); valid for
-    // the exponent bytes 1..=253 that `Tracer::new` admits.
-    let inv_e = vec3a(
-        f32::from_bits((254u32.wrapping_sub(node.e[0] as u32) & 0xff) << 23),
-        f32::from_bits((254u32.wrapping_sub(node.e[1] as u32) & 0xff) << 23),
-        f32::from_bits((254u32.wrapping_sub(node.e[2] as u32) & 0xff) << 23),
-    );
-    let o_l = (r.o - p) * inv_e;
-    let idl = (e * r.inv_d).clamp(Vec3A::splat(-f32::MAX), Vec3A::splat(f32::MAX));
-    let pad =
-        Vec3A::splat(BUILD_MARGIN_CELLS) + crate::ray::gamma(4) * (Vec3A::splat(256.0) + o_l.abs());
-    let ol_near = o_l + r.sgn * pad;
-    let ol_far = o_l - r.sgn * pad;
-
-    let (child_bits8, bit_index8) = node.get_child_and_index_bits(r.oct_inv4);
-    let mut hit_mask = 0u32;
-
-    #[inline(always)]
-    fn q4(v: &[u8; 8], i: usize) -> Vec4 {
-        Vec4::new(
-            v[i * 4] as f32,
-            v[i * 4 + 1] as f32,
-            v[i * 4 + 2] as f32,
-            v[i * 4 + 3] as f32,
-        )
-    }
-
-    for i in 0..2 {
-        let (lo, hi) = (q4(&node.child_min_x, i), q4(&node.child_max_x, i));
-        let (qn, qf) = if r.neg[0] { (hi, lo) } else { (lo, hi) };
-        let tn_x = (qn - Vec4::splat(ol_near.x)) * idl.x;
-        let tf_x = (qf - Vec4::splat(ol_far.x)) * idl.x;
-
-        let (lo, hi) = (q4(&node.child_min_y, i), q4(&node.child_max_y, i));
-        let (qn, qf) = if r.neg[1] { (hi, lo) } else { (lo, hi) };
-        let tn_y = (qn - Vec4::splat(ol_near.y)) * idl.y;
-        let tf_y = (qf - Vec4::splat(ol_far.y)) * idl.y;
-
-        let (lo, hi) = (q4(&node.child_min_z, i), q4(&node.child_max_z, i));
-        let (qn, qf) = if r.neg[2] { (hi, lo) } else { (lo, hi) };
-        let tn_z = (qn - Vec4::splat(ol_near.z)) * idl.z;
-        let tf_z = (qf - Vec4::splat(ol_far.z)) * idl.z;
-
-        let tn = tn_x.max(tn_y).max(tn_z).max(Vec4::ZERO);
-        let tf = tf_x.min(tf_y).min(tf_z).min(Vec4::splat(t_max));
-        let mask = tn.cmple(tf).bitmask();
-
-        for j in 0..4 {
-            if mask & (1 << j) != 0 {
-                let slot = i * 4 + j;
-                hit_mask |= extract_byte64(child_bits8, slot) << extract_byte64(bit_index8, slot);
-            }
-        }
-    }
-    hit_mask
+fn leaf_packs(c: u32) -> (usize, usize) {
+    let first = (c & (MAX_PACKS as u32 - 1)) as usize;
+    let n = ((c >> 28) & 7) as usize + 1;
+    (first, n)
 }
 
-/// Checks node `i`'s own fields: a finite origin, usable exponents, and
-/// per child slot either an internal-node code matching `imask` or a leaf
-/// range inside the `prims` primitive indices.
-fn check_node_fields(i: usize, node: &CwBvhNode, prims: usize) -> Result<(), BvhError> {
-    if !node.p.is_finite() {
-        return Err(BvhError::NodeOrigin { node: i });
-    }
-    for (axis, &exponent) in node.e.iter().enumerate() {
-        if !(1..=253).contains(&exponent) {
-            return Err(BvhError::NodeExponent {
-                node: i,
-                axis,
-                exponent,
-            });
+/// A leaf reference for `n` packs (1 to 8) from `first`.
+fn leaf_ref(first: usize, n: usize) -> u32 {
+    debug_assert!((1..=8).contains(&n) && first < MAX_PACKS);
+    BVH_LEAF | ((n as u32 - 1) << 28) | first as u32
+}
+
+/// Checks node `i`'s child references against the array sizes and claims
+/// its inner children in `depth` (one entry per node): they must exist,
+/// come after `i`, not be anyone else's, and not be too deep.
+fn check_node(i: usize, node: &BvhNode, depth: &mut [u8], packs: usize) -> Result<(), BvhError> {
+    let child_depth = if depth[i] >= UNREACHABLE {
+        // Not reachable from the root: never traversed, but its children
+        // must still not be claimed twice.
+        UNREACHABLE
+    } else {
+        depth[i] + 1
+    };
+    for (slot, &c) in node.child.iter().enumerate() {
+        if c == BVH_EMPTY {
+            continue;
         }
-    }
-    let imask = node.imask;
-    for slot in 0..8 {
-        let meta = node.child_meta[slot];
-        let bad = BvhError::ChildMeta {
-            node: i,
-            slot,
-            meta,
-            imask,
-        };
-        if imask & (1 << slot) != 0 {
-            if meta != 0b0010_0000 | (24 + slot as u8) {
-                return Err(bad);
-            }
-        } else if meta != 0 {
-            let count = match meta >> 5 {
-                0b001 => 1u64,
-                0b011 => 2,
-                0b111 => 3,
-                _ => return Err(bad),
-            };
-            let first = (meta & 0b1_1111) as u64;
-            if first + count > 24 {
-                return Err(bad);
-            }
-            let end = node.primitive_base_idx as u64 + first + count;
-            if end > prims as u64 {
-                return Err(BvhError::PrimRange {
+        if c & BVH_LEAF != 0 {
+            let (first, n) = leaf_packs(c);
+            let end = (first + n) as u64;
+            if end > packs as u64 {
+                return Err(BvhError::PackRange {
                     node: i,
                     slot,
                     end,
-                    len: prims,
+                    len: packs,
+                });
+            }
+            continue;
+        }
+        let c = c as usize;
+        if c >= depth.len() {
+            return Err(BvhError::ChildIndex {
+                node: i,
+                index: c as u64,
+                len: depth.len(),
+            });
+        }
+        if c <= i {
+            return Err(BvhError::ChildOrder { node: i, child: c });
+        }
+        if child_depth != UNREACHABLE && child_depth as usize > MAX_DEPTH {
+            return Err(BvhError::TooDeep {
+                node: i,
+                depth: child_depth as usize,
+                max: MAX_DEPTH,
+            });
+        }
+        if depth[c] != UNCLAIMED {
+            return Err(BvhError::SharedChild { node: c });
+        }
+        depth[c] = child_depth;
+    }
+    Ok(())
+}
+
+/// Checks that every used lane of every pack holds, bit for bit, a
+/// non-degenerate triangle of `tris`.
+fn check_packs(packs: &[TriPack], tris: &[Triangle]) -> Result<(), BvhError> {
+    for (pi, p) in packs.iter().enumerate() {
+        for (lane, &index) in p.tri.iter().enumerate() {
+            if index == BVH_EMPTY {
+                continue;
+            }
+            let Some(tri) = tris.get(index as usize) else {
+                return Err(BvhError::PackIndex {
+                    pack: pi,
+                    lane,
+                    index,
+                    len: tris.len(),
+                });
+            };
+            let v = lane_vertices(p, lane);
+            let same = v
+                .iter()
+                .flatten()
+                .zip(tri.v.iter().flatten())
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            if !same || is_degenerate(tri) {
+                return Err(BvhError::PackVertices {
+                    pack: pi,
+                    lane,
+                    index,
                 });
             }
         }
@@ -426,57 +511,15 @@ fn check_node_fields(i: usize, node: &CwBvhNode, prims: usize) -> Result<(), Bvh
     Ok(())
 }
 
-/// Claims node `i`'s children in `depth` (one entry per node): they must
-/// exist, come after `i`, not be anyone else's, and not be too deep.
-fn claim_children(i: usize, node: &CwBvhNode, depth: &mut [u8]) -> Result<(), BvhError> {
-    let n_children = node.imask.count_ones() as u64;
-    if n_children == 0 {
-        return Ok(());
-    }
-    let base = node.child_base_idx as u64;
-    if base + n_children > depth.len() as u64 {
-        return Err(BvhError::ChildIndex {
-            node: i,
-            index: base + n_children - 1,
-            len: depth.len(),
-        });
-    }
-    if base <= i as u64 {
-        return Err(BvhError::ChildOrder {
-            node: i,
-            child: base as usize,
-        });
-    }
-    let child_depth = if depth[i] >= UNREACHABLE {
-        // Not reachable from the root: never traversed, but its
-        // children must still not be claimed twice.
-        UNREACHABLE
-    } else {
-        depth[i] + 1
-    };
-    if child_depth != UNREACHABLE && child_depth as usize > MAX_DEPTH {
-        return Err(BvhError::TooDeep {
-            node: i,
-            depth: child_depth as usize,
-            max: MAX_DEPTH,
-        });
-    }
-    let children = base as usize..(base + n_children) as usize;
-    for (d, c) in depth[children.clone()].iter_mut().zip(children) {
-        if *d != UNCLAIMED {
-            return Err(BvhError::SharedChild { node: c });
-        }
-        *d = child_depth;
-    }
-    Ok(())
-}
+// ---------------------------------------------------------------------------
+// The tracer.
 
 /// Borrowed view for tracing, over owned vectors or over slices mapped from
 /// the cache file (nothing is copied).
 #[derive(Clone, Copy, Debug)]
 pub struct Tracer<'a> {
-    nodes: &'a [CwBvhNode],
-    prim_indices: &'a [u32],
+    nodes: &'a [BvhNode],
+    packs: &'a [TriPack],
     tris: &'a [Triangle],
 }
 
@@ -489,50 +532,60 @@ pub struct Hit {
     pub point: SurfacePoint,
 }
 
+/// A ray for the traversal: both tests' per-ray data.
+struct Ray4 {
+    node: NodeRay,
+    tri: TriRay,
+    pre: RayPre,
+}
+
+impl Ray4 {
+    #[inline(always)]
+    fn new(o: Vec3, d: Vec3, pre: RayPre) -> Ray4 {
+        Ray4 {
+            node: NodeRay::new(o, d),
+            tri: TriRay::new(&pre),
+            pre,
+        }
+    }
+}
+
 impl<'a> Tracer<'a> {
-    /// Checks every index (node children, primitive ranges, primitive
-    /// indices against `tris.len()`, the tree shape and depth) so that no
-    /// later query can panic or loop on corrupted arrays. O(nodes + prims).
+    /// Checks every index (node children, leaf pack ranges, pack triangle
+    /// indices against `tris.len()`, the tree shape and depth) and that the
+    /// packs hold exactly the scene's vertices, so that no later query can
+    /// panic or loop on corrupted arrays and every answer is the brute-force
+    /// one over the packed triangles. O(nodes + packs).
     pub fn new(
-        nodes: &'a [CwBvhNode],
-        prim_indices: &'a [u32],
+        nodes: &'a [BvhNode],
+        packs: &'a [TriPack],
         tris: &'a [Triangle],
     ) -> Result<Self, BvhError> {
-        if prim_indices.len() != tris.len() {
-            return Err(BvhError::PrimCount {
-                indices: prim_indices.len(),
-                tris: tris.len(),
+        if nodes.is_empty() && !packs.is_empty() {
+            return Err(BvhError::Empty { packs: packs.len() });
+        }
+        if packs.is_empty() && !nodes.is_empty() {
+            return Err(BvhError::NoPacks { nodes: nodes.len() });
+        }
+        if nodes.len() >= BVH_LEAF as usize || packs.len() >= MAX_PACKS {
+            return Err(BvhError::TooLarge {
+                nodes: nodes.len(),
+                packs: packs.len(),
             });
         }
-        if nodes.is_empty() && !tris.is_empty() {
-            return Err(BvhError::Empty { tris: tris.len() });
-        }
-        for (position, &index) in prim_indices.iter().enumerate() {
-            if index as usize >= tris.len() {
-                return Err(BvhError::PrimIndex {
-                    position,
-                    index,
-                    len: tris.len(),
-                });
-            }
-        }
+        check_packs(packs, tris)?;
         // Depth of every node claimed so far as a child (UNCLAIMED: not a
         // child of anything yet; UNREACHABLE: a child of an unreachable
-        // node). Children come after their parents, so one
-        // pass in index order sees every parent before its children.
+        // node). Children come after their parents, so one pass in index
+        // order sees every parent before its children.
         let mut depth = vec![UNCLAIMED; nodes.len()];
         if let Some(d) = depth.first_mut() {
             *d = 0;
         }
         for (i, node) in nodes.iter().enumerate() {
-            check_node_fields(i, node, prim_indices.len())?;
-            claim_children(i, node, &mut depth)?;
+            check_node(i, node, &mut depth, packs.len())?;
         }
-        Ok(Tracer {
-            nodes,
-            prim_indices,
-            tris,
-        })
+        Ok(Tracer { nodes, packs, tris })
     }
 
     /// The triangles the BVH indexes.
@@ -541,26 +594,54 @@ impl<'a> Tracer<'a> {
         self.tris
     }
 
-    /// Walks the tree for `r`, calling `prim(triangle index, &mut t_max)`
-    /// for every primitive of every leaf box the ray meets within
-    /// `[0, t_max]`; `prim` returns true to stop.
+    /// The packs of leaf reference `c` (empty for a bad one, which
+    /// `Tracer::new` rules out).
     #[inline(always)]
-    fn traverse<F: FnMut(u32, &mut f32) -> bool>(&self, r: &NodeRay, t_max: &mut f32, mut prim: F) {
+    fn leaf(&self, c: u32) -> &'a [TriPack] {
+        let (first, n) = leaf_packs(c);
+        self.packs.get(first..first + n).unwrap_or(&[])
+    }
+
+    /// Walks the tree in no particular order, calling `leaf(packs)` for
+    /// every leaf whose box the ray meets within `[0, t_max]`, until it
+    /// returns true.
+    #[inline(always)]
+    fn walk<F: FnMut(&'a [TriPack]) -> bool>(&self, r: &NodeRay, t_max: f32, mut leaf: F) {
         if self.nodes.is_empty() {
             return;
         }
-        let mut state = State::new(r.oct_inv4);
-        let mut node: &CwBvhNode;
-        'outer: {
-            obvhs::traverse!(self, node, state, intersect_node(node, r, *t_max), {
-                // Every index was checked by `Tracer::new`, so the lookups
-                // cannot fail; `get` keeps that a non-panicking guarantee.
-                if let Some(&tri) = self.prim_indices.get(state.primitive_id as usize)
-                    && prim(tri, t_max)
-                {
-                    break 'outer;
+        let limit = node_limit(t_max);
+        let mut stack = [0u32; STACK_SIZE];
+        let mut sp = 0usize;
+        let mut cur = 0u32;
+        loop {
+            while cur & BVH_LEAF == 0 {
+                let Some(node) = self.nodes.get(cur as usize) else {
+                    break;
+                };
+                let (mut mask, _) = intersect_node(node, r, limit);
+                if mask == 0 {
+                    cur = BVH_EMPTY;
+                    break;
                 }
-            });
+                cur = node.child[(mask.trailing_zeros() & 3) as usize];
+                mask &= mask - 1;
+                while mask != 0 {
+                    if let Some(s) = stack.get_mut(sp) {
+                        *s = node.child[(mask.trailing_zeros() & 3) as usize];
+                        sp += 1;
+                    }
+                    mask &= mask - 1;
+                }
+            }
+            if cur != BVH_EMPTY && cur & BVH_LEAF != 0 && leaf(self.leaf(cur)) {
+                return;
+            }
+            if sp == 0 {
+                return;
+            }
+            sp -= 1;
+            cur = stack[sp];
         }
     }
 
@@ -571,29 +652,12 @@ impl<'a> Tracer<'a> {
     /// triangles with [`crate::ray::intersect_triangle`].
     pub fn closest_hit(&self, o: Vec3, d: Vec3, t_max: f32) -> Option<Hit> {
         // Written so that a NaN t_max is rejected.
-        if !(t_max > 0.0) {
+        if !(t_max > 0.0) || self.nodes.is_empty() {
             return None;
         }
         let pre = RayPre::new(o, d)?;
-        let nr = NodeRay::new(o, d);
-        let mut best: Option<(TriHit, u32)> = None;
-        let mut limit = t_max;
-        self.traverse(&nr, &mut limit, |ti, limit| {
-            if let Some(tri) = self.tris.get(ti as usize)
-                && let Some(h) = intersect_pre(tri, &pre, *limit)
-            {
-                let better = match best {
-                    None => h.t < *limit,
-                    Some((b, bi)) => h.t < b.t || (h.t == b.t && ti < bi),
-                };
-                if better {
-                    best = Some((h, ti));
-                    *limit = h.t;
-                }
-            }
-            false
-        });
-        let (h, ti) = best?;
+        let r = Ray4::new(o, d, pre);
+        let (h, ti) = self.closest(&r, t_max)?;
         let tri = self.tris.get(ti as usize)?;
         Some(Hit {
             t: h.t,
@@ -601,50 +665,148 @@ impl<'a> Tracer<'a> {
         })
     }
 
+    /// The closest-hit traversal: near child first, subtrees that start
+    /// beyond the current best skipped when popped.
+    #[inline(always)]
+    fn closest(&self, r: &Ray4, t_max: f32) -> Option<(TriHit, u32)> {
+        let mut best: Option<(TriHit, u32)> = None;
+        let mut t_lim = t_max;
+        let mut limit = node_limit(t_max);
+        let mut refs = [0u32; STACK_SIZE];
+        let mut dist = [0f32; STACK_SIZE];
+        let mut sp = 0usize;
+        let mut cur = 0u32;
+        loop {
+            while cur & BVH_LEAF == 0 {
+                let Some(node) = self.nodes.get(cur as usize) else {
+                    cur = BVH_EMPTY;
+                    break;
+                };
+                let (mask, tn) = intersect_node(node, &r.node, limit);
+                match mask.count_ones() {
+                    0 => {
+                        cur = BVH_EMPTY;
+                        break;
+                    }
+                    1 => cur = node.child[(mask.trailing_zeros() & 3) as usize],
+                    _ => {
+                        // Sort the hit children by entry distance (slot order
+                        // on ties), continue with the nearest and push the
+                        // others farthest first.
+                        let mut c = [(0f32, 0u32); 4];
+                        let mut n = 0;
+                        let mut m = mask;
+                        while m != 0 {
+                            let s = (m.trailing_zeros() & 3) as usize;
+                            let e = (tn.0[s], node.child[s]);
+                            let mut j = n;
+                            while j > 0 && c[j - 1].0 > e.0 {
+                                c[j] = c[j - 1];
+                                j -= 1;
+                            }
+                            c[j] = e;
+                            n += 1;
+                            m &= m - 1;
+                        }
+                        cur = c[0].1;
+                        for &(t, child) in c[1..n].iter().rev() {
+                            if sp < STACK_SIZE {
+                                refs[sp] = child;
+                                dist[sp] = t;
+                                sp += 1;
+                            }
+                        }
+                    }
+                }
+            }
+            if cur != BVH_EMPTY {
+                let mut shrunk = false;
+                for p in self.leaf(cur) {
+                    let mut m = edge_test4(p, &r.tri);
+                    while m != 0 {
+                        let lane = m.trailing_zeros() as usize & 3;
+                        m &= m - 1;
+                        let ti = p.tri[lane];
+                        if ti == BVH_EMPTY {
+                            continue;
+                        }
+                        if let Some(h) = intersect_candidate(&lane_vertices(p, lane), &r.pre, t_lim)
+                        {
+                            let better = match best {
+                                None => h.t < t_lim,
+                                Some((b, bi)) => h.t < b.t || (h.t == b.t && ti < bi),
+                            };
+                            if better {
+                                best = Some((h, ti));
+                                t_lim = h.t;
+                                shrunk = true;
+                            }
+                        }
+                    }
+                }
+                if shrunk {
+                    limit = node_limit(t_lim);
+                }
+            }
+            // Pop the next subtree that starts within the limit.
+            loop {
+                if sp == 0 {
+                    return best;
+                }
+                sp -= 1;
+                if dist[sp] <= limit.0[0] {
+                    cur = refs[sp];
+                    break;
+                }
+            }
+        }
+    }
+
+    /// The first triangle found that blocks `o + t d`, `t` in `(0, t_max)`.
+    #[inline(always)]
+    fn any_hit(&self, r: &Ray4, t_max: f32) -> Option<u32> {
+        let mut found = None;
+        self.walk(&r.node, t_max, |packs| {
+            for p in packs {
+                let mut m = edge_test4(p, &r.tri);
+                while m != 0 {
+                    let lane = m.trailing_zeros() as usize & 3;
+                    m &= m - 1;
+                    let ti = p.tri[lane];
+                    if ti != BVH_EMPTY
+                        && intersect_candidate(&lane_vertices(p, lane), &r.pre, t_max)
+                            .is_some_and(|h| h.t < t_max)
+                    {
+                        found = Some(ti);
+                        return true;
+                    }
+                }
+            }
+            false
+        });
+        found
+    }
+
     /// Is there any hit with `t` in `(0, t_max)`? Stops at the first one
-    /// found (obvhs `ray_traverse_miss` semantics).
+    /// found.
     pub fn occluded(&self, o: Vec3, d: Vec3, t_max: f32) -> bool {
-        if !(t_max > 0.0) {
+        if !(t_max > 0.0) || self.nodes.is_empty() {
             return false;
         }
         let Some(pre) = RayPre::new(o, d) else {
             return false;
         };
-        let nr = NodeRay::new(o, d);
-        let mut limit = t_max;
-        let mut hit = false;
-        self.traverse(&nr, &mut limit, |ti, limit| {
-            if let Some(tri) = self.tris.get(ti as usize)
-                && intersect_pre(tri, &pre, *limit).is_some_and(|h| h.t < *limit)
-            {
-                hit = true;
-                return true;
-            }
-            false
-        });
-        hit
+        self.any_hit(&Ray4::new(o, d, pre), t_max).is_some()
     }
 
     /// The first triangle found that blocks `seg` (not necessarily the
     /// nearest), or `None` if nothing does: [`Tracer::occluded`] that also
     /// says which triangle, for callers that cache recent occluders.
     pub fn occluder(&self, seg: &Segment) -> Option<u32> {
-        if !(seg.t_max > 0.0) {
+        if !(seg.t_max > 0.0) || self.nodes.is_empty() {
             return None;
         }
-        let nr = NodeRay::new(seg.o, seg.d);
-        let mut limit = seg.t_max;
-        let mut found = None;
-        self.traverse(&nr, &mut limit, |ti, limit| {
-            if let Some(tri) = self.tris.get(ti as usize)
-                && intersect_pre(tri, &seg.pre, *limit).is_some_and(|h| h.t < *limit)
-            {
-                found = Some(ti);
-                return true;
-            }
-            false
-        });
-        found
+        self.any_hit(&Ray4::new(seg.o, seg.d, seg.pre), seg.t_max)
     }
 
     /// Shadow test between surface point `a` and the point `b_p` (error
@@ -674,18 +836,29 @@ impl<'a> Tracer<'a> {
             let Some(pre) = RayPre::new(o, dir) else {
                 return;
             };
-            let nr = NodeRay::new(o, dir);
-            let mut limit = hi;
-            self.traverse(&nr, &mut limit, |ti, limit| {
-                if let Some(tri) = self.tris.get(ti as usize)
-                    && let Some(h) = intersect_pre(tri, &pre, *limit)
-                    && h.t > lo
-                    && h.t < *limit
-                {
-                    out.push(Hit {
-                        t: sign * h.t,
-                        point: SurfacePoint::from_barycentric(tri, ti, h.b0, h.b1, h.b2),
-                    });
+            let r = Ray4::new(o, dir, pre);
+            self.walk(&r.node, hi, |packs| {
+                for p in packs {
+                    let mut m = edge_test4(p, &r.tri);
+                    while m != 0 {
+                        let lane = m.trailing_zeros() as usize & 3;
+                        m &= m - 1;
+                        let ti = p.tri[lane];
+                        if ti == BVH_EMPTY {
+                            continue;
+                        }
+                        if let Some(tri) = self.tris.get(ti as usize)
+                            && let Some(h) =
+                                intersect_candidate(&lane_vertices(p, lane), &r.pre, hi)
+                            && h.t > lo
+                            && h.t < hi
+                        {
+                            out.push(Hit {
+                                t: sign * h.t,
+                                point: SurfacePoint::from_barycentric(tri, ti, h.b0, h.b1, h.b2),
+                            });
+                        }
+                    }
                 }
                 false
             });
@@ -703,6 +876,587 @@ impl<'a> Tracer<'a> {
         // Only a corrupted (but index-valid) array can list a triangle twice.
         out.dedup_by(|a, b| a.t == b.t && a.point.triangle == b.point.triangle);
     }
+
+    /// Collects into `out` (cleared first) every triangle whose bounding box
+    /// comes within `radius` (per axis) of the segment `a`–`b`:
+    /// conservatively (it may list a few more where rounding is in doubt,
+    /// never fewer), each triangle once. Returns false, with `out`
+    /// incomplete, as soon as more than `limit` are found. `stack` is the
+    /// caller's traversal stack (cleared first), so that many queries
+    /// allocate nothing.
+    pub fn triangles_near_segment(
+        &self,
+        a: Vec3,
+        b: Vec3,
+        radius: f32,
+        limit: usize,
+        out: &mut Vec<u32>,
+        stack: &mut Vec<u32>,
+    ) -> bool {
+        out.clear();
+        stack.clear();
+        if self.nodes.is_empty() {
+            return true;
+        }
+        let r = Vec3::splat(radius);
+        let seg = Segment3::new(a, b);
+        stack.push(0);
+        while let Some(c) = stack.pop() {
+            if c & BVH_LEAF == 0 {
+                let Some(node) = self.nodes.get(c as usize) else {
+                    continue;
+                };
+                for slot in 0..4 {
+                    let child = node.child[slot];
+                    if child == BVH_EMPTY {
+                        continue;
+                    }
+                    let lo = Vec3::new(
+                        node.bounds[0][slot],
+                        node.bounds[2][slot],
+                        node.bounds[4][slot],
+                    );
+                    let hi = Vec3::new(
+                        node.bounds[1][slot],
+                        node.bounds[3][slot],
+                        node.bounds[5][slot],
+                    );
+                    // The box holds every triangle's box below, exactly;
+                    // the pad covers the rounding of `lo - r`, `hi + r`
+                    // (a relative ulp or two), so that the grown box holds
+                    // every grown triangle box the leaf test sees.
+                    let pad = (lo.abs().max(hi.abs()) + r.abs()) * 4e-7;
+                    if seg.meets_box(lo - r - pad, hi + r + pad) {
+                        stack.push(child);
+                    }
+                }
+            } else if c != BVH_EMPTY {
+                for p in self.leaf(c) {
+                    for lane in 0..4 {
+                        let t = p.tri[lane];
+                        if t == BVH_EMPTY {
+                            continue;
+                        }
+                        let v = lane_vertices(p, lane).map(Vec3::from);
+                        let tlo = v[0].min(v[1]).min(v[2]);
+                        let thi = v[0].max(v[1]).max(v[2]);
+                        if seg.meets_box(tlo - r, thi + r) {
+                            out.push(t);
+                            if out.len() > limit {
+                                return false;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        true
+    }
+}
+
+/// A segment `a + t (b - a)`, `t` in `[0, 1]`, with its direction's
+/// reciprocals, for many box tests.
+#[derive(Clone, Copy, Debug)]
+struct Segment3 {
+    a: Vec3,
+    d: Vec3,
+    inv: Vec3,
+}
+
+impl Segment3 {
+    /// The segment from `a` to `b`.
+    #[inline]
+    fn new(a: Vec3, b: Vec3) -> Segment3 {
+        let d = b - a;
+        Segment3 {
+            a,
+            d,
+            inv: Vec3::ONE / d,
+        }
+    }
+
+    /// Does the segment meet the box `[lo, hi]`? Written so that an
+    /// axis-parallel segment and NaN are safe: comparisons with NaN fail
+    /// toward "meets" only where the segment lies in the slab; the entry and
+    /// exit parameters are widened by a relative `1e-6`, so that a touching
+    /// box is never cut.
+    #[inline]
+    fn meets_box(&self, lo: Vec3, hi: Vec3) -> bool {
+        let (a, d) = (self.a, self.d);
+        let mut t0 = 0.0f32;
+        let mut t1 = 1.0f32;
+        for k in 0..3 {
+            if d[k] == 0.0 {
+                if a[k] < lo[k] || a[k] > hi[k] {
+                    return false;
+                }
+                continue;
+            }
+            let inv = self.inv[k];
+            let (mut ta, mut tb) = ((lo[k] - a[k]) * inv, (hi[k] - a[k]) * inv);
+            if ta > tb {
+                std::mem::swap(&mut ta, &mut tb);
+            }
+            t0 = t0.max(ta - ta.abs() * 1e-6);
+            t1 = t1.min(tb + tb.abs() * 1e-6);
+            if !(t0 <= t1) {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Build.
+
+/// Cost of a box test relative to a pack test, in the SAH.
+const TRAVERSAL_COST: f32 = 1.0;
+/// Largest leaf, in triangles (four packs).
+const MAX_LEAF: usize = 16;
+/// Node depth from which the builder splits at the median (SAH splits only
+/// get there on pathological input), which bounds the depth by
+/// `MEDIAN_DEPTH + log4(n) + 1 <= MAX_DEPTH`.
+const MEDIAN_DEPTH: usize = 24;
+/// Ranges at least this long are built (and binned) in parallel.
+const PARALLEL_MIN: usize = 4096;
+
+/// A triangle's box during the build, and its index.
+#[derive(Clone, Copy, Debug)]
+struct PrimRef {
+    lo: [f32; 3],
+    tri: u32,
+    hi: [f32; 3],
+}
+
+impl PrimRef {
+    /// Twice the centroid on axis `a` (the binning only needs an order).
+    #[inline(always)]
+    fn c2(&self, a: usize) -> f32 {
+        self.lo[a] + self.hi[a]
+    }
+}
+
+/// An axis-aligned box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Aabb {
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+impl Aabb {
+    const EMPTY: Aabb = Aabb {
+        lo: [f32::INFINITY; 3],
+        hi: [f32::NEG_INFINITY; 3],
+    };
+    #[inline(always)]
+    fn grow(&mut self, lo: &[f32; 3], hi: &[f32; 3]) {
+        for a in 0..3 {
+            self.lo[a] = self.lo[a].min(lo[a]);
+            self.hi[a] = self.hi[a].max(hi[a]);
+        }
+    }
+    #[inline(always)]
+    fn union(mut self, o: &Aabb) -> Aabb {
+        self.grow(&o.lo, &o.hi);
+        self
+    }
+    /// Half the surface area (0 for an empty box).
+    #[inline(always)]
+    fn half_area(&self) -> f32 {
+        let e: [f32; 3] = std::array::from_fn(|a| (self.hi[a] - self.lo[a]).max(0.0));
+        e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+    }
+}
+
+/// The box of `refs`.
+fn bounds_of(refs: &[PrimRef]) -> Aabb {
+    let one = |refs: &[PrimRef]| {
+        let mut b = Aabb::EMPTY;
+        for r in refs {
+            b.grow(&r.lo, &r.hi);
+        }
+        b
+    };
+    if refs.len() < 4 * PARALLEL_MIN {
+        return one(refs);
+    }
+    use rayon::prelude::*;
+    refs.par_chunks(PARALLEL_MIN)
+        .map(one)
+        .collect::<Vec<_>>()
+        .iter()
+        .fold(Aabb::EMPTY, |b, x| b.union(x))
+}
+
+/// Number of packs for `n` triangles.
+#[inline(always)]
+fn packs_for(n: usize) -> f32 {
+    n.div_ceil(4) as f32
+}
+
+/// The bins of one range on the three axes.
+#[derive(Clone, Debug)]
+struct Bins {
+    boxes: [[Aabb; 32]; 3],
+    counts: [[u32; 32]; 3],
+}
+
+/// A binned SAH split: axis, the first bin of the right side, its cost and
+/// the two sides' boxes.
+#[derive(Clone, Copy, Debug)]
+struct Split {
+    axis: usize,
+    bin: usize,
+    cost: f32,
+    left: Aabb,
+    right: Aabb,
+}
+
+/// Maps doubled centroids to bins along each axis.
+#[derive(Clone, Copy, Debug)]
+struct Binner {
+    n: usize,
+    lo: [f32; 3],
+    scale: [f32; 3],
+}
+
+impl Binner {
+    fn new(cb: &Aabb, n_refs: usize) -> Binner {
+        let n = if n_refs >= 1024 { 32 } else { 16 };
+        let scale = std::array::from_fn(|a| {
+            let ext = cb.hi[a] - cb.lo[a];
+            if ext > 0.0 && ext.is_finite() {
+                // Slightly below n / ext, so that the maximum lands in bin n - 1.
+                n as f32 * (1.0 - 1e-6) / ext
+            } else {
+                0.0
+            }
+        });
+        Binner {
+            n,
+            lo: cb.lo,
+            scale,
+        }
+    }
+    #[inline(always)]
+    fn bin(&self, r: &PrimRef, a: usize) -> usize {
+        let x = (r.c2(a) - self.lo[a]) * self.scale[a];
+        // `as` saturates (NaN to 0).
+        (x as usize).min(self.n - 1)
+    }
+    fn fill(&self, refs: &[PrimRef]) -> Bins {
+        let mut b = Bins {
+            boxes: [[Aabb::EMPTY; 32]; 3],
+            counts: [[0; 32]; 3],
+        };
+        for r in refs {
+            for a in 0..3 {
+                let i = self.bin(r, a);
+                b.boxes[a][i].grow(&r.lo, &r.hi);
+                b.counts[a][i] += 1;
+            }
+        }
+        b
+    }
+    fn bins(&self, refs: &[PrimRef]) -> Bins {
+        if refs.len() < 4 * PARALLEL_MIN {
+            return self.fill(refs);
+        }
+        use rayon::prelude::*;
+        let parts: Vec<Bins> = refs
+            .par_chunks(PARALLEL_MIN)
+            .map(|c| self.fill(c))
+            .collect();
+        let mut acc = parts[0].clone();
+        for p in &parts[1..] {
+            for a in 0..3 {
+                for i in 0..self.n {
+                    acc.boxes[a][i] = acc.boxes[a][i].union(&p.boxes[a][i]);
+                    acc.counts[a][i] += p.counts[a][i];
+                }
+            }
+        }
+        acc
+    }
+    /// The cheapest split (lowest axis, then lowest bin, on ties), or `None`
+    /// when every axis has all centroids in one bin.
+    fn best(&self, b: &Bins) -> Option<Split> {
+        let mut best: Option<Split> = None;
+        for a in 0..3 {
+            if self.scale[a] == 0.0 {
+                continue;
+            }
+            // Right sweep: cost and box of bins i.. as one side.
+            let mut right = [0f32; 32];
+            let mut right_box = [Aabb::EMPTY; 32];
+            let mut acc = Aabb::EMPTY;
+            let mut cnt = 0usize;
+            for i in (1..self.n).rev() {
+                acc = acc.union(&b.boxes[a][i]);
+                cnt += b.counts[a][i] as usize;
+                right_box[i] = acc;
+                right[i] = if cnt == 0 {
+                    f32::INFINITY
+                } else {
+                    acc.half_area() * packs_for(cnt)
+                };
+            }
+            let mut acc = Aabb::EMPTY;
+            let mut cnt = 0usize;
+            for i in 1..self.n {
+                acc = acc.union(&b.boxes[a][i - 1]);
+                cnt += b.counts[a][i - 1] as usize;
+                if cnt == 0 {
+                    continue;
+                }
+                let cost = acc.half_area() * packs_for(cnt) + right[i];
+                if cost < best.map_or(f32::INFINITY, |s| s.cost) {
+                    best = Some(Split {
+                        axis: a,
+                        bin: i,
+                        cost,
+                        left: acc,
+                        right: right_box[i],
+                    });
+                }
+            }
+        }
+        best
+    }
+}
+
+/// Partitions `refs` in place: those in bins below `s.bin` on `s.axis`
+/// first. Returns the number of those.
+fn partition(refs: &mut [PrimRef], binner: &Binner, s: Split) -> usize {
+    let (mut i, mut j) = (0usize, refs.len());
+    loop {
+        while i < j && binner.bin(&refs[i], s.axis) < s.bin {
+            i += 1;
+        }
+        while i < j && binner.bin(&refs[j - 1], s.axis) >= s.bin {
+            j -= 1;
+        }
+        if i >= j {
+            return i;
+        }
+        refs.swap(i, j - 1);
+        i += 1;
+        j -= 1;
+    }
+}
+
+/// A subtree under construction.
+enum Tmp {
+    /// A leaf over a range of the build's references (start, length).
+    Leaf(usize, usize),
+    /// An inner node: its children's boxes and subtrees.
+    Inner(Vec<(Aabb, Tmp)>),
+}
+
+/// Splits `refs` (box `b`) in two, by binned SAH or, when that is
+/// impossible or `median`, at the middle of the current order. Returns the
+/// size of the left part, the split's SAH cost (infinite for a median
+/// split) and the two parts' boxes.
+///
+/// The bins span the box of the triangles (doubled, as the centroids are),
+/// which holds the centroids: one pass fewer than binning over the
+/// centroids' own box, for bins a little wider where big triangles stick
+/// out.
+fn split_range(refs: &mut [PrimRef], b: &Aabb, median: bool) -> (usize, f32, Aabb, Aabb) {
+    let n = refs.len();
+    if !median {
+        let cb = Aabb {
+            lo: b.lo.map(|x| x + x),
+            hi: b.hi.map(|x| x + x),
+        };
+        let binner = Binner::new(&cb, n);
+        let bins = binner.bins(refs);
+        if let Some(s) = binner.best(&bins) {
+            let k = partition(refs, &binner, s);
+            if k > 0 && k < n {
+                return (k, s.cost, s.left, s.right);
+            }
+        }
+    }
+    let k = n / 2;
+    (k, f32::INFINITY, bounds_of(&refs[..k]), bounds_of(&refs[k..]))
+}
+
+/// Builds the subtree over `refs` (which start at `offset` in the build's
+/// array, box `b`) at node depth `depth`.
+fn build_node(refs: &mut [PrimRef], offset: usize, b: Aabb, depth: usize) -> Tmp {
+    let n = refs.len();
+    let median = depth >= MEDIAN_DEPTH;
+    if n <= 4 {
+        return Tmp::Leaf(offset, n);
+    }
+    if n <= MAX_LEAF && !median {
+        // A leaf unless splitting is cheaper (the split found here is kept:
+        // it is the first split of the node's children below).
+        let split = split_range(refs, &b, false);
+        let leaf_cost = b.half_area() * packs_for(n);
+        let split_cost = TRAVERSAL_COST * b.half_area() + split.1;
+        if !(split_cost < leaf_cost) {
+            return Tmp::Leaf(offset, n);
+        }
+        return build_children(refs, offset, b, depth, Some((split.0, split.2, split.3)));
+    }
+    build_children(refs, offset, b, depth, None)
+}
+
+/// Fills a node with up to four children (splitting the child of largest
+/// area that has more than one pack's triangles, `first` being the first
+/// split if already made) and builds them.
+fn build_children(
+    refs: &mut [PrimRef],
+    offset: usize,
+    b: Aabb,
+    depth: usize,
+    first: Option<(usize, Aabb, Aabb)>,
+) -> Tmp {
+    let n = refs.len();
+    let median = depth >= MEDIAN_DEPTH;
+    // Children as (start, len, box), relative to `refs`, in order.
+    let mut kids: Vec<(usize, usize, Aabb)> = vec![(0, n, b)];
+    let mut pending = first;
+    while kids.len() < 4 {
+        let pick = kids
+            .iter()
+            .enumerate()
+            .filter(|(_, k)| k.1 > 4)
+            .fold(None, |best: Option<(usize, f32)>, (i, k)| {
+                let a = k.2.half_area();
+                match best {
+                    Some((_, ba)) if !(a > ba) => best,
+                    _ => Some((i, a)),
+                }
+            });
+        let Some((i, _)) = pick else {
+            break;
+        };
+        let (s, len, kb) = kids[i];
+        let part = &mut refs[s..s + len];
+        let (k, lb, rb) = match pending.take() {
+            Some(f) => f,
+            None => {
+                let (k, _, lb, rb) = split_range(part, &kb, median);
+                (k, lb, rb)
+            }
+        };
+        kids[i] = (s, k, lb);
+        kids.insert(i + 1, (s + k, len - k, rb));
+    }
+    // Hand each child its own part of `refs`.
+    let mut parts: Vec<(&mut [PrimRef], usize, Aabb)> = Vec::with_capacity(kids.len());
+    let mut rest = refs;
+    for &(_, len, kb) in &kids {
+        let (head, tail) = rest.split_at_mut(len);
+        let start = offset + (n - tail.len() - len);
+        parts.push((head, start, kb));
+        rest = tail;
+    }
+    let built: Vec<(Aabb, Tmp)> = if n >= PARALLEL_MIN {
+        use rayon::prelude::*;
+        parts
+            .into_par_iter()
+            .map(|(p, start, kb)| (kb, build_node(p, start, kb, depth + 1)))
+            .collect()
+    } else {
+        parts
+            .into_iter()
+            .map(|(p, start, kb)| (kb, build_node(p, start, kb, depth + 1)))
+            .collect()
+    };
+    Tmp::Inner(built)
+}
+
+/// Lays `t` out depth first: the node at the end of `nodes`, its inner
+/// children after it, leaves' packs in order.
+fn flatten(t: &Tmp, refs: &[PrimRef], tris: &[Triangle], out: &mut BvhData) -> u32 {
+    match t {
+        Tmp::Leaf(start, len) => {
+            let first = out.packs.len();
+            for chunk in refs[*start..start + len].chunks(4) {
+                let mut p = TriPack {
+                    tri: [BVH_EMPTY; 4],
+                    ..TriPack::default()
+                };
+                for (lane, r) in chunk.iter().enumerate() {
+                    p.tri[lane] = r.tri;
+                    let v = tris[r.tri as usize].v;
+                    for k in 0..3 {
+                        for a in 0..3 {
+                            p.v[k][a][lane] = v[k][a];
+                        }
+                    }
+                }
+                out.packs.push(p);
+            }
+            leaf_ref(first, out.packs.len() - first)
+        }
+        Tmp::Inner(kids) => {
+            let me = out.nodes.len();
+            out.nodes.push(BvhNode {
+                bounds: [
+                    [f32::INFINITY; 4],
+                    [f32::NEG_INFINITY; 4],
+                    [f32::INFINITY; 4],
+                    [f32::NEG_INFINITY; 4],
+                    [f32::INFINITY; 4],
+                    [f32::NEG_INFINITY; 4],
+                ],
+                child: [BVH_EMPTY; 4],
+                reserved: [0; 4],
+            });
+            for (slot, (kb, kt)) in kids.iter().enumerate() {
+                let c = flatten(kt, refs, tris, out);
+                let node = &mut out.nodes[me];
+                for a in 0..3 {
+                    node.bounds[2 * a][slot] = kb.lo[a];
+                    node.bounds[2 * a + 1][slot] = kb.hi[a];
+                }
+                node.child[slot] = c;
+            }
+            me as u32
+        }
+    }
+}
+
+/// Builds the BVH over `tris` (deterministic: same input, same bytes, at
+/// any number of threads; it runs on the current rayon pool). Degenerate
+/// triangles (zero area or a non-finite coordinate: the watertight test
+/// never hits them) are left out; without any other, the BVH is empty.
+pub fn build_bvh(tris: &[Triangle]) -> BvhData {
+    let mut refs: Vec<PrimRef> = {
+        use rayon::prelude::*;
+        tris.par_iter()
+            .enumerate()
+            .filter(|(_, t)| !is_degenerate(t))
+            .map(|(i, t)| {
+                let [a, b, c] = t.v;
+                PrimRef {
+                    lo: std::array::from_fn(|k| a[k].min(b[k]).min(c[k])),
+                    tri: i as u32,
+                    hi: std::array::from_fn(|k| a[k].max(b[k]).max(c[k])),
+                }
+            })
+            .collect()
+    };
+    let mut out = BvhData::default();
+    if refs.is_empty() {
+        return out;
+    }
+    let b = bounds_of(&refs);
+    // The root is always an inner node (a single leaf gets a one-child root).
+    let tree = match build_node(&mut refs, 0, b, 0) {
+        Tmp::Leaf(s, n) => Tmp::Inner(vec![(b, Tmp::Leaf(s, n))]),
+        t => t,
+    };
+    out.nodes.reserve(refs.len() / 6);
+    out.packs.reserve(refs.len() / 3);
+    flatten(&tree, &refs, tris, &mut out);
+    out
 }
 
 #[cfg(test)]
@@ -711,7 +1465,6 @@ mod tests {
     use crate::ray::{intersect_triangle, offset_ray_origin};
     use crate::sampling::Rng;
     use crate::test_draws::Draws;
-    use glam::DVec3;
 
     fn to_tri(a: Vec3, b: Vec3, c: Vec3) -> Triangle {
         Triangle {
@@ -835,7 +1588,7 @@ mod tests {
     }
 
     fn tracer<'a>(data: &'a BvhData, tris: &'a [Triangle]) -> Tracer<'a> {
-        match Tracer::new(&data.nodes, &data.prim_indices, tris) {
+        match Tracer::new(&data.nodes, &data.packs, tris) {
             Ok(t) => t,
             Err(e) => panic!("valid BVH rejected: {e}"),
         }
@@ -1304,58 +2057,65 @@ mod tests {
         assert!(agree_hit > 5000);
     }
 
-    /// Every quantised child box, grown by the node test's margin, contains
-    /// the exact bounds of everything below it (checked in f64).
-    #[test]
-    fn quantised_boxes_are_conservative() {
-        fn check(
-            nodes: &[CwBvhNode],
-            prims: &[u32],
-            tris: &[Triangle],
-            i: usize,
-        ) -> (DVec3, DVec3) {
-            let n = &nodes[i];
-            let p = n.p.as_dvec3();
-            let e = n.compute_extent().as_dvec3();
-            let m = BUILD_MARGIN_CELLS as f64;
-            let mut all = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-            for s in 0..8 {
-                if n.child_meta[s] == 0 {
-                    continue;
-                }
-                let (lo, hi) = if n.imask & (1 << s) != 0 {
-                    check(nodes, prims, tris, n.child_node_index(s) as usize)
-                } else {
-                    let (first, count) = n.child_primitives(s);
-                    let mut b = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-                    for k in first..first + count {
-                        for v in tris[prims[k as usize] as usize].v {
-                            let v = Vec3::from(v).as_dvec3();
-                            b = (b.0.min(v), b.1.max(v));
+    /// Every child box contains, exactly (`f32` comparisons), the boxes of
+    /// everything below it; every non-degenerate triangle sits in exactly
+    /// one pack lane; the depth is within the traversal's bound.
+    fn check_structure(data: &BvhData, tris: &[Triangle]) {
+        fn walk(
+            data: &BvhData,
+            c: u32,
+            depth: usize,
+            seen: &mut [u32],
+            max_depth: &mut usize,
+        ) -> ([f32; 3], [f32; 3]) {
+            let mut lo = [f32::INFINITY; 3];
+            let mut hi = [f32::NEG_INFINITY; 3];
+            if c & BVH_LEAF != 0 {
+                let (first, n) = leaf_packs(c);
+                for p in &data.packs[first..first + n] {
+                    for lane in 0..4 {
+                        if p.tri[lane] == BVH_EMPTY {
+                            continue;
+                        }
+                        seen[p.tri[lane] as usize] += 1;
+                        for v in lane_vertices(p, lane) {
+                            for a in 0..3 {
+                                lo[a] = lo[a].min(v[a]);
+                                hi[a] = hi[a].max(v[a]);
+                            }
                         }
                     }
-                    b
-                };
-                let qlo = DVec3::new(
-                    n.child_min_x[s] as f64,
-                    n.child_min_y[s] as f64,
-                    n.child_min_z[s] as f64,
-                );
-                let qhi = DVec3::new(
-                    n.child_max_x[s] as f64,
-                    n.child_max_y[s] as f64,
-                    n.child_max_z[s] as f64,
-                );
-                let blo = p + (qlo - m) * e;
-                let bhi = p + (qhi + m) * e;
-                assert!(
-                    blo.cmple(lo).all() && bhi.cmpge(hi).all(),
-                    "node {i} slot {s}: box {blo}..{bhi} vs {lo}..{hi}"
-                );
-                all = (all.0.min(lo), all.1.max(hi));
+                }
+                return (lo, hi);
             }
-            all
+            *max_depth = (*max_depth).max(depth);
+            let node = &data.nodes[c as usize];
+            for s in 0..4 {
+                if node.child[s] == BVH_EMPTY {
+                    continue;
+                }
+                let (l, h) = walk(data, node.child[s], depth + 1, seen, max_depth);
+                for a in 0..3 {
+                    assert!(node.bounds[2 * a][s] <= l[a] && node.bounds[2 * a + 1][s] >= h[a]);
+                    lo[a] = lo[a].min(l[a]);
+                    hi[a] = hi[a].max(h[a]);
+                }
+            }
+            (lo, hi)
         }
+        let mut seen = vec![0u32; tris.len()];
+        let mut max_depth = 0;
+        if !data.nodes.is_empty() {
+            walk(data, 0, 0, &mut seen, &mut max_depth);
+        }
+        for (i, t) in tris.iter().enumerate() {
+            assert_eq!(seen[i], u32::from(!is_degenerate(t)), "triangle {i}");
+        }
+        assert!(max_depth <= MAX_DEPTH, "depth {max_depth}");
+    }
+
+    #[test]
+    fn boxes_hold_their_subtrees() {
         let mut sets = Vec::new();
         for (scale, offset) in sweep_configs() {
             sets.push(transform(&room().0, scale, offset));
@@ -1364,50 +2124,185 @@ mod tests {
         sets.push(mesh_tris(&verts, &faces));
         for tris in sets {
             let data = build_bvh(&tris);
-            check(&data.nodes, &data.prim_indices, &tris, 0);
-            // obvhs's own validation, too.
-            let aabbs: Vec<Aabb> = tris
-                .iter()
-                .map(|t| Aabb::from_points(&t.v.map(Vec3A::from)))
-                .collect();
-            let cw = obvhs::cwbvh::CwBvh {
-                nodes: data.nodes.clone(),
-                primitive_indices: data.prim_indices.clone(),
-                total_aabb: Aabb::empty(),
-                exact_node_aabbs: None,
-                uses_spatial_splits: false,
+            check_structure(&data, &tris);
+        }
+    }
+
+    /// Input that defeats the SAH (triangles at geometrically shrinking
+    /// distances, identical triangles) still gives a tree within the depth
+    /// bound and brute-force answers (ties toward the lower index).
+    #[test]
+    fn pathological_input() {
+        let mut geo = Vec::new();
+        let mut x = 1.0f32;
+        for _ in 0..120 {
+            geo.push(to_tri(
+                Vec3::new(x, 0.0, 0.0),
+                Vec3::new(x, 1.0, 0.0),
+                Vec3::new(x, 0.0, 1.0),
+            ));
+            x *= 0.5;
+        }
+        let same = vec![to_tri(Vec3::ZERO, Vec3::X, Vec3::Y); 5000];
+        let mut rng = Rng::new(31, 0, 0);
+        for tris in [geo, same] {
+            let data = build_bvh(&tris);
+            check_structure(&data, &tris);
+            let tr = tracer(&data, &tris);
+            for _ in 0..2000 {
+                let o = rng.vec(-1.0, 2.0);
+                let d = rng.vec(-1.0, 1.0) - o * rng.next_f32();
+                let b = brute_closest(&tris, o, d, f32::INFINITY);
+                let h = tr.closest_hit(o, d, f32::INFINITY);
+                assert_eq!(
+                    h.map(|h| (h.point.triangle, h.t.to_bits())),
+                    b.map(|(i, b)| (i, b.t.to_bits()))
+                );
+                assert_eq!(tr.occluded(o, d, f32::INFINITY), b.is_some());
+            }
+        }
+    }
+
+    /// Directions whose components are huge, tiny, subnormal or zero (the
+    /// box test's margin is relative; where `1/d` is not a normal number it
+    /// tests every box as hit) give the brute-force answers.
+    #[test]
+    fn extreme_directions_match_brute_force() {
+        let (unit, _) = room();
+        let (verts, faces) = jittered_sphere(2, 4, 0.2, Vec3::splat(0.5));
+        let mut tris = unit;
+        tris.extend(mesh_tris(&verts, &faces));
+        let data = build_bvh(&tris);
+        let tr = tracer(&data, &tris);
+        let mut rng = Rng::new(12, 0, 0);
+        let mut hits = 0;
+        for i in 0..20_000 {
+            let o = rng.vec(0.05, 0.95);
+            let mut d = rng.dir();
+            let scale = [1e-38f32, 1e-30, 1.0, 1e20, 1e36, 3e38][i % 6];
+            d *= scale;
+            for k in 0..3 {
+                match rng.next_u64() % 6 {
+                    0 => d[k] = 0.0,
+                    1 => d[k] = -0.0,
+                    2 => d[k] *= 1e-40,
+                    _ => {}
+                }
+            }
+            if !d.is_finite() {
+                continue;
+            }
+            let t_max = if i % 2 == 0 {
+                f32::INFINITY
+            } else {
+                rng.range(0.0, 2.0) / scale
             };
-            let res = cw.validate(&aabbs, false);
-            assert!((res.max_depth as usize) <= MAX_DEPTH);
+            let b = brute_closest(&tris, o, d, t_max);
+            let h = tr.closest_hit(o, d, t_max);
+            assert_eq!(
+                h.map(|h| (h.point.triangle, h.t.to_bits())),
+                b.map(|(i, b)| (i, b.t.to_bits())),
+                "ray {i}: o {o} d {d} t_max {t_max}"
+            );
+            assert_eq!(tr.occluded(o, d, t_max), b.is_some(), "ray {i}");
+            hits += usize::from(b.is_some());
+        }
+        assert!(hits > 5000, "{hits}");
+    }
+
+    #[test]
+    fn triangles_near_segment_match_brute_force() {
+        let mut rng = Rng::new(5, 0, 0);
+        let mut tris = Vec::new();
+        for _ in 0..3000 {
+            let c = rng.vec(0.0, 10.0);
+            tris.push(to_tri(c, c + rng.vec(0.0, 0.4), c + rng.vec(0.0, 0.4)));
+        }
+        // Degenerate triangles are in no pack and never near anything.
+        tris.push(to_tri(Vec3::splat(5.0), Vec3::splat(5.0), Vec3::splat(5.0)));
+        let data = build_bvh(&tris);
+        let tr = tracer(&data, &tris);
+        let (mut out, mut stack) = (Vec::new(), Vec::new());
+        for i in 0..600 {
+            let a = rng.vec(0.0, 10.0);
+            let b = if i % 5 == 0 {
+                // Axis-parallel and point segments.
+                let mut b = a;
+                b[i % 3] += rng.range(-3.0, 3.0) * (i % 2) as f32;
+                b
+            } else {
+                rng.vec(0.0, 10.0)
+            };
+            let r = rng.next_f32() * 0.5;
+            assert!(tr.triangles_near_segment(a, b, r, usize::MAX, &mut out, &mut stack));
+            out.sort();
+            let seg = Segment3::new(a, b);
+            let rv = Vec3::splat(r);
+            let brute: Vec<u32> = (0..tris.len() as u32)
+                .filter(|&i| {
+                    let t = &tris[i as usize];
+                    let v = t.v.map(Vec3::from);
+                    !is_degenerate(t)
+                        && seg.meets_box(
+                            v[0].min(v[1]).min(v[2]) - rv,
+                            v[0].max(v[1]).max(v[2]) + rv,
+                        )
+                })
+                .collect();
+            assert_eq!(out, brute, "segment {i}");
+            // The limit.
+            if brute.len() > 3 {
+                assert!(!tr.triangles_near_segment(a, b, r, 3, &mut out, &mut stack));
+                assert!(out.len() == 4);
+            }
         }
     }
 
     #[test]
     fn build_is_deterministic_and_handles_edge_cases() {
-        let (unit, _) = room();
-        let a = build_bvh(&unit);
-        let b = build_bvh(&unit);
+        // Same bytes at 1 and 2 threads, on a mesh big enough to be built in
+        // parallel.
+        let (verts, faces) = jittered_sphere(6, 3, 1.0, Vec3::ZERO);
+        let big = mesh_tris(&verts, &faces);
+        assert!(big.len() > 16 * PARALLEL_MIN);
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| build_bvh(&big))
+        };
+        let a = on(1);
+        let b = on(2);
         assert_eq!(
             bytemuck::cast_slice::<_, u8>(&a.nodes),
             bytemuck::cast_slice::<_, u8>(&b.nodes)
         );
-        assert_eq!(a.prim_indices, b.prim_indices);
-
-        // Empty.
-        let empty = build_bvh(&[]);
-        assert!(empty.nodes.is_empty() && empty.prim_indices.is_empty());
-        let tr = tracer(&empty, &[]);
-        assert!(tr.closest_hit(Vec3::ZERO, Vec3::X, f32::INFINITY).is_none());
-        assert!(!tr.occluded(Vec3::ZERO, Vec3::X, f32::INFINITY));
-        let mut out = vec![];
-        tr.all_hits(
-            Vec3::ZERO,
-            Vec3::X,
-            f32::NEG_INFINITY,
-            f32::INFINITY,
-            &mut out,
+        assert_eq!(
+            bytemuck::cast_slice::<_, u8>(&a.packs),
+            bytemuck::cast_slice::<_, u8>(&b.packs)
         );
-        assert!(out.is_empty());
+        check_structure(&a, &big);
+
+        // Empty, and only degenerate triangles.
+        let deg = to_tri(Vec3::ZERO, Vec3::X, Vec3::X * 2.0);
+        let bad = to_tri(Vec3::new(f32::NAN, 0.0, 0.0), Vec3::X, Vec3::Y);
+        let mut out = vec![];
+        for tris in [vec![], vec![deg, bad]] {
+            let empty = build_bvh(&tris);
+            assert!(empty.nodes.is_empty() && empty.packs.is_empty());
+            let tr = tracer(&empty, &tris);
+            assert!(tr.closest_hit(Vec3::ZERO, Vec3::X, f32::INFINITY).is_none());
+            assert!(!tr.occluded(Vec3::ZERO, Vec3::X, f32::INFINITY));
+            tr.all_hits(
+                Vec3::ZERO,
+                Vec3::X,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                &mut out,
+            );
+            assert!(out.is_empty());
+        }
 
         // One and two triangles; a non-finite and a degenerate one.
         let t0 = to_tri(Vec3::ZERO, Vec3::X, Vec3::Y);
@@ -1416,10 +2311,9 @@ mod tests {
             Vec3::new(1.0, 0.0, 1.0),
             Vec3::new(0.0, 1.0, 1.0),
         );
-        let bad = to_tri(Vec3::new(f32::NAN, 0.0, 0.0), Vec3::X, Vec3::Y);
-        let deg = to_tri(Vec3::ZERO, Vec3::X, Vec3::X * 2.0);
         for tris in [vec![t0], vec![t0, t1], vec![bad, t0, deg, t1]] {
             let data = build_bvh(&tris);
+            check_structure(&data, &tris);
             let tr = tracer(&data, &tris);
             let o = Vec3::new(0.2, 0.2, 5.0);
             let h = tr.closest_hit(o, -Vec3::Z, f32::INFINITY).expect("hit");
@@ -1488,91 +2382,94 @@ mod tests {
         let inner = data
             .nodes
             .iter()
-            .position(|n| n.imask != 0)
+            .position(|n| n.child.iter().any(|&c| c & BVH_LEAF == 0))
             .expect("an inner node");
+        let islot = data.nodes[inner]
+            .child
+            .iter()
+            .position(|&c| c & BVH_LEAF == 0)
+            .unwrap();
         let leafy = data
             .nodes
             .iter()
-            .position(|n| {
-                n.child_meta
-                    .iter()
-                    .zip(0..)
-                    .any(|(&m, s)| m != 0 && n.imask & (1 << s) == 0)
-            })
+            .position(|n| n.child.iter().any(|&c| c != BVH_EMPTY && c & BVH_LEAF != 0))
             .expect("a node with a leaf");
+        let lslot = data.nodes[leafy]
+            .child
+            .iter()
+            .position(|&c| c != BVH_EMPTY && c & BVH_LEAF != 0)
+            .unwrap();
         let n = data.nodes.len();
-        type Corrupt = Box<dyn Fn(&mut Vec<CwBvhNode>, &mut Vec<u32>)>;
+        let np = data.packs.len();
+        type Corrupt = Box<dyn Fn(&mut Vec<BvhNode>, &mut Vec<TriPack>)>;
         let cases: Vec<(Corrupt, &str)> = vec![
             (
-                Box::new(move |nodes, _| nodes[inner].child_base_idx = 99_999),
+                Box::new(move |nodes, _| nodes[inner].child[islot] = 99_999),
                 "out of range",
             ),
             (
-                Box::new(move |nodes, _| nodes[inner].child_base_idx = n as u32 - 1),
+                Box::new(move |nodes, _| nodes[inner].child[islot] = n as u32),
                 "out of range",
             ),
             (
-                Box::new(move |nodes, _| nodes[inner].child_base_idx = inner as u32),
+                Box::new(move |nodes, _| nodes[inner].child[islot] = inner as u32),
                 "does not come after",
             ),
             (
-                Box::new(move |nodes, _| nodes[inner].child_base_idx = 0),
+                Box::new(move |nodes, _| nodes[inner].child[islot] = 0),
                 "does not come after",
-            ),
-            (
-                Box::new(move |nodes, _| nodes[leafy].primitive_base_idx = u32::MAX - 3),
-                "past the",
-            ),
-            (
-                Box::new(move |_, prims| prims[3] = 1_000_000),
-                "refers to triangle",
-            ),
-            (
-                Box::new(move |_, prims| prims.truncate(5)),
-                "primitive indices but",
-            ),
-            (
-                Box::new(move |nodes, _| nodes[inner].e[1] = 0),
-                "scale exponent",
-            ),
-            (
-                Box::new(move |nodes, _| nodes[inner].e[2] = 255),
-                "scale exponent",
-            ),
-            (
-                Box::new(move |nodes, _| nodes[inner].p.x = f32::NAN),
-                "non-finite origin",
-            ),
-            (
-                Box::new(move |nodes, _| nodes[inner].imask ^= 0xff),
-                "metadata",
-            ),
-            (
-                Box::new(move |nodes, _| nodes[leafy].child_meta = [0xff; 8]),
-                "metadata",
             ),
             (
                 Box::new(move |nodes, _| {
-                    let c = nodes[0].child_base_idx;
-                    let k = nodes
-                        .iter()
-                        .position(|x| x.imask != 0 && x.child_base_idx > c + 8)
-                        .unwrap_or(0);
-                    if k != 0 {
-                        nodes[k].child_base_idx = nodes[0].child_base_idx;
-                    } else {
-                        nodes.clear();
-                    }
+                    nodes[leafy].child[lslot] = BVH_LEAF | (MAX_PACKS as u32 - 2)
                 }),
-                "",
+                "past the",
+            ),
+            (
+                Box::new(move |nodes, _| nodes[leafy].child[lslot] = leaf_ref(np - 1, 2)),
+                "past the",
+            ),
+            (
+                Box::new(move |_, packs| packs[3].tri[0] = 1_000_000),
+                "refers to triangle",
+            ),
+            (
+                Box::new(move |_, packs| packs[2].tri[0] ^= 1),
+                "does not hold triangle",
+            ),
+            (
+                Box::new(move |_, packs| packs[1].v[1][2][0] += 0.25),
+                "does not hold triangle",
+            ),
+            (
+                Box::new(move |nodes, _| {
+                    // Two parents for one node.
+                    let k = (1..nodes.len())
+                        .find(|&k| nodes[k].child.iter().any(|&c| c & BVH_LEAF == 0))
+                        .unwrap();
+                    let c = nodes[k]
+                        .child
+                        .iter()
+                        .position(|&c| c & BVH_LEAF == 0)
+                        .unwrap();
+                    let target = nodes[k].child[c];
+                    let s = nodes[0]
+                        .child
+                        .iter()
+                        .position(|&c| c & BVH_LEAF == 0)
+                        .unwrap();
+                    nodes[0].child[s] = target;
+                }),
+                "more than one node",
             ),
             (Box::new(move |nodes, _| nodes.clear()), "no nodes"),
+            (Box::new(move |_, packs| packs.clear()), "no triangle packs"),
         ];
         for (k, (corrupt, msg)) in cases.iter().enumerate() {
             let mut nodes = data.nodes.clone();
-            let mut prims = data.prim_indices.clone();
-            corrupt(&mut nodes, &mut prims);
-            match Tracer::new(&nodes, &prims, &tris) {
+            let mut packs = data.packs.clone();
+            corrupt(&mut nodes, &mut packs);
+            match Tracer::new(&nodes, &packs, &tris) {
                 Ok(_) => panic!("case {k}: corrupted arrays accepted"),
                 Err(e) => {
                     let s = e.to_string();
@@ -1580,21 +2477,38 @@ mod tests {
                 }
             }
         }
-        // Random byte flips: either rejected, or queries neither panic nor
-        // loop and return finite hits.
+        // A chain deeper than the traversal stack allows.
+        let leaf = leaf_ref(0, 1);
+        let mut chain: Vec<BvhNode> = (0..MAX_DEPTH + 2)
+            .map(|i| BvhNode {
+                bounds: [[0.0; 4]; 6],
+                child: [i as u32 + 1, leaf, BVH_EMPTY, BVH_EMPTY],
+                reserved: [0; 4],
+            })
+            .collect();
+        chain.last_mut().unwrap().child[0] = BVH_EMPTY;
+        let e = Tracer::new(&chain, &data.packs, &tris).unwrap_err();
+        assert!(e.to_string().contains("deeper than"), "{e}");
+        chain.truncate(MAX_DEPTH + 1);
+        chain.last_mut().unwrap().child[0] = BVH_EMPTY;
+        assert!(Tracer::new(&chain, &data.packs, &tris).is_ok());
+
+        // Random byte flips in the nodes: either rejected, or queries
+        // neither panic nor loop and return finite hits.
         let mut rng = Rng::new(99, 0, 0);
         let mut accepted = 0;
         for _ in 0..3000 {
             let mut nodes = data.nodes.clone();
-            let prims = data.prim_indices.clone();
+            let packs = data.packs.clone();
             let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut nodes);
             for _ in 0..1 + rng.next_u64() % 3 {
                 let at = (rng.next_u64() % bytes.len() as u64) as usize;
                 bytes[at] ^= 1 << (rng.next_u64() % 8);
             }
-            if let Ok(tr) = Tracer::new(&nodes, &prims, &tris) {
+            if let Ok(tr) = Tracer::new(&nodes, &packs, &tris) {
                 accepted += 1;
                 let mut out = Vec::new();
+                let mut stack = Vec::new();
                 for _ in 0..20 {
                     let o = rng.vec(-0.5, 1.5);
                     let d = rng.dir();
@@ -1602,7 +2516,8 @@ mod tests {
                         assert!(h.t.is_finite() && h.point.p.is_finite());
                     }
                     tr.occluded(o, d, 1.0);
-                    tr.all_hits(o, d, f32::NEG_INFINITY, f32::INFINITY, &mut out);
+                    tr.all_hits(o, d, f32::NEG_INFINITY, f32::INFINITY, &mut Vec::new());
+                    tr.triangles_near_segment(o, o + d, 0.1, 100, &mut out, &mut stack);
                 }
             }
         }

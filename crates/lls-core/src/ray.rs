@@ -72,21 +72,21 @@ fn gamma64(n: i32) -> f64 {
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct RayPre {
     /// Ray origin, permuted so that the dominant axis of `d` is last.
-    ox: f64,
-    oy: f64,
-    oz: f64,
+    pub(crate) ox: f64,
+    pub(crate) oy: f64,
+    pub(crate) oz: f64,
     /// Index of the dominant axis of `d` (the new z axis) and the other two.
-    kx: usize,
-    ky: usize,
-    kz: usize,
+    pub(crate) kx: usize,
+    pub(crate) ky: usize,
+    pub(crate) kz: usize,
     /// Shear constants: `-d[kx]/d[kz]`, `-d[ky]/d[kz]`, `1/d[kz]`.
-    sx: f64,
-    sy: f64,
-    sz: f64,
+    pub(crate) sx: f64,
+    pub(crate) sy: f64,
+    pub(crate) sz: f64,
     /// The same origin and shear in `f32`, for the edge test.
-    o32: [f32; 3],
-    sx32: f32,
-    sy32: f32,
+    pub(crate) o32: [f32; 3],
+    pub(crate) sx32: f32,
+    pub(crate) sy32: f32,
 }
 
 impl RayPre {
@@ -147,30 +147,49 @@ impl RayPre {
 /// what an `f32` origin can resolve.
 #[inline(always)]
 pub(crate) fn intersect_pre(tri: &Triangle, r: &RayPre, t_max: f32) -> Option<TriHit> {
-    let [v0, v1, v2] = tri.v;
-    let (kx, ky, kz) = (r.kx, r.ky, r.kz);
-    {
-        // Translate to the ray origin, permute so that the dominant
-        // direction axis is z, and shear so that the direction becomes +z.
-        let [ox, oy, oz] = r.o32;
-        let (q0z, q1z, q2z) = (v0[kz] - oz, v1[kz] - oz, v2[kz] - oz);
-        let q0x = (v0[kx] - ox) + r.sx32 * q0z;
-        let q0y = (v0[ky] - oy) + r.sy32 * q0z;
-        let q1x = (v1[kx] - ox) + r.sx32 * q1z;
-        let q1y = (v1[ky] - oy) + r.sy32 * q1z;
-        let q2x = (v2[kx] - ox) + r.sx32 * q2z;
-        let q2y = (v2[ky] - oy) + r.sy32 * q2z;
-        let e0 = q1x * q2y - q1y * q2x;
-        let e1 = q2x * q0y - q2y * q0x;
-        let e2 = q0x * q1y - q0y * q1x;
-        if (e0 < 0.0 || e1 < 0.0 || e2 < 0.0) && (e0 > 0.0 || e1 > 0.0 || e2 > 0.0) {
-            return None;
-        }
-        if e0 + e1 + e2 == 0.0 {
-            return None;
-        }
+    if !edge_test_f32(&tri.v, r) {
+        return None;
     }
+    // A zero-area triangle has no normal; pbrt rejects it up front. Doing
+    // it only for candidate hits keeps the common path lean; the result
+    // depends on the triangle alone, so it does not break watertightness.
+    intersect_candidate(&tri.v, r, t_max).filter(|_| !is_degenerate(tri))
+}
 
+/// The `f32` edge test of [`intersect_pre`]: false when the ray certainly
+/// misses (the edge functions have mixed signs, or all are zero). The
+/// BVH's four-wide version (`crate::bvh`) computes the same operations lane
+/// by lane and must stay in step with this one.
+#[inline(always)]
+pub(crate) fn edge_test_f32(v: &[[f32; 3]; 3], r: &RayPre) -> bool {
+    let [v0, v1, v2] = *v;
+    let (kx, ky, kz) = (r.kx, r.ky, r.kz);
+    // Translate to the ray origin, permute so that the dominant
+    // direction axis is z, and shear so that the direction becomes +z.
+    let [ox, oy, oz] = r.o32;
+    let (q0z, q1z, q2z) = (v0[kz] - oz, v1[kz] - oz, v2[kz] - oz);
+    let q0x = (v0[kx] - ox) + r.sx32 * q0z;
+    let q0y = (v0[ky] - oy) + r.sy32 * q0z;
+    let q1x = (v1[kx] - ox) + r.sx32 * q1z;
+    let q1y = (v1[ky] - oy) + r.sy32 * q1z;
+    let q2x = (v2[kx] - ox) + r.sx32 * q2z;
+    let q2y = (v2[ky] - oy) + r.sy32 * q2z;
+    let e0 = q1x * q2y - q1y * q2x;
+    let e1 = q2x * q0y - q2y * q0x;
+    let e2 = q0x * q1y - q0y * q1x;
+    if (e0 < 0.0 || e1 < 0.0 || e2 < 0.0) && (e0 > 0.0 || e1 > 0.0 || e2 > 0.0) {
+        return false;
+    }
+    e0 + e1 + e2 != 0.0
+}
+
+/// The `f64` part of [`intersect_pre`] for a triangle that passed
+/// [`edge_test_f32`] and is not degenerate (the caller checks both; the BVH
+/// stores only non-degenerate triangles).
+#[inline(always)]
+pub(crate) fn intersect_candidate(v: &[[f32; 3]; 3], r: &RayPre, t_max: f32) -> Option<TriHit> {
+    let [v0, v1, v2] = *v;
+    let (kx, ky, kz) = (r.kx, r.ky, r.kz);
     // The candidate, again in f64.
     let p0z = v0[kz] as f64 - r.oz;
     let p1z = v1[kz] as f64 - r.oz;
@@ -245,12 +264,6 @@ pub(crate) fn intersect_pre(tri: &Triangle, r: &RayPre, t_max: f32) -> Option<Tr
     if !(b0.is_finite() && b1.is_finite() && b2.is_finite()) {
         return None;
     }
-    // A zero-area triangle has no normal; pbrt rejects it up front. Doing
-    // it only for candidate hits keeps the common path lean; the result
-    // depends on the triangle alone, so it does not break watertightness.
-    if is_degenerate(tri) {
-        return None;
-    }
     Some(TriHit { t: t32, b0, b1, b2 })
 }
 
@@ -294,7 +307,7 @@ fn normal_f64(tri: &Triangle) -> DVec3 {
 /// Is the triangle of zero area (or non-finite)? Agrees exactly with
 /// [`geometric_normal_f64`] returning `None`.
 #[inline(always)]
-fn is_degenerate(tri: &Triangle) -> bool {
+pub(crate) fn is_degenerate(tri: &Triangle) -> bool {
     let l2 = normal_f64(tri).length_squared();
     !(l2 > 0.0 && l2.is_finite())
 }

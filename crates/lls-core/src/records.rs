@@ -138,6 +138,47 @@ pub struct CellEntry {
     pub value: f32,
 }
 
+/// Child reference of a [`BvhNode`] slot that holds nothing (its box is
+/// empty: minimum `+inf`, maximum `-inf`).
+pub const BVH_EMPTY: u32 = u32::MAX;
+/// Flag of a [`BvhNode`] child reference that is a leaf. A leaf reference is
+/// `BVH_LEAF | (packs - 1) << 28 | first`: the leaf's triangles are the
+/// `packs` (1 to 8) consecutive [`TriPack`]s from index `first` (below
+/// `2^28`). A reference without the flag is the index of an inner node,
+/// which comes after its parent in the node array.
+pub const BVH_LEAF: u32 = 1 << 31;
+
+/// One node of the 4-wide BVH: the boxes of its four children in
+/// structure-of-arrays form (so one ray is tested against all four with
+/// four-lane arithmetic) and the children's references. Node 0 is the root.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct BvhNode {
+    /// The children's boxes: `bounds[2a]` holds the four minima on axis `a`
+    /// (0 = x, 1 = y, 2 = z), `bounds[2a + 1]` the four maxima; exact `f32`
+    /// bounds of the triangles below (no rounding). An empty slot has
+    /// minima `+inf` and maxima `-inf`.
+    pub bounds: [[f32; 4]; 6],
+    /// Per slot: an inner node index, a leaf reference (see [`BVH_LEAF`]) or
+    /// [`BVH_EMPTY`]. Used slots come first.
+    pub child: [u32; 4],
+    /// Zero (pads the node to two 64-byte cache lines).
+    pub reserved: [u32; 4],
+}
+
+/// Up to four triangles of one BVH leaf, stored for the four-lane
+/// watertight test: `v[k][a][lane]` is coordinate `a` of vertex `k` of the
+/// lane's triangle, bit-identical to `triangles[tri[lane]].v[k][a]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct TriPack {
+    /// Vertices, structure of arrays (unused lanes: zeros).
+    pub v: [[[f32; 4]; 3]; 3],
+    /// Triangle index of each lane, or [`BVH_EMPTY`] for an unused lane
+    /// (unused lanes come last).
+    pub tri: [u32; 4],
+}
+
 const _: () = {
     assert!(size_of::<Triangle>() == 36);
     assert!(size_of::<Material>() == 24);
@@ -147,4 +188,6 @@ const _: () = {
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<CellInfo>() == 24);
     assert!(size_of::<CellEntry>() == 8);
+    assert!(size_of::<BvhNode>() == 128);
+    assert!(size_of::<TriPack>() == 160);
 };
