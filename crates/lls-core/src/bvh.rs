@@ -137,6 +137,7 @@ impl F4 {
     }
 }
 
+
 // ---------------------------------------------------------------------------
 // Node test.
 
@@ -212,25 +213,33 @@ fn node_limit(t_max: f32) -> F4 {
     F4::splat(t_max * FAR_SCALE)
 }
 
-/// Tests `r` against the four child boxes of `n` for `t` in
+/// Tests `r` against the eight child boxes of `n` for `t` in
 /// `[0, limit]` (`limit` from [`node_limit`]): the hit mask (bit `i` for
-/// slot `i`) and the entry distances.
+/// slot `i`) and the entry distances, as two four-lane halves.
 #[inline(always)]
-fn intersect_node(n: &BvhNode, r: &NodeRay, limit: F4) -> (u32, F4) {
-    let b = |k: usize| F4(n.bounds[k]);
+fn intersect_node(n: &BvhNode, r: &NodeRay, limit: F4) -> (u32, [F4; 2]) {
     let [nx, ny, nz] = r.neg;
-    // The NaN of a zero direction component against a plane through the
-    // origin must be ignored: each distance is the first operand of its
-    // max/min, so a NaN yields the accumulated value.
-    let tnz = b(4 + (nz & 1)).sub(r.o[2]).mul(r.inv_near[2]);
-    let tny = b(2 + (ny & 1)).sub(r.o[1]).mul(r.inv_near[1]);
-    let tnx = b(nx & 1).sub(r.o[0]).mul(r.inv_near[0]);
-    let tfz = b(5 - (nz & 1)).sub(r.o[2]).mul(r.inv_far[2]);
-    let tfy = b(3 - (ny & 1)).sub(r.o[1]).mul(r.inv_far[1]);
-    let tfx = b(1 - (nx & 1)).sub(r.o[0]).mul(r.inv_far[0]);
-    let tn = tnx.max(tny.max(tnz.max(F4::splat(0.0))));
-    let tf = tfx.min(tfy.min(tfz.min(limit)));
-    (tn.le_mask(tf.add(F4::splat(TINY))), tn)
+    let half = |h: usize| {
+        let b = |k: usize| {
+            let x: [[f32; 4]; 2] = bytemuck::cast(n.bounds[k]);
+            F4(x[h & 1])
+        };
+        // The NaN of a zero direction component against a plane through the
+        // origin must be ignored: each distance is the first operand of its
+        // max/min, so a NaN yields the accumulated value.
+        let tnz = b(4 + (nz & 1)).sub(r.o[2]).mul(r.inv_near[2]);
+        let tny = b(2 + (ny & 1)).sub(r.o[1]).mul(r.inv_near[1]);
+        let tnx = b(nx & 1).sub(r.o[0]).mul(r.inv_near[0]);
+        let tfz = b(5 - (nz & 1)).sub(r.o[2]).mul(r.inv_far[2]);
+        let tfy = b(3 - (ny & 1)).sub(r.o[1]).mul(r.inv_far[1]);
+        let tfx = b(1 - (nx & 1)).sub(r.o[0]).mul(r.inv_far[0]);
+        let tn = tnx.max(tny.max(tnz.max(F4::splat(0.0))));
+        let tf = tfx.min(tfy.min(tfz.min(limit)));
+        (tn.le_mask(tf.add(F4::splat(TINY))), tn)
+    };
+    let (m0, t0) = half(0);
+    let (m1, t1) = half(1);
+    (m0 | m1 << 4, [t0, t1])
 }
 
 // ---------------------------------------------------------------------------
@@ -266,16 +275,17 @@ impl TriRay {
 #[inline(always)]
 fn edge_test4(p: &TriPack, r: &TriRay) -> u32 {
     let [ox, oy, oz] = r.o;
-    let q = |k: usize| {
-        let v = &p.v[k];
-        let qz = F4(v[r.kz]).sub(oz);
-        let qx = F4(v[r.kx]).sub(ox).add(r.sx.mul(qz));
-        let qy = F4(v[r.ky]).sub(oy).add(r.sy.mul(qz));
-        (qx, qy)
-    };
-    let (q0x, q0y) = q(0);
-    let (q1x, q1y) = q(1);
-    let (q2x, q2y) = q(2);
+    let (v0, v1, v2) = (&p.v[0], &p.v[1], &p.v[2]);
+    let (kx, ky, kz) = (r.kx, r.ky, r.kz);
+    let q0z = F4(v0[kz]).sub(oz);
+    let q1z = F4(v1[kz]).sub(oz);
+    let q2z = F4(v2[kz]).sub(oz);
+    let q0x = F4(v0[kx]).sub(ox).add(r.sx.mul(q0z));
+    let q0y = F4(v0[ky]).sub(oy).add(r.sy.mul(q0z));
+    let q1x = F4(v1[kx]).sub(ox).add(r.sx.mul(q1z));
+    let q1y = F4(v1[ky]).sub(oy).add(r.sy.mul(q1z));
+    let q2x = F4(v2[kx]).sub(ox).add(r.sx.mul(q2z));
+    let q2y = F4(v2[ky]).sub(oy).add(r.sy.mul(q2z));
     let e0 = q1x.mul(q2y).sub(q1y.mul(q2x));
     let e1 = q2x.mul(q0y).sub(q2y.mul(q0x));
     let e2 = q0x.mul(q1y).sub(q0y.mul(q1x));
@@ -396,10 +406,10 @@ pub enum BvhError {
 }
 
 /// Deepest inner-node level accepted (the root is level 0).
-const MAX_DEPTH: usize = 48;
-/// Capacity of the traversal stacks: a visit pushes at most three of a
-/// node's four children, once per level of the current path.
-const STACK_SIZE: usize = 3 * MAX_DEPTH + 4;
+const MAX_DEPTH: usize = 40;
+/// Capacity of the traversal stacks: a visit pushes at most seven of a
+/// node's eight children, once per level of the current path.
+const STACK_SIZE: usize = 7 * MAX_DEPTH + 8;
 
 /// Marks a node not (yet) claimed as anyone's child in `Tracer::new`.
 const UNCLAIMED: u8 = u8::MAX;
@@ -594,6 +604,19 @@ impl<'a> Tracer<'a> {
         self.tris
     }
 
+    /// Starts loading the first cache line of child `c` (a node or a leaf's
+    /// first pack), so that the loads of a node's hit children overlap: a
+    /// load whose value goes nowhere but into `black_box`.
+    #[inline(always)]
+    fn touch(&self, c: u32) {
+        if c & BVH_LEAF == 0 {
+            std::hint::black_box(self.nodes.get(c as usize).map(|n| n.bounds[0][0]));
+        } else {
+            let (first, _) = leaf_packs(c);
+            std::hint::black_box(self.packs.get(first).map(|p| p.v[0][0][0]));
+        }
+    }
+
     /// The packs of leaf reference `c` (empty for a bad one, which
     /// `Tracer::new` rules out).
     #[inline(always)]
@@ -624,11 +647,11 @@ impl<'a> Tracer<'a> {
                     cur = BVH_EMPTY;
                     break;
                 }
-                cur = node.child[(mask.trailing_zeros() & 3) as usize];
+                cur = node.child[(mask.trailing_zeros() & 7) as usize];
                 mask &= mask - 1;
                 while mask != 0 {
                     if let Some(s) = stack.get_mut(sp) {
-                        *s = node.child[(mask.trailing_zeros() & 3) as usize];
+                        *s = node.child[(mask.trailing_zeros() & 7) as usize];
                         sp += 1;
                     }
                     mask &= mask - 1;
@@ -657,7 +680,7 @@ impl<'a> Tracer<'a> {
         }
         let pre = RayPre::new(o, d)?;
         let r = Ray4::new(o, d, pre);
-        let (h, ti) = self.closest(&r, t_max)?;
+        let (h, ti) = self.ordered::<false>(&r, t_max)?;
         let tri = self.tris.get(ti as usize)?;
         Some(Hit {
             t: h.t,
@@ -666,9 +689,11 @@ impl<'a> Tracer<'a> {
     }
 
     /// The closest-hit traversal: near child first, subtrees that start
-    /// beyond the current best skipped when popped.
+    /// beyond the current best skipped when popped. With `ANY`, the first
+    /// hit found in `(0, t_max)` instead (the occlusion query: near first
+    /// finds a blocker sooner).
     #[inline(always)]
-    fn closest(&self, r: &Ray4, t_max: f32) -> Option<(TriHit, u32)> {
+    fn ordered<const ANY: bool>(&self, r: &Ray4, t_max: f32) -> Option<(TriHit, u32)> {
         let mut best: Option<(TriHit, u32)> = None;
         let mut t_lim = t_max;
         let mut limit = node_limit(t_max);
@@ -688,17 +713,17 @@ impl<'a> Tracer<'a> {
                         cur = BVH_EMPTY;
                         break;
                     }
-                    1 => cur = node.child[(mask.trailing_zeros() & 3) as usize],
+                    1 => cur = node.child[(mask.trailing_zeros() & 7) as usize],
                     _ => {
                         // Sort the hit children by entry distance (slot order
                         // on ties), continue with the nearest and push the
                         // others farthest first.
-                        let mut c = [(0f32, 0u32); 4];
+                        let mut c = [(0f32, 0u32); 8];
                         let mut n = 0;
                         let mut m = mask;
                         while m != 0 {
-                            let s = (m.trailing_zeros() & 3) as usize;
-                            let e = (tn.0[s], node.child[s]);
+                            let s = (m.trailing_zeros() & 7) as usize;
+                            let e = (tn[(s >> 2) & 1].0[s & 3], node.child[s]);
                             let mut j = n;
                             while j > 0 && c[j - 1].0 > e.0 {
                                 c[j] = c[j - 1];
@@ -709,6 +734,9 @@ impl<'a> Tracer<'a> {
                             m &= m - 1;
                         }
                         cur = c[0].1;
+                        for &(_, child) in &c[1..n] {
+                            self.touch(child);
+                        }
                         for &(t, child) in c[1..n].iter().rev() {
                             if sp < STACK_SIZE {
                                 refs[sp] = child;
@@ -732,6 +760,12 @@ impl<'a> Tracer<'a> {
                         }
                         if let Some(h) = intersect_candidate(&lane_vertices(p, lane), &r.pre, t_lim)
                         {
+                            if ANY {
+                                if h.t < t_lim {
+                                    return Some((h, ti));
+                                }
+                                continue;
+                            }
                             let better = match best {
                                 None => h.t < t_lim,
                                 Some((b, bi)) => h.t < b.t || (h.t == b.t && ti < bi),
@@ -762,31 +796,6 @@ impl<'a> Tracer<'a> {
         }
     }
 
-    /// The first triangle found that blocks `o + t d`, `t` in `(0, t_max)`.
-    #[inline(always)]
-    fn any_hit(&self, r: &Ray4, t_max: f32) -> Option<u32> {
-        let mut found = None;
-        self.walk(&r.node, t_max, |packs| {
-            for p in packs {
-                let mut m = edge_test4(p, &r.tri);
-                while m != 0 {
-                    let lane = m.trailing_zeros() as usize & 3;
-                    m &= m - 1;
-                    let ti = p.tri[lane];
-                    if ti != BVH_EMPTY
-                        && intersect_candidate(&lane_vertices(p, lane), &r.pre, t_max)
-                            .is_some_and(|h| h.t < t_max)
-                    {
-                        found = Some(ti);
-                        return true;
-                    }
-                }
-            }
-            false
-        });
-        found
-    }
-
     /// Is there any hit with `t` in `(0, t_max)`? Stops at the first one
     /// found.
     pub fn occluded(&self, o: Vec3, d: Vec3, t_max: f32) -> bool {
@@ -796,7 +805,7 @@ impl<'a> Tracer<'a> {
         let Some(pre) = RayPre::new(o, d) else {
             return false;
         };
-        self.any_hit(&Ray4::new(o, d, pre), t_max).is_some()
+        self.ordered::<true>(&Ray4::new(o, d, pre), t_max).is_some()
     }
 
     /// The first triangle found that blocks `seg` (not necessarily the
@@ -806,7 +815,8 @@ impl<'a> Tracer<'a> {
         if !(seg.t_max > 0.0) || self.nodes.is_empty() {
             return None;
         }
-        self.any_hit(&Ray4::new(seg.o, seg.d, seg.pre), seg.t_max)
+        self.ordered::<true>(&Ray4::new(seg.o, seg.d, seg.pre), seg.t_max)
+            .map(|(_, ti)| ti)
     }
 
     /// Shadow test between surface point `a` and the point `b_p` (error
@@ -906,7 +916,7 @@ impl<'a> Tracer<'a> {
                 let Some(node) = self.nodes.get(c as usize) else {
                     continue;
                 };
-                for slot in 0..4 {
+                for slot in 0..8 {
                     let child = node.child[slot];
                     if child == BVH_EMPTY {
                         continue;
@@ -1016,7 +1026,7 @@ const TRAVERSAL_COST: f32 = 1.0;
 const MAX_LEAF: usize = 16;
 /// Node depth from which the builder splits at the median (SAH splits only
 /// get there on pathological input), which bounds the depth by
-/// `MEDIAN_DEPTH + log4(n) + 1 <= MAX_DEPTH`.
+/// `MEDIAN_DEPTH + log8(n) + 2 <= MAX_DEPTH`.
 const MEDIAN_DEPTH: usize = 24;
 /// Ranges at least this long are built (and binned) in parallel.
 const PARALLEL_MIN: usize = 4096;
@@ -1305,7 +1315,7 @@ fn build_node(refs: &mut [PrimRef], offset: usize, b: Aabb, depth: usize) -> Tmp
     build_children(refs, offset, b, depth, None)
 }
 
-/// Fills a node with up to four children (splitting the child of largest
+/// Fills a node with up to eight children (splitting the child of largest
 /// area that has more than one pack's triangles, `first` being the first
 /// split if already made) and builds them.
 fn build_children(
@@ -1320,7 +1330,7 @@ fn build_children(
     // Children as (start, len, box), relative to `refs`, in order.
     let mut kids: Vec<(usize, usize, Aabb)> = vec![(0, n, b)];
     let mut pending = first;
-    while kids.len() < 4 {
+    while kids.len() < 8 {
         let pick = kids
             .iter()
             .enumerate()
@@ -1399,15 +1409,15 @@ fn flatten(t: &Tmp, refs: &[PrimRef], tris: &[Triangle], out: &mut BvhData) -> u
             let me = out.nodes.len();
             out.nodes.push(BvhNode {
                 bounds: [
-                    [f32::INFINITY; 4],
-                    [f32::NEG_INFINITY; 4],
-                    [f32::INFINITY; 4],
-                    [f32::NEG_INFINITY; 4],
-                    [f32::INFINITY; 4],
-                    [f32::NEG_INFINITY; 4],
+                    [f32::INFINITY; 8],
+                    [f32::NEG_INFINITY; 8],
+                    [f32::INFINITY; 8],
+                    [f32::NEG_INFINITY; 8],
+                    [f32::INFINITY; 8],
+                    [f32::NEG_INFINITY; 8],
                 ],
-                child: [BVH_EMPTY; 4],
-                reserved: [0; 4],
+                child: [BVH_EMPTY; 8],
+                reserved: [0; 8],
             });
             for (slot, (kb, kt)) in kids.iter().enumerate() {
                 let c = flatten(kt, refs, tris, out);
@@ -2090,7 +2100,7 @@ mod tests {
             }
             *max_depth = (*max_depth).max(depth);
             let node = &data.nodes[c as usize];
-            for s in 0..4 {
+            for s in 0..8 {
                 if node.child[s] == BVH_EMPTY {
                     continue;
                 }
@@ -2480,10 +2490,15 @@ mod tests {
         // A chain deeper than the traversal stack allows.
         let leaf = leaf_ref(0, 1);
         let mut chain: Vec<BvhNode> = (0..MAX_DEPTH + 2)
-            .map(|i| BvhNode {
-                bounds: [[0.0; 4]; 6],
-                child: [i as u32 + 1, leaf, BVH_EMPTY, BVH_EMPTY],
-                reserved: [0; 4],
+            .map(|i| {
+                let mut child = [BVH_EMPTY; 8];
+                child[0] = i as u32 + 1;
+                child[1] = leaf;
+                BvhNode {
+                    bounds: [[0.0; 8]; 6],
+                    child,
+                    reserved: [0; 8],
+                }
             })
             .collect();
         chain.last_mut().unwrap().child[0] = BVH_EMPTY;

@@ -4,7 +4,10 @@
 //! them can be written to the cache as raw little-endian bytes and borrowed
 //! back from a memory map without copying. Vectors are `[f32; 3]`, never
 //! glam's `Vec3A` (whose fourth lane is garbage). The sizes are asserted at
-//! compile time: changing one is a cache-format change.
+//! compile time: changing one is a cache-format change. Most records need
+//! 4-byte alignment; the BVH's [`BvhNode`] (64) and [`TriPack`] (32) are
+//! aligned to the cache lines they fill (cache sections start at multiples
+//! of 64).
 
 use bytemuck::{Pod, Zeroable};
 
@@ -148,29 +151,29 @@ pub const BVH_EMPTY: u32 = u32::MAX;
 /// which comes after its parent in the node array.
 pub const BVH_LEAF: u32 = 1 << 31;
 
-/// One node of the 4-wide BVH: the boxes of its four children in
-/// structure-of-arrays form (so one ray is tested against all four with
-/// four-lane arithmetic) and the children's references. Node 0 is the root.
+/// One node of the 8-wide BVH: the boxes of its eight children in
+/// structure-of-arrays form (so one ray is tested against all eight with
+/// lane arithmetic) and the children's references. Node 0 is the root.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
-#[repr(C)]
+#[repr(C, align(64))]
 pub struct BvhNode {
-    /// The children's boxes: `bounds[2a]` holds the four minima on axis `a`
-    /// (0 = x, 1 = y, 2 = z), `bounds[2a + 1]` the four maxima; exact `f32`
-    /// bounds of the triangles below (no rounding). An empty slot has
+    /// The children's boxes: `bounds[2a]` holds the eight minima on axis
+    /// `a` (0 = x, 1 = y, 2 = z), `bounds[2a + 1]` the eight maxima; exact
+    /// `f32` bounds of the triangles below (no rounding). An empty slot has
     /// minima `+inf` and maxima `-inf`.
-    pub bounds: [[f32; 4]; 6],
+    pub bounds: [[f32; 8]; 6],
     /// Per slot: an inner node index, a leaf reference (see [`BVH_LEAF`]) or
     /// [`BVH_EMPTY`]. Used slots come first.
-    pub child: [u32; 4],
-    /// Zero (pads the node to two 64-byte cache lines).
-    pub reserved: [u32; 4],
+    pub child: [u32; 8],
+    /// Zero (pads the node to four 64-byte cache lines).
+    pub reserved: [u32; 8],
 }
 
 /// Up to four triangles of one BVH leaf, stored for the four-lane
 /// watertight test: `v[k][a][lane]` is coordinate `a` of vertex `k` of the
 /// lane's triangle, bit-identical to `triangles[tri[lane]].v[k][a]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
-#[repr(C)]
+#[repr(C, align(32))]
 pub struct TriPack {
     /// Vertices, structure of arrays (unused lanes: zeros).
     pub v: [[[f32; 4]; 3]; 3],
@@ -188,6 +191,7 @@ const _: () = {
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<CellInfo>() == 24);
     assert!(size_of::<CellEntry>() == 8);
-    assert!(size_of::<BvhNode>() == 128);
+    assert!(size_of::<BvhNode>() == 256);
     assert!(size_of::<TriPack>() == 160);
+    assert!(align_of::<BvhNode>() == 64 && align_of::<TriPack>() == 32);
 };
