@@ -672,7 +672,7 @@ fn many_vpl_contributions_match_an_f64_sum() {
     let vpls = baked.vpls;
     assert!(vpls.len() >= 100_000, "{} VPLs", vpls.len());
     assert_eq!(st["vpls"].as_u64(), Some(vpls.len() as u64));
-    let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_prims, baked.triangles).unwrap();
+    let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_tris, baked.triangles).unwrap();
     let desc = CameraDesc::load(&path(ROOM_CAM)).unwrap();
     let camera = Camera::new(&desc, 8, 8).unwrap();
     let dmin = 0.05f32 * baked.frame.scene_radius;

@@ -36,7 +36,7 @@ fn main() {
     };
     let stride = num(5).max(1) as usize;
     let bvh = build_bvh(&scene.triangles);
-    let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).expect("bvh");
+    let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).expect("bvh");
     let (center, radius) = bounding_sphere(&scene);
     let emitters = scene.emitters();
     let vpls = vpl::generate(&scene, &emitters, &tracer, &params, &Silent);
@@ -59,7 +59,7 @@ fn main() {
         sub.samples.extend_from_slice(&all.samples[lo..hi]);
         sub.offsets.push(sub.samples.len() as u32);
     }
-    let shaft = shaft::ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles);
+    let shaft = shaft::ShaftQuery::new(tracer);
     let t = Instant::now();
     let sets = lightsets::classify(&tracer, Some(&shaft), &vpls, &sub, radius, &params, &Silent);
     let secs = t.elapsed().as_secs_f64();

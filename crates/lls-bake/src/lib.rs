@@ -166,7 +166,7 @@ impl BakeOutput {
             tri_material: &scene.tri_material,
             materials: &scene.materials,
             bvh_nodes: &self.bvh.nodes,
-            bvh_prims: &self.bvh.prim_indices,
+            bvh_tris: &self.bvh.packs,
             emitters: &self.emitters,
             vpls: &self.vpls,
             ssps: &self.ssps,
@@ -215,7 +215,7 @@ pub fn bake(
     let bvh = build_bvh(&scene.triangles);
     progress.done();
     timings.insert("bvh", t.elapsed().as_secs_f64());
-    let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles)?;
+    let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles)?;
     let (center, radius) = bounding_sphere(scene);
 
     let t = Instant::now();
@@ -242,7 +242,7 @@ pub fn bake(
     cellset.add_stats(&mut stats);
 
     let t = Instant::now();
-    let shaft = shaft::ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles);
+    let shaft = shaft::ShaftQuery::new(tracer);
     let sets = lightsets::classify(
         &tracer,
         params.shafts.then_some(&shaft),

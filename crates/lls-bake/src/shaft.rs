@@ -14,15 +14,12 @@
 //! the capsule's radius), which contains it: the query is conservative.
 
 use glam::Vec3;
-use lls_core::records::Triangle;
-use obvhs::cwbvh::node::CwBvhNode;
+use lls_core::bvh::Tracer;
 
-/// A BVH (nodes and primitive order) with its triangles, for shaft queries.
+/// A BVH with its triangles, for shaft queries.
 #[derive(Clone, Copy)]
 pub struct ShaftQuery<'a> {
-    nodes: &'a [CwBvhNode],
-    prims: &'a [u32],
-    tris: &'a [Triangle],
+    tracer: Tracer<'a>,
 }
 
 /// Does the segment `a + t (b - a)`, `t` in `[0, 1]`, meet the box
@@ -35,6 +32,7 @@ fn segment_meets_box(a: Vec3, b: Vec3, lo: Vec3, hi: Vec3) -> bool {
 }
 
 /// A segment with its direction's reciprocals, for many box tests.
+#[cfg(test)]
 #[derive(Clone, Copy)]
 struct Segment3 {
     a: Vec3,
@@ -42,6 +40,7 @@ struct Segment3 {
     inv: Vec3,
 }
 
+#[cfg(test)]
 impl Segment3 {
     #[inline]
     fn new(a: Vec3, b: Vec3) -> Segment3 {
@@ -83,9 +82,9 @@ impl Segment3 {
 }
 
 impl<'a> ShaftQuery<'a> {
-    /// A query over a BVH built by [`lls_core::bvh::build_bvh`] for `tris`.
-    pub fn new(nodes: &'a [CwBvhNode], prims: &'a [u32], tris: &'a [Triangle]) -> Self {
-        ShaftQuery { nodes, prims, tris }
+    /// A query over `tracer`'s BVH.
+    pub fn new(tracer: Tracer<'a>) -> Self {
+        ShaftQuery { tracer }
     }
 
     /// Collects into `out` every triangle whose bounding box comes within
@@ -96,7 +95,8 @@ impl<'a> ShaftQuery<'a> {
     }
 
     /// [`ShaftQuery::collect`] with the caller's traversal stack (cleared
-    /// first), so that many queries allocate nothing.
+    /// first), so that many queries allocate nothing: the BVH's own
+    /// [`Tracer::triangles_near_segment`].
     pub fn collect_with(
         &self,
         a: Vec3,
@@ -106,73 +106,8 @@ impl<'a> ShaftQuery<'a> {
         out: &mut Vec<u32>,
         stack: &mut Vec<u32>,
     ) -> bool {
-        out.clear();
-        stack.clear();
-        if self.nodes.is_empty() {
-            return true;
-        }
-        let r = Vec3::splat(radius);
-        let seg = Segment3::new(a, b);
-        stack.push(0);
-        while let Some(ni) = stack.pop() {
-            let Some(node) = self.nodes.get(ni as usize) else {
-                continue;
-            };
-            let p = node.p;
-            let s = Vec3::new(
-                f32::from_bits(u32::from(node.e[0]) << 23),
-                f32::from_bits(u32::from(node.e[1]) << 23),
-                f32::from_bits(u32::from(node.e[2]) << 23),
-            );
-            for slot in 0..8 {
-                let meta = node.child_meta[slot];
-                if meta == 0 {
-                    continue;
-                }
-                let qlo = Vec3::new(
-                    f32::from(node.child_min_x[slot]),
-                    f32::from(node.child_min_y[slot]),
-                    f32::from(node.child_min_z[slot]),
-                );
-                let qhi = Vec3::new(
-                    f32::from(node.child_max_x[slot]),
-                    f32::from(node.child_max_y[slot]),
-                    f32::from(node.child_max_z[slot]),
-                );
-                let lo = p + s * qlo;
-                let hi = p + s * qhi;
-                // Pad by the rounding of p + s q (a relative ulp or two).
-                let pad = (lo.abs().max(hi.abs())) * 2e-7;
-                if !seg.meets_box(lo - r - pad, hi + r + pad) {
-                    continue;
-                }
-                if node.imask & (1 << slot) != 0 {
-                    let rel = (u32::from(node.imask) & ((1u32 << slot) - 1)).count_ones();
-                    stack.push(node.child_base_idx + rel);
-                } else {
-                    let first = node.primitive_base_idx + u32::from(meta & 0b1_1111);
-                    let count = (meta >> 5).count_ones();
-                    for j in 0..count {
-                        let Some(&t) = self.prims.get((first + j) as usize) else {
-                            continue;
-                        };
-                        let Some(tri) = self.tris.get(t as usize) else {
-                            continue;
-                        };
-                        let v = tri.v.map(Vec3::from);
-                        let tlo = v[0].min(v[1]).min(v[2]);
-                        let thi = v[0].max(v[1]).max(v[2]);
-                        if seg.meets_box(tlo - r, thi + r) {
-                            out.push(t);
-                            if out.len() > limit {
-                                return false;
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        true
+        self.tracer
+            .triangles_near_segment(a, b, radius, limit, out, stack)
     }
 }
 
@@ -180,6 +115,7 @@ impl<'a> ShaftQuery<'a> {
 mod tests {
     use super::*;
     use lls_core::bvh::build_bvh;
+    use lls_core::records::Triangle;
 
     fn splitmix(x: &mut u64) -> f32 {
         *x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -205,7 +141,7 @@ mod tests {
             });
         }
         let bvh = build_bvh(&tris);
-        let q = ShaftQuery::new(&bvh.nodes, &bvh.prim_indices, &tris);
+        let q = ShaftQuery::new(Tracer::new(&bvh.nodes, &bvh.packs, &tris).unwrap());
         let mut out = Vec::new();
         for _ in 0..300 {
             let a = Vec3::new(splitmix(&mut s), splitmix(&mut s), splitmix(&mut s)) * 10.0;

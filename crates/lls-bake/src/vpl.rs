@@ -229,7 +229,7 @@ mod tests {
         let scene = furnace_box(kd, 1.0);
         let emitters = scene.emitters();
         let bvh = build_bvh(&scene.triangles);
-        let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).unwrap();
+        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
         let params = BakeParams {
             light_paths: 20000,
             max_bounces: 64,
@@ -274,7 +274,7 @@ mod tests {
         let scene = furnace_box(0.5, 1.0);
         let emitters = scene.emitters();
         let bvh = build_bvh(&scene.triangles);
-        let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).unwrap();
+        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
         let p1 = BakeParams {
             light_paths: 300,
             ..BakeParams::default()

@@ -5,8 +5,9 @@
 //! (or of a header / table entry) and every integer is little-endian.
 
 use lls_core::baked::{Baked, BakedFrame};
-use lls_core::records::{CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, Vpl};
-use obvhs::cwbvh::node::CwBvhNode;
+use lls_core::records::{
+    BvhNode, CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, TriPack, Triangle, Vpl,
+};
 use xxhash_rust::xxh3::Xxh3;
 
 /// The eight bytes every cache starts with.
@@ -128,8 +129,8 @@ array_sections! {
     Triangles triangles: Triangle,
     TriMaterial tri_material: u32,
     Materials materials: Material,
-    BvhNodes bvh_nodes: CwBvhNode,
-    BvhPrims bvh_prims: u32,
+    BvhNodes bvh_nodes: BvhNode,
+    BvhTris bvh_tris: TriPack,
     Emitters emitters: Emitter,
     Vpls vpls: Vpl,
     Ssps ssps: Ssp,
@@ -140,7 +141,8 @@ array_sections! {
 
 const _: () = {
     // The format document promises these sizes; a change is a format change.
-    assert!(SECTIONS[Sec::BvhNodes as usize].1 == 80);
+    assert!(SECTIONS[Sec::BvhNodes as usize].1 == 256);
+    assert!(SECTIONS[Sec::BvhTris as usize].1 == 160);
     assert!(SECTIONS[Sec::Vpls as usize].1 == 56);
     let mut i = 0;
     while i < N_SECTIONS {

@@ -28,14 +28,19 @@ pub struct Cache {
     ranges: [Range<usize>; N_SECTIONS],
 }
 
+/// 64 bytes, 64-byte aligned: the unit of an owned cache copy.
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C, align(64))]
+struct Block([u8; 64]);
+
 /// Where the bytes of an open cache live.
 #[derive(Debug)]
 enum Backing {
     /// A memory-mapped file.
     Map(Map),
-    /// An owned copy (from [`Cache::from_bytes`]), stored as `u64`s so that
-    /// it is at least as aligned as every record type.
-    Owned(Vec<u64>, usize),
+    /// An owned copy (from [`Cache::from_bytes`]), stored in 64-byte blocks
+    /// so that it is as aligned as a mapped file's sections.
+    Owned(Vec<Block>, usize),
 }
 
 impl Backing {
@@ -70,8 +75,8 @@ impl Cache {
     /// `f32` field of every record is finite.
     ///
     /// Hence after `Ok`, indexing an array with an index read from another
-    /// cannot panic. (BVH child indices are checked by
-    /// `lls_core::bvh::Tracer::new`, not here.)
+    /// cannot panic. (BVH child and pack references, and the packs'
+    /// vertices, are checked by `lls_core::bvh::Tracer::new`, not here.)
     pub fn open(path: &Path, opts: &OpenOptions) -> Result<Cache, CacheError> {
         let io = |op, source| CacheError::Io {
             path: path.to_path_buf(),
@@ -103,8 +108,8 @@ impl Cache {
     /// Validates a cache held in memory (copied into an aligned buffer), as
     /// [`Cache::open`] does for a file; errors name the file `<memory>`.
     pub fn from_bytes(bytes: &[u8], opts: &OpenOptions) -> Result<Cache, CacheError> {
-        let mut words = vec![0u64; bytes.len().div_ceil(8)];
-        bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+        let mut words = vec![Block([0; 64]); bytes.len().div_ceil(64)];
+        bytemuck::cast_slice_mut::<Block, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
         let backing = Backing::Owned(words, bytes.len());
         let path = crate::memory_path();
         let parsed = parse(path, backing.bytes(), opts)?;

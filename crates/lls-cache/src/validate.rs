@@ -10,7 +10,8 @@ use crate::{Baked, CacheError};
 /// all floating-point record fields are finite.
 ///
 /// After this passes, for every `i` in range: `tri_material[i] <
-/// materials.len()`, `bvh_prims[i] < triangles.len()`, `emitters[i].triangle
+/// materials.len()`, every `bvh_tris[i].tri[lane]` is `< triangles.len()` or
+/// `BVH_EMPTY`, `emitters[i].triangle
 /// < triangles.len()`, `vpls[i].triangle < triangles.len()` and `vpls[i].kind`
 /// is a known kind, `ssps[i].triangle < triangles.len()`, `ssps[i].cell <
 /// cells.len()`, `kd_nodes[i].ssp < ssps.len()` and `kd_nodes[i].axis <= 3`,
@@ -56,8 +57,12 @@ pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError
     for (i, m) in c.materials.iter().enumerate() {
         v.finite(Sec::Materials, i, m.kd.into_iter().chain(m.ke))?;
     }
-    for (i, &p) in c.bvh_prims.iter().enumerate() {
-        v.index(Sec::BvhPrims, i, "triangle index", p, Sec::Triangles, n_tri)?;
+    for (i, p) in c.bvh_tris.iter().enumerate() {
+        for &t in &p.tri {
+            if t != lls_core::records::BVH_EMPTY {
+                v.index(Sec::BvhTris, i, "triangle index", t, Sec::Triangles, n_tri)?;
+            }
+        }
     }
     for (i, e) in c.emitters.iter().enumerate() {
         v.index(

@@ -309,7 +309,7 @@ mod tests {
             tri_material,
             materials: &a.mats,
             bvh_nodes: &[],
-            bvh_prims: &[],
+            bvh_tris: &[],
             emitters: &[],
             vpls: &[],
             ssps: &a.ssps,

@@ -13,7 +13,7 @@ fn assert_same(cache: &Cache, o: &Owned) {
     assert_eq!(c.tri_material, &o.tri_material[..]);
     assert_eq!(c.materials, &o.materials[..]);
     assert_eq!(c.bvh_nodes, &o.bvh_nodes[..]);
-    assert_eq!(c.bvh_prims, &o.bvh_prims[..]);
+    assert_eq!(c.bvh_tris, &o.bvh_tris[..]);
     assert_eq!(c.emitters, &o.emitters[..]);
     assert_eq!(c.vpls, &o.vpls[..]);
     assert_eq!(c.ssps, &o.ssps[..]);
@@ -67,7 +67,7 @@ fn zero_copy_arrays_point_into_the_mapping() {
         c.baked().tri_material.as_ptr() as usize,
         c.baked().materials.as_ptr() as usize,
         c.baked().bvh_nodes.as_ptr() as usize,
-        c.baked().bvh_prims.as_ptr() as usize,
+        c.baked().bvh_tris.as_ptr() as usize,
         c.baked().emitters.as_ptr() as usize,
         c.baked().vpls.as_ptr() as usize,
         c.baked().ssps.as_ptr() as usize,
@@ -134,7 +134,7 @@ fn documented_layout_holds() {
             "tri_material",
             "materials",
             "bvh_nodes",
-            "bvh_prims",
+            "bvh_tris",
             "emitters",
             "vpls",
             "ssps",
@@ -229,7 +229,7 @@ fn empty_arrays_are_legal() {
         tri_material: &[],
         materials: &[],
         bvh_nodes: &[],
-        bvh_prims: &[],
+        bvh_tris: &[],
         emitters: &[],
         vpls: &[],
         ssps: &[],

@@ -215,7 +215,7 @@ impl<'a> Renderer<'a> {
     /// Borrows everything from `baked` (whose indices a cache checked when
     /// it opened; the BVH's are checked here).
     pub fn new(baked: Baked<'a>) -> Result<Self, RenderError> {
-        let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_prims, baked.triangles)?;
+        let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_tris, baked.triangles)?;
         Ok(Renderer {
             tracer,
             tri_material: baked.tri_material,

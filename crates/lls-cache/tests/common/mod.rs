@@ -13,10 +13,9 @@ use std::path::PathBuf;
 use lls_cache::{Baked, BakedFrame, Cache, CacheError, CacheMeta, write_cache};
 use lls_core::cells::CellRule;
 use lls_core::records::{
-    CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR,
-    Vpl,
+    BVH_EMPTY, BvhNode, CellEntry, CellInfo, Emitter, KdNode, Material, Ssp, TriPack, Triangle,
+    VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
 };
-use obvhs::cwbvh::node::CwBvhNode;
 
 /// A 64-bit hash of `z` (SplitMix64: the project's mixer over `z` plus the
 /// golden-ratio increment).
@@ -56,8 +55,8 @@ pub struct Owned {
     pub triangles: Vec<Triangle>,
     pub tri_material: Vec<u32>,
     pub materials: Vec<Material>,
-    pub bvh_nodes: Vec<CwBvhNode>,
-    pub bvh_prims: Vec<u32>,
+    pub bvh_nodes: Vec<BvhNode>,
+    pub bvh_tris: Vec<TriPack>,
     pub emitters: Vec<Emitter>,
     pub vpls: Vec<Vpl>,
     pub ssps: Vec<Ssp>,
@@ -73,7 +72,7 @@ impl Owned {
             tri_material: &self.tri_material,
             materials: &self.materials,
             bvh_nodes: &self.bvh_nodes,
-            bvh_prims: &self.bvh_prims,
+            bvh_tris: &self.bvh_tris,
             emitters: &self.emitters,
             vpls: &self.vpls,
             ssps: &self.ssps,
@@ -114,15 +113,23 @@ pub fn synthetic(seed: u64) -> Owned {
         })
         .collect();
     let bvh_nodes = (0..1 + n_tri / 8)
-        .map(|i| CwBvhNode {
-            child_base_idx: i as u32,
-            primitive_base_idx: (i * 8) as u32,
-            imask: r.below(256) as u8,
-            child_meta: [r.below(256) as u8; 8],
-            ..Default::default()
+        .map(|i| BvhNode {
+            bounds: [[r.f32(); 8]; 6],
+            child: [i as u32 + 1, r.below(1 << 31) as u32, BVH_EMPTY, 0, 0, 0, 0, 0],
+            reserved: [0; 8],
         })
         .collect();
-    let bvh_prims = (0..n_tri as u32).rev().collect();
+    // Triangle indices in range (or empty lanes), arbitrary vertices: the
+    // cache checks the indices, the tracer the rest.
+    let bvh_tris = (0..n_tri.div_ceil(4))
+        .map(|i| TriPack {
+            v: [[[r.f32(); 4]; 3]; 3],
+            tri: std::array::from_fn(|lane| {
+                let t = 4 * i + lane;
+                if t < n_tri { (n_tri - 1 - t) as u32 } else { BVH_EMPTY }
+            }),
+        })
+        .collect();
     let n_em = 1 + r.below(3) as usize;
     let emitters = (0..n_em)
         .map(|i| Emitter {
@@ -212,7 +219,7 @@ pub fn synthetic(seed: u64) -> Owned {
         tri_material,
         materials,
         bvh_nodes,
-        bvh_prims,
+        bvh_tris,
         emitters,
         vpls,
         ssps,
@@ -334,8 +341,12 @@ pub fn touch_everything(cache: &Cache) -> u64 {
     for &m in c.tri_material {
         acc += c.materials[m as usize].kd[0].to_bits() as u64;
     }
-    for &p in c.bvh_prims {
-        acc += c.triangles[p as usize].v[0][0].to_bits() as u64;
+    for p in c.bvh_tris {
+        for &t in &p.tri {
+            if t != BVH_EMPTY {
+                acc += c.triangles[t as usize].v[0][0].to_bits() as u64;
+            }
+        }
     }
     for e in c.emitters {
         acc += c.triangles[e.triangle as usize].v[1][1].to_bits() as u64;
