@@ -60,7 +60,7 @@
     reason = "negated comparisons deliberately send NaN to the rejecting branch"
 )]
 
-use glam::Vec3;
+use glam::{Vec3, Vec3A};
 
 use crate::ray::{
     RayPre, Segment, SurfacePoint, TriHit, intersect_candidate, is_degenerate, shadow_segment,
@@ -407,9 +407,46 @@ pub enum BvhError {
 
 /// Deepest inner-node level accepted (the root is level 0).
 const MAX_DEPTH: usize = 40;
-/// Capacity of the traversal stacks: a visit pushes at most seven of a
-/// node's eight children, once per level of the current path.
-const STACK_SIZE: usize = 7 * MAX_DEPTH + 8;
+/// Entries of the traversal stack kept inline. A visit pushes at most seven
+/// of a node's eight children, once per level of the current path: 64
+/// covers nine levels of full nodes, more than SAH trees of millions of
+/// triangles need; deeper paths spill to the heap.
+const STACK_INLINE: usize = 64;
+
+/// The traversal stack: (child reference, entry distance) pairs.
+struct Stack {
+    inline: [(u32, f32); STACK_INLINE],
+    spill: Vec<(u32, f32)>,
+    len: usize,
+}
+
+impl Stack {
+    #[inline(always)]
+    fn new() -> Stack {
+        Stack {
+            inline: [(0, 0.0); STACK_INLINE],
+            spill: Vec::new(),
+            len: 0,
+        }
+    }
+    #[inline(always)]
+    fn push(&mut self, e: (u32, f32)) {
+        if let Some(slot) = self.inline.get_mut(self.len) {
+            *slot = e;
+        } else {
+            self.spill.push(e);
+        }
+        self.len += 1;
+    }
+    #[inline(always)]
+    fn pop(&mut self) -> Option<(u32, f32)> {
+        self.len = self.len.checked_sub(1)?;
+        match self.inline.get(self.len) {
+            Some(&e) => Some(e),
+            None => self.spill.pop(),
+        }
+    }
+}
 
 /// Marks a node not (yet) claimed as anyone's child in `Tracer::new`.
 const UNCLAIMED: u8 = u8::MAX;
@@ -634,8 +671,7 @@ impl<'a> Tracer<'a> {
             return;
         }
         let limit = node_limit(t_max);
-        let mut stack = [0u32; STACK_SIZE];
-        let mut sp = 0usize;
+        let mut stack = Stack::new();
         let mut cur = 0u32;
         loop {
             while cur & BVH_LEAF == 0 {
@@ -650,21 +686,17 @@ impl<'a> Tracer<'a> {
                 cur = node.child[(mask.trailing_zeros() & 7) as usize];
                 mask &= mask - 1;
                 while mask != 0 {
-                    if let Some(s) = stack.get_mut(sp) {
-                        *s = node.child[(mask.trailing_zeros() & 7) as usize];
-                        sp += 1;
-                    }
+                    stack.push((node.child[(mask.trailing_zeros() & 7) as usize], 0.0));
                     mask &= mask - 1;
                 }
             }
             if cur != BVH_EMPTY && cur & BVH_LEAF != 0 && leaf(self.leaf(cur)) {
                 return;
             }
-            if sp == 0 {
+            let Some((next, _)) = stack.pop() else {
                 return;
-            }
-            sp -= 1;
-            cur = stack[sp];
+            };
+            cur = next;
         }
     }
 
@@ -697,9 +729,7 @@ impl<'a> Tracer<'a> {
         let mut best: Option<(TriHit, u32)> = None;
         let mut t_lim = t_max;
         let mut limit = node_limit(t_max);
-        let mut refs = [0u32; STACK_SIZE];
-        let mut dist = [0f32; STACK_SIZE];
-        let mut sp = 0usize;
+        let mut stack = Stack::new();
         let mut cur = 0u32;
         loop {
             while cur & BVH_LEAF == 0 {
@@ -738,11 +768,7 @@ impl<'a> Tracer<'a> {
                             self.touch(child);
                         }
                         for &(t, child) in c[1..n].iter().rev() {
-                            if sp < STACK_SIZE {
-                                refs[sp] = child;
-                                dist[sp] = t;
-                                sp += 1;
-                            }
+                            stack.push((child, t));
                         }
                     }
                 }
@@ -784,12 +810,11 @@ impl<'a> Tracer<'a> {
             }
             // Pop the next subtree that starts within the limit.
             loop {
-                if sp == 0 {
+                let Some((next, t)) = stack.pop() else {
                     return best;
-                }
-                sp -= 1;
-                if dist[sp] <= limit.0[0] {
-                    cur = refs[sp];
+                };
+                if t <= limit.0[0] {
+                    cur = next;
                     break;
                 }
             }
@@ -1108,8 +1133,27 @@ fn packs_for(n: usize) -> f32 {
 /// The bins of one range on the three axes.
 #[derive(Clone, Debug)]
 struct Bins {
-    boxes: [[Aabb; 32]; 3],
+    /// Per axis and bin: the box of the triangles (three-lane vectors, one
+    /// SSE min/max each) and their number.
+    lo: [[Vec3A; 32]; 3],
+    hi: [[Vec3A; 32]; 3],
     counts: [[u32; 32]; 3],
+}
+
+impl Bins {
+    fn empty() -> Bins {
+        Bins {
+            lo: [[Vec3A::INFINITY; 32]; 3],
+            hi: [[Vec3A::NEG_INFINITY; 32]; 3],
+            counts: [[0; 32]; 3],
+        }
+    }
+    fn aabb(&self, a: usize, i: usize) -> Aabb {
+        Aabb {
+            lo: self.lo[a][i].to_array(),
+            hi: self.hi[a][i].to_array(),
+        }
+    }
 }
 
 /// A binned SAH split: axis, the first bin of the right side, its cost and
@@ -1155,15 +1199,22 @@ impl Binner {
         // `as` saturates (NaN to 0).
         (x as usize).min(self.n - 1)
     }
+    /// Bins `refs` on the three axes at once; the bin of each axis is
+    /// exactly [`Binner::bin`]'s (the same operations, lane by lane).
     fn fill(&self, refs: &[PrimRef]) -> Bins {
-        let mut b = Bins {
-            boxes: [[Aabb::EMPTY; 32]; 3],
-            counts: [[0; 32]; 3],
-        };
+        let mut b = Bins::empty();
+        let clo = Vec3A::from_array(self.lo);
+        let scale = Vec3A::from_array(self.scale);
+        let last = self.n - 1;
         for r in refs {
+            let (lo, hi) = (Vec3A::from_array(r.lo), Vec3A::from_array(r.hi));
+            let x = ((lo + hi) - clo) * scale;
+            // `as` saturates (NaN to 0), as in `bin`.
+            let idx = [x.x as usize, x.y as usize, x.z as usize];
             for a in 0..3 {
-                let i = self.bin(r, a);
-                b.boxes[a][i].grow(&r.lo, &r.hi);
+                let i = idx[a].min(last);
+                b.lo[a][i] = b.lo[a][i].min(lo);
+                b.hi[a][i] = b.hi[a][i].max(hi);
                 b.counts[a][i] += 1;
             }
         }
@@ -1182,7 +1233,8 @@ impl Binner {
         for p in &parts[1..] {
             for a in 0..3 {
                 for i in 0..self.n {
-                    acc.boxes[a][i] = acc.boxes[a][i].union(&p.boxes[a][i]);
+                    acc.lo[a][i] = acc.lo[a][i].min(p.lo[a][i]);
+                    acc.hi[a][i] = acc.hi[a][i].max(p.hi[a][i]);
                     acc.counts[a][i] += p.counts[a][i];
                 }
             }
@@ -1203,7 +1255,7 @@ impl Binner {
             let mut acc = Aabb::EMPTY;
             let mut cnt = 0usize;
             for i in (1..self.n).rev() {
-                acc = acc.union(&b.boxes[a][i]);
+                acc = acc.union(&b.aabb(a, i));
                 cnt += b.counts[a][i] as usize;
                 right_box[i] = acc;
                 right[i] = if cnt == 0 {
@@ -1215,7 +1267,7 @@ impl Binner {
             let mut acc = Aabb::EMPTY;
             let mut cnt = 0usize;
             for i in 1..self.n {
-                acc = acc.union(&b.boxes[a][i - 1]);
+                acc = acc.union(&b.aabb(a, i - 1));
                 cnt += b.counts[a][i - 1] as usize;
                 if cnt == 0 {
                     continue;
