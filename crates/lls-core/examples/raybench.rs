@@ -494,7 +494,7 @@ fn trace(
     let build = t0.elapsed().as_secs_f64();
     let tracer = Tracer::new(&data.nodes, &data.packs, tris).map_err(|e| e.to_string())?;
     println!(
-        "{{\"build\": \"bvh4 (binned SAH)\", \"triangles\": {}, \"nodes\": {}, \"packs\": {}, \"seconds\": {build:.4}, \"threads\": {threads}, \"tracer\": \"lls\"}}",
+        "{{\"build\": \"bvh8 (binned SAH)\", \"triangles\": {}, \"nodes\": {}, \"packs\": {}, \"seconds\": {build:.4}, \"threads\": {threads}, \"tracer\": \"lls\"}}",
         tris.len(),
         data.nodes.len(),
         data.packs.len()

@@ -36,7 +36,7 @@ pub struct Baked<'a> {
     pub tri_material: &'a [u32],
     /// Materials.
     pub materials: &'a [Material],
-    /// 4-wide BVH nodes over the triangles.
+    /// 8-wide BVH nodes over the triangles.
     pub bvh_nodes: &'a [BvhNode],
     /// The BVH leaves' triangles, four per pack.
     pub bvh_tris: &'a [TriPack],

@@ -1,48 +1,52 @@
-//! Closest-hit, occlusion, all-hits and capsule queries over a 4-wide BVH
+//! Closest-hit, occlusion, all-hits and capsule queries over an 8-wide BVH
 //! that can live in borrowed (memory-mapped) arrays.
 //!
 //! # Layout
 //!
 //! Two arrays, both plain records of [`crate::records`]:
 //!
-//! - [`BvhNode`]s (128 bytes, two cache lines): the exact `f32` boxes of a
-//!   node's four children in structure-of-arrays form and the four child
-//!   references (inner node, leaf, or empty). Node 0 is the root; a child
-//!   comes after its parent.
+//! - [`BvhNode`]s (256 bytes, four cache lines, 64-byte aligned): the exact
+//!   `f32` boxes of a node's eight children in structure-of-arrays form and
+//!   the eight child references (inner node, leaf, or empty). Node 0 is the
+//!   root; a child comes after its parent (the layout is depth first).
 //! - [`TriPack`]s (160 bytes): a leaf's triangles, four per pack, their
 //!   vertices stored (bit-identical copies of the scene's) as structure of
 //!   arrays so that the watertight test's `f32` edge test runs on four
 //!   triangles at once, with each lane's triangle index. A leaf is a run of
-//!   1 to 8 consecutive packs. Degenerate (zero-area or non-finite)
-//!   triangles, which the watertight test never reports, are left out.
+//!   1 to 8 consecutive packs, in the order the leaves are laid out.
+//!   Degenerate (zero-area or non-finite) triangles, which the watertight
+//!   test never reports, are left out.
 //!
 //! # Tests on four lanes
 //!
-//! Both the box test and the edge test are written as lane loops over
-//! `[f32; 4]` ([`F4`]) that LLVM turns into SSE2 instructions (the x86_64
-//! baseline: no `target-cpu` flag, no `unsafe`), and that compute exactly
-//! what the scalar code says on any target: the same IEEE operations in the
-//! same order, no fused multiply-add. So the edge test of a lane is bit for
-//! bit [`crate::ray`]'s, and the `f64` distance computation of its
-//! candidates is the very same function: a hit's `t` and triangle do not
-//! depend on the layout.
+//! Both the box test (two halves of four slots) and the edge test are
+//! written as lane loops over `[f32; 4]` ([`F4`]) that LLVM turns into SSE
+//! instructions (the x86_64 baseline: no `target-cpu` flag, no `unsafe`),
+//! and that compute exactly what the scalar code says on any target: the
+//! same IEEE operations in the same order, no fused multiply-add. So the
+//! edge test of a lane is bit for bit [`crate::ray`]'s, and the `f64`
+//! distance computation of its candidates is the very same function: a
+//! hit's `t` and triangle do not depend on the layout.
 //!
 //! The box test is the slab test in world space with a relative margin
 //! that bounds its rounding (see [`NodeRay`]): scale invariant, no absolute
-//! epsilon, and a direction component of zero is handled without
-//! special cases (the NaN of `0 * inf` is ignored by the min/max order).
+//! epsilon (but for the underflow of distances below `2^-126`), and a
+//! direction component of zero is handled without special cases (the NaN
+//! of `0 * inf` is ignored by the min/max order).
 //!
 //! # Queries
 //!
-//! Occlusion stops at the first hit; closest hit visits children near first
-//! and shrinks its limit as hits are found, skipping stacked subtrees that
-//! start beyond it. Exactly equal distances are resolved toward the lower
+//! Closest hit and occlusion both visit a node's hit children near first
+//! (the loads of the others are started at once, so that their cache
+//! misses overlap); closest hit shrinks its limit as hits are found and
+//! skips stacked subtrees that start beyond it, occlusion stops at the
+//! first hit. Exactly equal distances are resolved toward the lower
 //! triangle index, so every answer equals the brute-force one.
 //!
 //! # Build
 //!
 //! A binned SAH builder (32 or 16 bins on the three axes, costs counted in
-//! packs of four triangles) that fills each node with up to four children
+//! packs of four triangles) that fills each node with up to eight children
 //! by splitting the child of largest area, as Embree's builders do. The
 //! subtrees are built in parallel (rayon) but each is a pure function of
 //! its triangles, and the tree is laid out (depth first) in one serial pass,
@@ -68,7 +72,7 @@ use crate::ray::{
 use crate::records::{BVH_EMPTY, BVH_LEAF, BvhNode, TriPack, Triangle};
 
 /// Owned BVH as produced by the build; stored in the cache as two arrays
-/// (`bvh_nodes`, `bvh_tris`).
+/// (sections `bvh_nodes`, `bvh_tris`).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct BvhData {
     /// The nodes; node 0 is the root (empty when no triangle can be hit).
@@ -136,7 +140,6 @@ impl F4 {
         m
     }
 }
-
 
 // ---------------------------------------------------------------------------
 // Node test.
@@ -218,28 +221,31 @@ fn node_limit(t_max: f32) -> F4 {
 /// slot `i`) and the entry distances, as two four-lane halves.
 #[inline(always)]
 fn intersect_node(n: &BvhNode, r: &NodeRay, limit: F4) -> (u32, [F4; 2]) {
-    let [nx, ny, nz] = r.neg;
-    let half = |h: usize| {
-        let b = |k: usize| {
-            let x: [[f32; 4]; 2] = bytemuck::cast(n.bounds[k]);
-            F4(x[h & 1])
-        };
-        // The NaN of a zero direction component against a plane through the
-        // origin must be ignored: each distance is the first operand of its
-        // max/min, so a NaN yields the accumulated value.
-        let tnz = b(4 + (nz & 1)).sub(r.o[2]).mul(r.inv_near[2]);
-        let tny = b(2 + (ny & 1)).sub(r.o[1]).mul(r.inv_near[1]);
-        let tnx = b(nx & 1).sub(r.o[0]).mul(r.inv_near[0]);
-        let tfz = b(5 - (nz & 1)).sub(r.o[2]).mul(r.inv_far[2]);
-        let tfy = b(3 - (ny & 1)).sub(r.o[1]).mul(r.inv_far[1]);
-        let tfx = b(1 - (nx & 1)).sub(r.o[0]).mul(r.inv_far[0]);
-        let tn = tnx.max(tny.max(tnz.max(F4::splat(0.0))));
-        let tf = tfx.min(tfy.min(tfz.min(limit)));
-        (tn.le_mask(tf.add(F4::splat(TINY))), tn)
-    };
-    let (m0, t0) = half(0);
-    let (m1, t1) = half(1);
+    let (m0, t0) = intersect_half::<0>(n, r, limit);
+    let (m1, t1) = intersect_half::<1>(n, r, limit);
     (m0 | m1 << 4, [t0, t1])
+}
+
+/// [`intersect_node`] for slots `4H..4H + 4`.
+#[inline(always)]
+fn intersect_half<const H: usize>(n: &BvhNode, r: &NodeRay, limit: F4) -> (u32, F4) {
+    let [nx, ny, nz] = r.neg;
+    let b = |k: usize| {
+        let x: &[[f32; 4]; 2] = bytemuck::cast_ref(&n.bounds[k]);
+        F4(x[H])
+    };
+    // The NaN of a zero direction component against a plane through the
+    // origin must be ignored: each distance is the first operand of its
+    // max/min, so a NaN yields the accumulated value.
+    let tnz = b(4 + (nz & 1)).sub(r.o[2]).mul(r.inv_near[2]);
+    let tny = b(2 + (ny & 1)).sub(r.o[1]).mul(r.inv_near[1]);
+    let tnx = b(nx & 1).sub(r.o[0]).mul(r.inv_near[0]);
+    let tfz = b(5 - (nz & 1)).sub(r.o[2]).mul(r.inv_far[2]);
+    let tfy = b(3 - (ny & 1)).sub(r.o[1]).mul(r.inv_far[1]);
+    let tfx = b(1 - (nx & 1)).sub(r.o[0]).mul(r.inv_far[0]);
+    let tn = tnx.max(tny.max(tnz.max(F4::splat(0.0))));
+    let tf = tfx.min(tfy.min(tfz.min(limit)));
+    (tn.le_mask(tf.add(F4::splat(TINY))), tn)
 }
 
 // ---------------------------------------------------------------------------
@@ -1211,8 +1217,8 @@ impl Binner {
             let x = ((lo + hi) - clo) * scale;
             // `as` saturates (NaN to 0), as in `bin`.
             let idx = [x.x as usize, x.y as usize, x.z as usize];
-            for a in 0..3 {
-                let i = idx[a].min(last);
+            for (a, &i) in idx.iter().enumerate() {
+                let i = i.min(last);
                 b.lo[a][i] = b.lo[a][i].min(lo);
                 b.hi[a][i] = b.hi[a][i].max(hi);
                 b.counts[a][i] += 1;
@@ -1342,7 +1348,12 @@ fn split_range(refs: &mut [PrimRef], b: &Aabb, median: bool) -> (usize, f32, Aab
         }
     }
     let k = n / 2;
-    (k, f32::INFINITY, bounds_of(&refs[..k]), bounds_of(&refs[k..]))
+    (
+        k,
+        f32::INFINITY,
+        bounds_of(&refs[..k]),
+        bounds_of(&refs[k..]),
+    )
 }
 
 /// Builds the subtree over `refs` (which start at `offset` in the build's
@@ -1383,17 +1394,16 @@ fn build_children(
     let mut kids: Vec<(usize, usize, Aabb)> = vec![(0, n, b)];
     let mut pending = first;
     while kids.len() < 8 {
-        let pick = kids
-            .iter()
-            .enumerate()
-            .filter(|(_, k)| k.1 > 4)
-            .fold(None, |best: Option<(usize, f32)>, (i, k)| {
+        let pick = kids.iter().enumerate().filter(|(_, k)| k.1 > 4).fold(
+            None,
+            |best: Option<(usize, f32)>, (i, k)| {
                 let a = k.2.half_area();
                 match best {
                     Some((_, ba)) if !(a > ba) => best,
                     _ => Some((i, a)),
                 }
-            });
+            },
+        );
         let Some((i, _)) = pick else {
             break;
         };
@@ -1447,9 +1457,9 @@ fn flatten(t: &Tmp, refs: &[PrimRef], tris: &[Triangle], out: &mut BvhData) -> u
                 for (lane, r) in chunk.iter().enumerate() {
                     p.tri[lane] = r.tri;
                     let v = tris[r.tri as usize].v;
-                    for k in 0..3 {
-                        for a in 0..3 {
-                            p.v[k][a][lane] = v[k][a];
+                    for (pk, vk) in p.v.iter_mut().zip(&v) {
+                        for (pa, &x) in pk.iter_mut().zip(vk) {
+                            pa[lane] = x;
                         }
                     }
                 }
@@ -2305,10 +2315,8 @@ mod tests {
                     let t = &tris[i as usize];
                     let v = t.v.map(Vec3::from);
                     !is_degenerate(t)
-                        && seg.meets_box(
-                            v[0].min(v[1]).min(v[2]) - rv,
-                            v[0].max(v[1]).max(v[2]) + rv,
-                        )
+                        && seg
+                            .meets_box(v[0].min(v[1]).min(v[2]) - rv, v[0].max(v[1]).max(v[2]) + rv)
                 })
                 .collect();
             assert_eq!(out, brute, "segment {i}");

@@ -11,7 +11,7 @@
 //!   `Ke` emission) and a validating Wavefront OBJ/MTL loader.
 //! - [`ray`] and [`bvh`]: watertight ray–triangle intersection, floating-point
 //!   error bounds and robust ray spawning, and closest-hit / occlusion
-//!   queries over an obvhs CWBVH that can live in borrowed (mapped) memory.
+//!   queries over an 8-wide BVH that can live in borrowed (mapped) memory.
 //! - [`cells`]: the flat kd-tree over surface sampling points and the side-
 //!   and normal-aware cell lookup shared by bake and render.
 //! - [`light`]: the VPL geometry term and facing test, one definition for

@@ -233,6 +233,14 @@ pub(crate) fn intersect_candidate(v: &[[f32; 3]; 3], r: &RayPre, t_max: f32) -> 
         // NaN: a non-finite vertex.
         return None;
     }
+    // A hit certainly beyond `t_max` is rejected before the division and
+    // the error bound: `|t_scaled| > |det| t_max (1 + 1e-6)` (two f64
+    // roundings) makes `t = t_scaled / det` exceed `t_max` by a relative
+    // 9.8e-7 or more, which survives the rounding to f32, so the final test
+    // below would reject it too; the verdict is unchanged.
+    if t_scaled.abs() > det.abs() * (f64::from(t_max) * (1.0 + 1e-6)) {
+        return None;
+    }
     let inv_det = 1.0 / det;
     let t = t_scaled * inv_det;
 

@@ -742,7 +742,9 @@ impl Renderer<'_> {
             } else {
                 // An overflowing run: add its finite terms one by one.
                 for e in run {
-                    let v = self.vpl(e).filter(|v| !lights_only || v.kind == VPL_ON_LIGHT);
+                    let v = self
+                        .vpl(e)
+                        .filter(|v| !lights_only || v.kind == VPL_ON_LIGHT);
                     if let Some(contrib) = v.and_then(|v| vpl_contribution(v, s, dmin2)) {
                         add(acc, contrib, 1.0);
                     }

@@ -115,7 +115,16 @@ pub fn synthetic(seed: u64) -> Owned {
     let bvh_nodes = (0..1 + n_tri / 8)
         .map(|i| BvhNode {
             bounds: [[r.f32(); 8]; 6],
-            child: [i as u32 + 1, r.below(1 << 31) as u32, BVH_EMPTY, 0, 0, 0, 0, 0],
+            child: [
+                i as u32 + 1,
+                r.below(1 << 31) as u32,
+                BVH_EMPTY,
+                0,
+                0,
+                0,
+                0,
+                0,
+            ],
             reserved: [0; 8],
         })
         .collect();
@@ -126,7 +135,11 @@ pub fn synthetic(seed: u64) -> Owned {
             v: [[[r.f32(); 4]; 3]; 3],
             tri: std::array::from_fn(|lane| {
                 let t = 4 * i + lane;
-                if t < n_tri { (n_tri - 1 - t) as u32 } else { BVH_EMPTY }
+                if t < n_tri {
+                    (n_tri - 1 - t) as u32
+                } else {
+                    BVH_EMPTY
+                }
             }),
         })
         .collect();
