@@ -130,6 +130,24 @@ impl F4 {
             }
         }))
     }
+    /// Bit `i` set where `self[i] < o[i]`.
+    #[inline(always)]
+    fn lt_mask(self, o: F4) -> u32 {
+        let mut m = 0;
+        for i in 0..4 {
+            m |= u32::from(self.0[i] < o.0[i]) << i;
+        }
+        m
+    }
+    /// Bit `i` set where `self[i]` is NaN.
+    #[inline(always)]
+    fn unord_mask(self) -> u32 {
+        let mut m = 0;
+        for i in 0..4 {
+            m |= u32::from(self.0[i].is_nan()) << i;
+        }
+        m
+    }
     /// Bit `i` set where `self[i] <= o[i]`.
     #[inline(always)]
     fn le_mask(self, o: F4) -> u32 {
@@ -296,15 +314,14 @@ fn edge_test4(p: &TriPack, r: &TriRay) -> u32 {
     let e1 = q2x.mul(q0y).sub(q2y.mul(q0x));
     let e2 = q0x.mul(q1y).sub(q0y.mul(q1x));
     let sum = e0.add(e1).add(e2);
-    let mut m = 0;
-    for i in 0..4 {
-        let (a, b, c) = (e0.0[i], e1.0[i], e2.0[i]);
-        // Bitwise operators (the same truth values as the scalar test's
-        // `||` and `&&`) keep the lanes branch free.
-        let mixed = ((a < 0.0) | (b < 0.0) | (c < 0.0)) & ((a > 0.0) | (b > 0.0) | (c > 0.0));
-        m |= u32::from(!mixed & (sum.0[i] != 0.0)) << i;
-    }
-    m
+    // Per lane, the scalar test's `(e0 < 0 || e1 < 0 || e2 < 0) && (e0 > 0
+    // || e1 > 0 || e2 > 0)` rejects, and so does `e0 + e1 + e2 == 0`: the
+    // same truth values, as bit masks.
+    let z = F4::splat(0.0);
+    let neg = e0.lt_mask(z) | e1.lt_mask(z) | e2.lt_mask(z);
+    let pos = z.lt_mask(e0) | z.lt_mask(e1) | z.lt_mask(e2);
+    let nonzero = sum.lt_mask(z) | z.lt_mask(sum) | sum.unord_mask();
+    !(neg & pos) & nonzero & 0xf
 }
 
 /// Lane `i`'s vertices.
@@ -653,10 +670,16 @@ impl<'a> Tracer<'a> {
     #[inline(always)]
     fn touch(&self, c: u32) {
         if c & BVH_LEAF == 0 {
-            std::hint::black_box(self.nodes.get(c as usize).map(|n| n.bounds[0][0]));
+            if let Some(n) = self.nodes.get(c as usize) {
+                // One value of each of the node's four cache lines.
+                std::hint::black_box((n.bounds[0][0], n.bounds[2][0], n.bounds[4][0], n.child[0]));
+            }
         } else {
             let (first, _) = leaf_packs(c);
-            std::hint::black_box(self.packs.get(first).map(|p| p.v[0][0][0]));
+            if let Some(p) = self.packs.get(first) {
+                // One value of each of the pack's (at most three) lines.
+                std::hint::black_box((p.v[0][0][0], p.v[1][1][0], p.tri[0]));
+            }
         }
     }
 
