@@ -741,11 +741,12 @@ impl<'a> Tracer<'a> {
         }
         let pre = RayPre::new(o, d)?;
         let r = Ray4::new(o, d, pre);
-        let (h, ti) = self.ordered::<false>(&r, t_max)?;
-        let tri = self.tris.get(ti as usize)?;
+        let (h, ti, tri) = self.ordered::<false>(&r, t_max)?;
+        // The pack's vertices are the triangle's (checked by `Tracer::new`),
+        // and already in cache.
         Some(Hit {
             t: h.t,
-            point: SurfacePoint::from_barycentric(tri, ti, h.b0, h.b1, h.b2),
+            point: SurfacePoint::from_barycentric(&tri, ti, h.b0, h.b1, h.b2),
         })
     }
 
@@ -754,8 +755,8 @@ impl<'a> Tracer<'a> {
     /// hit found in `(0, t_max)` instead (the occlusion query: near first
     /// finds a blocker sooner).
     #[inline(always)]
-    fn ordered<const ANY: bool>(&self, r: &Ray4, t_max: f32) -> Option<(TriHit, u32)> {
-        let mut best: Option<(TriHit, u32)> = None;
+    fn ordered<const ANY: bool>(&self, r: &Ray4, t_max: f32) -> Option<(TriHit, u32, Triangle)> {
+        let mut best: Option<(TriHit, u32, Triangle)> = None;
         let mut t_lim = t_max;
         let mut limit = node_limit(t_max);
         let mut stack = Stack::new();
@@ -813,20 +814,20 @@ impl<'a> Tracer<'a> {
                         if ti == BVH_EMPTY {
                             continue;
                         }
-                        if let Some(h) = intersect_candidate(&lane_vertices(p, lane), &r.pre, t_lim)
-                        {
+                        let v = lane_vertices(p, lane);
+                        if let Some(h) = intersect_candidate(&v, &r.pre, t_lim) {
                             if ANY {
                                 if h.t < t_lim {
-                                    return Some((h, ti));
+                                    return Some((h, ti, Triangle { v }));
                                 }
                                 continue;
                             }
                             let better = match best {
                                 None => h.t < t_lim,
-                                Some((b, bi)) => h.t < b.t || (h.t == b.t && ti < bi),
+                                Some((b, bi, _)) => h.t < b.t || (h.t == b.t && ti < bi),
                             };
                             if better {
-                                best = Some((h, ti));
+                                best = Some((h, ti, Triangle { v }));
                                 t_lim = h.t;
                                 shrunk = true;
                             }
@@ -870,7 +871,7 @@ impl<'a> Tracer<'a> {
             return None;
         }
         self.ordered::<true>(&Ray4::new(seg.o, seg.d, seg.pre), seg.t_max)
-            .map(|(_, ti)| ti)
+            .map(|(_, ti, _)| ti)
     }
 
     /// Shadow test between surface point `a` and the point `b_p` (error
@@ -911,15 +912,16 @@ impl<'a> Tracer<'a> {
                         if ti == BVH_EMPTY {
                             continue;
                         }
-                        if let Some(tri) = self.tris.get(ti as usize)
-                            && let Some(h) =
-                                intersect_candidate(&lane_vertices(p, lane), &r.pre, hi)
+                        let tri = Triangle {
+                            v: lane_vertices(p, lane),
+                        };
+                        if let Some(h) = intersect_candidate(&tri.v, &r.pre, hi)
                             && h.t > lo
                             && h.t < hi
                         {
                             out.push(Hit {
                                 t: sign * h.t,
-                                point: SurfacePoint::from_barycentric(tri, ti, h.b0, h.b1, h.b2),
+                                point: SurfacePoint::from_barycentric(&tri, ti, h.b0, h.b1, h.b2),
                             });
                         }
                     }
