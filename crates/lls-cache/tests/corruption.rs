@@ -404,6 +404,20 @@ fn record_edits_hit_index_validation() {
         "{err}"
     );
 
+    // A BVH pack lane naming a triangle that does not exist (lane 1 of
+    // pack 0: the lane indices follow the 144 bytes of vertices).
+    let packs = section("bvh_tris");
+    assert!(packs.count > 0);
+    let mut b = good.clone();
+    wr_u32(&mut b, packs.offset as usize + 144 + 4, 777_777);
+    reseal_all(&mut b);
+    let err = open(&b);
+    assert!(
+        err.to_string()
+            .contains("triangle index 777777 out of range in bvh_tris[0] (`triangles` has "),
+        "{err}"
+    );
+
     // kd axis 4.
     let kd = section("kd_nodes");
     let mut b = good.clone();
