@@ -774,6 +774,18 @@ impl<'a> Tracer<'a> {
                         break;
                     }
                     1 => cur = node.child[(mask.trailing_zeros() & 7) as usize],
+                    _ if ANY => {
+                        // Occlusion: slot order, the loads of all started.
+                        let mut m = mask;
+                        cur = node.child[(m.trailing_zeros() & 7) as usize];
+                        m &= m - 1;
+                        while m != 0 {
+                            let child = node.child[(m.trailing_zeros() & 7) as usize];
+                            self.touch(child);
+                            stack.push((child, 0.0));
+                            m &= m - 1;
+                        }
+                    }
                     _ => {
                         // Sort the hit children by entry distance (slot order
                         // on ties), continue with the nearest and push the
