@@ -430,11 +430,12 @@ pub enum BvhError {
 
 /// Deepest inner-node level accepted (the root is level 0).
 const MAX_DEPTH: usize = 40;
-/// Entries of the traversal stack kept inline. A visit pushes at most seven
-/// of a node's eight children, once per level of the current path: 64
-/// covers nine levels of full nodes, more than SAH trees of millions of
-/// triangles need; deeper paths spill to the heap.
-const STACK_INLINE: usize = 64;
+/// Entries of the traversal stack kept inline (set to zero for every ray,
+/// so not more than needed). A visit pushes at most seven of a node's eight
+/// children, once per level of the current path; rays through SAH trees of
+/// a million triangles (about seven levels) rarely hold more than a dozen.
+/// Deeper stacks spill to the heap.
+const STACK_INLINE: usize = 32;
 
 /// The traversal stack: (child reference, entry distance) pairs.
 struct Stack {
@@ -775,8 +776,25 @@ impl<'a> Tracer<'a> {
                     }
                     1 => cur = node.child[(mask.trailing_zeros() & 7) as usize],
                     _ if ANY => {
-                        // Occlusion: slot order, the loads of all started.
-                        let mut m = mask;
+                        // Occlusion: the loads of all started; the children
+                        // whose boxes hold the origin (entry distance 0) last,
+                        // for they hold the triangle the ray leaves, which
+                        // can only cost a rejected candidate; else slot order.
+                        let at0 =
+                            tn[0].le_mask(F4::splat(0.0)) | tn[1].le_mask(F4::splat(0.0)) << 4;
+                        let ahead = mask & !at0;
+                        let mut later = mask & at0;
+                        let mut m = if ahead != 0 {
+                            ahead
+                        } else {
+                            std::mem::take(&mut later)
+                        };
+                        while later != 0 {
+                            let child = node.child[(later.trailing_zeros() & 7) as usize];
+                            self.touch(child);
+                            stack.push((child, 0.0));
+                            later &= later - 1;
+                        }
                         cur = node.child[(m.trailing_zeros() & 7) as usize];
                         m &= m - 1;
                         while m != 0 {
