@@ -2621,7 +2621,14 @@ mod tests {
         assert!(e.to_string().contains("deeper than"), "{e}");
         chain.truncate(MAX_DEPTH + 1);
         chain.last_mut().unwrap().child[0] = BVH_EMPTY;
-        assert!(Tracer::new(&chain, &data.packs, &tris).is_ok());
+        let tr = Tracer::new(&chain, &data.packs, &tris).expect("a chain within the depth bound");
+        // Every level's point box at the origin is hit and its leaf pushed:
+        // more entries than the stack holds inline (they spill).
+        for d in [Vec3::X, Vec3::new(0.3, -0.2, 1.0)] {
+            let o = -d;
+            let h = tr.closest_hit(o, d, f32::INFINITY);
+            assert_eq!(tr.occluded(o, d, f32::INFINITY), h.is_some());
+        }
 
         // Random byte flips in the nodes: either rejected, or queries
         // neither panic nor loop and return finite hits.
