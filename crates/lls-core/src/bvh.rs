@@ -84,78 +84,68 @@ pub struct BvhData {
 // ---------------------------------------------------------------------------
 // Four lanes.
 
-/// Four `f32` lanes. Every operation is a lane loop that LLVM compiles to
-/// one SSE instruction; `max`/`min` are written `if a > b { a } else { b }`,
-/// which is exactly `maxps` (the second operand wins when either is NaN).
+/// Four `f32` lanes: glam's `Vec4`, one SSE register on x86_64 (plain
+/// lane loops elsewhere), so that every operation is one instruction and
+/// computes what the scalar code would, lane by lane (IEEE add, subtract
+/// and multiply; no fused multiply-add).
+///
+/// `max` and `min` are SSE's `maxps`/`minps` (`self > o ? self : o`, the
+/// second operand when either is NaN); glam's scalar fallback ignores a
+/// NaN instead. The node test only ever has a NaN in the first operand
+/// (its accumulators never are), where both give the second: the same
+/// result on every target.
 #[derive(Clone, Copy, Debug)]
-#[repr(C, align(16))]
-struct F4([f32; 4]);
+struct F4(glam::Vec4);
 
 impl F4 {
     #[inline(always)]
     fn splat(x: f32) -> F4 {
-        F4([x; 4])
+        F4(glam::Vec4::splat(x))
+    }
+    #[inline(always)]
+    fn load(a: &[f32; 4]) -> F4 {
+        F4(glam::Vec4::from_array(*a))
+    }
+    #[inline(always)]
+    fn lanes(self) -> [f32; 4] {
+        self.0.to_array()
     }
     #[inline(always)]
     fn sub(self, o: F4) -> F4 {
-        F4(std::array::from_fn(|i| self.0[i] - o.0[i]))
+        F4(self.0 - o.0)
     }
     #[inline(always)]
     fn add(self, o: F4) -> F4 {
-        F4(std::array::from_fn(|i| self.0[i] + o.0[i]))
+        F4(self.0 + o.0)
     }
     #[inline(always)]
     fn mul(self, o: F4) -> F4 {
-        F4(std::array::from_fn(|i| self.0[i] * o.0[i]))
+        F4(self.0 * o.0)
     }
-    /// `self > o ? self : o` per lane (a NaN in `self` yields `o`).
+    /// `self > o ? self : o` per lane where `o` is not NaN.
     #[inline(always)]
     fn max(self, o: F4) -> F4 {
-        F4(std::array::from_fn(|i| {
-            if self.0[i] > o.0[i] {
-                self.0[i]
-            } else {
-                o.0[i]
-            }
-        }))
+        F4(self.0.max(o.0))
     }
-    /// `self < o ? self : o` per lane (a NaN in `self` yields `o`).
+    /// `self < o ? self : o` per lane where `o` is not NaN.
     #[inline(always)]
     fn min(self, o: F4) -> F4 {
-        F4(std::array::from_fn(|i| {
-            if self.0[i] < o.0[i] {
-                self.0[i]
-            } else {
-                o.0[i]
-            }
-        }))
+        F4(self.0.min(o.0))
     }
     /// Bit `i` set where `self[i] < o[i]`.
     #[inline(always)]
     fn lt_mask(self, o: F4) -> u32 {
-        let mut m = 0;
-        for i in 0..4 {
-            m |= u32::from(self.0[i] < o.0[i]) << i;
-        }
-        m
+        self.0.cmplt(o.0).bitmask()
     }
     /// Bit `i` set where `self[i]` is NaN.
     #[inline(always)]
     fn unord_mask(self) -> u32 {
-        let mut m = 0;
-        for i in 0..4 {
-            m |= u32::from(self.0[i].is_nan()) << i;
-        }
-        m
+        self.0.is_nan_mask().bitmask()
     }
     /// Bit `i` set where `self[i] <= o[i]`.
     #[inline(always)]
     fn le_mask(self, o: F4) -> u32 {
-        let mut m = 0;
-        for i in 0..4 {
-            m |= u32::from(self.0[i] <= o.0[i]) << i;
-        }
-        m
+        self.0.cmple(o.0).bitmask()
     }
 }
 
@@ -179,7 +169,7 @@ const FAR_SCALE: f32 = 1.0 + 1.0 / (1u32 << 20) as f32;
 /// meets in `[0, t_max]` is never culled. An absolute `2^-126` added to the
 /// far side covers the underflow of distances below the normal range.
 /// Directions with a component of magnitude below `2^-126` or above
-/// `2^125` (where `1/d` is not a normal number) test every box as hit.
+/// `2^125` or more (where `1/d` is not a normal number) test every box as hit.
 #[derive(Clone, Copy, Debug)]
 struct NodeRay {
     o: [F4; 3],
@@ -198,7 +188,8 @@ impl NodeRay {
         // Adding +0.0 turns -0.0 into +0.0 (so 1/d is +inf and the sign test
         // agrees) and leaves everything else alone.
         let d = d + Vec3::ZERO;
-        let ok = |x: f32| x == 0.0 || (x.abs() >= f32::MIN_POSITIVE && x.abs() <= 2f32.powi(125));
+        // Zero, or a biased exponent in 1..=251 (normal, below 2^125).
+        let ok = |x: f32| x == 0.0 || ((x.to_bits() >> 23) & 0xff).wrapping_sub(1) < 251;
         let neg = [
             usize::from(d.x < 0.0),
             usize::from(d.y < 0.0),
@@ -213,7 +204,8 @@ impl NodeRay {
                 neg,
             };
         }
-        let inv = Vec3::ONE / d;
+        // One four-lane division (the same per-lane IEEE quotients).
+        let inv = Vec3A::ONE / Vec3A::from(d);
         NodeRay {
             o: [F4::splat(o.x), F4::splat(o.y), F4::splat(o.z)],
             inv_near: [F4::splat(inv.x), F4::splat(inv.y), F4::splat(inv.z)],
@@ -250,7 +242,7 @@ fn intersect_half<const H: usize>(n: &BvhNode, r: &NodeRay, limit: F4) -> (u32, 
     let [nx, ny, nz] = r.neg;
     let b = |k: usize| {
         let x: &[[f32; 4]; 2] = bytemuck::cast_ref(&n.bounds[k]);
-        F4(x[H])
+        F4::load(&x[H])
     };
     // The NaN of a zero direction component against a plane through the
     // origin must be ignored: each distance is the first operand of its
@@ -301,15 +293,15 @@ fn edge_test4(p: &TriPack, r: &TriRay) -> u32 {
     let [ox, oy, oz] = r.o;
     let (v0, v1, v2) = (&p.v[0], &p.v[1], &p.v[2]);
     let (kx, ky, kz) = (r.kx, r.ky, r.kz);
-    let q0z = F4(v0[kz]).sub(oz);
-    let q1z = F4(v1[kz]).sub(oz);
-    let q2z = F4(v2[kz]).sub(oz);
-    let q0x = F4(v0[kx]).sub(ox).add(r.sx.mul(q0z));
-    let q0y = F4(v0[ky]).sub(oy).add(r.sy.mul(q0z));
-    let q1x = F4(v1[kx]).sub(ox).add(r.sx.mul(q1z));
-    let q1y = F4(v1[ky]).sub(oy).add(r.sy.mul(q1z));
-    let q2x = F4(v2[kx]).sub(ox).add(r.sx.mul(q2z));
-    let q2y = F4(v2[ky]).sub(oy).add(r.sy.mul(q2z));
+    let q0z = F4::load(&v0[kz]).sub(oz);
+    let q1z = F4::load(&v1[kz]).sub(oz);
+    let q2z = F4::load(&v2[kz]).sub(oz);
+    let q0x = F4::load(&v0[kx]).sub(ox).add(r.sx.mul(q0z));
+    let q0y = F4::load(&v0[ky]).sub(oy).add(r.sy.mul(q0z));
+    let q1x = F4::load(&v1[kx]).sub(ox).add(r.sx.mul(q1z));
+    let q1y = F4::load(&v1[ky]).sub(oy).add(r.sy.mul(q1z));
+    let q2x = F4::load(&v2[kx]).sub(ox).add(r.sx.mul(q2z));
+    let q2y = F4::load(&v2[ky]).sub(oy).add(r.sy.mul(q2z));
     let e0 = q1x.mul(q2y).sub(q1y.mul(q2x));
     let e1 = q2x.mul(q0y).sub(q2y.mul(q0x));
     let e2 = q0x.mul(q1y).sub(q0y.mul(q1x));
@@ -437,10 +429,12 @@ const MAX_DEPTH: usize = 40;
 /// Deeper stacks spill to the heap.
 const STACK_INLINE: usize = 32;
 
-/// The traversal stack: (child reference, entry distance) pairs.
+/// The traversal stack: (child reference, entry distance) pairs, packed in
+/// one `u64` each (so that the inline part is zeroed with a few wide
+/// stores).
 struct Stack {
-    inline: [(u32, f32); STACK_INLINE],
-    spill: Vec<(u32, f32)>,
+    inline: [u64; STACK_INLINE],
+    spill: Vec<u64>,
     len: usize,
 }
 
@@ -448,13 +442,14 @@ impl Stack {
     #[inline(always)]
     fn new() -> Stack {
         Stack {
-            inline: [(0, 0.0); STACK_INLINE],
+            inline: [0; STACK_INLINE],
             spill: Vec::new(),
             len: 0,
         }
     }
     #[inline(always)]
-    fn push(&mut self, e: (u32, f32)) {
+    fn push(&mut self, (c, t): (u32, f32)) {
+        let e = u64::from(c) | u64::from(t.to_bits()) << 32;
         if let Some(slot) = self.inline.get_mut(self.len) {
             *slot = e;
         } else {
@@ -465,10 +460,11 @@ impl Stack {
     #[inline(always)]
     fn pop(&mut self) -> Option<(u32, f32)> {
         self.len = self.len.checked_sub(1)?;
-        match self.inline.get(self.len) {
-            Some(&e) => Some(e),
-            None => self.spill.pop(),
-        }
+        let e = match self.inline.get(self.len) {
+            Some(&e) => e,
+            None => self.spill.pop()?,
+        };
+        Some((e as u32, f32::from_bits((e >> 32) as u32)))
     }
 }
 
@@ -592,7 +588,13 @@ pub struct Tracer<'a> {
     nodes: &'a [BvhNode],
     packs: &'a [TriPack],
     tris: &'a [Triangle],
+    /// Whether the BVH outgrows a core's cache (a few MiB), so that
+    /// starting the loads of a node's hit children early pays.
+    big: bool,
 }
+
+/// Bytes of BVH above which [`Tracer`] starts child loads early.
+const BIG_BVH_BYTES: usize = 1 << 21;
 
 /// A ray hit: the ray parameter and the surface point.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -656,7 +658,13 @@ impl<'a> Tracer<'a> {
         for (i, node) in nodes.iter().enumerate() {
             check_node(i, node, &mut depth, packs.len())?;
         }
-        Ok(Tracer { nodes, packs, tris })
+        let bytes = size_of_val(nodes) + size_of_val(packs);
+        Ok(Tracer {
+            nodes,
+            packs,
+            tris,
+            big: bytes > BIG_BVH_BYTES,
+        })
     }
 
     /// The triangles the BVH indexes.
@@ -670,16 +678,21 @@ impl<'a> Tracer<'a> {
     /// load whose value goes nowhere but into `black_box`.
     #[inline(always)]
     fn touch(&self, c: u32) {
-        if c & BVH_LEAF == 0 {
+        if !self.big {
+            // Everything is in cache already.
+        } else if c & BVH_LEAF == 0 {
             if let Some(n) = self.nodes.get(c as usize) {
                 // One value of each of the node's four cache lines.
-                std::hint::black_box((n.bounds[0][0], n.bounds[2][0], n.bounds[4][0], n.child[0]));
+                let b = &n.bounds;
+                std::hint::black_box(
+                    b[0][0].to_bits() ^ b[2][0].to_bits() ^ b[4][0].to_bits() ^ n.child[0],
+                );
             }
         } else {
             let (first, _) = leaf_packs(c);
             if let Some(p) = self.packs.get(first) {
                 // One value of each of the pack's (at most three) lines.
-                std::hint::black_box((p.v[0][0][0], p.v[1][1][0], p.tri[0]));
+                std::hint::black_box(p.v[0][0][0].to_bits() ^ p.v[1][1][0].to_bits() ^ p.tri[0]);
             }
         }
     }
@@ -813,7 +826,7 @@ impl<'a> Tracer<'a> {
                         let mut m = mask;
                         while m != 0 {
                             let s = (m.trailing_zeros() & 7) as usize;
-                            let e = (tn[(s >> 2) & 1].0[s & 3], node.child[s]);
+                            let e = (tn[(s >> 2) & 1].lanes()[s & 3], node.child[s]);
                             let mut j = n;
                             while j > 0 && c[j - 1].0 > e.0 {
                                 c[j] = c[j - 1];
@@ -873,7 +886,7 @@ impl<'a> Tracer<'a> {
                 let Some((next, t)) = stack.pop() else {
                     return best;
                 };
-                if t <= limit.0[0] {
+                if t <= limit.lanes()[0] {
                     cur = next;
                     break;
                 }

@@ -98,16 +98,19 @@ impl RayPre {
         if !(o.is_finite() && d.is_finite()) {
             return None;
         }
-        let a = d.abs();
-        let kz = if a.x > a.y {
-            if a.x > a.z { 0 } else { 2 }
-        } else if a.y > a.z {
+        // Plain arrays: indexing glam's vectors by a runtime axis costs a
+        // match per access.
+        let (o, d) = (o.to_array(), d.to_array());
+        let a = d.map(f32::abs);
+        let kz = if a[0] > a[1] {
+            if a[0] > a[2] { 0 } else { 2 }
+        } else if a[1] > a[2] {
             1
         } else {
             2
         };
-        let kx = if kz == 2 { 0 } else { kz + 1 };
-        let ky = if kx == 2 { 0 } else { kx + 1 };
+        // A permutation table keeps every index provably in range.
+        let [kx, ky] = [[1, 2], [2, 0], [0, 1]][kz];
         let dz = d[kz] as f64;
         if dz == 0.0 {
             return None;
