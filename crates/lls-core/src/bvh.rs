@@ -19,11 +19,12 @@
 //!
 //! # Tests on four lanes
 //!
-//! Both the box test (two halves of four slots) and the edge test are
-//! written as lane loops over `[f32; 4]` ([`F4`]) that LLVM turns into SSE
-//! instructions (the x86_64 baseline: no `target-cpu` flag, no `unsafe`),
-//! and that compute exactly what the scalar code says on any target: the
-//! same IEEE operations in the same order, no fused multiply-add. So the
+//! Both the box test (two halves of four slots) and the edge test run on
+//! four `f32` lanes ([`F4`], glam's `Vec4`: one SSE instruction per
+//! operation on x86_64, the baseline, so no `target-cpu` flag and no
+//! `unsafe` here; plain lane loops on other targets) that compute exactly
+//! what the scalar code says: the same IEEE operations in the same order,
+//! no fused multiply-add. So the
 //! edge test of a lane is bit for bit [`crate::ray`]'s, and the `f64`
 //! distance computation of its candidates is the very same function: a
 //! hit's `t` and triangle do not depend on the layout.
