@@ -324,12 +324,16 @@ fn damaged_caches_fail_cleanly() {
     // steps 3 and 6), so the patched file needs no re-sealed checksum to
     // reach that check. A re-sealed newer version is covered by
     // crates/lls-cache/tests/corruption.rs (`version_and_endianness`).
-    for (v, needle) in [(3u32, "newer lls"), (1, "format version 1")] {
+    let v = lls_cache::FORMAT_VERSION;
+    for (v, needle) in [
+        (v + 1, "newer lls".to_string()),
+        (v - 1, format!("format version {}", v - 1)),
+    ] {
         let mut b = bytes.clone();
         b[8..12].copy_from_slice(&v.to_le_bytes());
         let p = d.join(format!("v{v}.llsc"));
         std::fs::write(&p, &b).unwrap();
-        render_fails(&p, &out, needle);
+        render_fails(&p, &out, &needle);
     }
     // Byte-swapped endianness marker.
     let mut b = bytes.clone();

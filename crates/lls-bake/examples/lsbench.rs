@@ -37,7 +37,7 @@ fn main() {
     };
     let stride = num(5).max(1) as usize;
     let bvh = build_bvh(&scene.triangles);
-    let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).expect("bvh");
+    let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).expect("bvh");
     let (center, radius) = bounding_sphere(&scene);
     let emitters = scene.emitters();
     let vpls = vpl::generate(&scene, &emitters, &tracer, &params, &Silent);

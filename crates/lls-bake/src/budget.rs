@@ -144,7 +144,7 @@ mod tests {
         // facing it: few paths reach the target.
         let scene = furnace_box(0.5, 1.0);
         let bvh = build_bvh(&scene.triangles);
-        let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles).unwrap();
+        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
         let emitters = scene.emitters();
         let (c, r) = crate::bounding_sphere(&scene);
         let p = BakeParams::default();

@@ -288,7 +288,7 @@ impl BakeOutput {
             tri_material: &scene.tri_material,
             materials: &scene.materials,
             bvh_nodes: &self.bvh.nodes,
-            bvh_prims: &self.bvh.prim_indices,
+            bvh_tris: &self.bvh.packs,
             emitters: &self.emitters,
             vpls: &self.vpls,
             light_nodes: &self.light_nodes,
@@ -368,7 +368,7 @@ pub fn prepare(
     let bvh = build_bvh(&scene.triangles);
     progress.done();
     timings.insert("bvh", t.elapsed().as_secs_f64());
-    let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles)?;
+    let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles)?;
     let (center, radius) = bounding_sphere(scene);
 
     let t = Instant::now();
@@ -427,7 +427,7 @@ impl Prepared {
         progress: &dyn Progress,
     ) -> Result<FirstPass, BakeError> {
         let t = Instant::now();
-        let tracer = Tracer::new(&self.bvh.nodes, &self.bvh.prim_indices, &scene.triangles)?;
+        let tracer = Tracer::new(&self.bvh.nodes, &self.bvh.packs, &scene.triangles)?;
         let first = lightsets::first_pass(
             &tracer,
             &self.vpls,
@@ -505,7 +505,7 @@ impl Prepared {
             h.update(b);
         };
         put(bytemuck::cast_slice(&self.bvh.nodes));
-        put(bytemuck::cast_slice(&self.bvh.prim_indices));
+        put(bytemuck::cast_slice(&self.bvh.packs));
         put(bytemuck::cast_slice(&self.emitters));
         put(bytemuck::cast_slice(&self.vpls));
         put(bytemuck::cast_slice(&self.cells.ssps));

@@ -43,7 +43,8 @@ const BASE: u64 = 24 << 20;
 /// Scene bytes per triangle kept (triangle, material index) and left by the
 /// OBJ loader (its vertex, index and face arrays).
 const SCENE_PER_TRIANGLE: u64 = 160;
-/// BVH bytes per triangle, at the build's peak (obvhs' build arrays).
+/// BVH bytes per triangle, at the build's peak (the builder's references,
+/// bins and the nodes and packs it lays out).
 const BVH_PER_TRIANGLE: u64 = 400;
 /// VPL-phase bytes per VPL at its peak: the per-chunk vectors (grown by
 /// doubling), their concatenation, the Morton keys and the reordered copy.
@@ -310,21 +311,20 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
         Job::Whole | Job::Shard(_) => {
             let bvh = build_bvh(&scene.triangles);
             let emitters = scene.emitters();
-            let (p, light_paths) =
-                match Tracer::new(&bvh.nodes, &bvh.prim_indices, &scene.triangles) {
-                    Ok(t) if !emitters.is_empty() => {
-                        let n = resolved_light_paths(scene, &emitters, &t, params);
-                        (probe(scene, &t, &emitters, params, n), n)
-                    }
-                    // No light: the bake fails before it allocates anything.
-                    _ => (
-                        Probe {
-                            vpls_per_path: 0.0,
-                            share: 0.0,
-                        },
-                        0,
-                    ),
-                };
+            let (p, light_paths) = match Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles) {
+                Ok(t) if !emitters.is_empty() => {
+                    let n = resolved_light_paths(scene, &emitters, &t, params);
+                    (probe(scene, &t, &emitters, params, n), n)
+                }
+                // No light: the bake fails before it allocates anything.
+                _ => (
+                    Probe {
+                        vpls_per_path: 0.0,
+                        share: 0.0,
+                    },
+                    0,
+                ),
+            };
             let vpls = expected_vpls(params, light_paths, p.vpls_per_path);
             // Cells of only their SSP have no light set below
             // `min_cell_samples` 2 (the `--cell-samples 1` bakes).

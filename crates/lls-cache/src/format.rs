@@ -6,9 +6,9 @@
 
 use lls_core::baked::{Baked, BakedFrame};
 use lls_core::records::{
-    CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry, Ssp, Triangle, Vpl,
+    BvhNode, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry, Ssp, TriPack,
+    Triangle, Vpl,
 };
-use obvhs::cwbvh::node::CwBvhNode;
 use xxhash_rust::xxh3::Xxh3;
 
 /// The eight bytes every cache starts with.
@@ -130,8 +130,8 @@ array_sections! {
     Triangles triangles: Triangle,
     TriMaterial tri_material: u32,
     Materials materials: Material,
-    BvhNodes bvh_nodes: CwBvhNode,
-    BvhPrims bvh_prims: u32,
+    BvhNodes bvh_nodes: BvhNode,
+    BvhTris bvh_tris: TriPack,
     Emitters emitters: Emitter,
     Vpls vpls: Vpl,
     LightNodes light_nodes: LightNode,
@@ -144,7 +144,8 @@ array_sections! {
 
 const _: () = {
     // The format document promises these sizes; a change is a format change.
-    assert!(SECTIONS[Sec::BvhNodes as usize].1 == 80);
+    assert!(SECTIONS[Sec::BvhNodes as usize].1 == 256);
+    assert!(SECTIONS[Sec::BvhTris as usize].1 == 160);
     assert!(SECTIONS[Sec::Vpls as usize].1 == 56);
     let mut i = 0;
     while i < N_SECTIONS {

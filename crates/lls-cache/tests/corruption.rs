@@ -7,7 +7,7 @@ use common::{
     Rng, entries, entry_field, entry_index, reseal_all, reseal_header, scratch, synthetic,
     touch_everything, wr_u32, wr_u64,
 };
-use lls_cache::{Cache, CacheError, OpenOptions};
+use lls_cache::{Cache, CacheError, FORMAT_VERSION, OpenOptions};
 
 fn no_verify() -> OpenOptions {
     OpenOptions {
@@ -200,16 +200,15 @@ fn version_and_endianness() {
             err,
             CacheError::NewerVersion {
                 found: 7,
-                supported: 2,
+                supported: FORMAT_VERSION,
                 ..
             }
         ),
         "{err}"
     );
-    assert!(
-        err.to_string()
-            .contains("format version 7 was written by a newer lls; this build reads 2")
-    );
+    assert!(err.to_string().contains(&format!(
+        "format version 7 was written by a newer lls; this build reads {FORMAT_VERSION}"
+    )));
     wr_u32(&mut b, 8, 0);
     reseal_header(&mut b);
     let err = Cache::from_bytes(&b, &OpenOptions::default()).unwrap_err();
@@ -430,6 +429,20 @@ fn record_edits_hit_index_validation() {
             ..
         }
     ));
+
+    // A BVH pack lane naming a triangle that does not exist (lane 1 of
+    // pack 0: the lane indices follow the 144 bytes of vertices).
+    let packs = section("bvh_tris");
+    assert!(packs.count > 0);
+    let mut b = good.clone();
+    wr_u32(&mut b, packs.offset as usize + 144 + 4, 777_777);
+    reseal_all(&mut b);
+    let err = open(&b);
+    assert!(
+        err.to_string()
+            .contains("triangle index 777777 out of range in bvh_tris[0] (`triangles` has "),
+        "{err}"
+    );
 
     // kd axis 4.
     let kd = section("kd_nodes");

@@ -829,7 +829,7 @@ mod tests {
     /// The cell classified with and without acceleration.
     fn classify_both(tris: &[Triangle], vpls: &[Vpl], cells: &CellSet) -> [CellResult; 2] {
         let bvh = build_bvh(tris);
-        let tracer = Tracer::new(&bvh.nodes, &bvh.prim_indices, tris).unwrap();
+        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, tris).unwrap();
         let groups = crate::lightsets::order::cluster_levels(&clusters(vpls));
         [false, true].map(|brute_force| {
             let inputs = Inputs {
