@@ -24,6 +24,59 @@ use glam::Vec3;
 /// lowest error of 0–0.25 on the office and Cornell box (BENCHMARKS.md).
 pub const VISIBILITY_SPREAD: f32 = 0.05;
 
+/// A receiver's two clamp distances `d_min` and where the VPLs on lights
+/// end (they come first in the VPL array): VPLs `0..lights` (direct light)
+/// use `light`, the rest `reflect`. A light-tree node never mixes the two
+/// kinds, so its first VPL's kind is its own. Bake (expected contributions,
+/// cuts) and render (shading) ask this one type.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Clamps {
+    /// Clamp distance of the VPLs on reflectors.
+    pub reflect: f32,
+    /// Clamp distance of the VPLs on lights.
+    pub light: f32,
+    /// Number of VPLs on lights (the first ones).
+    pub lights: u32,
+}
+
+impl Clamps {
+    /// The squared clamp distance of VPL `i`.
+    #[inline(always)]
+    pub fn sq(&self, i: u32) -> f32 {
+        let d = if i < self.lights {
+            self.light
+        } else {
+            self.reflect
+        };
+        d * d
+    }
+
+    /// The squared clamp distance of light-tree node `node` (that of its
+    /// VPLs, which are all of one kind).
+    #[inline(always)]
+    pub fn node_sq(&self, node: &LightNode) -> f32 {
+        self.sq(node.first)
+    }
+
+    /// The longer of the two distances.
+    pub fn max(&self) -> f32 {
+        self.reflect.max(self.light)
+    }
+}
+
+/// What light-tree node `node` adds at `(x, n_x)`: [`node_terms`] with its
+/// kind's clamp.
+#[inline(always)]
+pub fn node_terms_clamped(node: &LightNode, x: Vec3, n_x: Vec3, clamps: &Clamps) -> [f32; 3] {
+    node_terms(
+        x,
+        n_x,
+        Vec3::from(node.pos),
+        &node.flux_normal,
+        clamps.node_sq(node),
+    )
+}
+
 /// The light-tree node of VPL `i` alone (a leaf): exact.
 pub fn leaf_node(i: u32, v: &Vpl) -> LightNode {
     let n = Vec3::from(v.normal);
@@ -154,6 +207,36 @@ mod tests {
         let c = Coupling::new(Vec3::ZERO, Vec3::Y, y, -y.normalize());
         let g = c.geometry(0.0).unwrap();
         assert!((g - 0.5 / 4.0).abs() < 1e-6, "{g}");
+    }
+
+    #[test]
+    fn a_node_is_clamped_as_its_own_vpls_whatever_its_index() {
+        let clamps = Clamps {
+            reflect: 0.5,
+            light: 0.1,
+            lights: 4,
+        };
+        assert_eq!((clamps.sq(3), clamps.sq(4)), (0.1 * 0.1, 0.5 * 0.5));
+        // An internal node (index past every VPL) over VPLs on lights.
+        let v = Vpl {
+            pos: [0.0, 0.2, 0.0],
+            normal: [0.0, -1.0, 0.0],
+            flux: [1.0; 3],
+            ..Vpl::default()
+        };
+        let node = LightNode {
+            first: 1,
+            count: 2,
+            ..leaf_node(1, &v)
+        };
+        assert_eq!(clamps.node_sq(&node), clamps.sq(1));
+        let (x, n) = (Vec3::ZERO, Vec3::Y);
+        let t = node_terms_clamped(&node, x, n, &clamps);
+        let g = Coupling::new(x, n, Vec3::from(v.pos), Vec3::from(v.normal))
+            .geometry(0.01)
+            .unwrap();
+        assert!((t[0] - g).abs() <= 1e-6 * g, "{t:?} vs {g}");
+        assert_eq!(clamps.max(), 0.5);
     }
 
     #[test]

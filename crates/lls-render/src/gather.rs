@@ -8,37 +8,10 @@ use crate::shade::{INV_PI2, Shading, add, to_f32, vpl_contribution};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
-use lls_core::light::{Coupling, VISIBILITY_SPREAD, light_node, node_terms};
+use lls_core::light::{Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped};
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
 use lls_core::sampling::Rng;
-
-/// A shading point's two clamp distances: for the VPLs on reflectors and
-/// for those on lights (direct light); the VPLs `0..lights` are on lights.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct Clamps {
-    pub reflect: f32,
-    pub light: f32,
-    pub lights: u32,
-}
-
-impl Clamps {
-    /// The squared clamp of VPL `i` (or of a pure node starting at `i`).
-    #[inline]
-    pub(crate) fn sq(&self, i: u32) -> f32 {
-        let d = if i < self.lights {
-            self.light
-        } else {
-            self.reflect
-        };
-        d * d
-    }
-
-    /// The longest of the two.
-    pub(crate) fn max(&self) -> f32 {
-        self.reflect.max(self.light)
-    }
-}
 
 /// How many VPLs a gather evaluates: importance samples among the cut's
 /// nodes (0: all) and expected shadow rays among the partly visible VPLs
@@ -518,17 +491,13 @@ impl Renderer<'_> {
     /// flux), an internal node through its aggregate ([`node_terms`]).
     #[inline(always)]
     fn entry_terms(&self, e: &CutEntry, p: Vec3, n: Vec3, clamps: &Clamps) -> [f32; 3] {
-        let dmin2 = clamps.sq(e.node);
         match self.vpls.get(e.node as usize) {
             Some(v) => {
                 let c = Coupling::new(p, n, Vec3::from(v.pos), Vec3::from(v.normal));
-                let g = c.geometry(dmin2).unwrap_or(0.0);
+                let g = c.geometry(clamps.sq(e.node)).unwrap_or(0.0);
                 v.flux.map(|f| f * g)
             }
-            None => {
-                let node = self.node(e);
-                node_terms(p, n, Vec3::from(node.pos), &node.flux_normal, dmin2)
-            }
+            None => node_terms_clamped(&self.node(e), p, n, clamps),
         }
     }
 

@@ -18,9 +18,10 @@
 //! The gathering itself is in [`crate::gather`], the path tracer in
 //! [`crate::path`].
 
-use crate::gather::{Clamps, GatherState};
+use crate::gather::GatherState;
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
+use lls_core::light::Clamps;
 use lls_core::light::Coupling;
 use lls_core::ray::{SurfacePoint, offset_ray_origin};
 use lls_core::records::Vpl;

@@ -25,7 +25,7 @@ use super::Partial;
 use crate::cells::SidePoint;
 use crate::tree::LightTree;
 use glam::Vec3;
-use lls_core::light::{Coupling, node_terms};
+use lls_core::light::{Clamps, Coupling, node_terms_clamped};
 use lls_core::records::{LightNode, Vpl};
 use lls_core::scene::luminance;
 
@@ -35,28 +35,6 @@ pub const CLAMP_NEIGHBOURS: usize = 16;
 /// The neighbour among the VPLs on lights whose distance is a cell's clamp
 /// distance for direct light.
 pub const LIGHT_CLAMP_NEIGHBOURS: usize = 4;
-
-/// A cell's two clamp distances and where the VPLs on lights end (they come
-/// first): the VPLs `0..lights` use `light2`, the rest `reflect2`
-/// (squared distances).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(super) struct Clamps {
-    pub reflect2: f32,
-    pub light2: f32,
-    pub lights: u32,
-}
-
-impl Clamps {
-    /// The squared clamp of VPL (or pure node's first VPL) `i`.
-    #[inline]
-    pub fn of(&self, i: u32) -> f32 {
-        if i < self.lights {
-            self.light2
-        } else {
-            self.reflect2
-        }
-    }
-}
 
 /// Smallest clamp distance, relative to the scene radius.
 pub const MIN_CLAMP: f32 = 1e-4;
@@ -152,7 +130,7 @@ pub(super) fn mean_geometry(
             let sum: f64 = pts
                 .iter()
                 .filter_map(|x| {
-                    Coupling::new(x.point.p, x.normal, y, ny).geometry(clamps.of(e.vpl))
+                    Coupling::new(x.point.p, x.normal, y, ny).geometry(clamps.sq(e.vpl))
                 })
                 .map(f64::from)
                 .sum();
@@ -165,9 +143,7 @@ pub(super) fn mean_geometry(
 /// channel ([`node_terms`]), so a leaf is exact.
 #[inline]
 fn node_at(node: &LightNode, x: Vec3, n: Vec3, clamps: &Clamps) -> f64 {
-    let dmin2 = clamps.of(node.first);
-    let t = node_terms(x, n, Vec3::from(node.pos), &node.flux_normal, dmin2);
-    f64::from(luminance(t))
+    f64::from(luminance(node_terms_clamped(node, x, n, clamps)))
 }
 
 /// The cut of a cell with sample points `pts` over its fully visible VPLs
@@ -236,7 +212,7 @@ impl ExactSums {
             for &i in full {
                 let v = &vpls[i as usize];
                 let c = Coupling::new(x.point.p, x.normal, Vec3::from(v.pos), Vec3::from(v.normal));
-                if let Some(g) = c.geometry(clamps.of(i)) {
+                if let Some(g) = c.geometry(clamps.sq(i)) {
                     acc += f64::from(luminance(v.flux)) * f64::from(g);
                 }
                 sums.push(acc);
@@ -338,8 +314,8 @@ mod tests {
     }
 
     const CLAMPS: Clamps = Clamps {
-        reflect2: 1e-4,
-        light2: 1e-4,
+        reflect: 1e-2,
+        light: 1e-2,
         lights: 0,
     };
 

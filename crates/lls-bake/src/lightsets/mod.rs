@@ -47,6 +47,7 @@ use crate::{BakeParams, Progress};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
+use lls_core::light::Clamps;
 use lls_core::records::{CellInfo, CutEntry, PartialEntry, Vpl};
 use lls_core::shard::{FirstPassCell, FirstPassPartial, FirstPassRecords, FullEntry};
 use rayon::prelude::*;
@@ -679,9 +680,9 @@ fn finish_cell(
         &cells.ssp_points[c],
         CELL_REACH * info.radius,
     ));
-    let clamps = cut::Clamps {
-        reflect2: info.clamp * info.clamp,
-        light2: info.light_clamp * info.light_clamp,
+    let clamps = Clamps {
+        reflect: info.clamp,
+        light: info.light_clamp,
         lights: vpls.partition_point(|v| v.kind == lls_core::records::VPL_ON_LIGHT) as u32,
     };
     let cut = cut::build_cut(tree, vpls, &pts, &ids, &clamps, params.cut_error);
