@@ -275,3 +275,54 @@ fn compensation_restores_the_corner_and_lls_converges_to_the_path_tracer() {
         "compensated corner {r_comp} (clamped {r_raw}), tolerance {tol}"
     );
 }
+
+#[test]
+fn emitter_sampling_gives_the_path_tracers_direct_light() {
+    let d = scratch("accuracy-direct");
+    let (obj, cam) = scene(&d);
+    // Only VPLs on lights (no bounce): without compensation, lls shades the
+    // direct light alone, from emitter samples through the cells' emitter
+    // tables, and all-vpls from the global power distribution.
+    let cache = d.join("direct.llsc");
+    ok(&common::bake(&[
+        s(&obj),
+        "-o",
+        s(&cache),
+        "--light-paths",
+        "500",
+        "--cells",
+        "1024",
+        "--max-bounces",
+        "0",
+    ]));
+    let truth: Vec<Image> = (0..2)
+        .map(|i| {
+            let seed = (21 + i).to_string();
+            let out = d.join(format!("ref_{i}.exr"));
+            let a = ["--mode", "path", "--max-depth", "1", "--spp", "1024"];
+            frame(&cache, &cam, &out, &[&a[..], &["--seed", &seed]].concat())
+        })
+        .collect();
+    let truth_mean = 0.5 * (mean(&truth[0]) + mean(&truth[1]));
+    // Two independent references differ by sqrt(2) times one's noise.
+    let ref_noise = rel_rmse(&truth[0], &truth[1]) / 2f64.sqrt();
+    for (name, args) in [
+        ("lls", vec!["--light-samples", "4"]),
+        ("lls-1", vec!["--light-samples", "1"]),
+        ("lls-whole", vec!["--skip-whole-emitters"]),
+        ("all-vpls", vec!["--mode", "all-vpls"]),
+    ] {
+        let out = d.join(format!("{name}.exr"));
+        let mut a = vec!["--no-compensation", "--spp", "256"];
+        a.extend(args);
+        let img = frame(&cache, &cam, &out, &a);
+        let m = mean(&img) / truth_mean;
+        let e = rel_rmse(&img, &truth[0]);
+        println!("{name}: mean ratio {m:.4}, rel_rmse {e:.4} (reference noise {ref_noise:.4})");
+        // Unbiased: the means agree within a few times the noise, and the
+        // pixels differ by about the two renders' noise (a missed or doubled
+        // emitter would show far beyond it).
+        assert!((m - 1.0).abs() < 0.02, "{name}: mean ratio {m}");
+        assert!(e < 4.0 * ref_noise.max(0.01), "{name}: rel_rmse {e}");
+    }
+}

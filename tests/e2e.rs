@@ -100,6 +100,10 @@ fn lls_equals_all_vpls_where_nothing_is_occluded() {
         "1500",
         "--cut-error",
         "0",
+        // The light sets against every VPL: direct light from the VPLs on
+        // lights too, so that both modes shade the same sum.
+        "--direct",
+        "vpls",
     ]));
     let (imgs, stats) = render_lls_and_all(&d, &cache, &path(ROOM_CAM), &[]);
     let m = compare(&imgs[0], &imgs[1]).unwrap();
@@ -121,7 +125,9 @@ fn lls_equals_all_vpls_where_nothing_is_occluded() {
 #[test]
 fn lls_is_close_to_all_vpls_on_cornell_with_far_fewer_shadow_rays() {
     let d = scratch("cornell-lls");
-    let cache = bake_cornell(&d, "c.llsc", &[]);
+    // Direct light from the VPLs on lights: the light sets, not the two
+    // modes' emitter sampling, are compared.
+    let cache = bake_cornell(&d, "c.llsc", &["--direct", "vpls"]);
     let (imgs, stats) = render_lls_and_all(
         &d,
         &cache,
@@ -393,6 +399,8 @@ fn lls_is_close_to_all_vpls_in_the_occluded_office() {
         "6000",
         "--cell-samples",
         "16",
+        "--direct",
+        "vpls",
     ]));
     let (imgs, stats) = render_lls_and_all(
         &d,

@@ -27,6 +27,15 @@ use std::time::Instant;
 /// A sharded bake: `bake SCENE -o PART --shard I/N` for every I in 0..N
 /// (each on any machine), then `bake merge PART... -o CACHE`, which writes
 /// the same bytes as the one-machine bake (see `bake merge --help`).
+/// `bake --direct`: where direct light comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Direct {
+    /// Render samples the emitters each cell sees.
+    Emitters,
+    /// The VPLs on lights (pure instant radiosity).
+    Vpls,
+}
+
 #[derive(Parser, Debug)]
 #[command(version)]
 struct Args {
@@ -71,6 +80,12 @@ struct Args {
     /// misclassified VPLs: missing light and leaks).
     #[arg(long)]
     no_dilate: bool,
+    /// Where direct light comes from: `emitters` (render samples the
+    /// emitters each cell sees, next-event estimation; the cells' light
+    /// sets leave the VPLs on lights out) or `vpls` (the VPLs on lights,
+    /// like every other VPL: the sketch's pure instant radiosity).
+    #[arg(long, value_enum, default_value_t = Direct::Emitters)]
+    direct: Direct,
     /// Seed of every random decision.
     #[arg(long, default_value_t = BakeParams::default().seed)]
     seed: u64,
@@ -210,6 +225,7 @@ fn run(args: Args) -> Result<()> {
         brute_force: args.brute_force,
         cut_error: args.cut_error,
         dilate: !args.no_dilate,
+        direct_from_emitters: args.direct == Direct::Emitters,
         ..BakeParams::default()
     };
     let in_scene = || format!("{}", args.scene.display());

@@ -9,8 +9,8 @@ use lls_core::camera::{Camera, CameraDesc};
 use lls_core::image::{Image, compare, compare_blocks};
 use lls_render::walk::CameraPath;
 use lls_render::{
-    Counters, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_SHADOW_RAYS, DEFAULT_SHADOW_RAYS, Mode,
-    RenderOptions, Renderer,
+    Counters, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_LIGHT_SAMPLES, DEFAULT_GATHER_SHADOW_RAYS,
+    DEFAULT_LIGHT_SAMPLES, DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer,
 };
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -89,6 +89,19 @@ struct Args {
     /// Expected shadow rays where a compensation gather ray lands (0: all).
     #[arg(long, default_value_t = DEFAULT_GATHER_SHADOW_RAYS)]
     gather_shadow_rays: u32,
+    /// Emitter samples (next-event estimation, each with a shadow ray) per
+    /// camera hit, where the cache takes direct light from the emitters
+    /// (`bake --direct emitters`, the default); at least 1.
+    #[arg(long, default_value_t = DEFAULT_LIGHT_SAMPLES, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    light_samples: u32,
+    /// Emitter samples where a compensation gather ray lands (at least 1).
+    #[arg(long, default_value_t = DEFAULT_GATHER_LIGHT_SAMPLES, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    gather_light_samples: u32,
+    /// Draw the emitters a cell sees whole (the bake found every VPL on them
+    /// fully visible) without shadow rays: faster, and wrong where the
+    /// bake's samples missed an occluder.
+    #[arg(long)]
+    skip_whole_emitters: bool,
 
     /// Longest path of `--mode path`, in bounces.
     #[arg(long, default_value_t = 1000)]
@@ -175,6 +188,9 @@ fn run() -> Result<()> {
         compensate: !args.no_compensation,
         gather_is_samples: args.gather_is_samples,
         gather_shadow_rays: args.gather_shadow_rays,
+        light_samples: args.light_samples,
+        gather_light_samples: args.gather_light_samples,
+        skip_whole_emitters: args.skip_whole_emitters,
     };
     let reference = match &args.compare {
         Some(p) => Some(Image::read_exr(p)?),
@@ -373,6 +389,10 @@ impl Ctx<'_> {
             "nonfinite_samples": c.nonfinite_samples,
             "gather_rays": c.gather_rays,
             "gather_hits": c.gather_hits,
+            "light_samples": c.light_samples,
+            "light_shadow_rays": c.light_shadow_rays,
+            "light_samples_per_hit": self.opts.light_samples,
+            "direct_from_emitters": self.renderer.direct_from_emitters(),
             "compensate": self.opts.compensate,
             "vpls": self.renderer.vpl_count(),
             "cells": self.renderer.cell_count(),

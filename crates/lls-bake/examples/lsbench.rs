@@ -61,7 +61,7 @@ fn main() {
         sub.offsets.push(sub.samples.len() as u32);
     }
     let t = Instant::now();
-    let sets = lightsets::classify(&tracer, &vpls, &sub, radius, &params, &Silent);
+    let sets = lightsets::classify(&tracer, &vpls, &emitters, &sub, radius, &params, &Silent);
     let secs = t.elapsed().as_secs_f64();
     let mut h = DefaultHasher::new();
     for c in &sets.cells {

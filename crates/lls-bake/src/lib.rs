@@ -34,7 +34,9 @@ pub mod vpl;
 use lls_core::baked::{Baked, BakedFrame};
 use lls_core::bvh::{BvhData, BvhError, Tracer, build_bvh};
 use lls_core::cells::CELL_REACH;
-use lls_core::records::{CellInfo, CutEntry, Emitter, KdNode, LightNode, PartialEntry, Ssp, Vpl};
+use lls_core::records::{
+    CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, PartialEntry, Ssp, Vpl,
+};
 use lls_core::scene::Scene;
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -100,6 +102,13 @@ pub struct BakeParams {
     /// fully, become partly visible, so that a sampling miss costs shadow
     /// rays instead of missing light or a leak.
     pub dilate: bool,
+    /// Direct light from the emitters (`bake --direct emitters`, the
+    /// default): the cells' light sets leave the VPLs on lights out and
+    /// store instead the emitters each cell sees, which render samples
+    /// (next-event estimation). `false` (`--direct vpls`): direct light
+    /// from the VPLs on lights, like any other VPL (the sketch's pure
+    /// instant radiosity).
+    pub direct_from_emitters: bool,
 }
 
 impl Default for BakeParams {
@@ -117,6 +126,7 @@ impl Default for BakeParams {
             brute_force: false,
             cut_error: DEFAULT_CUT_ERROR,
             dilate: true,
+            direct_from_emitters: true,
         }
     }
 }
@@ -144,6 +154,15 @@ impl BakeParams {
             ("--brute-force", p.brute_force.to_string()),
             ("--cut-error", p.cut_error.to_string()),
             ("--no-dilate", (!p.dilate).to_string()),
+            (
+                "--direct",
+                if p.direct_from_emitters {
+                    "emitters"
+                } else {
+                    "vpls"
+                }
+                .to_string(),
+            ),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
@@ -185,6 +204,16 @@ impl BakeParams {
             brute_force: get(r, "--brute-force")?,
             cut_error: get(r, "--cut-error")?,
             dilate: !get::<bool>(r, "--no-dilate")?,
+            direct_from_emitters: match get::<String>(r, "--direct")?.as_str() {
+                "emitters" => true,
+                "vpls" => false,
+                v => {
+                    return Err(BakeError::BadParam {
+                        name: "--direct",
+                        why: format!("cannot read {v:?} (emitters or vpls)"),
+                    });
+                }
+            },
         };
         if let Some(k) = r.keys().find(|k| !p.to_record().contains_key(*k)) {
             return Err(BakeError::BadParam {
@@ -265,6 +294,8 @@ pub struct BakeOutput {
     pub cell_cuts: Vec<CutEntry>,
     /// The cells' partly visible VPLs.
     pub cell_partials: Vec<PartialEntry>,
+    /// The emitters each cell sees (empty with `--direct vpls`).
+    pub cell_emitters: Vec<CellEmitter>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// The light paths traced (given, or chosen from the scene).
@@ -297,6 +328,7 @@ impl BakeOutput {
             cells: &self.cells,
             cell_cuts: &self.cell_cuts,
             cell_partials: &self.cell_partials,
+            cell_emitters: &self.cell_emitters,
             frame: self.frame,
         }
     }
@@ -462,7 +494,7 @@ impl Prepared {
             light_paths,
         } = self;
         let t = Instant::now();
-        let sets = lightsets::finish(first, &vpls, &cellset, radius, params, progress)
+        let sets = lightsets::finish(first, &vpls, &emitters, &cellset, radius, params, progress)
             .map_err(|e| BakeError::Shards(e.to_string()))?;
         let finish_s = t.elapsed().as_secs_f64();
         timings.insert("lightsets_finish", finish_s);
@@ -483,11 +515,13 @@ impl Prepared {
                 scene_radius: radius,
                 fallback_clamp: median_clamp(&sets.cells, radius, |c| c.clamp),
                 fallback_light_clamp: median_clamp(&sets.cells, radius, |c| c.light_clamp),
+                direct_from_emitters: params.direct_from_emitters,
             },
             cells: sets.cells,
             light_nodes: internal,
             cell_cuts: sets.cuts,
             cell_partials: sets.partials,
+            cell_emitters: sets.emitters,
             figures: stats,
             timings,
             light_paths,

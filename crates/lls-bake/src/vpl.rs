@@ -3,8 +3,9 @@
 //! Path `i` picks an emitting triangle by power and a uniform point on it
 //! (Halton dimensions 0–2), stores a VPL there that carries the emitted
 //! power, then leaves it along a cosine-distributed direction (dimensions
-//! 3–4) and deposits a VPL at every diffuse hit, continuing with Russian
-//! roulette on the albedo. Flux is normalised by the number of *paths*, so
+//! 3–4) and deposits a VPL at every diffuse hit, continuing surely while
+//! its throughput is at least [`ROULETTE_THROUGHPUT`] of the light's flux
+//! and with Russian roulette below. Flux is normalised by the number of *paths*, so
 //! the estimate stays unbiased however many VPLs a path leaves.
 //!
 //! Flux convention (see [`Vpl`]): a VPL sends intensity
@@ -22,6 +23,10 @@ use lls_core::sampling::{Rng, cosine_hemisphere, halton, orthonormal_basis, unif
 use lls_core::scene::{Scene, luminance, sample_emitter};
 use rayon::prelude::*;
 use std::f32::consts::PI;
+
+/// Share of its light's flux below which a light path's VPLs meet Russian
+/// roulette (see [`trace_path`]).
+pub const ROULETTE_THROUGHPUT: f32 = 0.25;
 
 /// The number of Halton dimensions used before falling back to the
 /// counter-based generator (higher Halton bases correlate badly).
@@ -136,6 +141,7 @@ pub(crate) fn trace_path(
     // Leave the light with a cosine lobe about its front normal: the power
     // carried is the VPL's flux (cosine sampling cancels the lobe).
     let mut beta = flux;
+    let light_lum = luminance(flux);
     let mut n = sp.ng;
     let mut dir = local_to_world(n, cosine_hemisphere(s.get(3), s.get(4)));
     let mut origin = offset_ray_origin(sp.p, sp.p_err, n, dir);
@@ -161,8 +167,13 @@ pub(crate) fn trace_path(
         if bounce + 1 == params.max_bounces {
             break;
         }
-        // Russian roulette on the albedo; survivors carry beta * Kd / q.
-        let q = kd[0].max(kd[1]).max(kd[2]).min(1.0);
+        // Russian roulette on the throughput: a path goes on surely while
+        // its VPLs carry at least ROULETTE_THROUGHPUT of the light's flux,
+        // then with probability q, its survivors carrying beta * Kd / q (at
+        // that share). Roulette on the albedo from the first bounce makes
+        // the number of VPLs a light's paths leave, and so the light a
+        // room receives, vary by tens of percent between VPL sets.
+        let q = (luminance(vflux) / (ROULETTE_THROUGHPUT * light_lum)).min(1.0);
         let d = 5 + 3 * bounce;
         if s.get(d) >= q {
             break;

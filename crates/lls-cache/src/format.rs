@@ -6,8 +6,8 @@
 
 use lls_core::baked::{Baked, BakedFrame};
 use lls_core::records::{
-    BvhNode, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry, Ssp, TriPack,
-    Triangle, Vpl,
+    BvhNode, CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry,
+    Ssp, TriPack, Triangle, Vpl,
 };
 use xxhash_rust::xxh3::Xxh3;
 
@@ -140,6 +140,7 @@ array_sections! {
     Cells cells: CellInfo,
     CellCuts cell_cuts: CutEntry,
     CellPartials cell_partials: PartialEntry,
+    CellEmitters cell_emitters: CellEmitter,
 }
 
 const _: () = {

@@ -4,7 +4,7 @@
 //! `cells`, `cell_samples`, `cut_error`, then the [`BakedFrame`] (the cell
 //! rule's `normal_cos`, `plane_slope`, `max_dist`, then `cell_reach`,
 //! `scene_center`, `scene_radius`, `fallback_clamp`,
-//! `fallback_light_clamp`), then `stats`.
+//! `fallback_light_clamp`, `direct_from_emitters`), then `stats`.
 //! `cache-format.md` documents each field.
 
 use std::collections::BTreeMap;

@@ -205,6 +205,14 @@ impl Validator<'_> {
                 Sec::CellPartials,
                 c.cell_partials.len(),
             )?;
+            self.range(
+                i,
+                "emitter range end",
+                cell.emitter_first,
+                cell.n_emitters,
+                Sec::CellEmitters,
+                c.cell_emitters.len(),
+            )?;
             v.finite(
                 Sec::Cells,
                 i,
@@ -234,6 +242,24 @@ impl Validator<'_> {
                 c.vpls.len(),
             )?;
             v.finite(Sec::CellPartials, i, [e.visible, e.geometry, e.cdf])?;
+        }
+        for (i, e) in c.cell_emitters.iter().enumerate() {
+            v.index(
+                Sec::CellEmitters,
+                i,
+                "emitter index",
+                e.emitter,
+                Sec::Emitters,
+                c.emitters.len(),
+            )?;
+            if e.whole > 1 {
+                return Err(v.bad(
+                    Sec::CellEmitters,
+                    i,
+                    format!("whole flag {}, expected 0 or 1", e.whole),
+                ));
+            }
+            v.finite(Sec::CellEmitters, i, [e.cdf])?;
         }
         Ok(())
     }

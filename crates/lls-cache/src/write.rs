@@ -319,6 +319,7 @@ mod tests {
             light_nodes: &[],
             cell_cuts: &[],
             cell_partials: &[],
+            cell_emitters: &[],
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,
@@ -330,6 +331,7 @@ mod tests {
                 scene_radius: 1.0,
                 fallback_clamp: 0.05,
                 fallback_light_clamp: 0.02,
+                direct_from_emitters: false,
             },
         }
     }

@@ -253,6 +253,7 @@ fn empty_arrays_are_legal() {
         cells: &[],
         cell_cuts: &[],
         cell_partials: &[],
+        cell_emitters: &[],
         frame: o.frame,
     };
     let dir = scratch("empty");

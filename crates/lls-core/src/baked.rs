@@ -7,8 +7,8 @@
 
 use crate::cells::CellRule;
 use crate::records::{
-    BvhNode, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry, Ssp, TriPack,
-    Triangle, Vpl,
+    BvhNode, CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry,
+    Ssp, TriPack, Triangle, Vpl,
 };
 use serde::{Deserialize, Serialize};
 
@@ -33,6 +33,11 @@ pub struct BakedFrame {
     /// The same for the VPLs on lights (the median of the cells'
     /// `light_clamp`).
     pub fallback_light_clamp: f32,
+    /// Direct light comes from sampling the emitters (each cell's
+    /// `cell_emitters`), not from the VPLs on lights: they stay in the VPL
+    /// array (the light paths start there) but no cell's cut or partly
+    /// visible entries hold them.
+    pub direct_from_emitters: bool,
 }
 
 /// Everything a bake produces, borrowed (from bake's vectors or from a
@@ -69,6 +74,8 @@ pub struct Baked<'a> {
     pub cell_cuts: &'a [CutEntry],
     /// The cells' partly visible VPLs, cell after cell.
     pub cell_partials: &'a [PartialEntry],
+    /// The emitters each cell sees, cell after cell.
+    pub cell_emitters: &'a [CellEmitter],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

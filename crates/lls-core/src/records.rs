@@ -140,7 +140,8 @@ pub struct LightNode {
 /// `cell_cuts[cut_first .. cut_first + n_cut]` (light-tree nodes whose VPLs
 /// are all fully visible, together exactly the fully visible ones); its
 /// partly visible VPLs are `cell_partials[partial_first .. partial_first +
-/// n_partial]`.
+/// n_partial]`; the emitters it sees, `cell_emitters[emitter_first ..
+/// emitter_first + n_emitters]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 #[repr(C)]
 pub struct CellInfo {
@@ -177,6 +178,31 @@ pub struct CellInfo {
     /// shadowed light from them, render's control variate when it
     /// shadow-tests only a few.
     pub partial_cv: [f32; 3],
+    /// Index of the cell's first emitter entry (`cell_emitters`; empty
+    /// where the bake leaves direct light to the VPLs on lights).
+    pub emitter_first: u32,
+    /// Number of emitter entries: the emitters whose VPLs the cell sees.
+    pub n_emitters: u32,
+}
+
+/// One emitter a cell sees, for render's emitter sampling (next-event
+/// estimation) where the bake leaves direct light out of the VPLs
+/// (`BakedFrame::direct_from_emitters`). A cell's entries are sorted by
+/// emitter.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct CellEmitter {
+    /// Index into the emitter array.
+    pub emitter: u32,
+    /// 1 where every VPL on the emitter is fully visible from the cell
+    /// (render may then skip the shadow rays toward it), else 0.
+    pub whole: u32,
+    /// The selection table: the inclusive CDF over the emitters' expected
+    /// contributions to the cell (the sum over the emitter's VPLs the cell
+    /// sees of `lum(flux) geometry visible`, averaged over its sample
+    /// points) plus a uniform share of 0.01 of their mean, exactly 1 at the
+    /// cell's last entry.
+    pub cdf: f32,
 }
 
 /// One node of a cell's cut (its fully visible VPLs).
@@ -261,7 +287,8 @@ const _: () = {
     assert!(size_of::<Ssp>() == 32);
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<LightNode>() == 64);
-    assert!(size_of::<CellInfo>() == 48);
+    assert!(size_of::<CellInfo>() == 56);
+    assert!(size_of::<CellEmitter>() == 12);
     assert!(size_of::<CutEntry>() == 8);
     assert!(size_of::<PartialEntry>() == 16);
     assert!(size_of::<BvhNode>() == 256);

@@ -82,7 +82,7 @@ pub(crate) enum CellOf {
 }
 
 impl CellOf {
-    fn index(self) -> Option<usize> {
+    pub(crate) fn index(self) -> Option<usize> {
         match self {
             CellOf::Own(i) | CellOf::Borrowed(i) => Some(i),
             CellOf::None => None,
@@ -134,8 +134,8 @@ impl GatherState {
 }
 
 impl Renderer<'_> {
-    /// The VPL estimate of the radiance leaving `s` (toward its side), and
-    /// the clamp distances it used: through the point's local light set in
+    /// The VPL estimate of the radiance leaving `s` (toward its side), the
+    /// clamp distances it used and the cell it was shaded through: through the point's local light set in
     /// `lls` mode, over every VPL in `all-vpls` mode. The clamp distances
     /// are the point's cell's (times `--clamp-scale`) unless `--clamp`
     /// fixes one for both kinds.
@@ -151,7 +151,7 @@ impl Renderer<'_> {
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
-    ) -> ([f32; 3], Clamps) {
+    ) -> ([f32; 3], Clamps, CellOf) {
         let cell = self.cell_of(s);
         let (reflect, light) = match opts.clamp {
             Some(k) => (k * self.frame.scene_radius, k * self.frame.scene_radius),
@@ -181,11 +181,13 @@ impl Renderer<'_> {
             }
             _ => self.gather_all(s, budget, &clamps, rng, c, st),
         };
-        (g, clamps)
+        (g, clamps, cell)
     }
 
     /// Every VPL, each shadow-tested (classic instant radiosity); with a
-    /// `budget`, about that many of them, drawn by contribution.
+    /// `budget`, about that many of them, drawn by contribution. Where
+    /// direct light comes from the emitters, the VPLs on lights are left
+    /// out.
     pub(crate) fn gather_all(
         &self,
         s: &Shading,
@@ -197,7 +199,12 @@ impl Renderer<'_> {
     ) -> [f32; 3] {
         let mut acc = [0.0f64; 3];
         st.cands.clear();
-        for (i, v) in self.vpls.iter().enumerate() {
+        let first = if self.frame.direct_from_emitters {
+            self.lights as usize
+        } else {
+            0
+        };
+        for (i, v) in self.vpls.iter().enumerate().skip(first) {
             c.vpl_evaluations += 1;
             if let Some(contrib) = vpl_contribution(v, s, clamps.sq(i as u32)) {
                 st.cands.push(Candidate {

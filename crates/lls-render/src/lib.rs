@@ -20,6 +20,7 @@
 )]
 
 mod budget;
+mod direct;
 mod gather;
 mod path;
 pub mod shade;
@@ -32,7 +33,7 @@ use lls_core::cells::{CellRule, KdTree};
 use lls_core::image::Image;
 use lls_core::progress::Progress;
 use lls_core::records::{
-    CellInfo, CutEntry, Emitter, LightNode, Material, PartialEntry, VPL_ON_LIGHT, Vpl,
+    CellEmitter, CellInfo, CutEntry, Emitter, LightNode, Material, PartialEntry, VPL_ON_LIGHT, Vpl,
 };
 use lls_core::sampling::Rng;
 use rayon::prelude::*;
@@ -97,6 +98,15 @@ pub struct RenderOptions {
     pub gather_is_samples: u32,
     /// Expected shadow rays where a compensation gather ray lands (0: all).
     pub gather_shadow_rays: u32,
+    /// Emitter samples (next-event estimation) per camera hit, where the
+    /// cache takes direct light from the emitters (`bake --direct
+    /// emitters`); at least 1 there.
+    pub light_samples: u32,
+    /// Emitter samples where a compensation gather ray lands.
+    pub gather_light_samples: u32,
+    /// Draw emitters a cell sees whole (every VPL on them fully visible)
+    /// without shadow rays.
+    pub skip_whole_emitters: bool,
 }
 
 impl RenderOptions {
@@ -131,6 +141,9 @@ impl Default for RenderOptions {
             compensate: true,
             gather_is_samples: DEFAULT_GATHER_IS_SAMPLES,
             gather_shadow_rays: DEFAULT_GATHER_SHADOW_RAYS,
+            light_samples: DEFAULT_LIGHT_SAMPLES,
+            gather_light_samples: DEFAULT_GATHER_LIGHT_SAMPLES,
+            skip_whole_emitters: false,
         }
     }
 }
@@ -144,6 +157,12 @@ pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 64;
 
 /// Default expected shadow rays where a compensation gather ray lands.
 pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 8;
+
+/// Default emitter samples per camera hit.
+pub const DEFAULT_LIGHT_SAMPLES: u32 = 4;
+
+/// Default emitter samples where a compensation gather ray lands.
+pub const DEFAULT_GATHER_LIGHT_SAMPLES: u32 = 1;
 
 /// Counters of one frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -167,6 +186,10 @@ pub struct Counters {
     pub gather_rays: u64,
     /// Of those, rays that landed closer than the clamp distance.
     pub gather_hits: u64,
+    /// Emitter samples drawn (next-event estimation).
+    pub light_samples: u64,
+    /// Of the shadow rays, those toward emitter samples.
+    pub light_shadow_rays: u64,
 }
 
 impl Counters {
@@ -180,6 +203,8 @@ impl Counters {
         self.nonfinite_samples += o.nonfinite_samples;
         self.gather_rays += o.gather_rays;
         self.gather_hits += o.gather_hits;
+        self.light_samples += o.light_samples;
+        self.light_shadow_rays += o.light_shadow_rays;
     }
 }
 
@@ -208,6 +233,7 @@ pub struct Renderer<'a> {
     pub(crate) cells: &'a [CellInfo],
     pub(crate) cuts: &'a [CutEntry],
     pub(crate) partials: &'a [PartialEntry],
+    pub(crate) cell_emitters: &'a [CellEmitter],
     pub(crate) rule: CellRule,
     pub(crate) frame: BakedFrame,
     /// The VPLs `0..lights` are on lights (the bake stores them first).
@@ -231,6 +257,7 @@ impl<'a> Renderer<'a> {
             cells: baked.cells,
             cuts: baked.cell_cuts,
             partials: baked.cell_partials,
+            cell_emitters: baked.cell_emitters,
             rule: baked.frame.rule,
             frame: baked.frame,
             lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,
@@ -240,6 +267,12 @@ impl<'a> Renderer<'a> {
     /// Number of VPLs in the cache.
     pub fn vpl_count(&self) -> usize {
         self.vpls.len()
+    }
+
+    /// Does direct light come from emitter sampling (`bake --direct
+    /// emitters`) rather than from the VPLs on lights?
+    pub fn direct_from_emitters(&self) -> bool {
+        self.frame.direct_from_emitters
     }
 
     /// Number of cells in the cache.

@@ -86,7 +86,7 @@ impl Renderer<'_> {
 
     /// Probability that [`sample_emitter`] picks emitter `i`: the step of
     /// the stored CDF, so densities match the sampling exactly.
-    fn emitter_prob(&self, i: usize) -> f32 {
+    pub(crate) fn emitter_prob(&self, i: usize) -> f32 {
         let hi = self.emitters.get(i).map_or(0.0, |e| e.cdf);
         let lo = if i == 0 {
             0.0

@@ -18,6 +18,7 @@
 //! The gathering itself is in [`crate::gather`], the path tracer in
 //! [`crate::path`].
 
+use crate::direct::Nee;
 use crate::gather::GatherState;
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
@@ -116,10 +117,25 @@ impl Renderer<'_> {
         let s = Shading { point: p, n, kd };
         let g = match opts.mode {
             Mode::Lls | Mode::AllVpls => {
-                let (mut g, clamps) =
+                let (mut g, clamps, cell) =
                     self.vpl_radiance(&s, opts.primary_budget(), opts, rng, c, st);
+                let nee = self
+                    .frame
+                    .direct_from_emitters
+                    .then(|| self.nee(cell, opts.light_samples, opts));
+                if let Some(nee) = &nee {
+                    let reach2 = if opts.compensate {
+                        gather_reach2(&clamps, 0)
+                    } else {
+                        0.0
+                    };
+                    let d = self.direct(&s, nee, reach2, rng, c);
+                    for k in 0..3 {
+                        g[k] += d[k];
+                    }
+                }
                 if opts.compensate {
-                    let r = self.compensation(&s, &clamps, 0, opts, rng, c, st);
+                    let r = self.compensation(&s, &clamps, nee.as_ref(), 0, opts, rng, c, st);
                     for k in 0..3 {
                         g[k] += r[k];
                     }
@@ -151,6 +167,13 @@ impl Renderer<'_> {
     /// Russian roulette, its own compensation. The sum of the clamped VPL
     /// estimate and this term has the unclamped estimate's expectation,
     /// whatever the clamps.
+    ///
+    /// Where direct light comes from emitter sampling (`nee`), the VPLs on
+    /// lights are not gathered and there is nothing of theirs to
+    /// compensate: the ray is instead the second strategy of the point's
+    /// direct light, `Kd(x) Le(y) w_b(y)` for an emitter hit closer than the
+    /// ray's reach (see [`crate::direct`]), and `Lr(y)` includes `y`'s own
+    /// direct light.
     #[allow(
         clippy::too_many_arguments,
         reason = "the gatherer's state, passed down"
@@ -159,6 +182,7 @@ impl Renderer<'_> {
         &self,
         s: &Shading,
         clamps: &Clamps,
+        nee: Option<&Nee>,
         depth: u32,
         opts: &RenderOptions,
         rng: &mut Rng,
@@ -166,10 +190,11 @@ impl Renderer<'_> {
         st: &mut GatherState,
     ) -> [f32; 3] {
         let (u1, u2) = (rng.next_f32(), rng.next_f32());
-        let dmax = clamps.max();
-        if !(dmax > 0.0) || depth >= MAX_COMPENSATION_DEPTH {
+        let reach2 = gather_reach2(clamps, depth);
+        if !(reach2 > 0.0) {
             return [0.0; 3];
         }
+        let dmax = clamps.max();
         let (t, b) = orthonormal_basis(s.n);
         let lw = cosine_hemisphere(u1, u2);
         let dir = (t * lw.x + b * lw.y + s.n * lw.z).normalize();
@@ -184,15 +209,28 @@ impl Renderer<'_> {
         let y = hit.point;
         let d2 = (y.p - x).length_squared();
         let weight = |dmin: f32| (1.0 - d2 / (dmin * dmin)).max(0.0);
-        let (w_light, w_reflect) = (weight(clamps.light), weight(clamps.reflect));
+        let w_reflect = weight(clamps.reflect);
+        let (kd_y, ke_y) = self.material(y.triangle);
+        let front = y.ng.dot(dir) < 0.0;
+        let emits = front && ke_y.iter().any(|&k| k > 0.0);
+        // The emission's weight: against the emitter draws, or the clamp's
+        // share of the VPLs on lights.
+        let w_light = match nee {
+            Some(nee) if emits && d2 < reach2 => {
+                let cx = lw.z;
+                let cy = -y.ng.dot(dir);
+                self.gather_emitter_weight(nee, y.triangle, d2, cx, cy)
+            }
+            Some(_) => 0.0,
+            None if emits => weight(clamps.light),
+            None => 0.0,
+        };
         if !(w_light > 0.0 || w_reflect > 0.0) {
             return [0.0; 3];
         }
         c.gather_hits += 1;
-        let (kd_y, ke_y) = self.material(y.triangle);
-        let front = y.ng.dot(dir) < 0.0;
         let mut out = [0.0f32; 3];
-        if front && w_light > 0.0 {
+        if w_light > 0.0 {
             for k in 0..3 {
                 out[k] += s.kd[k] * ke_y[k] * w_light;
             }
@@ -206,12 +244,20 @@ impl Renderer<'_> {
             n: n_y,
             kd: kd_y,
         };
-        let (mut lr, clamps_y) = self.vpl_radiance(&sy, opts.gather_budget(), opts, rng, c, st);
+        let (mut lr, clamps_y, cell_y) =
+            self.vpl_radiance(&sy, opts.gather_budget(), opts, rng, c, st);
+        let nee_y = nee.map(|_| self.nee(cell_y, opts.gather_light_samples, opts));
+        if let Some(nee_y) = &nee_y {
+            let d = self.direct(&sy, nee_y, gather_reach2(&clamps_y, depth + 1), rng, c);
+            for k in 0..3 {
+                lr[k] += d[k];
+            }
+        }
         // The reflected radiance at y lacks its own clamped share too: go on
         // with probability q (its albedo), weighted by 1/q.
         let q = kd_y[0].max(kd_y[1]).max(kd_y[2]).min(0.95);
         if rng.next_f32() < q {
-            let r = self.compensation(&sy, &clamps_y, depth + 1, opts, rng, c, st);
+            let r = self.compensation(&sy, &clamps_y, nee_y.as_ref(), depth + 1, opts, rng, c, st);
             for k in 0..3 {
                 lr[k] += r[k] / q;
             }
@@ -220,6 +266,18 @@ impl Renderer<'_> {
             out[k] += s.kd[k] * lr[k] * w_reflect;
         }
         out
+    }
+}
+
+/// The squared reach of a compensation gather ray at recursion `depth`
+/// from a point with `clamps`: the longer clamp distance, 0 past
+/// [`MAX_COMPENSATION_DEPTH`] (no ray).
+pub(crate) fn gather_reach2(clamps: &Clamps, depth: u32) -> f32 {
+    let d = clamps.max();
+    if d > 0.0 && depth < MAX_COMPENSATION_DEPTH {
+        d * d
+    } else {
+        0.0
     }
 }
 

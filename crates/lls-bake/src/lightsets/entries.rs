@@ -6,8 +6,11 @@
 use super::cut::CutNode;
 use super::{Partial, UNIFORM_SHARE};
 use lls_core::light::VISIBILITY_SPREAD;
-use lls_core::records::{CellInfo, CutEntry, PartialEntry, Vpl};
+use lls_core::records::{
+    CellEmitter, CellInfo, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
+};
 use lls_core::scene::luminance;
+use std::collections::BTreeMap;
 
 /// Builds a cell's entries from its cut `(node, E)` (in tree order) and its
 /// (VPL-sorted) partly visible VPLs with their mean geometry terms `g`, and
@@ -63,6 +66,89 @@ pub(super) fn cell_entries(
     info.full_total = total;
     info.partial_cv = cv.map(|c| c as f32);
     (entries, partials)
+}
+
+/// Where the VPLs on lights sit: for direct light by emitter sampling, the
+/// emitter of each of them and how many each emitter has.
+pub(super) struct EmitterMap {
+    /// Per VPL on a light (they come first), the index of its emitter, or
+    /// `u32::MAX` where its triangle is not an emitter (never, in a bake).
+    emitter_of: Vec<u32>,
+    /// Per emitter, its number of VPLs.
+    count: Vec<u32>,
+}
+
+/// Weight of a VPL on a light in its cell's emitter table where the cell's
+/// samples see none of it but a neighbour's do (added by dilation, visible
+/// fraction 0): as if a tenth of the samples saw it, so that the emitter is
+/// drawn often enough for where the cell does see it.
+const DILATED_VISIBILITY: f32 = 0.1;
+
+impl EmitterMap {
+    /// The map of `vpls` over `emitters` (sorted by triangle, as
+    /// `Scene::emitters` makes them).
+    pub(super) fn new(vpls: &[Vpl], emitters: &[Emitter]) -> EmitterMap {
+        let mut count = vec![0u32; emitters.len()];
+        let emitter_of = vpls
+            .iter()
+            .take_while(|v| v.kind == VPL_ON_LIGHT)
+            .map(|v| {
+                let i = emitters.partition_point(|e| e.triangle < v.triangle);
+                match emitters.get(i) {
+                    Some(e) if e.triangle == v.triangle => {
+                        count[i] += 1;
+                        i as u32
+                    }
+                    _ => u32::MAX,
+                }
+            })
+            .collect();
+        EmitterMap { emitter_of, count }
+    }
+
+    /// A cell's emitter entries from its fully visible VPLs on lights `full`
+    /// `(vpl, E)` and its partly visible ones `partial` with their mean
+    /// geometry terms `g`: per emitter one entry, weighted by the sum of its
+    /// VPLs' expected contributions (`E`, or `lum(flux) g f` with `f` the
+    /// visible fraction, at least [`DILATED_VISIBILITY`]), `whole` where
+    /// every VPL on it is fully visible, with the inclusive CDF of
+    /// [`cdf`]; sorted by emitter.
+    pub(super) fn cell_emitters(
+        &self,
+        full: &[(u32, f32)],
+        partial: &[Partial],
+        geometry: &[f32],
+        vpls: &[Vpl],
+    ) -> Vec<CellEmitter> {
+        // emitter -> (weight, fully visible VPLs, any partly visible)
+        let mut seen: BTreeMap<u32, (f64, u32, bool)> = BTreeMap::new();
+        let of = |vpl: u32| self.emitter_of.get(vpl as usize).copied();
+        for &(vpl, e) in full {
+            if let Some(k) = of(vpl).filter(|&k| k != u32::MAX) {
+                let s = seen.entry(k).or_default();
+                s.0 += f64::from(e);
+                s.1 += 1;
+            }
+        }
+        for (p, &g) in partial.iter().zip(geometry) {
+            if let Some(k) = of(p.vpl).filter(|&k| k != u32::MAX) {
+                let w =
+                    luminance(vpls[p.vpl as usize].flux) * g * p.visible.max(DILATED_VISIBILITY);
+                let s = seen.entry(k).or_default();
+                s.0 += f64::from(w);
+                s.2 = true;
+            }
+        }
+        let table = cdf(seen.values().map(|s| s.0 as f32));
+        seen.iter()
+            .zip(table)
+            .map(|((&k, s), cdf)| CellEmitter {
+                emitter: k,
+                whole: u32::from(!s.2 && s.1 == self.count[k as usize]),
+                cdf,
+            })
+            .collect()
+    }
 }
 
 /// The inclusive CDF over `w_i + UNIFORM_SHARE * mean(w)` (over equal
@@ -233,5 +319,51 @@ mod tests {
                 prev = x.cdf;
             }
         }
+    }
+
+    #[test]
+    fn emitter_entries_group_a_cells_vpls_on_lights_by_emitter() {
+        // Emitters on triangles 3, 5 and 9; VPLs 0-2 on 3, 3-4 on 9, 5 on
+        // 5, then two on reflectors.
+        let emitters: Vec<Emitter> = [3u32, 5, 9]
+            .iter()
+            .map(|&triangle| Emitter {
+                triangle,
+                ..Emitter::default()
+            })
+            .collect();
+        let on = |triangle| Vpl {
+            flux: [1.0; 3],
+            kind: VPL_ON_LIGHT,
+            triangle,
+            ..Vpl::default()
+        };
+        let mut vpls = vec![on(3), on(3), on(3), on(9), on(9), on(5)];
+        vpls.extend((0..2).map(|_| Vpl {
+            flux: [1.0; 3],
+            kind: lls_core::records::VPL_ON_REFLECTOR,
+            triangle: 3,
+            ..Vpl::default()
+        }));
+        let map = EmitterMap::new(&vpls, &emitters);
+        assert_eq!(map.count, [3, 1, 2]);
+        // Emitter 0 (triangle 3) seen whole, emitter 2 (triangle 9) in part,
+        // emitter 1 not at all.
+        let full = [(0, 1.0), (1, 2.0), (2, 3.0), (3, 4.0)];
+        let part = [partial(4, 0.5), partial(5, 0.0)];
+        let e = map.cell_emitters(&full, &part[..1], &[2.0], &vpls);
+        assert_eq!(e.iter().map(|e| e.emitter).collect::<Vec<_>>(), [0, 2]);
+        assert_eq!(e.iter().map(|e| e.whole).collect::<Vec<_>>(), [1, 0]);
+        // Weights 6 and 4 + 1 * 2 * 0.5 = 5, plus 1 % of their mean.
+        let floor = 0.01 * 5.5;
+        let want = (6.0 + floor) / (11.0 + 2.0 * floor);
+        assert!((e[0].cdf - want).abs() < 1e-6, "{e:?}");
+        assert_eq!(e[1].cdf, 1.0);
+        // A VPL added by dilation (visible 0) still gives its emitter weight.
+        let e = map.cell_emitters(&[], &part[1..], &[1.0], &vpls);
+        assert_eq!(e.len(), 1);
+        assert_eq!((e[0].emitter, e[0].whole, e[0].cdf), (1, 0, 1.0));
+        // Nothing seen, no entries.
+        assert!(map.cell_emitters(&[], &[], &[], &vpls).is_empty());
     }
 }

@@ -48,7 +48,9 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
 use lls_core::light::Clamps;
-use lls_core::records::{CellInfo, CutEntry, PartialEntry, Vpl};
+use lls_core::records::{
+    CellEmitter, CellInfo, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
+};
 use lls_core::shard::{FirstPassCell, FirstPassPartial, FirstPassRecords, FullEntry};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
@@ -69,6 +71,9 @@ pub struct LightSets {
     pub cuts: Vec<CutEntry>,
     /// All cells' partly visible VPLs, cell after cell.
     pub partials: Vec<PartialEntry>,
+    /// All cells' emitter entries, cell after cell (none with
+    /// `--direct vpls`).
+    pub emitters: Vec<CellEmitter>,
     /// Fully visible (cell, VPL) pairs the cuts stand for.
     pub cut_vpls: u64,
     /// The light tree the cuts index.
@@ -486,6 +491,7 @@ impl FirstPass {
 pub fn classify(
     tracer: &Tracer,
     vpls: &[Vpl],
+    emitters: &[Emitter],
     cells: &CellSet,
     scene_radius: f32,
     params: &BakeParams,
@@ -500,7 +506,7 @@ pub fn classify(
         Shard::ALL,
         progress,
     );
-    match finish(first, vpls, cells, scene_radius, params, progress) {
+    match finish(first, vpls, emitters, cells, scene_radius, params, progress) {
         Ok(sets) => sets,
         Err(never) => unreachable!("a whole first pass covers every cell: {never}"),
     }
@@ -559,6 +565,7 @@ pub fn first_pass(
 pub fn finish(
     first: FirstPass,
     vpls: &[Vpl],
+    emitters: &[Emitter],
     cells: &CellSet,
     scene_radius: f32,
     params: &BakeParams,
@@ -579,7 +586,10 @@ pub fn finish(
     };
     progress.phase("cuts", n as u64);
     let tree = LightTree::build(vpls, params.seed);
-    let finished: Vec<(CellInfo, Vec<CutEntry>, Vec<PartialEntry>, u64)> = (0..n)
+    let direct = params
+        .direct_from_emitters
+        .then(|| entries::EmitterMap::new(vpls, emitters));
+    let finished: Vec<FinishedCell> = (0..n)
         .into_par_iter()
         .map(|c| {
             let r = &results[c];
@@ -597,6 +607,7 @@ pub fn finish(
                 partial,
                 scene_radius,
                 params,
+                direct.as_ref(),
             );
             progress.tick(1);
             out
@@ -614,11 +625,13 @@ pub fn finish(
         }
     }
     sets.count(&first.counters);
-    for (mut info, cut, partial, covered) in finished {
+    for (mut info, cut, partial, emitters, covered) in finished {
         info.cut_first = sets.cuts.len() as u32;
         info.partial_first = sets.partials.len() as u32;
+        info.emitter_first = sets.emitters.len() as u32;
         sets.cuts.extend_from_slice(&cut);
         sets.partials.extend_from_slice(&partial);
+        sets.emitters.extend_from_slice(&emitters);
         sets.cells.push(info);
         sets.cut_vpls += covered;
     }
@@ -646,7 +659,19 @@ impl LightSets {
     }
 }
 
-/// Cell `c`'s clamp distance, cut and entries from its final sets.
+/// One cell's header, cut, partly visible entries, emitter entries and
+/// the number of fully visible VPLs its cut stands for.
+type FinishedCell = (
+    CellInfo,
+    Vec<CutEntry>,
+    Vec<PartialEntry>,
+    Vec<CellEmitter>,
+    u64,
+);
+
+/// Cell `c`'s clamp distance, cut and entries from its final sets; with
+/// `direct` (`--direct emitters`), the VPLs on lights go into the cell's
+/// emitter entries instead of its cut and partly visible entries.
 #[allow(
     clippy::too_many_arguments,
     reason = "one cell's sets and the bake's context"
@@ -661,12 +686,13 @@ fn finish_cell(
     partial: &[Partial],
     scene_radius: f32,
     params: &BakeParams,
-) -> (CellInfo, Vec<CutEntry>, Vec<PartialEntry>, u64) {
+    direct: Option<&entries::EmitterMap>,
+) -> FinishedCell {
     let ssp = Vec3::from(cells.ssps[c].pos);
     let ids: Vec<u32> = full.iter().map(|f| f.0).collect();
     (info.clamp, info.light_clamp) = cut::cell_clamps(ssp, vpls, &ids, partial, scene_radius);
     if info.n_samples == 0 {
-        return (info, Vec::new(), Vec::new(), 0);
+        return (info, Vec::new(), Vec::new(), Vec::new(), 0);
     }
     let lo = cells.offsets[c] as usize;
     let hi = cells.offsets[c + 1] as usize;
@@ -683,10 +709,42 @@ fn finish_cell(
     let clamps = Clamps {
         reflect: info.clamp,
         light: info.light_clamp,
-        lights: vpls.partition_point(|v| v.kind == lls_core::records::VPL_ON_LIGHT) as u32,
+        lights: vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,
     };
-    let cut = cut::build_cut(tree, vpls, &pts, &ids, &clamps, params.cut_error);
     let geometry = cut::mean_geometry(vpls, &pts[..n_samples], partial, &clamps);
-    let (cut_entries, partials) = entries::cell_entries(&cut, partial, &geometry, vpls, &mut info);
-    (info, cut_entries, partials, ids.len() as u64)
+    // Both sets are sorted by VPL, and the VPLs on lights come first.
+    let (lit_full, lit_partial) = match direct {
+        Some(_) => (
+            full.partition_point(|f| f.0 < clamps.lights),
+            partial.partition_point(|e| e.vpl < clamps.lights),
+        ),
+        None => (0, 0),
+    };
+    let cut = cut::build_cut(
+        tree,
+        vpls,
+        &pts,
+        &ids[lit_full..],
+        &clamps,
+        params.cut_error,
+    );
+    let (cut_entries, partials) = entries::cell_entries(
+        &cut,
+        &partial[lit_partial..],
+        &geometry[lit_partial..],
+        vpls,
+        &mut info,
+    );
+    let emitters = match direct {
+        Some(map) => map.cell_emitters(
+            &full[..lit_full],
+            &partial[..lit_partial],
+            &geometry[..lit_partial],
+            vpls,
+        ),
+        None => Vec::new(),
+    };
+    info.n_emitters = emitters.len() as u32;
+    let covered = (ids.len() - lit_full) as u64;
+    (info, cut_entries, partials, emitters, covered)
 }

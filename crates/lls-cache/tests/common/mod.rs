@@ -13,8 +13,8 @@ use std::path::PathBuf;
 use lls_cache::{Baked, BakedFrame, Cache, CacheError, CacheMeta, write_cache};
 use lls_core::cells::CellRule;
 use lls_core::records::{
-    BVH_EMPTY, BvhNode, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry,
-    Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
+    BVH_EMPTY, BvhNode, CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material,
+    PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
 };
 
 /// A 64-bit hash of `z` (SplitMix64: the project's mixer over `z` plus the
@@ -65,6 +65,7 @@ pub struct Owned {
     pub cells: Vec<CellInfo>,
     pub cell_cuts: Vec<CutEntry>,
     pub cell_partials: Vec<PartialEntry>,
+    pub cell_emitters: Vec<CellEmitter>,
 }
 
 impl Owned {
@@ -83,6 +84,7 @@ impl Owned {
             cells: &self.cells,
             cell_cuts: &self.cell_cuts,
             cell_partials: &self.cell_partials,
+            cell_emitters: &self.cell_emitters,
             frame: self.frame,
         }
     }
@@ -148,7 +150,7 @@ pub fn synthetic(seed: u64) -> Owned {
         })
         .collect();
     let n_em = 1 + r.below(3) as usize;
-    let emitters = (0..n_em)
+    let emitters: Vec<Emitter> = (0..n_em)
         .map(|i| Emitter {
             triangle: r.below(n_tri as u64) as u32,
             area: r.f32(),
@@ -203,6 +205,7 @@ pub fn synthetic(seed: u64) -> Owned {
     let mut cells = Vec::new();
     let mut cell_cuts = Vec::new();
     let mut cell_partials = Vec::new();
+    let mut cell_emitters = Vec::new();
     for _ in 0..n_ssp {
         let (n_cut, n_partial) = if n_vpl == 0 {
             (0, 0)
@@ -220,6 +223,13 @@ pub fn synthetic(seed: u64) -> Owned {
             clamp: r.f32(),
             light_clamp: r.f32(),
             partial_cv: r.v3(),
+            emitter_first: cell_emitters.len() as u32,
+            n_emitters: 1,
+        });
+        cell_emitters.push(CellEmitter {
+            emitter: r.below(emitters.len() as u64) as u32,
+            whole: r.below(2) as u32,
+            cdf: 1.0,
         });
         for _ in 0..n_cut {
             cell_cuts.push(CutEntry {
@@ -264,6 +274,7 @@ pub fn synthetic(seed: u64) -> Owned {
             scene_radius: 2.0,
             fallback_clamp: 0.1,
             fallback_light_clamp: 0.05,
+            direct_from_emitters: true,
         },
         triangles,
         tri_material,
@@ -278,6 +289,7 @@ pub fn synthetic(seed: u64) -> Owned {
         cells,
         cell_cuts,
         cell_partials,
+        cell_emitters,
     }
 }
 
