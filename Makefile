@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick native determinism scenes clean cluster-test openjd-test
+.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick accuracy accuracy-quick native determinism scenes clean cluster-test openjd-test
 
 build:
 	$(CARGO) build --release --locked
@@ -76,6 +76,17 @@ native:
 
 clean:
 	rm -rf $(OUT)
+
+## Accuracy against converged path-traced references (issue 10): each knob's
+## cost and gain, one at a time from the defaults, on the three scenes
+## (results/accuracy/summary.md; about an hour on 2 cores, bakes and
+## references cached in results/accuracy-cache/). accuracy-quick: two scenes
+## at half size (about 10 minutes).
+accuracy: build $(OUT)/sibenik-lights/sibenik-lights.obj
+	python3 tools/accuracy.py --bin $(BIN)
+
+accuracy-quick: build
+	python3 tools/accuracy.py --bin $(BIN) --quick
 
 ## Time/error trade-off (issue 5): sweeps bake and render knobs per scene, writes
 ## results/tradeoff/{summary.md,<scene>.csv,<scene>.svg} (about 20 minutes on 2 cores);

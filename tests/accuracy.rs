@@ -309,7 +309,7 @@ fn emitter_sampling_gives_the_path_tracers_direct_light() {
     for (name, args) in [
         ("lls", vec!["--light-samples", "4"]),
         ("lls-1", vec!["--light-samples", "1"]),
-        ("lls-whole", vec!["--skip-whole-emitters"]),
+        ("lls-tested", vec!["--test-every-emitter"]),
         ("all-vpls", vec!["--mode", "all-vpls"]),
     ] {
         let out = d.join(format!("{name}.exr"));

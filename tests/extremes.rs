@@ -263,6 +263,9 @@ fn degenerate_sliver_and_coincident_faces_render_finite() {
         QUICK[3],
         QUICK[4],
         QUICK[5],
+        // Both modes shade the same VPL sum (no emitter sampling).
+        "--direct",
+        "vpls",
     ]);
     ok(&out);
     let err = String::from_utf8_lossy(&out.stderr);
@@ -273,13 +276,14 @@ fn degenerate_sliver_and_coincident_faces_render_finite() {
     );
     let cam = path(CORNELL_CAM);
     let cache = d.join("c.llsc");
-    let (lls, _) = render_to(&cache, &cam, &d.join("lls.exr"), 48, &[]);
+    // The light sets, not the compensation's gather noise, are compared.
+    let (lls, _) = render_to(&cache, &cam, &d.join("lls.exr"), 48, &["--no-compensation"]);
     let (all, _) = render_to(
         &cache,
         &cam,
         &d.join("all.exr"),
         48,
-        &["--mode", "all-vpls"],
+        &["--mode", "all-vpls", "--no-compensation"],
     );
     let (unclamped, _) = render_to(
         &cache,
@@ -311,8 +315,10 @@ fn zero_area_emitter_alone_is_no_light() {
 }
 
 /// Ke of the Cornell light from 1e-6 to 1e6: the image scales linearly
-/// (mean ratio = Ke ratio within 1e-5 relative, measured 4e-8; pixel by
-/// pixel relmse below 1e-10, measured 5e-14).
+/// (mean ratio = Ke ratio within 1e-5 relative, measured 4e-7; pixel by
+/// pixel relmse below 1e-9, measured 1.7e-10: the emitter draws' CDF
+/// rounds differently at other scales, so a few draws pick the
+/// neighbouring emitter).
 #[test]
 fn emission_scales_the_image_linearly() {
     let d = scratch("extremes-emission");
@@ -333,7 +339,7 @@ fn emission_scales_the_image_linearly() {
         let m = compare(&back, b).unwrap();
         println!("Ke x{k:e}: {m:?}");
         assert!((m.mean_ratio - 1.0).abs() < 1e-5, "Ke x{k:e}: {m:?}");
-        assert!(m.relmse < 1e-10, "Ke x{k:e}: {m:?}");
+        assert!(m.relmse < 1e-9, "Ke x{k:e}: {m:?}");
     }
 }
 
@@ -669,6 +675,9 @@ fn many_vpl_contributions_match_an_f64_sum() {
             "16",
             "--cell-samples",
             "1",
+            // Every VPL, those on lights too, summed: the sum checked below.
+            "--direct",
+            "vpls",
         ],
     );
     let (img, st) = render_to(
@@ -785,20 +794,29 @@ fn points_of_cells_without_a_set_borrow_a_neighbours() {
     let d = scratch("extremes-borrow");
     let st = d.join("bake.json");
     let mut flags = QUICK.to_vec();
-    flags.extend(["--min-cell-samples", "14", "--stats", s(&st)]);
+    // The light sets against all VPLs: no emitter sampling in either.
+    flags.extend([
+        "--min-cell-samples",
+        "14",
+        "--stats",
+        s(&st),
+        "--direct",
+        "vpls",
+    ]);
     let cache = bake_to(&path(CORNELL), &d, "c.llsc", &flags);
     let b = read_json(&st);
     let without = b["cells_without_set"].as_f64().unwrap();
     assert!(without > 0.1 * b["cells"].as_f64().unwrap(), "{b}");
     let cam = path(CORNELL_CAM);
-    let exact = ["--shadow-rays", "0"];
+    // Exact light sets against every VPL, without the compensation's noise.
+    let exact = ["--shadow-rays", "0", "--no-compensation"];
     let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 48, &exact);
     let (all, _) = render_to(
         &cache,
         &cam,
         &d.join("all.exr"),
         48,
-        &["--mode", "all-vpls"],
+        &["--mode", "all-vpls", "--no-compensation"],
     );
     let borrowed = st["borrowed_cells"].as_u64().unwrap();
     let fallback = st["fallback_points"].as_u64().unwrap();

@@ -9,8 +9,9 @@ use lls_core::camera::{Camera, CameraDesc};
 use lls_core::image::{Image, compare, compare_blocks};
 use lls_render::walk::CameraPath;
 use lls_render::{
-    Counters, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_LIGHT_SAMPLES, DEFAULT_GATHER_SHADOW_RAYS,
-    DEFAULT_LIGHT_SAMPLES, DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer,
+    Counters, DEFAULT_CLAMP_SCALE, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_LIGHT_SAMPLES,
+    DEFAULT_GATHER_SHADOW_RAYS, DEFAULT_LIGHT_SAMPLES, DEFAULT_SHADOW_RAYS, Mode, RenderOptions,
+    Renderer,
 };
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -75,8 +76,13 @@ struct Args {
     /// density of the VPLs it sees.
     #[arg(long)]
     clamp: Option<f32>,
-    /// Factor on the cells' clamp distances (without --clamp).
-    #[arg(long, default_value_t = 1.0)]
+    /// Factor on the cells' clamp distances (without --clamp). Larger: fewer
+    /// blotches from VPLs close to a surface (the structure of one VPL set,
+    /// which more samples do not remove), more of the light from the
+    /// compensation's gather rays (noise, which more samples do remove);
+    /// with compensation the expected image does not depend on it, and as it
+    /// grows the gather rays become a path tracer.
+    #[arg(long, default_value_t = DEFAULT_CLAMP_SCALE)]
     clamp_scale: f32,
     /// Keep the clamp's bias: no compensation gather rays (classic clamped
     /// instant radiosity, the sketch's behaviour).
@@ -97,11 +103,11 @@ struct Args {
     /// Emitter samples where a compensation gather ray lands (at least 1).
     #[arg(long, default_value_t = DEFAULT_GATHER_LIGHT_SAMPLES, value_parser = clap::value_parser!(u32).range(1..=4096))]
     gather_light_samples: u32,
-    /// Draw the emitters a cell sees whole (the bake found every VPL on them
-    /// fully visible) without shadow rays: faster, and wrong where the
-    /// bake's samples missed an occluder.
+    /// Shadow-test every emitter sample, also toward the emitters a cell
+    /// sees whole (by default the bake's verdict, every VPL on them fully
+    /// visible, is trusted as for fully visible VPLs: no shadow ray).
     #[arg(long)]
-    skip_whole_emitters: bool,
+    test_every_emitter: bool,
 
     /// Longest path of `--mode path`, in bounces.
     #[arg(long, default_value_t = 1000)]
@@ -190,7 +196,7 @@ fn run() -> Result<()> {
         gather_shadow_rays: args.gather_shadow_rays,
         light_samples: args.light_samples,
         gather_light_samples: args.gather_light_samples,
-        skip_whole_emitters: args.skip_whole_emitters,
+        skip_whole_emitters: !args.test_every_emitter,
     };
     let reference = match &args.compare {
         Some(p) => Some(Image::read_exr(p)?),

@@ -742,10 +742,12 @@ mod tests {
         assert!(err(b"LLSCACHE and more").contains("it is an lls cache"));
         assert!(err(b"hello, world").ends_with("not an lls shard part (bad magic)"));
         let mut v = good.clone();
-        v[hdr::VERSION] = 2;
-        assert!(err(&v).contains("version 2 was written by a newer lls"));
+        v[hdr::VERSION] = PART_VERSION as u8 + 1;
+        let newer = format!("version {} was written by a newer lls", PART_VERSION + 1);
+        assert!(err(&v).contains(&newer));
         v[hdr::VERSION] = 0;
-        assert!(err(&v).contains("format version 0, this build reads 1"));
+        let older = format!("format version 0, this build reads {PART_VERSION}");
+        assert!(err(&v).contains(&older));
         // Every single-byte change past the version is caught.
         for i in 12..good.len() {
             let mut v = good.clone();

@@ -495,7 +495,7 @@ fn record_edits_hit_index_validation() {
     // non-zero padding, which verification would report first).
     let mut b = good.clone();
     let i = entry_index(&good, "cells");
-    wr_u64(&mut b, entry_field(i, 24), cells.length - 48);
+    wr_u64(&mut b, entry_field(i, 24), cells.length - 56);
     wr_u64(&mut b, entry_field(i, 32), cells.count - 1);
     reseal_all(&mut b);
     assert!(

@@ -126,7 +126,7 @@ fn documented_layout_holds() {
     assert_eq!(&b[12..16], &[4, 3, 2, 1]);
     assert_eq!(common::rd_u32(&b, 16), 64);
     assert_eq!(common::rd_u32(&b, 20), 64);
-    assert_eq!(common::section_count(&b), 14);
+    assert_eq!(common::section_count(&b), 15);
     assert_eq!(common::rd_u64(&b, 32), b.len() as u64);
     assert_eq!(common::rd_u64(&b, 40), 64);
     let names: Vec<_> = common::entries(&b).into_iter().map(|e| e.name).collect();
@@ -146,11 +146,12 @@ fn documented_layout_holds() {
             "kd_nodes",
             "cells",
             "cell_cuts",
-            "cell_partials"
+            "cell_partials",
+            "cell_emitters"
         ]
     );
     let c = Cache::open(&path, &OpenOptions::default()).unwrap();
-    let mut prev_end: u64 = 64 + 14 * 64;
+    let mut prev_end: u64 = 64 + 15 * 64;
     for (e, s) in common::entries(&b).iter().zip(c.sections()) {
         assert_eq!(
             (e.offset, e.length, e.count, e.elem),
@@ -190,6 +191,7 @@ fn documented_layout_holds() {
         scene_radius: f32,
         fallback_clamp: f32,
         fallback_light_clamp: f32,
+        direct_from_emitters: bool,
         stats: std::collections::BTreeMap<String, f64>,
     }
     let m = &common::entries(&b)[0];
@@ -222,8 +224,16 @@ fn documented_layout_holds() {
         (f.cell_reach, f.scene_center, f.scene_radius)
     );
     assert_eq!(
-        (d.fallback_clamp, d.fallback_light_clamp),
-        (f.fallback_clamp, f.fallback_light_clamp)
+        (
+            d.fallback_clamp,
+            d.fallback_light_clamp,
+            d.direct_from_emitters
+        ),
+        (
+            f.fallback_clamp,
+            f.fallback_light_clamp,
+            f.direct_from_emitters
+        )
     );
     let text = c.describe();
     assert!(

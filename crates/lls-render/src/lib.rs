@@ -105,7 +105,7 @@ pub struct RenderOptions {
     /// Emitter samples where a compensation gather ray lands.
     pub gather_light_samples: u32,
     /// Draw emitters a cell sees whole (every VPL on them fully visible)
-    /// without shadow rays.
+    /// without shadow rays (`render --test-every-emitter` turns it off).
     pub skip_whole_emitters: bool,
 }
 
@@ -136,14 +136,14 @@ impl Default for RenderOptions {
             is_samples: 0,
             shadow_rays: DEFAULT_SHADOW_RAYS,
             clamp: None,
-            clamp_scale: 1.0,
+            clamp_scale: DEFAULT_CLAMP_SCALE,
             max_depth: 1000,
             compensate: true,
             gather_is_samples: DEFAULT_GATHER_IS_SAMPLES,
             gather_shadow_rays: DEFAULT_GATHER_SHADOW_RAYS,
             light_samples: DEFAULT_LIGHT_SAMPLES,
             gather_light_samples: DEFAULT_GATHER_LIGHT_SAMPLES,
-            skip_whole_emitters: false,
+            skip_whole_emitters: true,
         }
     }
 }
@@ -157,6 +157,14 @@ pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 64;
 
 /// Default expected shadow rays where a compensation gather ray lands.
 pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 8;
+
+/// Default factor on the cells' clamp distances: measured at 4 and 16 spp
+/// against converged references (BENCHMARKS.md), 2 lowered the office
+/// floor's block error from 0.092 to 0.071 and from 0.138 to 0.090 (two VPL
+/// sets) and, at 16 spp, the Cornell box's from 0.031 to 0.029 and
+/// Sibenik's from 0.026 to 0.025 (at 4 spp those two lose 0.002–0.004 to
+/// the gather rays' noise).
+pub const DEFAULT_CLAMP_SCALE: f32 = 2.0;
 
 /// Default emitter samples per camera hit.
 pub const DEFAULT_LIGHT_SAMPLES: u32 = 4;

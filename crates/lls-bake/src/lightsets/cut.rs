@@ -55,13 +55,16 @@ pub(super) struct CutNode {
 /// distance to the [`CLAMP_NEIGHBOURS`]-th nearest of all it sees (the
 /// farthest, where it sees fewer); for the VPLs on lights, the distance to
 /// the [`LIGHT_CLAMP_NEIGHBOURS`]-th nearest of those on lights, at most
-/// the first. `scene_radius` bounds both.
+/// the first. `scene_radius` bounds both. With `reflectors_only` (direct
+/// light from the emitters, where render gathers no VPL on a light) the
+/// first counts only the VPLs on reflectors.
 pub(super) fn cell_clamps(
     ssp: Vec3,
     vpls: &[Vpl],
     full: &[u32],
     partial: &[Partial],
     scene_radius: f32,
+    reflectors_only: bool,
 ) -> (f32, f32) {
     let seen = || {
         full.iter()
@@ -70,7 +73,10 @@ pub(super) fn cell_clamps(
             .filter_map(|i| vpls.get(i as usize))
     };
     let dist = |v: &Vpl| (Vec3::from(v.pos) - ssp).length();
-    let mut all: Vec<f32> = seen().map(dist).collect();
+    let mut all: Vec<f32> = seen()
+        .filter(|v| !reflectors_only || v.kind != lls_core::records::VPL_ON_LIGHT)
+        .map(dist)
+        .collect();
     let mut lights: Vec<f32> = seen()
         .filter(|v| v.kind == lls_core::records::VPL_ON_LIGHT)
         .map(dist)
@@ -383,8 +389,8 @@ mod tests {
     fn the_clamp_follows_the_density_of_the_vpls() {
         let (vpls, _) = setup(2000);
         let all: Vec<u32> = (0..vpls.len() as u32).collect();
-        let dense = cell_clamps(Vec3::ZERO, &vpls, &all, &[], 100.0).0;
-        let sparse = cell_clamps(Vec3::ZERO, &vpls, &all[..200], &[], 100.0).0;
+        let dense = cell_clamps(Vec3::ZERO, &vpls, &all, &[], 100.0, false).0;
+        let sparse = cell_clamps(Vec3::ZERO, &vpls, &all[..200], &[], 100.0, false).0;
         assert!(dense < sparse, "{dense} {sparse}");
         assert!(dense >= 2.0, "the VPLs are 2 above the cell: {dense}");
         // Too few VPLs: the farthest of them; none: the largest clamp.
@@ -392,9 +398,12 @@ mod tests {
             .iter()
             .map(|&i| Vec3::from(vpls[i as usize].pos).length())
             .fold(0.0f32, f32::max);
-        assert_eq!(cell_clamps(Vec3::ZERO, &vpls, &all[..3], &[], 100.0).0, far);
         assert_eq!(
-            cell_clamps(Vec3::ZERO, &vpls, &[], &[], 100.0),
+            cell_clamps(Vec3::ZERO, &vpls, &all[..3], &[], 100.0, false).0,
+            far
+        );
+        assert_eq!(
+            cell_clamps(Vec3::ZERO, &vpls, &[], &[], 100.0, false),
             (MAX_CLAMP * 100.0, MAX_CLAMP * 100.0)
         );
         // The VPLs on lights get their own, nearer clamp.
@@ -402,7 +411,7 @@ mod tests {
         for v in &mut mixed[..100] {
             v.kind = lls_core::records::VPL_ON_LIGHT;
         }
-        let (reflect, light) = cell_clamps(Vec3::ZERO, &mixed, &all, &[], 100.0);
+        let (reflect, light) = cell_clamps(Vec3::ZERO, &mixed, &all, &[], 100.0, false);
         assert!(light <= reflect, "{light} > {reflect}");
     }
 }

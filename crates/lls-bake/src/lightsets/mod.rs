@@ -690,7 +690,8 @@ fn finish_cell(
 ) -> FinishedCell {
     let ssp = Vec3::from(cells.ssps[c].pos);
     let ids: Vec<u32> = full.iter().map(|f| f.0).collect();
-    (info.clamp, info.light_clamp) = cut::cell_clamps(ssp, vpls, &ids, partial, scene_radius);
+    (info.clamp, info.light_clamp) =
+        cut::cell_clamps(ssp, vpls, &ids, partial, scene_radius, direct.is_some());
     if info.n_samples == 0 {
         return (info, Vec::new(), Vec::new(), Vec::new(), 0);
     }
