@@ -74,7 +74,7 @@ class Run:
         self.cache_dir = cache_dir
         self.t0 = time.monotonic()
         os.makedirs(cache_dir, exist_ok=True)
-        self.bin_sha = sha(os.path.join(bindir, "bake")) + sha(os.path.join(bindir, "render"))
+        self.bake_sha = sha(os.path.join(bindir, "bake"))
 
     def cmd(self, tool, args):
         c = [os.path.join(self.bindir, tool)] + [str(a) for a in args]
@@ -85,7 +85,7 @@ class Run:
         return p
 
     def bake(self, scene, flags):
-        key = hashlib.sha256((self.bin_sha + sha(scene["obj"]) + " ".join(flags)).encode()).hexdigest()[:16]
+        key = hashlib.sha256((self.bake_sha + sha(scene["obj"]) + " ".join(flags)).encode()).hexdigest()[:16]
         out = os.path.join(self.cache_dir, f"{scene['name']}_{key}.llsc")
         stats = out + ".json"
         if not (os.path.exists(out) and os.path.exists(stats)):
@@ -104,9 +104,12 @@ class Run:
         with open(st) as f:
             return json.load(f)
 
-    def reference(self, cache, scene, size, spp):
+    def ref_path(self, scene, size, spp):
         key = hashlib.sha256((sha(scene["obj"]) + sha(scene["camera"]) + f"{size}{spp}").encode()).hexdigest()[:16]
-        out = os.path.join(self.cache_dir, f"{scene['name']}_ref_{key}.exr")
+        return os.path.join(self.cache_dir, f"{scene['name']}_ref_{key}.exr")
+
+    def reference(self, cache, scene, size, spp):
+        out = self.ref_path(scene, size, spp)
         if not os.path.exists(out):
             tmp = out[:-4] + ".tmp.exr"
             self.render(cache, scene, size, ["--mode", "path", "--spp", spp, "--seed", "7919"], out=tmp)
@@ -126,6 +129,9 @@ def main():
     ap.add_argument("--bin", default="target/release")
     ap.add_argument("--quick", action="store_true", help="two scenes, half size, fewer settings (~10 min)")
     ap.add_argument("--scenes", nargs="*", help="only these scenes")
+    ap.add_argument("--more", action="store_true", help="also bake 4x the auto light paths")
+    ap.add_argument("--print-ref-names", action="store_true",
+                    help="print where each scene's reference is cached, and exit")
     a = ap.parse_args()
     out_dir = "results/accuracy-quick" if a.quick else "results/accuracy"
     os.makedirs(out_dir, exist_ok=True)
@@ -149,6 +155,9 @@ def main():
             size = (size[0] // QUICK["size_div"], size[1] // QUICK["size_div"])
             ref_spp //= QUICK["ref_div"]
         px = size[0] * size[1]
+        if a.print_ref_names:
+            print(scene["name"], run.ref_path(scene, size, ref_spp))
+            continue
         cache, bstats = run.bake(scene, [])
         ref = run.reference(cache, scene, size, ref_spp)
         rs = []
@@ -158,7 +167,7 @@ def main():
             st = run.render(cache, scene, size, spp + args, compare=ref)
             rs.append(row(label, bstats, st, px))
         auto = int(bstats["light_paths"])
-        for m in (QUICK["light_paths"] if a.quick else [2, 4]):
+        for m in (QUICK["light_paths"] if a.quick else [2, 4] if a.more else [2]):
             c, b = run.bake(scene, ["--light-paths", str(auto * m)])
             st = run.render(c, scene, size, ["--spp", BASE_SPP], compare=ref)
             rs.append(row(f"bake --light-paths {auto * m} (x{m})", b, st, px))
@@ -181,6 +190,8 @@ def main():
             md.append(f"| {r['setting']} | {r['vpls'] or '—'} | {r['bake_s']:.1f} | {r['render_s']:.2f} | "
                       f"{r['rays_px']:.1f} | {r['block_rel_rmse']:.4f} | {r['mean_ratio']:.4f} |")
         md.append("")
+    if a.print_ref_names:
+        return
     with open(os.path.join(out_dir, "rows.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0].keys()) if rows else ["setting"])
         w.writeheader()

@@ -397,6 +397,12 @@ impl Ctx<'_> {
             "gather_hits": c.gather_hits,
             "light_samples": c.light_samples,
             "light_shadow_rays": c.light_shadow_rays,
+            "thread_seconds": {
+                "primary": c.time.primary.as_secs_f64(),
+                "light_sets": c.time.light_sets.as_secs_f64(),
+                "direct": c.time.direct.as_secs_f64(),
+                "gather": c.time.gather.as_secs_f64(),
+            },
             "light_samples_per_hit": self.opts.light_samples,
             "direct_from_emitters": self.renderer.direct_from_emitters(),
             "compensate": self.opts.compensate,

@@ -198,6 +198,32 @@ pub struct Counters {
     pub light_samples: u64,
     /// Of the shadow rays, those toward emitter samples.
     pub light_shadow_rays: u64,
+    /// Where the time of camera samples went (summed over threads).
+    pub time: TimeSplit,
+}
+
+/// Thread time of a frame's camera samples by part, summed over threads:
+/// the frame's wall time is about their sum over the thread count.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct TimeSplit {
+    /// Tracing the camera rays.
+    pub primary: std::time::Duration,
+    /// The VPL estimate at camera hits: the cut's sum and the partly
+    /// visible VPLs' shadow rays (all VPLs in all-vpls mode).
+    pub light_sets: std::time::Duration,
+    /// Emitter samples at camera hits (their shadow rays included).
+    pub direct: std::time::Duration,
+    /// The compensation's gather rays and all the shading where they land.
+    pub gather: std::time::Duration,
+}
+
+impl TimeSplit {
+    fn add(&mut self, o: &TimeSplit) {
+        self.primary += o.primary;
+        self.light_sets += o.light_sets;
+        self.direct += o.direct;
+        self.gather += o.gather;
+    }
 }
 
 impl Counters {
@@ -213,6 +239,7 @@ impl Counters {
         self.gather_hits += o.gather_hits;
         self.light_samples += o.light_samples;
         self.light_shadow_rays += o.light_shadow_rays;
+        self.time.add(&o.time);
     }
 }
 

@@ -28,6 +28,7 @@ use lls_core::ray::{SurfacePoint, offset_ray_origin};
 use lls_core::records::Vpl;
 use lls_core::sampling::{Rng, cosine_hemisphere, orthonormal_basis};
 use std::f32::consts::PI;
+use std::time::Instant;
 
 pub(crate) const INV_PI2: f32 = 1.0 / (PI * PI);
 
@@ -103,7 +104,11 @@ impl Renderer<'_> {
         c: &mut Counters,
         st: &mut GatherState,
     ) -> Sample {
-        let Some(hit) = self.tracer.closest_hit(o, d, f32::INFINITY) else {
+        let t0 = Instant::now();
+        let hit = self.tracer.closest_hit(o, d, f32::INFINITY);
+        let t1 = Instant::now();
+        c.time.primary += t1 - t0;
+        let Some(hit) = hit else {
             return Sample {
                 l: [0.0; 3],
                 emitter: false,
@@ -119,6 +124,8 @@ impl Renderer<'_> {
             Mode::Lls | Mode::AllVpls => {
                 let (mut g, clamps, cell) =
                     self.vpl_radiance(&s, opts.primary_budget(), opts, rng, c, st);
+                let t2 = Instant::now();
+                c.time.light_sets += t2 - t1;
                 let nee = self
                     .frame
                     .direct_from_emitters
@@ -134,11 +141,14 @@ impl Renderer<'_> {
                         g[k] += d[k];
                     }
                 }
+                let t3 = Instant::now();
+                c.time.direct += t3 - t2;
                 if opts.compensate {
                     let r = self.compensation(&s, &clamps, nee.as_ref(), 0, opts, rng, c, st);
                     for k in 0..3 {
                         g[k] += r[k];
                     }
+                    c.time.gather += t3.elapsed();
                 }
                 g
             }
