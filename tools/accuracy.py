@@ -13,7 +13,8 @@ from the defaults:
 Every row gives the bake's time and VPLs, the frame's render time and
 shadow rays per pixel, and the error against the reference: block
 rel_rmse (4x4-block means, emitter blocks left out: the measure reference
-noise and single pixels do not dominate) and the mean ratio (lls / truth).
+noise and single pixels do not dominate), the mean ratio (lls / truth)
+and the dark pixels (below half of the reference: black dots).
 
 Writes results/accuracy[-quick]/summary.md and rows.csv; bakes and
 references are cached under results/accuracy-cache/ (keyed by the binary,
@@ -121,7 +122,7 @@ def row(label, bake, st, px):
     return {"setting": label, "vpls": int(bake.get("vpls", 0)), "light_paths": int(bake.get("light_paths", 0)),
             "bake_s": bake.get("time_total_s", float("nan")), "render_s": st["render_seconds"],
             "rays_px": st["shadow_rays"] / px, "block_rel_rmse": st["block_rel_rmse"],
-            "mean_ratio": st["block_mean_ratio"]}
+            "mean_ratio": st["block_mean_ratio"], "dark_pixels": st.get("dark_pixels", -1)}
 
 
 def main():
@@ -184,11 +185,12 @@ def main():
             r["scene"] = scene["name"]
         rows += rs
         md += [f"## {scene['name']} ({size[0]}x{size[1]}; reference {ref_spp} spp path tracing)", "",
-               "| setting | VPLs | bake (s) | render (s) | shadow rays/px | block rel_rmse | mean ratio |",
-               "|---|--:|--:|--:|--:|--:|--:|"]
+               "| setting | VPLs | bake (s) | render (s) | shadow rays/px | block rel_rmse | mean ratio | dark px |",
+               "|---|--:|--:|--:|--:|--:|--:|--:|"]
         for r in rs:
             md.append(f"| {r['setting']} | {r['vpls'] or '—'} | {r['bake_s']:.1f} | {r['render_s']:.2f} | "
-                      f"{r['rays_px']:.1f} | {r['block_rel_rmse']:.4f} | {r['mean_ratio']:.4f} |")
+                      f"{r['rays_px']:.1f} | {r['block_rel_rmse']:.4f} | {r['mean_ratio']:.4f} | "
+                      f"{r['dark_pixels']} |")
         md.append("")
     if a.print_ref_names:
         return

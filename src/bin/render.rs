@@ -6,7 +6,7 @@ use clap::{Parser, ValueEnum};
 use lls::progress::Bars;
 use lls_cache::{Cache, OpenOptions, hash_files};
 use lls_core::camera::{Camera, CameraDesc};
-use lls_core::image::{Image, compare, compare_blocks};
+use lls_core::image::{Image, compare, compare_blocks, dark_pixels};
 use lls_render::walk::CameraPath;
 use lls_render::{
     Counters, DEFAULT_CLAMP_SCALE, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_LIGHT_SAMPLES,
@@ -349,6 +349,8 @@ impl Ctx<'_> {
             ] {
                 stats[k] = json!(v);
             }
+            let dark = dark_pixels(img, r);
+            stats["dark_pixels"] = json!(dark);
             stats["block_size"] = json!(b.block);
             stats["blocks"] = json!(b.blocks);
             println!(
@@ -359,6 +361,7 @@ impl Ctx<'_> {
                 "compare: {}x{} blocks, emitters excluded ({} blocks): rel_rmse {:.6} mean_ratio {:.6}",
                 b.block, b.block, b.blocks, b.rel_rmse, b.mean_ratio
             );
+            println!("compare: {dark} pixels below half of the reference");
         }
         let px = f64::from(width) * f64::from(height);
         println!(

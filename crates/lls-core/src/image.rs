@@ -352,6 +352,25 @@ pub struct Metrics {
     pub mean_ratio: f64,
 }
 
+/// Pixels of `image` darker than half of `reference` (mean of the
+/// channels), among those where the reference is above 1 % of its own
+/// mean: the black dots a misclassified VPL or a missed light leaves. Both
+/// images must have the same size (pixels beyond the shorter are ignored).
+pub fn dark_pixels(image: &Image, reference: &Image) -> u64 {
+    let lum = |p: &[f32; 3]| (f64::from(p[0]) + f64::from(p[1]) + f64::from(p[2])) / 3.0;
+    let n = reference.pixels.len().max(1) as f64;
+    let floor = 0.01 * reference.pixels.iter().map(lum).sum::<f64>() / n;
+    image
+        .pixels
+        .iter()
+        .zip(&reference.pixels)
+        .filter(|(a, b)| {
+            let r = lum(b);
+            r > floor && lum(a) < 0.5 * r
+        })
+        .count() as u64
+}
+
 /// Compares `image` with `reference`: see [`Metrics`]. Fails if the sizes
 /// differ, either image has a non-finite pixel, or the reference's mean is
 /// not positive.
@@ -479,6 +498,18 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("lls-image-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         dir
+    }
+
+    #[test]
+    fn dark_pixels_are_those_below_half_of_a_lit_reference() {
+        let mut r = Image::new(4, 1);
+        r.pixels = vec![[1.0; 3], [1.0; 3], [1.0; 3], [0.0; 3]];
+        let mut a = Image::new(4, 1);
+        a.pixels = vec![[0.4; 3], [0.6; 3], [1.0, 0.0, 0.0], [0.0; 3]];
+        // 0.4 < 0.5; 0.6 is not; (1, 0, 0) averages 1/3; a black
+        // reference pixel cannot be darker.
+        assert_eq!(dark_pixels(&a, &r), 2);
+        assert_eq!(dark_pixels(&r, &r), 0);
     }
 
     #[test]
