@@ -60,8 +60,8 @@ const TABLE_SLOTS: usize = 256;
 #[derive(Clone, Copy, Debug)]
 struct Candidate {
     vpl: u32,
-    c: [f32; 3],
-    f: f32,
+    contribution: [f32; 3],
+    visible: f32,
 }
 
 const MEMO_SLOTS: usize = 1024;
@@ -209,8 +209,8 @@ impl Renderer<'_> {
             if let Some(contrib) = vpl_contribution(v, s, clamps.sq(i as u32)) {
                 st.cands.push(Candidate {
                     vpl: i as u32,
-                    c: contrib,
-                    f: 0.0,
+                    contribution: contrib,
+                    visible: 0.0,
                 });
             }
         }
@@ -240,7 +240,7 @@ impl Renderer<'_> {
             for k in &cands {
                 c.shadow_rays += 1;
                 if st.visible(&self.tracer, &s.point, &self.vpls[k.vpl as usize], k.vpl) {
-                    add(acc, k.c, 1.0);
+                    add(acc, k.contribution, 1.0);
                 }
             }
         } else {
@@ -248,18 +248,19 @@ impl Renderer<'_> {
             let mut probs = std::mem::take(&mut st.probs);
             weights.clear();
             weights.extend(cands.iter().map(|k| {
-                (k.c[0] + k.c[1] + k.c[2]) * (k.f * (1.0 - k.f) + VISIBILITY_SPREAD).sqrt()
+                let (c, f) = (k.contribution, k.visible);
+                (c[0] + c[1] + c[2]) * (f * (1.0 - f) + VISIBILITY_SPREAD).sqrt()
             }));
             inclusion_probabilities(&weights, budget, &mut probs);
             for k in &cands {
-                add(acc, k.c, k.f);
+                add(acc, k.contribution, k.visible);
             }
             systematic(&probs, rng.next_f32(), |i, p| {
                 let k = &cands[i];
                 c.shadow_rays += 1;
                 let vis = st.visible(&self.tracer, &s.point, &self.vpls[k.vpl as usize], k.vpl);
                 let v = if vis { 1.0 } else { 0.0 };
-                add(acc, k.c, (v - k.f) / p);
+                add(acc, k.contribution, (v - k.visible) / p);
             });
             st.weights = weights;
             st.probs = probs;
@@ -341,8 +342,8 @@ impl Renderer<'_> {
                 if let Some(contrib) = vpl_contribution(v, s, clamps.sq(e.vpl)) {
                     st.cands.push(Candidate {
                         vpl: e.vpl,
-                        c: contrib,
-                        f: e.visible,
+                        contribution: contrib,
+                        visible: e.visible,
                     });
                 }
             }
