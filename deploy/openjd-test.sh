@@ -27,7 +27,11 @@ say() { echo "openjd-test: $*"; }
 [ -x "$bin/bake" ] && [ -x "$bin/render" ] || (cd "$root" && cargo build --release --locked)
 if ! command -v openjd >/dev/null; then
   say "installing openjd-cli"
-  python3 -m pip install -q openjd-cli
+  if ! python3 -m pip --version >/dev/null 2>&1; then
+    apt-get update -qq && apt-get install -y -qq python3-pip >/dev/null
+  fi
+  python3 -m pip install -q openjd-cli 2>/dev/null \
+    || python3 -m pip install -q --break-system-packages openjd-cli
 fi
 work=$(mktemp -d /tmp/lls-openjd.XXXXXX)
 cleanup() {
