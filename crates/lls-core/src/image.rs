@@ -572,8 +572,22 @@ mod tests {
                 assert_eq!(a[c].to_bits(), b[c].to_bits());
             }
         }
+        // The same pixels give the same file bytes, write after write (the
+        // chunks are written in line order, not as compressor threads
+        // finish), so a farm can check frames by hash.
+        let bytes = std::fs::read(&path).unwrap();
+        let big = noisy(512, 300, 2);
+        let big_path = dir.join("big.exr");
+        big.write_exr(&big_path).unwrap();
+        let big_bytes = std::fs::read(&big_path).unwrap();
+        for _ in 0..8 {
+            big.write_exr(&big_path).unwrap();
+            assert!(std::fs::read(&big_path).unwrap() == big_bytes);
+        }
+        std::fs::remove_file(&big_path).unwrap();
         // Overwriting works and leaves no temporary files behind.
         img.write_exr(&path).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), bytes);
         let names: Vec<_> = std::fs::read_dir(&dir)
             .unwrap()
             .map(|e| e.unwrap().file_name())
