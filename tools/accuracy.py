@@ -167,11 +167,21 @@ def main():
             spp = [] if "--spp" in args else ["--spp", BASE_SPP]
             st = run.render(cache, scene, size, spp + args, compare=ref)
             rs.append(row(label, bstats, st, px))
+        if not a.quick:
+            # The strong baseline: every VPL, with the same sampled budget
+            # of shadow rays (what the light sets buy apart from sampling).
+            st = run.render(cache, scene, size, ["--spp", BASE_SPP, "--mode", "all-vpls", "--shadow-rays", "16"],
+                            compare=ref)
+            rs.append(row("--mode all-vpls --shadow-rays 16", bstats, st, px))
         auto = int(bstats["light_paths"])
         for m in (QUICK["light_paths"] if a.quick else [2, 4] if a.more else [2]):
             c, b = run.bake(scene, ["--light-paths", str(auto * m)])
             st = run.render(c, scene, size, ["--spp", BASE_SPP], compare=ref)
             rs.append(row(f"bake --light-paths {auto * m} (x{m})", b, st, px))
+            if not a.quick:
+                for extra in (["--spp", "64"], ["--spp", "64", "--clamp-scale", "4"]):
+                    st = run.render(c, scene, size, extra, compare=ref)
+                    rs.append(row(f"x{m} light paths, {' '.join(extra)}", b, st, px))
         if not a.quick:
             c, b = run.bake(scene, ["--direct", "vpls"])
             st = run.render(c, scene, size, ["--spp", BASE_SPP], compare=ref)
