@@ -15,14 +15,6 @@ fn data(rel: &str) -> PathBuf {
         .join(rel)
 }
 
-fn shared(rel: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared")
-        .join(rel);
-    assert!(p.exists(), "shared test data missing: {}", p.display());
-    p
-}
-
 fn cornell_camera() -> (CameraDesc, Camera) {
     let desc = CameraDesc::load(&data("cornell-555/camera.json")).unwrap();
     assert_eq!((desc.width, desc.height), (Some(256), Some(256)));
@@ -31,10 +23,10 @@ fn cornell_camera() -> (CameraDesc, Camera) {
 }
 
 fn reference() -> Image {
-    Image::read_exr(&shared(
-        "reference/cornell-555/cornell_ref_d-1_spp20480.exr",
-    ))
-    .unwrap()
+    // The project's copy of ../shared/reference/cornell-555's image (Mitsuba
+    // 3, see tests/data/README.md).
+    Image::read_exr(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/cornell_ref.exr"))
+        .unwrap()
 }
 
 #[test]
