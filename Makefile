@@ -79,9 +79,9 @@ clean:
 
 ## Accuracy against converged path-traced references (issue 10): each knob's
 ## cost and gain, one at a time from the defaults, on the three scenes
-## (results/accuracy/summary.md; about an hour on 2 cores, bakes and
-## references cached in results/accuracy-cache/). accuracy-quick: two scenes
-## at half size (about 10 minutes).
+## (results/accuracy/summary.md; about 40 minutes on 2 cores from scratch,
+## a few once bakes and references are cached in results/accuracy-cache/).
+## accuracy-quick: two scenes at half size (about 15 minutes from scratch).
 accuracy: build $(OUT)/sibenik-lights/sibenik-lights.obj
 	python3 tools/accuracy.py --bin $(BIN)
 

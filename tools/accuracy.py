@@ -128,7 +128,7 @@ def row(label, bake, st, px):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--bin", default="target/release")
-    ap.add_argument("--quick", action="store_true", help="two scenes, half size, fewer settings (~10 min)")
+    ap.add_argument("--quick", action="store_true", help="two scenes, half size, fewer settings (~15 min from scratch)")
     ap.add_argument("--scenes", nargs="*", help="only these scenes")
     ap.add_argument("--more", action="store_true", help="also bake 4x the auto light paths")
     ap.add_argument("--print-ref-names", action="store_true",
