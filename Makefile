@@ -13,7 +13,7 @@ build:
 demo: build
 	@mkdir -p $(OUT)
 	$(BIN)/bake $(SCENE)/cornell.obj -o $(OUT)/cornell.llsc
-	$(BIN)/render $(OUT)/cornell.llsc --camera $(SCENE)/camera.json --width 256 --height 256 \
+	$(BIN)/render $(OUT)/cornell.llsc --camera $(SCENE)/camera.json --width 256 --height 256 --spp 4 \
 		-o $(OUT)/cornell.exr --png $(OUT)/cornell.png --stats $(OUT)/cornell.json
 	$(BIN)/render $(OUT)/cornell.llsc --path $(SCENE)/path.json --out-dir $(OUT)/walk
 	@echo
