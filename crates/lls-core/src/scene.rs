@@ -129,8 +129,37 @@ impl Scene {
 /// clamps to a valid one); returns 0 for an empty slice, which callers must
 /// not index.
 pub fn sample_emitter(emitters: &[Emitter], u: f32) -> usize {
-    let i = emitters.partition_point(|e| e.cdf <= u);
-    i.min(emitters.len().saturating_sub(1))
+    sample_cdf(emitters, u, |e| e.cdf)
+}
+
+/// The index `u` draws from `items` by their inclusive CDF `cdf` (the first
+/// whose `cdf > u`, binary search); in range for a non-empty slice, 0 for
+/// an empty one. [`sample_emitter`] is this over the emitters' power CDF.
+pub fn sample_cdf<T>(items: &[T], u: f32, cdf: impl Fn(&T) -> f32) -> usize {
+    let i = items.partition_point(|e| cdf(e) <= u);
+    i.min(items.len().saturating_sub(1))
+}
+
+/// Probability that [`sample_cdf`] draws item `i`: the step of the
+/// inclusive CDF there (0 out of range), so densities match the sampling
+/// exactly.
+pub fn cdf_step<T>(items: &[T], i: usize, cdf: impl Fn(&T) -> f32) -> f32 {
+    let hi = items.get(i).map_or(0.0, &cdf);
+    let lo = match i.checked_sub(1) {
+        Some(j) => items.get(j).map_or(0.0, &cdf),
+        None => 0.0,
+    };
+    (hi - lo).max(0.0)
+}
+
+/// The index of the emitter on triangle `tri` in `emitters` (sorted by
+/// triangle, as [`Scene::emitters`] makes them), if that triangle emits.
+pub fn emitter_of_triangle(emitters: &[Emitter], tri: u32) -> Option<usize> {
+    let i = emitters.partition_point(|e| e.triangle < tri);
+    emitters
+        .get(i)
+        .is_some_and(|e| e.triangle == tri)
+        .then_some(i)
 }
 
 #[cfg(test)]
@@ -230,6 +259,27 @@ mod tests {
         assert!(s.emitters().is_empty());
         assert_eq!(sample_emitter(&[], 0.5), 0);
         assert_eq!(Scene::default().bounds(), (Vec3::ZERO, Vec3::ZERO));
+    }
+
+    #[test]
+    fn cdf_steps_and_triangle_lookup() {
+        let e: Vec<Emitter> = [(2u32, 0.25f32), (5, 0.25), (9, 1.0)]
+            .iter()
+            .map(|&(triangle, cdf)| Emitter {
+                triangle,
+                cdf,
+                ..Emitter::default()
+            })
+            .collect();
+        let step = |i| cdf_step(&e, i, |e| e.cdf);
+        assert_eq!((step(0), step(1), step(2), step(3)), (0.25, 0.0, 0.75, 0.0));
+        // A zero step is never drawn.
+        assert_eq!(sample_cdf(&e, 0.25, |e| e.cdf), 2);
+        assert_eq!(emitter_of_triangle(&e, 5), Some(1));
+        assert_eq!(emitter_of_triangle(&e, 9), Some(2));
+        assert_eq!(emitter_of_triangle(&e, 4), None);
+        assert_eq!(emitter_of_triangle(&e, 10), None);
+        assert_eq!(emitter_of_triangle(&[], 0), None);
     }
 
     #[test]

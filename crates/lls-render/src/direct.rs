@@ -36,7 +36,7 @@ use crate::{Counters, Mode, RenderOptions, Renderer};
 use lls_core::ray::SurfacePoint;
 use lls_core::records::CellEmitter;
 use lls_core::sampling::{Rng, uniform_triangle};
-use lls_core::scene::sample_emitter;
+use lls_core::scene::{cdf_step, emitter_of_triangle, sample_cdf, sample_emitter};
 use std::f32::consts::PI;
 
 /// Share of the global power distribution in the emitter draws of a point
@@ -82,21 +82,11 @@ impl Renderer<'_> {
         let j = nee.table.partition_point(|e| (e.emitter as usize) < ei);
         let (local, whole) = match nee.table.get(j) {
             Some(e) if e.emitter as usize == ei => {
-                let lo = if j == 0 { 0.0 } else { nee.table[j - 1].cdf };
-                ((e.cdf - lo).max(0.0), e.whole == 1)
+                (cdf_step(nee.table, j, |e| e.cdf), e.whole == 1)
             }
             _ => (0.0, false),
         };
         ((1.0 - DEFENSIVE) * local + DEFENSIVE * global, whole)
-    }
-
-    /// The emitter index of triangle `tri`, if it emits.
-    pub(crate) fn emitter_index(&self, tri: u32) -> Option<usize> {
-        let i = self.emitters.partition_point(|e| e.triangle < tri);
-        self.emitters
-            .get(i)
-            .is_some_and(|e| e.triangle == tri)
-            .then_some(i)
     }
 
     /// Direct light at `s` (reflected toward its side, `Kd` included) from
@@ -128,8 +118,7 @@ impl Renderer<'_> {
                 sample_emitter(self.emitters, u / DEFENSIVE)
             } else {
                 let v = (u - DEFENSIVE) / (1.0 - DEFENSIVE);
-                let j = nee.table.partition_point(|e| e.cdf <= v);
-                nee.table[j.min(nee.table.len() - 1)].emitter as usize
+                nee.table[sample_cdf(nee.table, v, |e| e.cdf)].emitter as usize
             };
             let Some(e) = self.emitters.get(ei) else {
                 continue;
@@ -187,8 +176,8 @@ impl Renderer<'_> {
         cy: f32,
     ) -> f32 {
         let pdf_b = cx / PI;
-        let pdf_l = match self.emitter_index(tri) {
-            Some(ei) if !self.emitters.is_empty() && self.emitter_power > 0.0 => {
+        let pdf_l = match emitter_of_triangle(self.emitters, tri) {
+            Some(ei) if self.emitter_power > 0.0 => {
                 let e = &self.emitters[ei];
                 let (pick, _) = self.pick_prob(nee, ei);
                 nee.samples as f32 * pick / e.area * d2 / cy

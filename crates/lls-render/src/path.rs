@@ -6,7 +6,7 @@ use crate::shade::Shading;
 use crate::{Counters, Renderer};
 use lls_core::ray::{SurfacePoint, offset_ray_origin};
 use lls_core::sampling::{Rng, cosine_hemisphere, orthonormal_basis, uniform_triangle};
-use lls_core::scene::sample_emitter;
+use lls_core::scene::{cdf_step, emitter_of_triangle, sample_emitter};
 use std::f32::consts::PI;
 
 impl Renderer<'_> {
@@ -77,9 +77,8 @@ impl Renderer<'_> {
     /// Area density with which [`Renderer::sample_light`] draws points of
     /// triangle `tri` (0 if it is not an emitter).
     fn light_pdf_area(&self, tri: u32) -> f32 {
-        let i = self.emitters.partition_point(|e| e.triangle < tri);
-        match self.emitters.get(i) {
-            Some(e) if e.triangle == tri && e.area > 0.0 => self.emitter_prob(i) / e.area,
+        match emitter_of_triangle(self.emitters, tri) {
+            Some(i) if self.emitters[i].area > 0.0 => self.emitter_prob(i) / self.emitters[i].area,
             _ => 0.0,
         }
     }
@@ -87,13 +86,7 @@ impl Renderer<'_> {
     /// Probability that [`sample_emitter`] picks emitter `i`: the step of
     /// the stored CDF, so densities match the sampling exactly.
     pub(crate) fn emitter_prob(&self, i: usize) -> f32 {
-        let hi = self.emitters.get(i).map_or(0.0, |e| e.cdf);
-        let lo = if i == 0 {
-            0.0
-        } else {
-            self.emitters[i - 1].cdf
-        };
-        (hi - lo).max(0.0)
+        cdf_step(self.emitters, i, |e| e.cdf)
     }
 
     /// Direct light at `s` from one point drawn on the emitters by power,

@@ -9,7 +9,7 @@ use lls_core::light::VISIBILITY_SPREAD;
 use lls_core::records::{
     CellEmitter, CellInfo, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
 };
-use lls_core::scene::luminance;
+use lls_core::scene::{emitter_of_triangle, luminance};
 use std::collections::BTreeMap;
 
 /// Builds a cell's entries from its cut `(node, E)` (in tree order) and its
@@ -92,15 +92,12 @@ impl EmitterMap {
         let emitter_of = vpls
             .iter()
             .take_while(|v| v.kind == VPL_ON_LIGHT)
-            .map(|v| {
-                let i = emitters.partition_point(|e| e.triangle < v.triangle);
-                match emitters.get(i) {
-                    Some(e) if e.triangle == v.triangle => {
-                        count[i] += 1;
-                        i as u32
-                    }
-                    _ => u32::MAX,
+            .map(|v| match emitter_of_triangle(emitters, v.triangle) {
+                Some(i) => {
+                    count[i] += 1;
+                    i as u32
                 }
+                None => u32::MAX,
             })
             .collect();
         EmitterMap { emitter_of, count }
