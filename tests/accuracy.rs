@@ -326,3 +326,83 @@ fn emitter_sampling_gives_the_path_tracers_direct_light() {
         assert!(e < 4.0 * ref_noise.max(0.01), "{name}: rel_rmse {e}");
     }
 }
+
+/// Relative RMSE of `a`'s 4x4-block means against `b`'s.
+fn block_rel_rmse(a: &Image, b: &Image) -> f64 {
+    let w = a.width as usize;
+    let h = a.height as usize;
+    let block = |img: &Image, bx: usize, by: usize| {
+        let mut s = 0.0;
+        for y in by * 4..by * 4 + 4 {
+            for x in bx * 4..bx * 4 + 4 {
+                let p = img.pixels[y * w + x];
+                s += f64::from(p[0] + p[1] + p[2]);
+            }
+        }
+        s / 48.0
+    };
+    let mut se = 0.0;
+    let mut n = 0.0;
+    for by in 0..h / 4 {
+        for bx in 0..w / 4 {
+            se += (block(a, bx, by) - block(b, bx, by)).powi(2);
+            n += 1.0;
+        }
+    }
+    (se / n).sqrt() / mean(b)
+}
+
+#[test]
+fn screen_space_sobol_points_are_unbiased_and_cancel_neighbouring_errors() {
+    let d = scratch("accuracy-sampler");
+    let (obj, cam) = scene(&d);
+    let cache = d.join("c.llsc");
+    bake(&obj, &cache, 2000, 1);
+    let (truth, _) = reference(&cache, &cam, &d);
+    let truth_mean = mean(&truth);
+    // Eight frames of each sampler (independent scramblings: other seeds)
+    // at 4 spp, on the same VPL set.
+    let runs: Vec<(Vec<f64>, f64)> = ["random", "sobol"]
+        .iter()
+        .map(|sampler| {
+            let mut means = Vec::new();
+            let mut err = 0.0;
+            for seed in 1..=8 {
+                let out = d.join(format!("{sampler}{seed}.exr"));
+                let seed = seed.to_string();
+                let img = frame(
+                    &cache,
+                    &cam,
+                    &out,
+                    &["--spp", "4", "--sampler", sampler, "--seed", &seed],
+                );
+                means.push(mean(&img) / truth_mean);
+                err += block_rel_rmse(&img, &truth) / 8.0;
+            }
+            (means, err)
+        })
+        .collect();
+    let (m_r, se_r) = mean_and_error(&runs[0].0);
+    let (m_s, se_s) = mean_and_error(&runs[1].0);
+    println!(
+        "mean ratio: random {m_r:.4} ± {se_r:.4}, sobol {m_s:.4} ± {se_s:.4}; \
+         block rel_rmse: random {:.4}, sobol {:.4}",
+        runs[0].1, runs[1].1
+    );
+    // The same expectation: the two samplers' means agree within four
+    // standard errors of their spread.
+    let tol = 4.0 * se_r.hypot(se_s).max(1e-4);
+    assert!(
+        (m_r - m_s).abs() <= tol,
+        "means {m_r} and {m_s} beyond {tol}"
+    );
+    // Stratified within the pixel and across the block: the block error is
+    // clearly below independent sampling's (the VPL set's own structured
+    // error is the same in both, so the drop is all noise).
+    assert!(
+        runs[1].1 < 0.9 * runs[0].1,
+        "sobol {} against random {}",
+        runs[1].1,
+        runs[0].1
+    );
+}

@@ -685,7 +685,17 @@ fn many_vpl_contributions_match_an_f64_sum() {
         &path(ROOM_CAM),
         &d.join("all.exr"),
         8,
-        &["--mode", "all-vpls", "--no-compensation", "--clamp", "0.05"],
+        // Independent numbers: the camera rays below replay the pixels'
+        // generators.
+        &[
+            "--mode",
+            "all-vpls",
+            "--no-compensation",
+            "--clamp",
+            "0.05",
+            "--sampler",
+            "random",
+        ],
     );
     let cache = Cache::open(&cache_path, &OpenOptions::default()).unwrap();
     let baked = cache.baked();

@@ -36,9 +36,9 @@ SCENES = [
     {"name": "cornell-box", "obj": "scenes/cornell-box/cornell.obj",
      "camera": "scenes/cornell-box/camera.json", "size": (128, 128), "ref_spp": 4096},
     {"name": "office-floor", "obj": "scenes/office-floor/office-floor.obj",
-     "camera": "scenes/office-floor/camera.json", "size": (128, 96), "ref_spp": 4096},
+     "camera": "scenes/office-floor/camera.json", "size": (128, 96), "ref_spp": 16384},
     {"name": "sibenik-lights", "obj": "out/sibenik-lights/sibenik-lights.obj",
-     "camera": "scenes/sibenik-lights/camera.json", "size": (128, 96), "ref_spp": 2048},
+     "camera": "scenes/sibenik-lights/camera.json", "size": (128, 96), "ref_spp": 4096},
 ]
 
 # Render settings tried on the default bake, one knob at a time.
@@ -117,6 +117,19 @@ class Run:
             os.replace(tmp, out)
         return out
 
+    def reference_noise(self, cache, scene, size, spp, ref):
+        """The reference's own block noise: an independent path render at a
+        quarter of its samples differs from it by sqrt(1 + 4) times the
+        reference's noise. It adds in quadrature to every error measured."""
+        probe = self.ref_path(scene, size, spp)[:-4] + ".probe.json"
+        if not os.path.exists(probe):
+            st = self.render(cache, scene, size, ["--mode", "path", "--spp", max(1, spp // 4), "--seed", "7920"],
+                             compare=ref)
+            with open(probe, "w") as f:
+                json.dump(st, f)
+        with open(probe) as f:
+            return json.load(f)["block_rel_rmse"] / 5 ** 0.5
+
 
 def row(label, bake, st, px):
     return {"setting": label, "vpls": int(bake.get("vpls", 0)), "light_paths": int(bake.get("light_paths", 0)),
@@ -161,6 +174,7 @@ def main():
             continue
         cache, bstats = run.bake(scene, [])
         ref = run.reference(cache, scene, size, ref_spp)
+        noise = run.reference_noise(cache, scene, size, ref_spp, ref)
         rs = []
         sweep = [s for s in RENDER_SWEEP if not a.quick or s[0] in QUICK["render"]]
         for label, args in sweep:
@@ -194,7 +208,9 @@ def main():
         for r in rs:
             r["scene"] = scene["name"]
         rows += rs
-        md += [f"## {scene['name']} ({size[0]}x{size[1]}; reference {ref_spp} spp path tracing)", "",
+        md += [f"## {scene['name']} ({size[0]}x{size[1]}; reference {ref_spp} spp path tracing, "
+               f"its own block noise {noise:.4f}: an error e measured here is sqrt(e^2 - {noise:.4f}^2) "
+               "against the exact image)", "",
                "| setting | VPLs | bake (s) | render (s) | shadow rays/px | block rel_rmse | mean ratio | dark px |",
                "|---|--:|--:|--:|--:|--:|--:|--:|"]
         for r in rs:

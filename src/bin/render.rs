@@ -11,7 +11,7 @@ use lls_render::walk::CameraPath;
 use lls_render::{
     Counters, DEFAULT_CLAMP_SCALE, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_LIGHT_SAMPLES,
     DEFAULT_GATHER_SHADOW_RAYS, DEFAULT_LIGHT_SAMPLES, DEFAULT_SHADOW_RAYS, Mode, RenderOptions,
-    Renderer,
+    Renderer, Sampler,
 };
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -25,6 +25,16 @@ enum ModeArg {
     AllVpls,
     /// Unbiased path tracing (ground truth).
     Path,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum SamplerArg {
+    /// Independent random numbers per pixel.
+    Random,
+    /// Owen-scrambled Sobol points in screen-space order for each camera
+    /// sample's first decisions (pixel position, emitter draws and gather
+    /// ray at the camera hit, the path tracer's first bounce).
+    Sobol,
 }
 
 /// Render frames (one camera, or a walkthrough) from a cache made by `bake`.
@@ -108,6 +118,10 @@ struct Args {
     /// visible, is trusted as for fully visible VPLs: no shadow ray).
     #[arg(long)]
     test_every_emitter: bool,
+    /// Where each camera sample's first decisions draw their numbers
+    /// (`sobol`: stratified within the pixel and across its neighbours).
+    #[arg(long, value_enum, default_value = "sobol")]
+    sampler: SamplerArg,
 
     /// Longest path of `--mode path`, in bounces.
     #[arg(long, default_value_t = 1000)]
@@ -197,6 +211,10 @@ fn run() -> Result<()> {
         light_samples: args.light_samples,
         gather_light_samples: args.gather_light_samples,
         skip_whole_emitters: !args.test_every_emitter,
+        sampler: match args.sampler {
+            SamplerArg::Random => Sampler::Random,
+            SamplerArg::Sobol => Sampler::Sobol,
+        },
     };
     let reference = match &args.compare {
         Some(p) => Some(Image::read_exr(p)?),

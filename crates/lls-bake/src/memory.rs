@@ -220,7 +220,7 @@ pub struct Probe {
     pub share: f64,
 }
 
-/// The bake's first [`PROBE_PATHS`] light paths and first [`PROBE_CELLS`]
+/// [`PROBE_PATHS`] of the bake's light paths, spread over its index range, and its first [`PROBE_CELLS`]
 /// SSPs (the same counter-based draws as the bake's): VPLs per path, and
 /// the share of (SSP, VPL) pairs that face each other and see each other.
 pub fn probe(
@@ -232,8 +232,16 @@ pub fn probe(
 ) -> Probe {
     let (center, radius) = bounding_sphere(scene);
     let mut vpls = Vec::new();
-    for i in 0..PROBE_PATHS.min(light_paths) {
-        vpl::trace_path(scene, emitters, tracer, params, i, &mut vpls);
+    // Spread over the whole index range: consecutive paths leave the same
+    // emitter (see `vpl`), and the probe should see them all.
+    let probe_paths = PROBE_PATHS.min(light_paths);
+    let traced = BakeParams {
+        light_paths: Some(light_paths),
+        ..params.clone()
+    };
+    for k in 0..probe_paths {
+        let i = (u128::from(k) * u128::from(light_paths) / u128::from(probe_paths)) as u64;
+        vpl::trace_path(scene, emitters, tracer, &traced, i, &mut vpls);
     }
     let want = PROBE_CELLS.min(params.cells as usize);
     let (ssps, _) = line_hits(

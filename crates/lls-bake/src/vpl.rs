@@ -1,12 +1,24 @@
 //! Virtual point lights from light paths (Keller 1997, Instant Radiosity).
 //!
-//! Path `i` picks an emitting triangle by power and a uniform point on it
-//! (Halton dimensions 0–2), stores a VPL there that carries the emitted
-//! power, then leaves it along a cosine-distributed direction (dimensions
-//! 3–4) and deposits a VPL at every diffuse hit, continuing surely while
-//! its throughput is at least [`ROULETTE_THROUGHPUT`] of the light's flux
-//! and with Russian roulette below. Flux is normalised by the number of *paths*, so
-//! the estimate stays unbiased however many VPLs a path leaves.
+//! Path `i` of `N` picks an emitting triangle by power, by systematic
+//! sampling of the power CDF (`u_i = (i + U) / N`, one offset `U` per
+//! seed: each emitter gets its expected share of the paths within one, and
+//! its paths are consecutive indices), and a uniform point on it, stores a
+//! VPL there that carries the emitted power, then leaves it along a
+//! cosine-distributed direction and deposits a VPL at every diffuse hit,
+//! continuing surely while its throughput is at least
+//! [`ROULETTE_THROUGHPUT`] of the light's flux and with Russian roulette
+//! below. Flux is normalised by the number of *paths*, so the estimate
+//! stays unbiased however many VPLs a path leaves.
+//!
+//! The point, the directions and the roulette draws of an emitter's paths
+//! are Owen-scrambled Sobol points ([`OwenSobol`], one dimension pair per
+//! decision) indexed by the path's rank among that emitter's paths: each
+//! light's paths, however few (a room's lamp on a floor of a hundred
+//! rooms gets a few dozen), leave it stratified over its area and its
+//! directions, so the light a room receives varies little between VPL
+//! sets. Past [`SOBOL_BOUNCES`] bounces they draw from a counter-based
+//! generator.
 //!
 //! Flux convention (see [`Vpl`]): a VPL sends intensity
 //! `flux * max(0, cos) / pi` toward a direction at angle `cos` from its
@@ -19,7 +31,9 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::ray::{SurfacePoint, offset_ray_origin};
 use lls_core::records::{Emitter, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl};
-use lls_core::sampling::{Rng, cosine_hemisphere, halton, orthonormal_basis, uniform_triangle};
+use lls_core::sampling::{
+    OwenSobol, Rng, cosine_hemisphere, hash3, orthonormal_basis, uniform_triangle,
+};
 use lls_core::scene::{Scene, luminance, sample_emitter};
 use rayon::prelude::*;
 use std::f32::consts::PI;
@@ -28,32 +42,87 @@ use std::f32::consts::PI;
 /// roulette (see [`trace_path`]).
 pub const ROULETTE_THROUGHPUT: f32 = 0.25;
 
-/// The number of Halton dimensions used before falling back to the
-/// counter-based generator (higher Halton bases correlate badly).
-const HALTON_DIMS: u32 = 32;
+/// Bounces whose roulette and direction take Sobol points (later ones
+/// draw from the path's counter-based generator).
+pub const SOBOL_BOUNCES: u32 = 32;
 
-/// The per-path sample source: scrambled Halton for the first dimensions,
-/// then a counter-based stream keyed by the path index.
+/// Which emitter each light path leaves, by systematic sampling of the
+/// power CDF: path `i` of `n` draws `u_i = (i + U) / n`, with one offset
+/// `U` per seed.
+pub(crate) struct PathPlan<'e> {
+    emitters: &'e [Emitter],
+    n: u64,
+    offset: f64,
+}
+
+impl<'e> PathPlan<'e> {
+    pub(crate) fn new(emitters: &'e [Emitter], n: u64, seed: u64) -> Self {
+        let bits = hash3(seed, streams::LIGHT_PATH, u64::MAX);
+        PathPlan {
+            emitters,
+            n: n.max(1),
+            offset: (bits >> 11) as f64 / (1u64 << 53) as f64,
+        }
+    }
+
+    /// The emitter path `i` leaves (non-decreasing in `i`).
+    fn emitter(&self, i: u64) -> usize {
+        let u = ((i as f64 + self.offset) / self.n as f64) as f32;
+        sample_emitter(
+            self.emitters,
+            u.min(lls_core::sampling::ONE_MINUS_EPSILON_F32),
+        )
+    }
+
+    /// The emitter path `i` leaves and the path's rank among its paths.
+    fn emitter_and_rank(&self, i: u64) -> (usize, u64) {
+        let e = self.emitter(i);
+        // The first path of emitter e: paths are in CDF order.
+        let (mut lo, mut hi) = (0u64, i);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if self.emitter(mid) < e {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        (e, i - lo)
+    }
+}
+
+/// The per-path sample source: the emitter's Sobol points at the path's
+/// rank, then a counter-based stream keyed by the path index.
 struct PathSampler {
-    index: u64,
-    seed: u64,
+    sobol: OwenSobol,
     rng: Rng,
 }
 
 impl PathSampler {
-    fn new(index: u64, seed: u64) -> Self {
+    fn new(index: u64, seed: u64, emitter: usize, rank: u64) -> Self {
         PathSampler {
-            index,
-            seed,
+            sobol: OwenSobol::new(hash3(seed, streams::LIGHT_PATH, emitter as u64), rank),
             rng: Rng::new(seed, streams::LIGHT_PATH, index),
         }
     }
 
-    fn get(&mut self, dim: u32) -> f32 {
-        if dim < HALTON_DIMS {
-            halton(dim, self.index, self.seed)
+    /// The point on the emitter.
+    fn point(&self) -> (f32, f32) {
+        self.sobol.pair(0)
+    }
+
+    /// The direction leaving the emitter.
+    fn leave(&self) -> (f32, f32) {
+        self.sobol.pair(1)
+    }
+
+    /// Bounce `b`'s roulette draw and direction.
+    fn bounce(&mut self, b: u32) -> (f32, (f32, f32)) {
+        if b < SOBOL_BOUNCES {
+            (self.sobol.pair(2 + 2 * b).0, self.sobol.pair(3 + 2 * b))
         } else {
-            self.rng.next_f32()
+            let r = self.rng.next_f32();
+            (r, (self.rng.next_f32(), self.rng.next_f32()))
         }
     }
 }
@@ -111,8 +180,12 @@ pub(crate) fn trace_path(
     i: u64,
     out: &mut Vec<Vpl>,
 ) {
-    let mut s = PathSampler::new(i, params.seed);
-    let e = sample_emitter(emitters, s.get(0));
+    if emitters.is_empty() {
+        return;
+    }
+    let paths = params.light_paths.unwrap_or(1);
+    let (e, rank) = PathPlan::new(emitters, paths, params.seed).emitter_and_rank(i);
+    let mut s = PathSampler::new(i, params.seed, e, rank);
     let em = &emitters[e];
     let total_power: f32 = emitters.iter().map(|e| e.power).sum();
     let p_e = em.power / total_power;
@@ -121,10 +194,10 @@ pub(crate) fn trace_path(
     }
     let tri_index = em.triangle;
     let tri = &scene.triangles[tri_index as usize];
-    let (b0, b1, b2) = uniform_triangle(s.get(1), s.get(2));
+    let (u1, u2) = s.point();
+    let (b0, b1, b2) = uniform_triangle(u1, u2);
     let sp = SurfacePoint::from_barycentric(tri, tri_index, b0, b1, b2);
     let ke = scene.material_of(tri_index).ke;
-    let paths = params.light_paths.unwrap_or(1);
     let flux = scale(ke, PI * em.area / (p_e * paths as f32));
     if !flux.iter().all(|c| c.is_finite()) {
         return;
@@ -143,7 +216,8 @@ pub(crate) fn trace_path(
     let mut beta = flux;
     let light_lum = luminance(flux);
     let mut n = sp.ng;
-    let mut dir = local_to_world(n, cosine_hemisphere(s.get(3), s.get(4)));
+    let (u1, u2) = s.leave();
+    let mut dir = local_to_world(n, cosine_hemisphere(u1, u2));
     let mut origin = offset_ray_origin(sp.p, sp.p_err, n, dir);
     for bounce in 0..params.max_bounces {
         let Some(hit) = tracer.closest_hit(origin, dir, f32::INFINITY) else {
@@ -174,12 +248,12 @@ pub(crate) fn trace_path(
         // the number of VPLs a light's paths leave, and so the light a
         // room receives, vary by tens of percent between VPL sets.
         let q = (luminance(vflux) / (ROULETTE_THROUGHPUT * light_lum)).min(1.0);
-        let d = 5 + 3 * bounce;
-        if s.get(d) >= q {
+        let (r, (u1, u2)) = s.bounce(bounce);
+        if r >= q {
             break;
         }
         beta = scale(vflux, 1.0 / q);
-        dir = local_to_world(n, cosine_hemisphere(s.get(d + 1), s.get(d + 2)));
+        dir = local_to_world(n, cosine_hemisphere(u1, u2));
         origin = offset_ray_origin(p.p, p.p_err, n, dir);
     }
 }

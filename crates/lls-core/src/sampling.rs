@@ -264,6 +264,115 @@ pub fn uniform_triangle(u1: f32, u2: f32) -> (f32, f32, f32) {
     (1.0 - b1 - b2, b1, b2)
 }
 
+/// Nested uniform (Owen) scrambling of the bits of `x` keyed by `seed`: bit
+/// `k` is flipped by a function of `seed` and the bits above it, so values
+/// that share their top `j` bits still share them after (aligned blocks of
+/// `2^k` values map onto aligned blocks). Burley (2020), "Practical
+/// Hash-based Owen Scrambling", with the Laine-Karras permutation run on
+/// the reversed bits.
+#[inline]
+pub fn owen_scramble(x: u32, seed: u32) -> u32 {
+    let mut v = x.reverse_bits();
+    v = v.wrapping_add(seed);
+    v ^= v.wrapping_mul(0x6c50_b47c);
+    v ^= v.wrapping_mul(0xb82f_1e52);
+    v ^= v.wrapping_mul(0xc7af_e638);
+    v ^= v.wrapping_mul(0x8d22_f6e6);
+    v.reverse_bits()
+}
+
+/// The first two dimensions of the Sobol sequence at `index` (van der
+/// Corput and the Pascal-matrix dimension), as 32-bit fractions: a
+/// (0, 2)-sequence, so every aligned block of `2^k` consecutive indices is
+/// a (0, k, 2)-net (one point in each of the `2^k` elementary intervals of
+/// every shape).
+#[inline]
+pub fn sobol2_bits(index: u32) -> (u32, u32) {
+    let x = index.reverse_bits();
+    let mut y = 0u32;
+    let mut v = 1u32 << 31;
+    let mut i = index;
+    while i != 0 {
+        if i & 1 == 1 {
+            y ^= v;
+        }
+        i >>= 1;
+        v ^= v >> 1;
+    }
+    (x, y)
+}
+
+/// Owen-scrambled 2D Sobol points, one sequence per dimension pair: the
+/// points of one item (a camera sample, a light path) at its `index` in a
+/// sequence keyed by `key`.
+///
+/// Each pair's sequence has its indices shuffled by a nested uniform
+/// scramble of their own (so that the pairs are independent; Burley 2020),
+/// which maps aligned blocks of `2^k` indices onto aligned blocks: every
+/// aligned run of `2^k` items is, in every pair, a (0, k, 2)-net. Every
+/// point is uniform on `[0, 1)^2` by itself (Owen scrambling), so an
+/// estimate that uses them is as unbiased as with independent numbers.
+#[derive(Clone, Copy, Debug)]
+pub struct OwenSobol {
+    key: u64,
+    index: u32,
+}
+
+impl OwenSobol {
+    /// The points of item `index` of the sequences keyed by `key`. Past
+    /// 2^32 items the indices wrap: the points stay uniform, only their
+    /// stratification weakens.
+    pub fn new(key: u64, index: u64) -> OwenSobol {
+        OwenSobol {
+            key,
+            index: index as u32,
+        }
+    }
+
+    /// The points of sample `s` (of `spp`) of pixel `(x, y)`, in
+    /// screen-space order (Ahmed and Wonka 2020, "Screen-Space Blue-Noise
+    /// Diffusion of Monte Carlo Sampling Error via Hierarchical Ordering of
+    /// Pixels"), keyed by `(seed, stream)` (a frame's own): the index is
+    /// `morton(x, y) * spp + s`, so for a power-of-two `spp` a pixel's
+    /// samples and a `2^k x 2^k` block's samples are aligned runs, stratified
+    /// within the pixel and across the block, and the errors of
+    /// neighbouring pixels cancel instead of adding.
+    pub fn screen(seed: u64, stream: u64, x: u32, y: u32, spp: u32, s: u32) -> OwenSobol {
+        let index = morton2(x, y).wrapping_mul(u64::from(spp)) + u64::from(s);
+        OwenSobol::new(hash3(seed, stream, 0x5CA7_7E2E), index)
+    }
+
+    /// The point of dimension pair `pair`, in `[0, 1)^2` (multiples of
+    /// `2^-24`).
+    #[inline]
+    pub fn pair(&self, pair: u32) -> (f32, f32) {
+        let h = mix64(self.key ^ u64::from(pair).wrapping_mul(GOLDEN));
+        let shuffled = owen_scramble(self.index, h as u32);
+        let (x, y) = sobol2_bits(shuffled);
+        let x = owen_scramble(x, (h >> 32) as u32);
+        let y = owen_scramble(y, mix64(h) as u32);
+        const SCALE: f32 = 1.0 / (1u32 << 24) as f32;
+        ((x >> 8) as f32 * SCALE, (y >> 8) as f32 * SCALE)
+    }
+}
+
+/// Interleaves the bits of `x` and `y` (`x` in the even bits): the Morton
+/// (Z-order) index of a pixel, under which every aligned `2^k x 2^k` block
+/// of pixels is a run of `4^k` consecutive indices.
+#[inline]
+pub fn morton2(x: u32, y: u32) -> u64 {
+    fn spread(v: u32) -> u64 {
+        let mut v = u64::from(v);
+        v = (v | (v << 16)) & 0x0000_FFFF_0000_FFFF;
+        v = (v | (v << 8)) & 0x00FF_00FF_00FF_00FF;
+        v = (v | (v << 4)) & 0x0F0F_0F0F_0F0F_0F0F;
+        v = (v | (v << 2)) & 0x3333_3333_3333_3333;
+        v = (v | (v << 1)) & 0x5555_5555_5555_5555;
+        v
+    }
+    spread(x) | (spread(y) << 1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -566,5 +675,96 @@ mod tests {
         let chi: f64 = counts.iter().map(|&c| (c as f64 - e).powi(2) / e).sum();
         // 3 dof, 99.9% quantile ~ 16.3.
         assert!(chi < 16.3, "counts {counts:?}");
+    }
+
+    #[test]
+    fn owen_scramble_keeps_aligned_blocks_together() {
+        for seed in [0u32, 1, 0xDEAD_BEEF] {
+            let mut seen = std::collections::BTreeSet::new();
+            for x in 0..4096u32 {
+                let y = owen_scramble(x << 20, seed);
+                // Values sharing their top k bits still share them.
+                for k in [1u32, 4, 8, 12] {
+                    let z = owen_scramble((x << 20) | 0xF_FFFF, seed);
+                    assert_eq!(y >> (32 - k), z >> (32 - k), "seed {seed} x {x} k {k}");
+                }
+                seen.insert(y >> 20);
+            }
+            // A bijection of the top 12 bits.
+            assert_eq!(seen.len(), 4096);
+        }
+    }
+
+    #[test]
+    fn sobol2_starts_as_the_textbook_sequence() {
+        let f = |b: u32| f64::from(b) / 4294967296.0;
+        let pts: Vec<(f64, f64)> = (0..4)
+            .map(|i| sobol2_bits(i))
+            .map(|(x, y)| (f(x), f(y)))
+            .collect();
+        assert_eq!(
+            pts,
+            vec![(0.0, 0.0), (0.5, 0.5), (0.25, 0.75), (0.75, 0.25)]
+        );
+    }
+
+    /// Every aligned block of `2^m` points, scrambled or not, is a
+    /// (0, m, 2)-net: one point in each elementary interval of area `2^-m`.
+    #[test]
+    fn screen_sobol_blocks_are_nets() {
+        for m in [2u32, 4, 6] {
+            let n = 1u32 << m;
+            for block in 0..3u32 {
+                for pair in 0..3 {
+                    for shape in 0..=m {
+                        let mut cells = vec![0u32; n as usize];
+                        for i in 0..n {
+                            let q = OwenSobol::new(7, u64::from(block * n + i)).pair(pair);
+                            let cx = (q.0 * (1u32 << shape) as f32) as u32;
+                            let cy = (q.1 * (1u32 << (m - shape)) as f32) as u32;
+                            cells[(cx * (1 << (m - shape)) + cy) as usize] += 1;
+                        }
+                        assert!(
+                            cells.iter().all(|&c| c == 1),
+                            "m {m} block {block} pair {pair} shape {shape}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// A 4x4 block of pixels at 4 spp is 64 consecutive indices.
+    #[test]
+    fn morton_blocks_are_runs() {
+        let mut idx: Vec<u64> = (0..4)
+            .flat_map(|y| (0..4).map(move |x| morton2(8 + x, 4 + y)))
+            .collect();
+        idx.sort();
+        assert!(idx.windows(2).all(|w| w[1] == w[0] + 1));
+        assert_eq!(idx[0] % 16, 0);
+        assert_eq!(morton2(1, 0), 1);
+        assert_eq!(morton2(0, 1), 2);
+        assert_eq!(morton2(u32::MAX, u32::MAX), u64::MAX);
+    }
+
+    /// Scrambled points are uniform one by one: over many scramblings, one
+    /// index's point falls in each quadrant equally often, and the pairs
+    /// are independent of each other.
+    #[test]
+    fn screen_sobol_points_are_uniform_and_pairs_independent() {
+        let mut counts = [0u32; 16];
+        let n = 16000;
+        for seed in 0..n {
+            let q = OwenSobol::screen(seed, 3, 5, 9, 4, 1);
+            let (a, b) = q.pair(0);
+            let (c2, _) = q.pair(1);
+            let k = (a * 2.0) as usize * 8 + (b * 2.0) as usize * 4 + (c2 * 4.0) as usize;
+            counts[k] += 1;
+        }
+        let e = n as f64 / 16.0;
+        let chi: f64 = counts.iter().map(|&c| (f64::from(c) - e).powi(2) / e).sum();
+        // 15 dof, 99.9% quantile ~ 37.7.
+        assert!(chi < 37.7, "counts {counts:?}");
     }
 }

@@ -35,7 +35,7 @@ use lls_core::progress::Progress;
 use lls_core::records::{
     CellEmitter, CellInfo, CutEntry, Emitter, LightNode, Material, PartialEntry, VPL_ON_LIGHT, Vpl,
 };
-use lls_core::sampling::Rng;
+use lls_core::sampling::{OwenSobol, Rng};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -107,6 +107,23 @@ pub struct RenderOptions {
     /// Draw emitters a cell sees whole (every VPL on them fully visible)
     /// without shadow rays (`render --test-every-emitter` turns it off).
     pub skip_whole_emitters: bool,
+    /// Where a camera sample's first decisions come from.
+    pub sampler: Sampler,
+}
+
+/// Where the first decisions of a camera sample (its position in the
+/// pixel, its emitter samples and gather ray at the camera hit, the path
+/// tracer's first bounce) draw their numbers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sampler {
+    /// Independent numbers from each pixel's counter-based generator.
+    Random,
+    /// Owen-scrambled Sobol points in screen-space order
+    /// ([`OwenSobol`]): stratified within each pixel and across
+    /// neighbouring pixels, so their errors cancel. Measured at 4 spp, block
+    /// rel_rmse against converged references: see BENCHMARKS.md.
+    Sobol,
 }
 
 impl RenderOptions {
@@ -144,6 +161,7 @@ impl Default for RenderOptions {
             light_samples: DEFAULT_LIGHT_SAMPLES,
             gather_light_samples: DEFAULT_GATHER_LIGHT_SAMPLES,
             skip_whole_emitters: true,
+            sampler: Sampler::Sobol,
         }
     }
 }
@@ -351,10 +369,14 @@ impl<'a> Renderer<'a> {
                     let mut rng = Rng::new(opts.seed, frame | SHADING_STREAM, pixel);
                     let mut sum = [0.0f64; 3];
                     let mut emitter = false;
-                    for _ in 0..opts.spp {
-                        let (o, d) = camera.ray(x, y, cam_rng.next_f32(), cam_rng.next_f32());
+                    for k in 0..opts.spp {
+                        let q = (opts.sampler == Sampler::Sobol).then(|| {
+                            OwenSobol::screen(opts.seed, frame | SHADING_STREAM, x, y, opts.spp, k)
+                        });
+                        let (u, v) = shade::draw2(q.as_ref(), shade::PAIR_CAMERA, &mut cam_rng);
+                        let (o, d) = camera.ray(x, y, u, v);
                         c.primary_rays += 1;
-                        let s = self.radiance(o, d, opts, &mut rng, &mut c, st);
+                        let s = self.radiance(o, d, opts, &mut rng, q.as_ref(), &mut c, st);
                         emitter |= s.emitter;
                         if s.l.iter().all(|v| v.is_finite()) {
                             for (acc, v) in sum.iter_mut().zip(s.l) {

@@ -3,9 +3,10 @@
 //! roulette after three bounces.
 
 use crate::shade::Shading;
+use crate::shade::{PAIR_PATH_BOUNCE, PAIR_PATH_LIGHT, PAIR_PATH_LIGHT_POINT, draw2};
 use crate::{Counters, Renderer};
 use lls_core::ray::{SurfacePoint, offset_ray_origin};
-use lls_core::sampling::{Rng, cosine_hemisphere, orthonormal_basis, uniform_triangle};
+use lls_core::sampling::{OwenSobol, Rng, cosine_hemisphere, orthonormal_basis, uniform_triangle};
 use lls_core::scene::{cdf_step, emitter_of_triangle, sample_emitter};
 use std::f32::consts::PI;
 
@@ -14,19 +15,22 @@ impl Renderer<'_> {
     /// next-event estimation on the emitters and a cosine-sampled bounce,
     /// the two combined by multiple importance sampling (power heuristic) so
     /// that emitters close to the shading point (corners, a white furnace)
-    /// cost no infinite variance; Russian roulette after three bounces.
+    /// cost no infinite variance; Russian roulette after three bounces. `q`
+    /// gives the first vertex's draws.
     pub(crate) fn path(
         &self,
         s: &Shading,
         max_depth: u32,
         rng: &mut Rng,
+        q: Option<&OwenSobol>,
         c: &mut Counters,
     ) -> [f32; 3] {
         let mut l = [0.0f32; 3];
         let mut beta = [1.0f32; 3];
         let mut s = *s;
         for depth in 0..max_depth {
-            let ne = self.sample_light(&s, rng, c);
+            let first = q.filter(|_| depth == 0);
+            let ne = self.sample_light(&s, rng, first, c);
             for k in 0..3 {
                 l[k] += beta[k] * s.kd[k] * ne[k];
             }
@@ -47,7 +51,8 @@ impl Renderer<'_> {
                 break;
             }
             let (t, b) = orthonormal_basis(s.n);
-            let lw = cosine_hemisphere(rng.next_f32(), rng.next_f32());
+            let (u1, u2) = draw2(first, PAIR_PATH_BOUNCE, rng);
+            let lw = cosine_hemisphere(u1, u2);
             let dir = (t * lw.x + b * lw.y + s.n * lw.z).normalize();
             let o = offset_ray_origin(s.point.p, s.point.p_err, s.n, dir);
             let Some(hit) = self.tracer.closest_hit(o, dir, f32::INFINITY) else {
@@ -92,9 +97,19 @@ impl Renderer<'_> {
     /// Direct light at `s` from one point drawn on the emitters by power,
     /// MIS-weighted against cosine sampling, without the surface's `Kd`
     /// (the caller multiplies it in).
-    fn sample_light(&self, s: &Shading, rng: &mut Rng, c: &mut Counters) -> [f32; 3] {
-        let u = rng.next_f32();
-        let (b0, b1, b2) = uniform_triangle(rng.next_f32(), rng.next_f32());
+    fn sample_light(
+        &self,
+        s: &Shading,
+        rng: &mut Rng,
+        q: Option<&OwenSobol>,
+        c: &mut Counters,
+    ) -> [f32; 3] {
+        let u = match q {
+            Some(q) => q.pair(PAIR_PATH_LIGHT).0,
+            None => rng.next_f32(),
+        };
+        let (t1, t2) = draw2(q, PAIR_PATH_LIGHT_POINT, rng);
+        let (b0, b1, b2) = uniform_triangle(t1, t2);
         if self.emitters.is_empty() || !(self.emitter_power > 0.0) {
             return [0.0; 3];
         }

@@ -26,11 +26,42 @@ use lls_core::light::Clamps;
 use lls_core::light::Coupling;
 use lls_core::ray::{SurfacePoint, offset_ray_origin};
 use lls_core::records::Vpl;
-use lls_core::sampling::{Rng, cosine_hemisphere, orthonormal_basis};
+use lls_core::sampling::{OwenSobol, Rng, cosine_hemisphere, orthonormal_basis};
 use std::f32::consts::PI;
 use std::time::Instant;
 
 pub(crate) const INV_PI2: f32 = 1.0 / (PI * PI);
+
+/// Dimension pairs of a camera sample's [`OwenSobol`] points: its
+/// position in the pixel.
+pub(crate) const PAIR_CAMERA: u32 = 0;
+/// The compensation gather ray's direction at the camera hit.
+pub(crate) const PAIR_GATHER: u32 = 1;
+/// The camera hit's emitter draws: the offset of their stratified
+/// selection (first coordinate).
+pub(crate) const PAIR_LIGHT_OFFSET: u32 = 2;
+/// The path tracer's first bounce.
+pub(crate) const PAIR_PATH_BOUNCE: u32 = 3;
+/// The path tracer's first emitter draw: selection (first coordinate).
+pub(crate) const PAIR_PATH_LIGHT: u32 = 4;
+/// The path tracer's first emitter draw: the point on the triangle.
+pub(crate) const PAIR_PATH_LIGHT_POINT: u32 = 5;
+/// The camera hit's emitter draw `k`: the point on the triangle (pairs
+/// `PAIR_LIGHT_POINT + k` for `k <` [`QMC_LIGHT_SAMPLES`]; later draws use
+/// the pixel's generator).
+pub(crate) const PAIR_LIGHT_POINT: u32 = 6;
+/// Emitter draws per camera hit that take low-discrepancy points.
+pub(crate) const QMC_LIGHT_SAMPLES: u32 = 16;
+
+/// Two numbers for dimension pair `pair`: from the camera sample's
+/// low-discrepancy points where it has them, else from `rng`.
+#[inline]
+pub(crate) fn draw2(q: Option<&OwenSobol>, pair: u32, rng: &mut Rng) -> (f32, f32) {
+    match q {
+        Some(q) => q.pair(pair),
+        None => (rng.next_f32(), rng.next_f32()),
+    }
+}
 
 /// One camera sample: its radiance, and whether it saw an emitter's front.
 pub(crate) struct Sample {
@@ -94,13 +125,19 @@ impl Renderer<'_> {
         (m.kd, m.ke)
     }
 
-    /// Radiance arriving along the camera ray `o + t d`.
+    /// Radiance arriving along the camera ray `o + t d`; `q` holds the
+    /// camera sample's low-discrepancy points (`--sampler sobol`).
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the ray, the sample's two sources of numbers and the gatherer's state"
+    )]
     pub(crate) fn radiance(
         &self,
         o: Vec3,
         d: Vec3,
         opts: &RenderOptions,
         rng: &mut Rng,
+        q: Option<&OwenSobol>,
         c: &mut Counters,
         st: &mut GatherState,
     ) -> Sample {
@@ -136,7 +173,7 @@ impl Renderer<'_> {
                     } else {
                         0.0
                     };
-                    let d = self.direct(&s, nee, reach2, rng, c);
+                    let d = self.direct(&s, nee, reach2, rng, q, c);
                     for k in 0..3 {
                         g[k] += d[k];
                     }
@@ -144,7 +181,7 @@ impl Renderer<'_> {
                 let t3 = Instant::now();
                 c.time.direct += t3 - t2;
                 if opts.compensate {
-                    let r = self.compensation(&s, &clamps, nee.as_ref(), 0, opts, rng, c, st);
+                    let r = self.compensation(&s, &clamps, nee.as_ref(), 0, opts, rng, q, c, st);
                     for k in 0..3 {
                         g[k] += r[k];
                     }
@@ -152,7 +189,7 @@ impl Renderer<'_> {
                 }
                 g
             }
-            Mode::Path => self.path(&s, opts.max_depth, rng, c),
+            Mode::Path => self.path(&s, opts.max_depth, rng, q, c),
         };
         for k in 0..3 {
             l[k] += g[k];
@@ -196,10 +233,11 @@ impl Renderer<'_> {
         depth: u32,
         opts: &RenderOptions,
         rng: &mut Rng,
+        q: Option<&OwenSobol>,
         c: &mut Counters,
         st: &mut GatherState,
     ) -> [f32; 3] {
-        let (u1, u2) = (rng.next_f32(), rng.next_f32());
+        let (u1, u2) = draw2(q, PAIR_GATHER, rng);
         let reach2 = gather_reach2(clamps, depth);
         if !(reach2 > 0.0) {
             return [0.0; 3];
@@ -258,7 +296,14 @@ impl Renderer<'_> {
             self.vpl_radiance(&sy, opts.gather_budget(), opts, rng, c, st);
         let nee_y = nee.map(|_| self.nee(cell_y, opts.gather_light_samples, opts));
         if let Some(nee_y) = &nee_y {
-            let d = self.direct(&sy, nee_y, gather_reach2(&clamps_y, depth + 1), rng, c);
+            let d = self.direct(
+                &sy,
+                nee_y,
+                gather_reach2(&clamps_y, depth + 1),
+                rng,
+                None,
+                c,
+            );
             for k in 0..3 {
                 lr[k] += d[k];
             }
@@ -267,7 +312,17 @@ impl Renderer<'_> {
         // with probability q (its albedo), weighted by 1/q.
         let q = kd_y[0].max(kd_y[1]).max(kd_y[2]).min(0.95);
         if rng.next_f32() < q {
-            let r = self.compensation(&sy, &clamps_y, nee_y.as_ref(), depth + 1, opts, rng, c, st);
+            let r = self.compensation(
+                &sy,
+                &clamps_y,
+                nee_y.as_ref(),
+                depth + 1,
+                opts,
+                rng,
+                None,
+                c,
+                st,
+            );
             for k in 0..3 {
                 lr[k] += r[k] / q;
             }
