@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick accuracy accuracy-quick native determinism scenes clean cluster-test openjd-test
+.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick accuracy accuracy-quick oidn native determinism scenes clean cluster-test openjd-test
 
 build:
 	$(CARGO) build --release --locked
@@ -87,6 +87,13 @@ accuracy: build $(OUT)/sibenik-lights/sibenik-lights.obj
 
 accuracy-quick: build
 	python3 tools/accuracy.py --bin $(BIN) --quick
+
+## oidn: lls's default frame against the path tracer with and without Intel
+## Open Image Denoise at a range of spp, same references
+## (results/oidn/summary.md; needs `pip install numpy OpenEXR pyoidn`;
+## reuses make accuracy's bakes and references).
+oidn: build $(OUT)/sibenik-lights/sibenik-lights.obj
+	python3 tools/oidn.py --bin $(BIN)
 
 ## Time/error trade-off (issue 5): sweeps bake and render knobs per scene, writes
 ## results/tradeoff/{summary.md,<scene>.csv,<scene>.svg} (about 20 minutes on 2 cores);

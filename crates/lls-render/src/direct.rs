@@ -32,11 +32,11 @@
 
 use crate::gather::CellOf;
 use crate::shade::Shading;
-use crate::shade::{PAIR_LIGHT_OFFSET, PAIR_LIGHT_POINT, QMC_LIGHT_SAMPLES, draw2};
+use crate::shade::{LightPoints, QMC_LIGHT_SAMPLES, draw2};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use lls_core::ray::SurfacePoint;
 use lls_core::records::CellEmitter;
-use lls_core::sampling::{OwenSobol, Rng, uniform_triangle};
+use lls_core::sampling::{Rng, uniform_triangle};
 use lls_core::scene::{cdf_step, emitter_of_triangle, sample_cdf, sample_emitter};
 use std::f32::consts::PI;
 
@@ -93,15 +93,15 @@ impl Renderer<'_> {
     /// Direct light at `s` (reflected toward its side, `Kd` included) from
     /// `nee.samples` emitter draws, stratified over the selection (one
     /// random offset), MIS-weighted against a gather ray that reaches
-    /// `reach2` (squared distance; 0: no gather ray). At a camera hit, `q`
-    /// gives the offset and the first draws' points on their triangles.
+    /// `reach2` (squared distance; 0: no gather ray). `lp`, where given,
+    /// holds the offset and the first draws' points on their triangles.
     pub(crate) fn direct(
         &self,
         s: &Shading,
         nee: &Nee,
         reach2: f32,
         rng: &mut Rng,
-        q: Option<&OwenSobol>,
+        lp: Option<LightPoints>,
         c: &mut Counters,
     ) -> [f32; 3] {
         let n = nee.samples;
@@ -109,15 +109,17 @@ impl Renderer<'_> {
             return [0.0; 3];
         }
         let x = s.point.p;
-        let u0 = match q {
-            Some(q) => q.pair(PAIR_LIGHT_OFFSET).0,
+        let u0 = match lp {
+            Some(lp) => lp.q.pair(lp.offset).0,
             None => rng.next_f32(),
         };
         let mut acc = [0.0f64; 3];
         for k in 0..n {
             let u = ((k as f32 + u0) / n as f32).min(lls_core::sampling::ONE_MINUS_EPSILON_F32);
-            let qk = q.filter(|_| k < QMC_LIGHT_SAMPLES);
-            let (t1, t2) = draw2(qk, PAIR_LIGHT_POINT + k, rng);
+            let (t1, t2) = match lp {
+                Some(lp) if k < QMC_LIGHT_SAMPLES => lp.q.pair(lp.point + k),
+                _ => draw2(None, 0, rng),
+            };
             let (b0, b1, b2) = uniform_triangle(t1, t2);
             c.light_samples += 1;
             let ei = if nee.table.is_empty() {

@@ -40,6 +40,12 @@ pub(crate) const PAIR_GATHER: u32 = 1;
 /// The camera hit's emitter draws: the offset of their stratified
 /// selection (first coordinate).
 pub(crate) const PAIR_LIGHT_OFFSET: u32 = 2;
+/// Where the camera hit's gather ray lands: the offset of its emitter
+/// draws (first coordinate) and its Russian roulette (second).
+pub(crate) const PAIR_GATHER_HIT: u32 = 22;
+/// Where the camera hit's gather ray lands: its emitter draw `k`'s point
+/// (pairs `PAIR_GATHER_LIGHT_POINT + k`, as for [`PAIR_LIGHT_POINT`]).
+pub(crate) const PAIR_GATHER_LIGHT_POINT: u32 = 23;
 /// The path tracer's first bounce.
 pub(crate) const PAIR_PATH_BOUNCE: u32 = 3;
 /// The path tracer's first emitter draw: selection (first coordinate).
@@ -52,6 +58,36 @@ pub(crate) const PAIR_PATH_LIGHT_POINT: u32 = 5;
 pub(crate) const PAIR_LIGHT_POINT: u32 = 6;
 /// Emitter draws per camera hit that take low-discrepancy points.
 pub(crate) const QMC_LIGHT_SAMPLES: u32 = 16;
+
+/// A shading point's emitter draws' low-discrepancy points: the camera
+/// sample's points, the pair of the selection's offset and the first
+/// pair of the draws' points on their triangles.
+#[derive(Clone, Copy)]
+pub(crate) struct LightPoints<'q> {
+    pub q: &'q OwenSobol,
+    pub offset: u32,
+    pub point: u32,
+}
+
+impl<'q> LightPoints<'q> {
+    /// The camera hit's.
+    pub fn camera(q: &'q OwenSobol) -> Self {
+        LightPoints {
+            q,
+            offset: PAIR_LIGHT_OFFSET,
+            point: PAIR_LIGHT_POINT,
+        }
+    }
+
+    /// Where the camera hit's gather ray lands.
+    pub fn gather(q: &'q OwenSobol) -> Self {
+        LightPoints {
+            q,
+            offset: PAIR_GATHER_HIT,
+            point: PAIR_GATHER_LIGHT_POINT,
+        }
+    }
+}
 
 /// Two numbers for dimension pair `pair`: from the camera sample's
 /// low-discrepancy points where it has them, else from `rng`.
@@ -173,7 +209,7 @@ impl Renderer<'_> {
                     } else {
                         0.0
                     };
-                    let d = self.direct(&s, nee, reach2, rng, q, c);
+                    let d = self.direct(&s, nee, reach2, rng, q.map(LightPoints::camera), c);
                     for k in 0..3 {
                         g[k] += d[k];
                     }
@@ -296,22 +332,20 @@ impl Renderer<'_> {
             self.vpl_radiance(&sy, opts.gather_budget(), opts, rng, c, st);
         let nee_y = nee.map(|_| self.nee(cell_y, opts.gather_light_samples, opts));
         if let Some(nee_y) = &nee_y {
-            let d = self.direct(
-                &sy,
-                nee_y,
-                gather_reach2(&clamps_y, depth + 1),
-                rng,
-                None,
-                c,
-            );
+            let lp = q.map(LightPoints::gather);
+            let d = self.direct(&sy, nee_y, gather_reach2(&clamps_y, depth + 1), rng, lp, c);
             for k in 0..3 {
                 lr[k] += d[k];
             }
         }
         // The reflected radiance at y lacks its own clamped share too: go on
         // with probability q (its albedo), weighted by 1/q.
-        let q = kd_y[0].max(kd_y[1]).max(kd_y[2]).min(0.95);
-        if rng.next_f32() < q {
+        let q_y = kd_y[0].max(kd_y[1]).max(kd_y[2]).min(0.95);
+        let u = match q {
+            Some(q) => q.pair(PAIR_GATHER_HIT).1,
+            None => rng.next_f32(),
+        };
+        if u < q_y {
             let r = self.compensation(
                 &sy,
                 &clamps_y,
@@ -324,7 +358,7 @@ impl Renderer<'_> {
                 st,
             );
             for k in 0..3 {
-                lr[k] += r[k] / q;
+                lr[k] += r[k] / q_y;
             }
         }
         for k in 0..3 {
