@@ -48,6 +48,8 @@ RENDER_SWEEP = [
     ("--spp 64", ["--spp", "64"]),
     ("--clamp-scale 1", ["--clamp-scale", "1"]),
     ("--clamp-scale 4", ["--clamp-scale", "4"]),
+    ("--fixed-clamp-scale", ["--fixed-clamp-scale"]),
+    ("--sampler random", ["--sampler", "random"]),
     ("--light-samples 1", ["--light-samples", "1"]),
     ("--light-samples 16", ["--light-samples", "16"]),
     ("--shadow-rays 64", ["--shadow-rays", "64"]),

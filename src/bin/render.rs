@@ -118,6 +118,11 @@ struct Args {
     /// visible, is trusted as for fully visible VPLs: no shadow ray).
     #[arg(long)]
     test_every_emitter: bool,
+    /// Use `--clamp-scale` alone: do not widen the clamp of cells that see
+    /// few VPLs (by default a cell seeing V < 1000 VPLs widens it by
+    /// sqrt(1000 / V), at most 4x).
+    #[arg(long)]
+    fixed_clamp_scale: bool,
     /// Where each camera sample's first decisions draw their numbers
     /// (`sobol`: stratified within the pixel and across its neighbours).
     #[arg(long, value_enum, default_value = "sobol")]
@@ -204,6 +209,7 @@ fn run() -> Result<()> {
         is_samples: args.is_samples,
         clamp: args.clamp,
         clamp_scale: args.clamp_scale,
+        adaptive_clamp: !args.fixed_clamp_scale,
         max_depth: args.max_depth,
         compensate: !args.no_compensation,
         gather_is_samples: args.gather_is_samples,
@@ -428,6 +434,7 @@ impl Ctx<'_> {
             "direct_from_emitters": self.renderer.direct_from_emitters(),
             "compensate": self.opts.compensate,
             "vpls": self.renderer.vpl_count(),
+            "mean_clamp_factor": self.renderer.mean_clamp_factor(),
             "cells": self.renderer.cell_count(),
             "resident_bytes": lls::resident_bytes(),
         })

@@ -167,7 +167,13 @@ impl Renderer<'_> {
                 // emitters are the noisiest (measured on the office floor
                 // with `bake --direct vpls`: block error 0.38 with both
                 // scaled by 2).
-                let r = r * opts.clamp_scale;
+                let factor = if opts.adaptive_clamp {
+                    let i = cell.index().unwrap_or(self.cells.len());
+                    self.clamp_factors.get(i).copied().unwrap_or(1.0)
+                } else {
+                    1.0
+                };
+                let r = r * opts.clamp_scale * factor;
                 (r, l.min(r))
             }
         };

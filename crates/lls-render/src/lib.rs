@@ -86,6 +86,9 @@ pub struct RenderOptions {
     pub clamp: Option<f32>,
     /// Factor on the cells' clamp distances.
     pub clamp_scale: f32,
+    /// Widen each cell's reflector clamp further by [`clamp_factor`] of
+    /// the VPLs it sees (`render --fixed-clamp-scale` turns it off).
+    pub adaptive_clamp: bool,
     /// Longest path in `path` mode, in bounces (Russian roulette ends most
     /// paths much sooner).
     pub max_depth: u32,
@@ -154,6 +157,7 @@ impl Default for RenderOptions {
             shadow_rays: DEFAULT_SHADOW_RAYS,
             clamp: None,
             clamp_scale: DEFAULT_CLAMP_SCALE,
+            adaptive_clamp: true,
             max_depth: 1000,
             compensate: true,
             gather_is_samples: DEFAULT_GATHER_IS_SAMPLES,
@@ -297,6 +301,64 @@ pub struct Renderer<'a> {
     pub(crate) frame: BakedFrame,
     /// The VPLs `0..lights` are on lights (the bake stores them first).
     pub(crate) lights: u32,
+    /// Per cell, the factor [`clamp_factor`] gives its reflectors' clamp
+    /// (from the VPLs the cell sees); then the fallback points'.
+    pub(crate) clamp_factors: Vec<f32>,
+}
+
+/// Expected number of VPLs seen from a point of the cell, from what the
+/// bake stored: its fully visible VPLs (the counts of its cut's nodes) and
+/// its partly visible ones weighted by their visible fractions.
+fn visible_vpls(
+    c: &CellInfo,
+    cuts: &[CutEntry],
+    nodes: &[LightNode],
+    partials: &[PartialEntry],
+) -> f64 {
+    let range = |first: u32, n: u32| first as usize..(first as usize).saturating_add(n as usize);
+    let full: f64 = cuts
+        .get(range(c.cut_first, c.n_cut))
+        .unwrap_or(&[])
+        .iter()
+        .filter_map(|e| nodes.get(e.node as usize))
+        .map(|n| f64::from(n.count))
+        .sum();
+    let partly: f64 = partials
+        .get(range(c.partial_first, c.n_partial))
+        .unwrap_or(&[])
+        .iter()
+        .map(|p| f64::from(p.visible))
+        .sum();
+    full + partly
+}
+
+/// The VPLs a point should see for its clamp to need no widening: below,
+/// [`clamp_factor`] widens it.
+pub const CLAMP_VISIBLE_TARGET: f64 = 500.0;
+
+/// Largest factor [`clamp_factor`] applies.
+pub const MAX_CLAMP_FACTOR: f64 = 4.0;
+
+/// The factor on the reflectors' clamp (on top of `--clamp-scale`) of a
+/// cell whose points see `visible` VPLs: `sqrt(CLAMP_VISIBLE_TARGET /
+/// visible)`, between 1 and [`MAX_CLAMP_FACTOR`]. The structured error of
+/// a VPL set grows as the VPLs a point sees get fewer (about as one over
+/// their square root); a wider clamp hands more of the light to the
+/// compensation's gather rays, which turn that structure into noise, and
+/// where points see many VPLs the narrow clamp keeps the gather noise low.
+/// Measured at 4 spp (block rel_rmse against converged references; three
+/// VPL sets of the office floor, whose cells see about 80 VPLs; the Cornell
+/// box's thousands; Sibenik), target 250 / 500 / 1000 against a fixed
+/// scale of 2: office 0.043, 0.044, 0.066 / 0.048, 0.046, 0.057 / 0.051,
+/// 0.049, 0.056 against 0.040, 0.045, 0.095; Cornell 0.0223 / 0.0224 /
+/// 0.0231 against 0.0223; Sibenik 0.0300 / 0.0300 / 0.0303 against 0.0303.
+pub fn clamp_factor(visible: f64) -> f32 {
+    if !(visible > 0.0) {
+        return 1.0;
+    }
+    (CLAMP_VISIBLE_TARGET / visible)
+        .sqrt()
+        .clamp(1.0, MAX_CLAMP_FACTOR) as f32
 }
 
 impl<'a> Renderer<'a> {
@@ -304,6 +366,15 @@ impl<'a> Renderer<'a> {
     /// it opened; the BVH's are checked here).
     pub fn new(baked: Baked<'a>) -> Result<Self, RenderError> {
         let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_tris, baked.triangles)?;
+        let visible: Vec<f64> = baked
+            .cells
+            .iter()
+            .map(|c| visible_vpls(c, baked.cell_cuts, baked.light_nodes, baked.cell_partials))
+            .collect();
+        let mut clamp_factors: Vec<f32> = visible.iter().map(|&v| clamp_factor(v)).collect();
+        // Fallback points: the cells' mean.
+        let mean = visible.iter().sum::<f64>() / visible.len().max(1) as f64;
+        clamp_factors.push(clamp_factor(mean));
         Ok(Renderer {
             tracer,
             tri_material: baked.tri_material,
@@ -320,7 +391,16 @@ impl<'a> Renderer<'a> {
             rule: baked.frame.rule,
             frame: baked.frame,
             lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,
+            clamp_factors,
         })
+    }
+
+    /// Mean over the cells of the factor [`clamp_factor`] gives their
+    /// reflectors' clamp.
+    pub fn mean_clamp_factor(&self) -> f64 {
+        let n = self.cells.len();
+        let s: f64 = self.clamp_factors[..n].iter().map(|&f| f64::from(f)).sum();
+        if n == 0 { 1.0 } else { s / n as f64 }
     }
 
     /// Number of VPLs in the cache.
@@ -422,4 +502,35 @@ pub struct Frame {
     pub emitter_pixels: Vec<bool>,
     /// The frame's counters.
     pub counters: Counters,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clamp_factor_widens_only_where_points_see_few_vpls() {
+        // At and above the target: no widening; never below 1.
+        assert_eq!(clamp_factor(CLAMP_VISIBLE_TARGET), 1.0);
+        assert_eq!(clamp_factor(1e9), 1.0);
+        // Below: one over the square root, up to the cap.
+        let f = clamp_factor(CLAMP_VISIBLE_TARGET / 4.0);
+        assert!((f - 2.0).abs() < 1e-6, "{f}");
+        assert_eq!(clamp_factor(1e-3), MAX_CLAMP_FACTOR as f32);
+        // Monotone in between.
+        let mut last = f32::INFINITY;
+        for k in 1..200 {
+            let f = clamp_factor(f64::from(k) * 5.0);
+            assert!(f <= last && (1.0..=MAX_CLAMP_FACTOR as f32).contains(&f));
+            last = f;
+        }
+        // A cell that sees nothing, or garbage, is left alone.
+        for v in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let f = clamp_factor(v);
+            assert!(
+                f.is_finite() && (1.0..=MAX_CLAMP_FACTOR as f32).contains(&f),
+                "{v}: {f}"
+            );
+        }
+    }
 }
