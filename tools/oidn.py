@@ -11,8 +11,9 @@ of the default lls frame, which is closer to the truth?
 
 The error is computed here, the same way for every row: 4x4-block means
 of the RGB mean, blocks holding an emitter pixel or its neighbour left
-out (a pixel of the reference brighter than half its brightest: emitters
-are their own radiance in every mode), rel_rmse over the remaining blocks
+out (emitters are their own radiance in every mode; where primary rays
+see them is read off an emission-only frame, `--mode path --max-depth
+0`), rel_rmse over the remaining blocks
 divided by their mean. The lls row also prints `render --compare`'s own
 block figure beside it, as a check of this metric.
 
@@ -48,22 +49,20 @@ def read_exr(path):
     return np.stack([np.frombuffer(f.channel(c, pt), np.float32).reshape(h, w) for c in "RGB"], -1)
 
 
-def block_error(img, ref):
-    lum = ref.mean(-1)
-    h, w = lum.shape
+def block_error(img, ref, emitters):
+    h, w = ref.shape[:2]
     hb, wb = h // 4, w // 4
 
     def blocks(x):
         return x[: hb * 4, : wb * 4].reshape(hb, 4, wb, 4, -1).mean((1, 3))
 
-    # Emitter pixels (as bright as the emitters: over half the brightest),
-    # grown by one pixel as `render --compare` does: edge pixels are partly
-    # covered, and whether a few samples saw the emitter differs.
-    e = lum > 0.5 * lum.max()
-    grown = e.copy()
+    # The emitter pixels grown by one pixel, as `render --compare` does:
+    # edge pixels are partly covered, and whether a few samples saw the
+    # emitter differs between images.
+    grown = emitters.copy()
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
-            grown |= np.roll(np.roll(e, dy, 0), dx, 1)
+            grown |= np.roll(np.roll(emitters, dy, 0), dx, 1)
     emit = grown[: hb * 4, : wb * 4].reshape(hb, 4, wb, 4).any((1, 3))
     a, b = blocks(img)[~emit], blocks(ref)[~emit]
     return float(np.sqrt(((a - b) ** 2).mean()) / b.mean()), float(a.mean() / b.mean())
@@ -79,7 +78,8 @@ def main():
     md = ["# lls against path tracing + Open Image Denoise", "",
           f"`make oidn` ({time.strftime('%Y-%m-%d')}, {os.cpu_count()} CPUs): block rel_rmse (4x4 blocks, "
           "emitter blocks out) and mean ratio against the converged reference; time = render "
-          "(+ denoise) seconds of one frame. pyoidn " + getattr(pyoidn.version, "__version__", "?") + ".", ""]
+          "(+ denoise) seconds of one frame; Open Image Denoise through pyoidn, colour only, HDR, "
+          "quality high.", ""]
     for scene in A.SCENES:
         if a.scenes and scene["name"] not in a.scenes:
             continue
@@ -88,21 +88,25 @@ def main():
         ref_path = run.reference(cache, scene, size, scene["ref_spp"])
         ref = read_exr(ref_path)
         out = os.path.join(run.cache_dir, "oidn_frame.exr")
+        # Where primary rays see emitters: an emission-only frame (no
+        # bounce), 16 spp so that partly covered pixels show.
+        run.render(cache, scene, size, ["--mode", "path", "--max-depth", "0", "--spp", "16"], out=out)
+        emitters = read_exr(out).max(-1) > 0
         rows = []
         st = run.render(cache, scene, size, ["--spp", A.BASE_SPP], compare=ref_path, out=out)
-        e, m = block_error(read_exr(out), ref)
+        e, m = block_error(read_exr(out), ref, emitters)
         rows.append(("lls defaults (4 spp)", st["render_seconds"], e, m,
                      f" (render --compare: {st['block_rel_rmse']:.4f})"))
         lls_time = st["render_seconds"]
         for spp in PATH_SPP:
             st = run.render(cache, scene, size, ["--mode", "path", "--spp", str(spp)], out=out)
             img = read_exr(out)
-            e, m = block_error(img, ref)
+            e, m = block_error(img, ref, emitters)
             rows.append((f"path {spp} spp", st["render_seconds"], e, m, ""))
             t0 = time.monotonic()
             den = pyoidn.denoise(np.ascontiguousarray(img), hdr=True, quality="high")
             dt = time.monotonic() - t0
-            e, m = block_error(den, ref)
+            e, m = block_error(den, ref, emitters)
             rows.append((f"path {spp} spp + OIDN", st["render_seconds"] + dt, e, m, ""))
         md += [f"## {scene['name']} ({size[0]}x{size[1]})", "",
                "| frame | time (s) | block rel_rmse | mean ratio |", "|---|--:|--:|--:|"]
