@@ -48,7 +48,8 @@ pub use memory::{MemoryEstimate, memory_estimate};
 /// Streams of the counter-based generator, one per kind of random decision,
 /// so that changing one phase's sample count never shifts another's numbers.
 pub mod streams {
-    /// Light paths (beyond the Halton dimensions).
+    /// Light paths (the emitter plan's offset, and bounces past
+    /// [`vpl::SOBOL_BOUNCES`]).
     pub const LIGHT_PATH: u64 = 1;
     /// Global lines that seed the cells (SSPs).
     pub const SSP_LINES: u64 = 2;

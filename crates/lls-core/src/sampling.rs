@@ -1,13 +1,15 @@
-//! Counter-based random numbers, scrambled Halton points and sample warps.
+//! Counter-based random numbers, Owen-scrambled Sobol points and sample
+//! warps.
 //!
 //! Every random number in lls is a pure function of a few integers: a seed,
 //! a stream (what the number is for) and an index (which item it is for).
 //! [`hash3`] mixes them; [`Rng`] turns one such triple into a sequence by
 //! hashing an internal counter too. Nothing depends on thread scheduling.
 //!
-//! [`halton`] gives randomised low-discrepancy points (random digit
-//! permutations, one independent permutation per dimension and digit), and
-//! the warps map unit-square samples to the hemisphere, sphere and triangle.
+//! [`OwenSobol`] gives randomised low-discrepancy points (Owen-scrambled 2D
+//! Sobol points, one independently shuffled sequence per dimension pair),
+//! and the warps map unit-square samples to the hemisphere, sphere and
+//! triangle.
 
 use glam::Vec3;
 
@@ -79,115 +81,6 @@ impl Rng {
     pub fn next_f64(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
-}
-
-/// Number of Halton dimensions with their own prime base.
-pub const HALTON_DIMS: usize = 256;
-
-/// The first [`HALTON_DIMS`] primes, computed at compile time.
-const PRIMES: [u32; HALTON_DIMS] = {
-    let mut primes = [0u32; HALTON_DIMS];
-    let mut count = 0;
-    let mut candidate = 2u32;
-    while count < HALTON_DIMS {
-        let mut is_prime = true;
-        let mut k = 0;
-        while k < count {
-            let p = primes[k];
-            if p * p > candidate {
-                break;
-            }
-            if candidate.is_multiple_of(p) {
-                is_prime = false;
-                break;
-            }
-            k += 1;
-        }
-        if is_prime {
-            primes[count] = candidate;
-            count += 1;
-        }
-        candidate += 1;
-    }
-    primes
-};
-
-/// The prime base of Halton dimension `dim`, or `None` past [`HALTON_DIMS`].
-pub fn halton_base(dim: u32) -> Option<u32> {
-    PRIMES.get(dim as usize).copied()
-}
-
-/// Converts a value in `[0, 1]` to an `f32` strictly below one, rounding
-/// toward zero (so a point never moves up across a stratum boundary).
-#[inline]
-fn below_one(x: f64) -> f32 {
-    let mut y = x as f32;
-    if y as f64 > x && y > 0.0 {
-        y = f32::from_bits(y.to_bits() - 1);
-    }
-    if y < 1.0 {
-        y.max(0.0)
-    } else {
-        ONE_MINUS_EPSILON_F32
-    }
-}
-
-/// Scrambled Halton point: coordinate `dim` (0-based; bases 2, 3, 5, 7, ...)
-/// of sample `index`, randomised by `seed`, in `[0, 1)`.
-///
-/// Each base-`b` digit position `k` of the radical inverse goes through its own
-/// random permutation of `0..b` (an affine map `d -> (m d + c) mod b`, with
-/// `m != 0` and `c` drawn by hashing `hash3(seed, dim, 0)` with `k`; for base
-/// 2, a random bit flip per digit); the digits beyond the index's length (zeros) are permuted too, down to
-/// `2^-25`, below the `f32` resolution of the result. Digit permutations keep
-/// the stratification of the plain sequence: the first `b^k` indices of
-/// dimension `dim` fall one in each interval `[j / b^k, (j + 1) / b^k)`.
-///
-/// Dimensions from [`HALTON_DIMS`] on have no base and return a hashed uniform
-/// value instead (still deterministic).
-pub fn halton(dim: u32, index: u64, seed: u64) -> f32 {
-    let Some(base) = halton_base(dim) else {
-        let bits = hash3(seed, dim as u64 ^ 0xA5A5_0000_0000_0000, index);
-        return (bits >> 40) as f32 * (1.0 / (1u64 << 24) as f32);
-    };
-    let key = hash3(seed, dim as u64, 0);
-    if base == 2 {
-        // Base 2: a permutation of {0, 1} is a swap or not, so scrambling
-        // every digit is an XOR of the bit-reversed index with random bits.
-        let digits = index.reverse_bits() >> (64 - 25);
-        let scrambled = digits ^ (mix64(key) >> (64 - 25));
-        return below_one(scrambled as f64 / (1u64 << 25) as f64);
-    }
-    let b = base as u64;
-    let inv_base = 1.0 / base as f64;
-    let mut inv_base_m = 1.0f64;
-    let mut reversed: u64 = 0;
-    let mut a = index;
-    let mut digit_index: u64 = 0;
-    // `reversed` stays below b * 2^25, far from overflowing.
-    while inv_base_m > 1.0 / (1u64 << 25) as f64 {
-        // Past the index's own digits only zeros remain: no division needed.
-        let (next, digit) = if a == 0 {
-            (0, 0)
-        } else if a <= u32::MAX as u64 {
-            // 32-bit division is much faster than 64-bit on common CPUs.
-            let a32 = a as u32;
-            ((a32 / base) as u64, a32 % base)
-        } else {
-            (a / b, (a % b) as u32)
-        };
-        digit_index += 1;
-        let h = mix64(key ^ digit_index.wrapping_mul(GOLDEN));
-        // A random affine bijection d -> (m d + c) mod b of the digits (b is
-        // prime, m in 1..b, c in 0..b), drawn without division.
-        let m = 1 + (((h & 0xFFFF_FFFF) * (b - 1)) >> 32);
-        let c = ((h >> 32) * b) >> 32;
-        let permuted = ((m as u32 * digit + c as u32) % base) as u64;
-        reversed = reversed * b + permuted;
-        inv_base_m *= inv_base;
-        a = next;
-    }
-    below_one(reversed as f64 * inv_base_m)
 }
 
 /// An orthonormal basis `(t, b)` completing the unit vector `n` so that
@@ -486,75 +379,6 @@ mod tests {
     }
 
     #[test]
-    fn primes_table() {
-        assert_eq!(&PRIMES[..12], &[2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37]);
-        assert_eq!(PRIMES[31], 131);
-        for &p in PRIMES.iter() {
-            assert!((2..p).take_while(|d| d * d <= p).all(|d| p % d != 0));
-        }
-    }
-
-    #[test]
-    fn halton_stratifies_each_base() {
-        for dim in [0u32, 1, 2, 3, 10, 31] {
-            let base = halton_base(dim).unwrap() as u64;
-            let mut m = base;
-            while m * base <= 4096 {
-                m *= base;
-            }
-            for seed in [0u64, 1, 99] {
-                let mut hit = vec![false; m as usize];
-                for i in 0..m {
-                    let x = halton(dim, i, seed);
-                    assert!((0.0..1.0).contains(&x));
-                    let cell = (x as f64 * m as f64) as usize;
-                    assert!(!hit[cell], "dim {dim} seed {seed}: cell {cell} twice");
-                    hit[cell] = true;
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn halton_2d_elementary_intervals() {
-        // The first 2^3 * 3^2 = 72 points of dims (0, 1) put exactly one
-        // point in each cell of an 8 x 9 grid.
-        for seed in [3u64, 4] {
-            let mut hit = [[false; 9]; 8];
-            for i in 0..72 {
-                let x = (halton(0, i, seed) * 8.0) as usize;
-                let y = (halton(1, i, seed) * 9.0) as usize;
-                assert!(!hit[x][y], "seed {seed}: cell ({x},{y}) twice");
-                hit[x][y] = true;
-            }
-        }
-    }
-
-    #[test]
-    fn halton_seeds_differ_and_unscrambled_structure_is_gone() {
-        let a: Vec<f32> = (0..16).map(|i| halton(0, i, 1)).collect();
-        let b: Vec<f32> = (0..16).map(|i| halton(0, i, 2)).collect();
-        assert_ne!(a, b);
-        assert_eq!(a, (0..16).map(|i| halton(0, i, 1)).collect::<Vec<_>>());
-        // Low discrepancy: the mean of the first 1024 points is close to 1/2,
-        // far closer than random points would be (sd ~ 0.009).
-        for dim in 0..8 {
-            let mean: f64 = (0..1024).map(|i| halton(dim, i, 7) as f64).sum::<f64>() / 1024.0;
-            assert!((mean - 0.5).abs() < 0.003, "dim {dim}: mean {mean}");
-        }
-    }
-
-    #[test]
-    fn halton_high_dims_are_valid() {
-        for dim in [255u32, 256, 1000, u32::MAX] {
-            for i in [0u64, 1, u64::MAX] {
-                let x = halton(dim, i, 5);
-                assert!((0.0..1.0).contains(&x), "dim {dim} index {i}: {x}");
-            }
-        }
-    }
-
-    #[test]
     fn onb_is_orthonormal_and_right_handed() {
         let mut rng = Rng::new(1, 2, 3);
         let mut normals: Vec<Vec3> = (0..2000)
@@ -698,10 +522,7 @@ mod tests {
     #[test]
     fn sobol2_starts_as_the_textbook_sequence() {
         let f = |b: u32| f64::from(b) / 4294967296.0;
-        let pts: Vec<(f64, f64)> = (0..4)
-            .map(|i| sobol2_bits(i))
-            .map(|(x, y)| (f(x), f(y)))
-            .collect();
+        let pts: Vec<(f64, f64)> = (0..4).map(sobol2_bits).map(|(x, y)| (f(x), f(y))).collect();
         assert_eq!(
             pts,
             vec![(0.0, 0.0), (0.5, 0.5), (0.25, 0.75), (0.75, 0.25)]
