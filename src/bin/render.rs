@@ -119,8 +119,8 @@ struct Args {
     #[arg(long)]
     test_every_emitter: bool,
     /// Use `--clamp-scale` alone: do not widen the clamp of cells that see
-    /// few VPLs (by default a cell seeing V < 1000 VPLs widens it by
-    /// sqrt(1000 / V), at most 4x).
+    /// few VPLs (by default a cell seeing V < 500 VPLs widens it by
+    /// sqrt(500 / V), at most 4x).
     #[arg(long)]
     fixed_clamp_scale: bool,
     /// Where each camera sample's first decisions draw their numbers
