@@ -406,3 +406,48 @@ fn screen_space_sobol_points_are_unbiased_and_cancel_neighbouring_errors() {
         runs[0].1
     );
 }
+
+/// Where a cell's points see few VPLs render widens its clamp (see
+/// `lls_render::clamp_factor`); the compensation puts back what any clamp
+/// drops, so over VPL sets the widened clamp has the fixed one's mean. (On
+/// one VPL set they differ: the gather rays estimate the near field that
+/// the set's own VPLs stand for differently, by about 1 % at 20 light
+/// paths.)
+#[test]
+fn the_widened_clamp_keeps_the_mean() {
+    let d = scratch("accuracy-widened");
+    let (obj, cam) = scene(&d);
+    // Few light paths: the cells see well under the widening's target.
+    // Each VPL set (seed) rendered both ways; the differences' mean over
+    // the sets is zero within four standard errors of their spread.
+    let mut diffs = Vec::new();
+    for set in 1..=8u32 {
+        let cache = d.join(format!("few{set}.llsc"));
+        bake(&obj, &cache, 20, set);
+        let mut m = [0.0f64; 2];
+        for (k, extra) in [&[][..], &["--fixed-clamp-scale"][..]].iter().enumerate() {
+            let out = d.join(format!("w{set}_{k}.exr"));
+            let st = d.join(format!("w{set}_{k}.json"));
+            let seed = set.to_string();
+            let mut a = vec!["--spp", "16", "--seed", &seed, "--stats", s(&st)];
+            a.extend_from_slice(extra);
+            m[k] = mean(&frame(&cache, &cam, &out, &a));
+            let factor = common::read_json(&st)["mean_clamp_factor"]
+                .as_f64()
+                .expect("mean_clamp_factor");
+            if k == 0 {
+                assert!(
+                    factor > 1.1,
+                    "set {set}: the clamp is not widened: {factor}"
+                );
+            }
+        }
+        diffs.push(m[0] / m[1] - 1.0);
+    }
+    let (avg, se) = mean_and_error(&diffs);
+    println!("widened / fixed - 1 over the sets: {diffs:?}; mean {avg:.5} ± {se:.5}");
+    assert!(
+        avg.abs() <= 4.0 * se.max(1e-4),
+        "widened / fixed - 1 = {avg} ± {se}"
+    );
+}
