@@ -507,9 +507,9 @@ mod tests {
             let mut seen = std::collections::BTreeSet::new();
             for x in 0..4096u32 {
                 let y = owen_scramble(x << 20, seed);
+                let z = owen_scramble((x << 20) | 0xF_FFFF, seed);
                 // Values sharing their top k bits still share them.
                 for k in [1u32, 4, 8, 12] {
-                    let z = owen_scramble((x << 20) | 0xF_FFFF, seed);
                     assert_eq!(y >> (32 - k), z >> (32 - k), "seed {seed} x {x} k {k}");
                 }
                 seen.insert(y >> 20);

@@ -32,7 +32,7 @@
 
 use crate::gather::CellOf;
 use crate::shade::Shading;
-use crate::shade::{LightPoints, QMC_LIGHT_SAMPLES, draw2};
+use crate::shade::{LightPoints, QMC_LIGHT_SAMPLES};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use lls_core::ray::SurfacePoint;
 use lls_core::records::CellEmitter;
@@ -118,7 +118,7 @@ impl Renderer<'_> {
             let u = ((k as f32 + u0) / n as f32).min(lls_core::sampling::ONE_MINUS_EPSILON_F32);
             let (t1, t2) = match lp {
                 Some(lp) if k < QMC_LIGHT_SAMPLES => lp.q.pair(lp.point + k),
-                _ => draw2(None, 0, rng),
+                _ => (rng.next_f32(), rng.next_f32()),
             };
             let (b0, b1, b2) = uniform_triangle(t1, t2);
             c.light_samples += 1;
