@@ -373,7 +373,7 @@ class Scene:
         lls = dict(common, method="lls", render_s=t_lls, cpu_s=0.5 * (lva["process_cpu_s"] + lvp["process_cpu_s"]), shadow_rays_px=lva["shadow_rays"] / px,
                    vpl_evals_px=lva["vpl_evaluations"] / px, fallback_points=lva["fallback_points"],
                    rel_rmse_vs_allvpls=lva["rel_rmse"], relmse_vs_allvpls=lva["relmse"],
-                   mean_ratio_vs_allvpls=lva["mean_ratio"],
+                   mean_ratio_vs_allvpls=lva["mean_ratio"], dark_px_vs_allvpls=lva.get("dark_pixels"),
                    rel_rmse_vs_path=lvp["rel_rmse"], relmse_vs_path=lvp["relmse"],
                    mean_ratio_vs_path=lvp["mean_ratio"])
         allv = dict(common, method="all-vpls", render_s=a["render_seconds"], cpu_s=a["process_cpu_s"], shadow_rays_px=a["shadow_rays"] / px,
@@ -426,7 +426,7 @@ def apply_quick(cfg):
 CSV_COLUMNS = ["scene", "sweep", "method"] + KNOBS + [
     "width", "height", "vpls", "cells_baked", "bake_s", "bake_lightsets_s", "bake_shadow_rays", "cache_bytes",
     "share_full", "share_partial", "render_s", "cpu_s", "shadow_rays_px", "vpl_evals_px", "fallback_points",
-    "rel_rmse_vs_allvpls", "relmse_vs_allvpls", "mean_ratio_vs_allvpls", "rel_rmse_vs_path", "relmse_vs_path", "mean_ratio_vs_path"]
+    "rel_rmse_vs_allvpls", "relmse_vs_allvpls", "mean_ratio_vs_allvpls", "dark_px_vs_allvpls", "rel_rmse_vs_path", "relmse_vs_path", "mean_ratio_vs_path"]
 
 
 def write_csv(path, rows):
@@ -508,6 +508,7 @@ def scene_summary(sc, rows, base):
     lines.append("")
     hdr = ("| value | VPLs | bake (s) | bake rays | cache (MiB) | full/partly % | t lls (s) | t all (s) | "
            "rays/px lls | rays/px all | fallback pts | lls vs all rel_rmse | lls vs all relMSE | lls/all mean | "
+           "dark px | "
            "lls vs path relMSE | all vs path relMSE |")
     sep = "|" + "---|" * (hdr.count("|") - 1)
     def row(label, s):
@@ -521,7 +522,7 @@ def scene_summary(sc, rows, base):
             f"{l['cache_bytes'] / 2**20:.2f} | {100 * l['share_full']:.1f}/{100 * l['share_partial']:.1f} | "
             f"{l['render_s']:.3f} | {a['render_s']:.3f} | {l['shadow_rays_px']:.1f} | {a['shadow_rays_px']:.1f} | "
             f"{l['fallback_points']} | {l['rel_rmse_vs_allvpls']:.4f} | {l['relmse_vs_allvpls']:.2e} | "
-            f"{l['mean_ratio_vs_allvpls']:.4f} | "
+            f"{l['mean_ratio_vs_allvpls']:.4f} | {l['dark_px_vs_allvpls']} | "
             f"{l['relmse_vs_path']:.2e} | {a['relmse_vs_path']:.2e} |"]
 
     for knob in KNOBS:
@@ -666,7 +667,8 @@ def main():
             "less on other load on the machine; lls is rendered twice with the same "
             "seed (once per --compare reference) and its time is the mean. relMSE = mean((a-b)^2/(b^2+0.01)). "
             "Errors vs path are against the converged path reference; lls vs all-vpls uses the same cache "
-            "(same VPLs). Timings depend on machine load.", ""]
+            "(same VPLs); dark px counts its pixels below half of all-vpls' (black dots: a visible VPL filed "
+            "invisible). Timings depend on machine load.", ""]
     for s in skipped:
         head += [f"**{s}**", ""]
     block = ["## Sketch ratios", "",

@@ -92,10 +92,11 @@ pub(crate) fn systematic_in(p: &[f32], cum: &[f64], u: f32, mut take: impl FnMut
     let mut i = 0usize;
     while next < total {
         // The first item whose running sum passes `next`; the points
-        // increase, so the search walks on from the last one.
-        while cum.get(i).is_some_and(|&c| c <= next) {
-            i += 1;
-        }
+        // increase, so the search goes on from the last one (a binary
+        // search: a few draws among thousands of items cost their draws).
+        i += cum
+            .get(i..)
+            .map_or(0, |rest| rest.partition_point(|&c| c <= next));
         let Some(&pi) = p.get(i) else { break };
         take(i, pi.min(1.0));
         next += 1.0;

@@ -4,6 +4,7 @@
 //! with the budgeted estimators of [`crate::budget`].
 
 use crate::budget::{inclusion_probabilities, running_sums, systematic, systematic_in};
+use crate::cutsum::CutSoa;
 use crate::shade::{INV_PI2, Shading, add, to_f32, vpl_contribution};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
@@ -41,6 +42,8 @@ pub(crate) struct GatherState {
     tables: Vec<Table>,
     /// The same for the cells' partly visible VPLs.
     partial_tables: Vec<Table>,
+    /// Recently summed cells' cuts, decoded for the 4-wide sum.
+    cuts: Vec<CutSoa>,
 }
 
 /// Inclusion probabilities of one cell's cut nodes for a number of draws,
@@ -53,7 +56,17 @@ struct Table {
 }
 
 /// Slots of [`GatherState`]'s table cache.
-const TABLE_SLOTS: usize = 256;
+const TABLE_SLOTS: usize = 512;
+
+/// The table-cache slot of cell `cell`'s table for `m` draws: camera
+/// points and gather-ray hits draw different numbers in one cell, and
+/// would evict each other's tables from a slot of the cell alone.
+fn table_slot(cell: usize, m: u32) -> usize {
+    (cell ^ (m as usize).wrapping_mul(0x9e37_79b9)) % TABLE_SLOTS
+}
+
+/// Slots of [`GatherState`]'s decoded cuts.
+const CUT_SLOTS: usize = 256;
 
 /// A VPL that needs a shadow ray: its index, unshadowed contribution and
 /// the visibility the bake measured for it (0 where none is known).
@@ -99,6 +112,7 @@ impl GatherState {
             probs: Vec::new(),
             tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
             partial_tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
+            cuts: (0..CUT_SLOTS).map(|_| CutSoa::default()).collect(),
         }
     }
 
@@ -339,7 +353,14 @@ impl Renderer<'_> {
         let m = budget.is_samples as usize;
         if m == 0 || m >= cut.len() {
             c.vpl_evaluations += cut.len() as u64;
-            self.sum_cut(s, cut, clamps, &mut acc);
+            let soa = &mut st.cuts[ci % CUT_SLOTS];
+            if !soa.is(ci, clamps) {
+                soa.fill(ci, cut, self.vpls, self.nodes, clamps);
+            }
+            let t = soa.sum(s.point.p, s.n, clamps, (cut, self.vpls, self.nodes));
+            for j in 0..3 {
+                acc[j] += t[j] * f64::from(s.kd[j] * INV_PI2);
+            }
         } else {
             self.sample_cut(s, ci, cut, budget.is_samples, clamps, rng, c, st, &mut acc);
         }
@@ -409,7 +430,7 @@ impl Renderer<'_> {
             acc[j] += f64::from(k[j] * cell.partial_cv[j]);
         }
         let mut weights = std::mem::take(&mut st.weights);
-        let table = &mut st.partial_tables[ci % TABLE_SLOTS];
+        let table = &mut st.partial_tables[table_slot(ci, m)];
         if table.key != Some((ci, m)) {
             weights.clear();
             let mut lo = 0.0f32;
@@ -422,7 +443,7 @@ impl Renderer<'_> {
             table.key = Some((ci, m));
         }
         st.weights = weights;
-        let table = std::mem::take(&mut st.partial_tables[ci % TABLE_SLOTS]);
+        let table = std::mem::take(&mut st.partial_tables[table_slot(ci, m)]);
         let mut sum = [0.0f64; 3];
         systematic_in(&table.p, &table.cum, rng.next_f32(), |i, p| {
             let e = &partial[i];
@@ -443,7 +464,7 @@ impl Renderer<'_> {
                 sum[j] += (f64::from(shadowed[j]) - cv) * w;
             }
         });
-        st.partial_tables[ci % TABLE_SLOTS] = table;
+        st.partial_tables[table_slot(ci, m)] = table;
         if sum.iter().all(|x| x.is_finite()) {
             for j in 0..3 {
                 acc[j] += sum[j];
@@ -463,48 +484,6 @@ impl Renderer<'_> {
             .get(cell.partial_first as usize..(cell.partial_first + cell.n_partial) as usize)
             .unwrap_or(&[]);
         (cut, partial)
-    }
-
-    /// Adds the unshadowed contributions of the cut's nodes at `s` to `acc`,
-    /// summed in f32 over short runs (four independent lanes, so that the
-    /// arithmetic vectorises) and in f64 across them.
-    fn sum_cut(&self, s: &Shading, cut: &[CutEntry], clamps: &Clamps, acc: &mut [f64; 3]) {
-        let p = s.point.p;
-        let n = s.n;
-        let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
-        for run in cut.chunks(64) {
-            let mut lanes = [[0.0f32; 4]; 3];
-            let mut quads = run.chunks_exact(4);
-            for q in &mut quads {
-                for l in 0..4 {
-                    let t = self.entry_terms(&q[l], p, n, clamps);
-                    for j in 0..3 {
-                        lanes[j][l] += t[j];
-                    }
-                }
-            }
-            let mut sum = lanes.map(|x| (x[0] + x[1]) + (x[2] + x[3]));
-            for e in quads.remainder() {
-                let t = self.entry_terms(e, p, n, clamps);
-                for (s, x) in sum.iter_mut().zip(t) {
-                    *s += x;
-                }
-            }
-            if sum.iter().all(|x| x.is_finite()) {
-                for j in 0..3 {
-                    acc[j] += f64::from(sum[j] * k[j]);
-                }
-            } else {
-                // An overflowing run: add its finite terms one by one.
-                for e in run {
-                    let t = self.entry_terms(e, p, n, clamps);
-                    let c = [t[0] * k[0], t[1] * k[1], t[2] * k[2]];
-                    if c.iter().all(|x| x.is_finite()) {
-                        add(acc, c, 1.0);
-                    }
-                }
-            }
-        }
     }
 
     /// The clamped terms of cut entry `e` at `(p, n)` per channel, flux
@@ -544,7 +523,7 @@ impl Renderer<'_> {
         acc: &mut [f64; 3],
     ) {
         let mut weights = std::mem::take(&mut st.weights);
-        let table = &mut st.tables[cell % TABLE_SLOTS];
+        let table = &mut st.tables[table_slot(cell, m)];
         if table.key != Some((cell, m)) {
             weights.clear();
             let mut lo = 0.0f32;
@@ -557,7 +536,7 @@ impl Renderer<'_> {
             table.key = Some((cell, m));
         }
         st.weights = weights;
-        let table = &st.tables[cell % TABLE_SLOTS];
+        let table = &st.tables[table_slot(cell, m)];
         // Summed locally (in registers), then added to the pixel's total.
         let mut sum = [0.0f32; 3];
         let mut evals = 0u64;

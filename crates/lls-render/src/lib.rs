@@ -20,6 +20,7 @@
 )]
 
 mod budget;
+mod cutsum;
 mod direct;
 mod gather;
 mod path;

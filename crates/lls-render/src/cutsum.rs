@@ -1,0 +1,283 @@
+//! The fully visible sum in structure-of-arrays form: a cell's cut nodes
+//! (leaves and internal light-tree nodes alike) decoded once into packs of
+//! four lanes, so that the sum at each shading point of the cell is
+//! branch-free 4-wide arithmetic over contiguous memory, with no gather
+//! from the VPL and node arrays and no leaf/node branch per entry.
+//!
+//! A pack holds, per lane, the node's position, its flux-weighted normal
+//! sum per colour channel (a leaf's is its normal times its flux, the form
+//! [`lls_core::light::node_terms`] evaluates for both) and its kind's
+//! squared clamp distance. Unused lanes have zero flux, so they face
+//! nothing and add zero. The terms are [`node_terms`]'s up to rounding
+//! (one division per lane instead of one per channel); a run whose sum is
+//! not finite is summed again term by term with the scalar code.
+//!
+//! [`node_terms`]: lls_core::light::node_terms
+
+use glam::{Vec3, Vec4};
+use lls_core::light::{Clamps, light_node, node_terms_clamped};
+use lls_core::records::{CutEntry, LightNode, Vpl};
+
+/// Four cut nodes, one per lane.
+#[derive(Clone, Copy, Debug, Default)]
+struct Pack {
+    pos: [Vec4; 3],
+    /// `flux_normal[c][axis]`.
+    flux_normal: [[Vec4; 3]; 3],
+    dmin2: Vec4,
+}
+
+/// Packs per run summed in `f32` before the run is added in `f64` (64
+/// nodes, as the scalar sum did).
+const RUN_PACKS: usize = 16;
+
+/// A cell's cut, decoded for one pair of clamp distances.
+#[derive(Debug, Default)]
+pub(crate) struct CutSoa {
+    /// What it was decoded for: the cell and its clamps' bits.
+    key: Option<(usize, u32, u32, u32)>,
+    packs: Vec<Pack>,
+}
+
+impl CutSoa {
+    /// Is this the decoding of cell `cell`'s cut for `clamps`?
+    pub(crate) fn is(&self, cell: usize, clamps: &Clamps) -> bool {
+        self.key == Some(key(cell, clamps))
+    }
+
+    /// Decodes cell `cell`'s `cut` (node indices into `vpls` then
+    /// `internal`) for `clamps`.
+    pub(crate) fn fill(
+        &mut self,
+        cell: usize,
+        cut: &[CutEntry],
+        vpls: &[Vpl],
+        internal: &[LightNode],
+        clamps: &Clamps,
+    ) {
+        self.key = Some(key(cell, clamps));
+        self.packs.clear();
+        for quad in cut.chunks(4) {
+            let mut p = Pack::default();
+            for (l, e) in quad.iter().enumerate() {
+                let node = &light_node(e.node, vpls, internal).unwrap_or_default();
+                for a in 0..3 {
+                    p.pos[a][l] = node.pos[a];
+                    for c in 0..3 {
+                        p.flux_normal[c][a][l] = node.flux_normal[c][a];
+                    }
+                }
+                p.dmin2[l] = clamps.node_sq(node);
+            }
+            self.packs.push(p);
+        }
+    }
+
+    /// The unshadowed terms of every node at receiver `(x, n)`, per
+    /// channel (flux included, the `kd / pi^2` factor not), summed in
+    /// `f32` over runs of 64 nodes and in `f64` across them; a run that
+    /// overflows is summed term by term from `cut`, `vpls` and `internal`
+    /// (what it was filled from), its finite terms only.
+    pub(crate) fn sum(
+        &self,
+        x: Vec3,
+        n: Vec3,
+        clamps: &Clamps,
+        (cut, vpls, internal): (&[CutEntry], &[Vpl], &[LightNode]),
+    ) -> [f64; 3] {
+        let mut acc = [0.0f64; 3];
+        let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
+        let (nx, ny, nz) = (Vec4::splat(n.x), Vec4::splat(n.y), Vec4::splat(n.z));
+        for (r, run) in self.packs.chunks(RUN_PACKS).enumerate() {
+            let mut lanes = [Vec4::ZERO; 3];
+            for p in run {
+                let wx = p.pos[0] - xx;
+                let wy = p.pos[1] - xy;
+                let wz = p.pos[2] - xz;
+                let d2 = wx * wx + wy * wy + wz * wz;
+                let cos_x = nx * wx + ny * wy + nz * wz;
+                let den = d2 * d2.max(p.dmin2);
+                // Facing needs cos_x > 0 and cos_v > 0 (NaN: no), and a
+                // positive denominator; cos_x * inv is then positive.
+                let ok = cos_x.cmpgt(Vec4::ZERO) & den.cmpgt(Vec4::ZERO);
+                let a = Vec4::select(ok, cos_x / den, Vec4::ZERO);
+                for (c, lane) in lanes.iter_mut().enumerate() {
+                    let f = &p.flux_normal[c];
+                    let cos_v = -(f[0] * wx + f[1] * wy + f[2] * wz);
+                    let t = Vec4::select(cos_v.cmpgt(Vec4::ZERO), a * cos_v, Vec4::ZERO);
+                    *lane += t;
+                }
+            }
+            let sum = lanes.map(|l| (l.x + l.y) + (l.z + l.w));
+            if sum.iter().all(|s| s.is_finite()) {
+                for (a, s) in acc.iter_mut().zip(sum) {
+                    *a += f64::from(s);
+                }
+            } else {
+                let first = r * RUN_PACKS * 4;
+                let last = (first + RUN_PACKS * 4).min(cut.len());
+                for e in cut.get(first..last).unwrap_or(&[]) {
+                    let node = light_node(e.node, vpls, internal).unwrap_or_default();
+                    let t = node_terms_clamped(&node, x, n, clamps);
+                    if t.iter().all(|v| v.is_finite()) {
+                        for (a, v) in acc.iter_mut().zip(t) {
+                            *a += f64::from(v);
+                        }
+                    }
+                }
+            }
+        }
+        acc
+    }
+}
+
+fn key(cell: usize, clamps: &Clamps) -> (usize, u32, u32, u32) {
+    (
+        cell,
+        clamps.reflect.to_bits(),
+        clamps.light.to_bits(),
+        clamps.lights,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lls_core::light::leaf_node;
+    use lls_core::sampling::Rng;
+
+    /// VPLs around a receiver (some behind it, some facing away, some
+    /// within the clamp), leaves and internal nodes mixed in one cut.
+    fn setup() -> (Vec<Vpl>, Vec<LightNode>, Vec<CutEntry>) {
+        let mut r = Rng::new(3, 0, 0);
+        let vpls: Vec<Vpl> = (0..37)
+            .map(|_| {
+                let n = Vec3::new(r.next_f32() - 0.5, r.next_f32() - 0.9, r.next_f32() - 0.5)
+                    .normalize();
+                Vpl {
+                    pos: [
+                        r.next_f32() * 4.0 - 2.0,
+                        r.next_f32() * 3.0 - 0.5,
+                        r.next_f32() * 4.0 - 2.0,
+                    ],
+                    normal: n.to_array(),
+                    flux: [r.next_f32(), r.next_f32() * 2.0, 0.0],
+                    ..Vpl::default()
+                }
+            })
+            .collect();
+        // Internal nodes: pairs of VPLs (their flux-normal sums).
+        let internal: Vec<LightNode> = (0..8)
+            .map(|k| {
+                let (a, b) = (
+                    leaf_node(2 * k, &vpls[2 * k as usize]),
+                    leaf_node(2 * k + 1, &vpls[2 * k as usize + 1]),
+                );
+                let mut fnorm = a.flux_normal;
+                for (fc, bc) in fnorm.iter_mut().zip(&b.flux_normal) {
+                    for (f, bv) in fc.iter_mut().zip(bc) {
+                        *f += bv;
+                    }
+                }
+                LightNode {
+                    pos: ((Vec3::from(a.pos) + Vec3::from(b.pos)) * 0.5).to_array(),
+                    flux_normal: fnorm,
+                    first: 2 * k,
+                    count: 2,
+                    ..a
+                }
+            })
+            .collect();
+        let mut cut: Vec<CutEntry> = (0..8)
+            .map(|k| CutEntry {
+                node: vpls.len() as u32 + k,
+                cdf: 0.0,
+            })
+            .collect();
+        cut.extend((16..37).map(|i| CutEntry { node: i, cdf: 0.0 }));
+        (vpls, internal, cut)
+    }
+
+    #[test]
+    fn the_packed_sum_is_the_scalar_sum_of_node_terms() {
+        let (vpls, internal, cut) = setup();
+        for (reflect, light, lights) in [(0.3, 0.1, 20), (0.0, 0.0, 0), (2.0, 0.5, 37)] {
+            let clamps = Clamps {
+                reflect,
+                light,
+                lights,
+            };
+            let mut soa = CutSoa::default();
+            soa.fill(5, &cut, &vpls, &internal, &clamps);
+            assert!(soa.is(5, &clamps) && !soa.is(6, &clamps));
+            for (x, n) in [
+                (Vec3::ZERO, Vec3::Y),
+                (
+                    Vec3::new(0.3, 0.2, -0.1),
+                    Vec3::new(0.2, 1.0, 0.1).normalize(),
+                ),
+            ] {
+                let got = soa.sum(x, n, &clamps, (&cut, &vpls, &internal));
+                let mut want = [0.0f64; 3];
+                for e in &cut {
+                    let node = light_node(e.node, &vpls, &internal).unwrap();
+                    let t = node_terms_clamped(&node, x, n, &clamps);
+                    for c in 0..3 {
+                        want[c] += f64::from(t[c]);
+                    }
+                }
+                assert!(want[0] > 0.0 && want[1] > 0.0, "{want:?}");
+                for c in 0..3 {
+                    assert!(
+                        (got[c] - want[c]).abs() <= 1e-5 * want[0].max(want[1]),
+                        "clamps {clamps:?}: {got:?} vs {want:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn an_overflowing_run_keeps_its_finite_terms() {
+        let (mut vpls, internal, cut) = setup();
+        let clamps = Clamps {
+            reflect: 0.1,
+            light: 0.1,
+            lights: 0,
+        };
+        // A leaf of the cut right above the receiver, facing it, so bright
+        // that its term overflows.
+        let (x, n) = (Vec3::ZERO, Vec3::Y);
+        vpls[20] = Vpl {
+            pos: [0.0, 0.3, 0.0],
+            normal: [0.0, -1.0, 0.0],
+            flux: [f32::MAX; 3],
+            ..Vpl::default()
+        };
+        let mut soa = CutSoa::default();
+        soa.fill(0, &cut, &vpls, &internal, &clamps);
+        let got = soa.sum(x, n, &clamps, (&cut, &vpls, &internal));
+        let mut want = [0.0f64; 3];
+        let mut overflowed = 0;
+        for e in &cut {
+            let node = light_node(e.node, &vpls, &internal).unwrap();
+            let t = node_terms_clamped(&node, x, n, &clamps);
+            if t.iter().all(|v| v.is_finite()) {
+                for c in 0..3 {
+                    want[c] += f64::from(t[c]);
+                }
+            } else {
+                overflowed += 1;
+            }
+        }
+        assert_eq!(overflowed, 1);
+        assert!(want[0] > 0.0, "{want:?}");
+        for c in 0..3 {
+            assert!(got[c].is_finite(), "{got:?}");
+            assert!(
+                (got[c] - want[c]).abs() <= 1e-5 * want[0].max(want[1]),
+                "{got:?} vs {want:?}"
+            );
+        }
+    }
+}
