@@ -160,8 +160,33 @@ impl<'a> KdTree<'a> {
     /// unit normal `nq`: its index, or `None` if no SSP within
     /// `rule.max_dist` is compatible. Ties go to the lower SSP index.
     pub fn nearest_compatible(&self, q: Vec3, nq: Vec3, rule: &CellRule) -> Option<u32> {
+        self.nearest_compatible_from(q, nq, rule, &[])
+    }
+
+    /// [`KdTree::nearest_compatible`], the same answer, found faster when
+    /// one of the SSPs `seeds` (for example the answers for neighbouring
+    /// points) is compatible and close: the nearest compatible seed bounds
+    /// the search from the start, so only nodes that may hold a nearer SSP
+    /// (or one as near with a lower index) are visited.
+    pub fn nearest_compatible_from(
+        &self,
+        q: Vec3,
+        nq: Vec3,
+        rule: &CellRule,
+        seeds: &[u32],
+    ) -> Option<u32> {
         let mut best: Option<(f32, u32)> = None;
-        self.walk(q, nq, rule, |d2, i| {
+        for &i in seeds {
+            let Some(s) = self.ssps.get(i as usize) else {
+                continue;
+            };
+            if let Some(d2) = rule.accepts(q, nq, Vec3::from(s.pos), Vec3::from(s.normal))
+                && best.is_none_or(|b| (d2, i) < b)
+            {
+                best = Some((d2, i));
+            }
+        }
+        self.walk(q, nq, rule, best.map(|b| b.0), |d2, i| {
             if best.is_none_or(|b| (d2, i) < b) {
                 best = Some((d2, i));
             }
@@ -171,22 +196,37 @@ impl<'a> KdTree<'a> {
     }
 
     /// Visits every SSP `rule` accepts for `(q, nq)` that may be closer than
-    /// the bound `visit` returns (initially `rule.max_dist^2`), calling
-    /// `visit(squared distance, SSP index)`; the nearest-first order of the
-    /// walk lets the bound prune the rest of the tree.
-    fn walk(&self, q: Vec3, nq: Vec3, rule: &CellRule, mut visit: impl FnMut(f32, u32) -> f32) {
+    /// the bound `visit` returns (initially `bound2`, or `rule.max_dist^2`),
+    /// calling `visit(squared distance, SSP index)`; the nearest-first
+    /// order of the walk lets the bound prune the rest of the tree. A node
+    /// is pruned only when its region is farther than the bound, so SSPs at
+    /// exactly the bound are still visited (ties).
+    fn walk(
+        &self,
+        q: Vec3,
+        nq: Vec3,
+        rule: &CellRule,
+        bound2: Option<f32>,
+        mut visit: impl FnMut(f32, u32) -> f32,
+    ) {
         let n = self.nodes.len();
         if n == 0 {
             return;
         }
-        let mut bound2 = rule.max_dist * rule.max_dist;
-        // Stack of (node, squared distance from q to the node's half-space).
-        let mut stack: [(u32, f32); 64] = [(0, 0.0); 64];
+        let max2 = rule.max_dist * rule.max_dist;
+        let mut bound2 = bound2.map_or(max2, |b| b.min(max2));
+        // Stack of (node, per-axis offsets from q to the node's region):
+        // the region's squared distance is their squared length, a lower
+        // bound on every distance in the subtree, computed in the order
+        // `Vec3::length_squared` computes a point's (each term and each sum
+        // monotone in the offsets), so pruning never drops an SSP the
+        // bound would keep (Arya and Mount's incremental distance).
+        let mut stack: [(u32, Vec3); 64] = [(0, Vec3::ZERO); 64];
         let mut sp = 1usize;
         while sp > 0 {
             sp -= 1;
-            let (node, lower) = stack[sp];
-            if lower > bound2 {
+            let (node, off) = stack[sp];
+            if off.length_squared() > bound2 {
                 continue;
             }
             let Some(kd) = self.nodes.get(node as usize) else {
@@ -211,11 +251,15 @@ impl<'a> KdTree<'a> {
             };
             // Far child first on the stack, so the near one pops next.
             if (far as usize) < n && sp < stack.len() {
-                stack[sp] = (far, lower.max(diff * diff));
-                sp += 1;
+                let mut far_off = off;
+                far_off[axis] = far_off[axis].max(diff.abs());
+                if far_off.length_squared() <= bound2 {
+                    stack[sp] = (far, far_off);
+                    sp += 1;
+                }
             }
             if (near as usize) < n && sp < stack.len() {
-                stack[sp] = (near, lower);
+                stack[sp] = (near, off);
                 sp += 1;
             }
         }
@@ -235,7 +279,7 @@ impl<'a> KdTree<'a> {
         if k == 0 {
             return;
         }
-        self.walk(q, nq, rule, |d2, i| {
+        self.walk(q, nq, rule, None, |d2, i| {
             let at = out.partition_point(|&x| x < (d2, i));
             if at < k {
                 out.insert(at, (d2, i));
@@ -337,6 +381,16 @@ mod tests {
                     nq[k / 2] = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
                     let a = tree.nearest_compatible(q, nq, &rule);
                     let b = nearest_compatible_linear(&ssps, q, nq, &rule);
+                    // Seeds (some compatible, some not, some the answer,
+                    // one out of range) change the speed, never the answer.
+                    if n > 0 {
+                        let r = |s: &mut Rng| (s.next_f32() * n as f32) as u32 % n as u32;
+                        let seeds = [r(&mut s), r(&mut s), a.unwrap_or(0), b.unwrap_or(0), n as u32];
+                        for k in 0..seeds.len() {
+                            let c = tree.nearest_compatible_from(q, nq, &rule, &seeds[k..]);
+                            assert_eq!(c, a, "n {n} q {q:?} seeds {:?}", &seeds[k..]);
+                        }
+                    }
                     // Equal distance ties may resolve to different SSPs only
                     // when they sit at the same distance.
                     match (a, b) {
@@ -428,3 +482,4 @@ mod tests {
         assert!(tree.nearest_compatible(q2, Vec3::X, &rule).is_some());
     }
 }
+

@@ -44,7 +44,14 @@ pub(crate) struct GatherState {
     partial_tables: Vec<Table>,
     /// Recently summed cells' cuts, decoded for the 4-wide sum.
     cuts: Vec<CutSoa>,
+    /// The SSPs of the last few cell lookups (most recent first): seeds
+    /// that bound the next lookup's search (neighbouring points mostly
+    /// share a cell), never change its answer.
+    recent_ssps: [u32; RECENT_SSPS],
 }
+
+/// Seeds of a cell lookup kept by [`GatherState`].
+const RECENT_SSPS: usize = 4;
 
 /// Inclusion probabilities of one cell's cut nodes for a number of draws,
 /// and their running sums.
@@ -113,6 +120,7 @@ impl GatherState {
             tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
             partial_tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
             cuts: (0..CUT_SLOTS).map(|_| CutSoa::default()).collect(),
+            recent_ssps: [u32::MAX; RECENT_SSPS],
         }
     }
 
@@ -166,7 +174,7 @@ impl Renderer<'_> {
         c: &mut Counters,
         st: &mut GatherState,
     ) -> ([f32; 3], Clamps, CellOf) {
-        let cell = self.cell_of(s);
+        let cell = self.cell_of(s, st);
         let (reflect, light) = match opts.clamp {
             Some(k) => (k * self.frame.scene_radius, k * self.frame.scene_radius),
             None => {
@@ -308,10 +316,19 @@ impl Renderer<'_> {
     /// if usable, else the nearest of the next few compatible cells that is
     /// (a cell too small to hold a light set borrows its neighbour's), else
     /// none.
-    pub(crate) fn cell_of(&self, s: &Shading) -> CellOf {
-        let Some(i) = self.kd.nearest_compatible(s.point.p, s.n, &self.rule) else {
+    pub(crate) fn cell_of(&self, s: &Shading, st: &mut GatherState) -> CellOf {
+        let found = self
+            .kd
+            .nearest_compatible_from(s.point.p, s.n, &self.rule, &st.recent_ssps);
+        let Some(i) = found else {
             return CellOf::None;
         };
+        if let Some(k) = st.recent_ssps.iter().position(|&r| r == i) {
+            st.recent_ssps[..=k].rotate_right(1);
+        } else {
+            st.recent_ssps.rotate_right(1);
+            st.recent_ssps[0] = i;
+        }
         let d = |i: u32| {
             self.kd
                 .ssp(i as usize)
