@@ -385,7 +385,13 @@ mod tests {
                     // one out of range) change the speed, never the answer.
                     if n > 0 {
                         let r = |s: &mut Rng| (s.next_f32() * n as f32) as u32 % n as u32;
-                        let seeds = [r(&mut s), r(&mut s), a.unwrap_or(0), b.unwrap_or(0), n as u32];
+                        let seeds = [
+                            r(&mut s),
+                            r(&mut s),
+                            a.unwrap_or(0),
+                            b.unwrap_or(0),
+                            n as u32,
+                        ];
                         for k in 0..seeds.len() {
                             let c = tree.nearest_compatible_from(q, nq, &rule, &seeds[k..]);
                             assert_eq!(c, a, "n {n} q {q:?} seeds {:?}", &seeds[k..]);
@@ -482,4 +488,3 @@ mod tests {
         assert!(tree.nearest_compatible(q2, Vec3::X, &rule).is_some());
     }
 }
-
