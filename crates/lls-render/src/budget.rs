@@ -70,35 +70,68 @@ pub(crate) fn systematic(p: &[f32], u: f32, mut take: impl FnMut(usize, f32)) {
     }
 }
 
+/// Items per block of [`running_sums`].
+pub(crate) const SUM_BLOCK: usize = 16;
+
 /// The running sums of `p` (each clamped to `[0, 1]`, NaN as 0), as
-/// [`systematic`] accumulates them.
+/// [`systematic`] accumulates them, at the end of every block of
+/// [`SUM_BLOCK`] items (and of the last, shorter one): a table of a
+/// sixteenth of the items' size, which stays in cache where the draws
+/// search it.
 pub(crate) fn running_sums(p: &[f32], cum: &mut Vec<f64>) {
     cum.clear();
     let mut acc = 0.0f64;
-    for &pi in p {
-        if pi > 0.0 {
-            acc += f64::from(pi.min(1.0));
+    for block in p.chunks(SUM_BLOCK) {
+        for &pi in block {
+            acc = add_clamped(acc, pi);
         }
         cum.push(acc);
     }
 }
 
-/// [`systematic`] with the running sums precomputed ([`running_sums`]):
-/// the same items, found by stepping from one point to the next instead of
-/// adding up every probability.
+/// `acc + p` with `p` clamped to `[0, 1]` and NaN or non-positive `p`
+/// adding nothing: the one step of every running sum here.
+#[inline(always)]
+fn add_clamped(acc: f64, p: f32) -> f64 {
+    if p > 0.0 {
+        acc + f64::from(p.min(1.0))
+    } else {
+        acc
+    }
+}
+
+/// [`systematic`] with the block sums precomputed ([`running_sums`]): the
+/// same items (the sums within a block are redone from the previous
+/// block's in the same order, so they are bit for bit [`systematic`]'s),
+/// found by a binary search among the blocks, from the last one on, and a
+/// scan of one block instead of adding up every probability.
 pub(crate) fn systematic_in(p: &[f32], cum: &[f64], u: f32, mut take: impl FnMut(usize, f32)) {
     let total = cum.last().copied().unwrap_or(0.0);
     let mut next = f64::from(u);
-    let mut i = 0usize;
+    let mut b = 0usize;
     while next < total {
-        // The first item whose running sum passes `next`; the points
-        // increase, so the search goes on from the last one (a binary
-        // search: a few draws among thousands of items cost their draws).
-        i += cum
-            .get(i..)
+        // The first block whose sum passes `next`; the points increase, so
+        // the search goes on from the last one.
+        b += cum
+            .get(b..)
             .map_or(0, |rest| rest.partition_point(|&c| c <= next));
-        let Some(&pi) = p.get(i) else { break };
-        take(i, pi.min(1.0));
+        let first = b * SUM_BLOCK;
+        let Some(block) = p.get(first..(first + SUM_BLOCK).min(p.len())) else {
+            break;
+        };
+        let mut acc = if b == 0 { 0.0 } else { cum[b - 1] };
+        let mut found = None;
+        for (k, &pi) in block.iter().enumerate() {
+            acc = add_clamped(acc, pi);
+            if next < acc {
+                found = Some(first + k);
+                break;
+            }
+        }
+        // A block whose sum passes `next` holds the item (the same sums);
+        // none found could only be a table not made from `p`.
+        let Some(i) = found else { break };
+        take(i, p[i].min(1.0));
         next += 1.0;
     }
 }
@@ -190,15 +223,33 @@ mod tests {
                 p[i]
             );
         }
-        // The precomputed-sums variant takes the same items.
+        // The block-sums variant takes the same items, whatever the
+        // number of items against the block size (zero weights included).
         let mut cum = Vec::new();
-        running_sums(&p, &mut cum);
-        for j in 0..1000 {
-            let u = (j as f32 + 0.25) / 1000.0;
-            let (mut a, mut b) = (Vec::new(), Vec::new());
-            systematic(&p, u, |i, _| a.push(i));
-            systematic_in(&p, &cum, u, |i, _| b.push(i));
-            assert_eq!(a, b, "u {u}");
+        for (n, budget) in [
+            (40, 9),
+            (1, 1),
+            (15, 3),
+            (16, 5),
+            (17, 5),
+            (33, 32),
+            (1000, 16),
+        ] {
+            let mut w = weights(n);
+            for x in w.iter_mut().step_by(7) {
+                *x = 0.0;
+            }
+            let mut p = Vec::new();
+            inclusion_probabilities(&w, budget, &mut p);
+            running_sums(&p, &mut cum);
+            assert_eq!(cum.len(), n.div_ceil(SUM_BLOCK));
+            for j in 0..1000 {
+                let u = (j as f32 + 0.25) / 1000.0;
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                systematic(&p, u, |i, pi| a.push((i, pi)));
+                systematic_in(&p, &cum, u, |i, pi| b.push((i, pi)));
+                assert_eq!(a, b, "n {n} budget {budget} u {u}");
+            }
         }
         // Unbiased: the mean of sum_taken x_i / p_i is sum x_i.
         let x: Vec<f64> = (0..p.len()).map(|i| (i as f64).sin().abs() + 0.1).collect();

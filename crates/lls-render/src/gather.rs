@@ -44,6 +44,8 @@ pub(crate) struct GatherState {
     partial_tables: Vec<Table>,
     /// Recently summed cells' cuts, decoded for the 4-wide sum.
     cuts: Vec<CutSoa>,
+    /// Scratch list of a point's draws among its partly visible VPLs.
+    draws: Vec<Draw>,
     /// The SSPs of the last few cell lookups (most recent first): seeds
     /// that bound the next lookup's search (neighbouring points mostly
     /// share a cell), never change its answer.
@@ -59,11 +61,12 @@ const RECENT_SSPS: usize = 4;
 struct Table {
     key: Option<(usize, u32)>,
     p: Vec<f32>,
+    /// Block sums of `p` ([`running_sums`]).
     cum: Vec<f64>,
 }
 
 /// Slots of [`GatherState`]'s table cache.
-const TABLE_SLOTS: usize = 512;
+const TABLE_SLOTS: usize = 1024;
 
 /// The table-cache slot of cell `cell`'s table for `m` draws: camera
 /// points and gather-ray hits draw different numbers in one cell, and
@@ -82,6 +85,17 @@ struct Candidate {
     vpl: u32,
     contribution: [f32; 3],
     visible: f32,
+}
+
+/// A partly visible VPL drawn at a shading point: its index, the inverse
+/// of its inclusion probability, its unshadowed contribution (`None`: it
+/// does not face the point) and its control variate.
+#[derive(Clone, Copy, Debug)]
+struct Draw {
+    vpl: u32,
+    weight: f64,
+    contribution: Option<[f32; 3]>,
+    cv: [f32; 3],
 }
 
 const MEMO_SLOTS: usize = 1024;
@@ -121,6 +135,7 @@ impl GatherState {
             partial_tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
             cuts: (0..CUT_SLOTS).map(|_| CutSoa::default()).collect(),
             recent_ssps: [u32::MAX; RECENT_SSPS],
+            draws: Vec::new(),
         }
     }
 
@@ -461,26 +476,38 @@ impl Renderer<'_> {
         }
         st.weights = weights;
         let table = std::mem::take(&mut st.partial_tables[table_slot(ci, m)]);
-        let mut sum = [0.0f64; 3];
+        // The draws first, then their entries and VPLs (independent loads
+        // from all over the cell's entries and the VPL array, which the
+        // processor overlaps), then their shadow rays, summed in draw order.
+        let mut draws = std::mem::take(&mut st.draws);
+        draws.clear();
         systematic_in(&table.p, &table.cum, rng.next_f32(), |i, p| {
             let e = &partial[i];
             let Some(v) = self.vpls.get(e.vpl as usize) else {
                 return;
             };
+            draws.push(Draw {
+                vpl: e.vpl,
+                weight: 1.0 / f64::from(p),
+                contribution: vpl_contribution(v, s, clamps.sq(e.vpl)),
+                cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry * e.visible),
+            });
+        });
+        let mut sum = [0.0f64; 3];
+        for d in &draws {
             c.vpl_evaluations += 1;
             let mut shadowed = [0.0f32; 3];
-            if let Some(contrib) = vpl_contribution(v, s, clamps.sq(e.vpl)) {
+            if let Some(contrib) = d.contribution {
                 c.shadow_rays += 1;
-                if st.visible(&self.tracer, &s.point, v, e.vpl) {
+                if st.visible(&self.tracer, &s.point, &self.vpls[d.vpl as usize], d.vpl) {
                     shadowed = contrib;
                 }
             }
-            let w = 1.0 / f64::from(p);
             for j in 0..3 {
-                let cv = f64::from(k[j] * v.flux[j] * e.geometry * e.visible);
-                sum[j] += (f64::from(shadowed[j]) - cv) * w;
+                sum[j] += (f64::from(shadowed[j]) - f64::from(d.cv[j])) * d.weight;
             }
-        });
+        }
+        st.draws = draws;
         st.partial_tables[table_slot(ci, m)] = table;
         if sum.iter().all(|x| x.is_finite()) {
             for j in 0..3 {
