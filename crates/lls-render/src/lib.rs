@@ -179,7 +179,11 @@ pub const DEFAULT_SHADOW_RAYS: u32 = 16;
 pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 64;
 
 /// Default expected shadow rays where a compensation gather ray lands.
-pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 8;
+/// Measured at 4 spp over three render seeds (block rel_rmse, 8 / 4):
+/// office floor 0.0491 / 0.0497, Cornell box 0.0228 / 0.0228, Sibenik
+/// 0.0299 / 0.0300, for 11 % less frame time on the office (640x480, 1
+/// spp: 4.52 s / 4.01 s), where gather rays land most (2.7 per camera hit).
+pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 4;
 
 /// Default factor on the cells' clamp distances: measured at 4 and 16 spp
 /// against converged references (BENCHMARKS.md), 2 lowered the office
