@@ -1,5 +1,5 @@
 //! Progress bars for the binaries: the one implementation of
-//! [`lls_core::progress::Progress`], for a bake's phases and a frame's rows.
+//! [`lls_core::progress::Progress`], for a bake's phases and a frame's tiles.
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lls_core::progress::Progress;

@@ -429,6 +429,7 @@ impl Ctx<'_> {
                 "light_sets": c.time.light_sets.as_secs_f64(),
                 "direct": c.time.direct.as_secs_f64(),
                 "gather": c.time.gather.as_secs_f64(),
+                "full_sum": c.time.full_sum.as_secs_f64(),
             },
             "light_samples_per_hit": self.opts.light_samples,
             "direct_from_emitters": self.renderer.direct_from_emitters(),

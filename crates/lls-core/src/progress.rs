@@ -1,4 +1,4 @@
-//! Progress reporting for long work (a bake's phases, a frame's rows): the
+//! Progress reporting for long work (a bake's phases, a frame's tiles): the
 //! interface the libraries report to. The binaries implement it with
 //! progress bars; libraries and tests use [`Silent`].
 

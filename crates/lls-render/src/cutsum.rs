@@ -60,14 +60,27 @@ impl CutSoa {
         for quad in cut.chunks(4) {
             let mut p = Pack::default();
             for (l, e) in quad.iter().enumerate() {
-                let node = &light_node(e.node, vpls, internal).unwrap_or_default();
-                for a in 0..3 {
-                    p.pos[a][l] = node.pos[a];
-                    for c in 0..3 {
-                        p.flux_normal[c][a][l] = node.flux_normal[c][a];
+                // A leaf straight from its VPL (what `leaf_node` would give,
+                // without the fields the sum does not read).
+                let (pos, flux_normal, first) = match vpls.get(e.node as usize) {
+                    Some(v) => {
+                        let n = Vec3::from(v.normal);
+                        (v.pos, v.flux.map(|f| (n * f).to_array()), e.node)
+                    }
+                    None => {
+                        let node = light_node(e.node, vpls, internal).unwrap_or_default();
+                        (node.pos, node.flux_normal, node.first)
+                    }
+                };
+                for (a, &x) in pos.iter().enumerate() {
+                    p.pos[a][l] = x;
+                }
+                for (lane, fc) in p.flux_normal.iter_mut().zip(&flux_normal) {
+                    for (la, &x) in lane.iter_mut().zip(fc) {
+                        la[l] = x;
                     }
                 }
-                p.dmin2[l] = clamps.node_sq(node);
+                p.dmin2[l] = clamps.sq(first);
             }
             self.packs.push(p);
         }

@@ -248,6 +248,9 @@ pub struct TimeSplit {
     pub direct: std::time::Duration,
     /// The compensation's gather rays and all the shading where they land.
     pub gather: std::time::Duration,
+    /// Of `light_sets` and `gather`, the fully visible sums (the cells'
+    /// cuts, summed or importance-sampled) at every shading point.
+    pub full_sum: std::time::Duration,
 }
 
 impl TimeSplit {
@@ -256,6 +259,7 @@ impl TimeSplit {
         self.light_sets += o.light_sets;
         self.direct += o.direct;
         self.gather += o.gather;
+        self.full_sum += o.full_sum;
     }
 }
 
@@ -426,7 +430,11 @@ impl<'a> Renderer<'a> {
 
     /// Renders one frame. `frame` keys the random numbers, so frame `f` of
     /// a walkthrough is the same whether rendered alone or in sequence.
-    /// `progress` hears of the frame as a phase whose units are rows.
+    /// `progress` hears of the frame as a phase whose units are tiles.
+    ///
+    /// The frame is shaded in tiles of [`TILE`] x [`TILE`] pixels, so that
+    /// the cells, sampling tables and occluders a thread's pixels share
+    /// stay in its caches; a pixel's value does not depend on the order.
     pub fn render(
         &self,
         camera: &Camera,
@@ -436,57 +444,43 @@ impl<'a> Renderer<'a> {
     ) -> Frame {
         let w = camera.width();
         let h = camera.height();
-        progress.phase(&format!("frame {frame}"), u64::from(h));
-        let rows: Vec<(Vec<[f32; 3]>, Vec<bool>, Counters)> = (0..h)
+        let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        progress.phase(&format!("frame {frame}"), u64::from(tw) * u64::from(th));
+        let tiles: Vec<(Vec<[f32; 3]>, Vec<bool>, Counters)> = (0..tw * th)
             .into_par_iter()
             // The gatherers' state (occluder memo, tables) only makes them
             // faster, never changes a result, so it may be per thread.
-            .map_init(gather::GatherState::new, |st, y| {
+            .map_init(gather::GatherState::new, |st, t| {
+                let (x0, y0) = ((t % tw) * TILE, (t / tw) * TILE);
+                let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
+                let n = ((x1 - x0) * (y1 - y0)) as usize;
                 let mut c = Counters::default();
-                let mut row = Vec::with_capacity(w as usize);
-                let mut lit = Vec::with_capacity(w as usize);
-                for x in 0..w {
-                    let pixel = u64::from(y) * u64::from(w) + u64::from(x);
-                    // Camera jitter and shading draw from separate streams,
-                    // so that settings which draw more or fewer shading
-                    // numbers still see the same pixel positions.
-                    let mut cam_rng = Rng::new(opts.seed, frame, pixel);
-                    let mut rng = Rng::new(opts.seed, frame | SHADING_STREAM, pixel);
-                    let mut sum = [0.0f64; 3];
-                    let mut emitter = false;
-                    for k in 0..opts.spp {
-                        let q = (opts.sampler == Sampler::Sobol).then(|| {
-                            OwenSobol::screen(opts.seed, frame | SHADING_STREAM, x, y, opts.spp, k)
-                        });
-                        let (u, v) = shade::draw2(q.as_ref(), shade::PAIR_CAMERA, &mut cam_rng);
-                        let (o, d) = camera.ray(x, y, u, v);
-                        c.primary_rays += 1;
-                        let s = self.radiance(o, d, opts, &mut rng, q.as_ref(), &mut c, st);
-                        emitter |= s.emitter;
-                        if s.l.iter().all(|v| v.is_finite()) {
-                            for (acc, v) in sum.iter_mut().zip(s.l) {
-                                *acc += f64::from(v.max(0.0));
-                            }
-                        } else {
-                            c.nonfinite_samples += 1;
-                        }
+                let mut pixels = Vec::with_capacity(n);
+                let mut lit = Vec::with_capacity(n);
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        let (l, emitter) = self.pixel(camera, opts, frame, x, y, &mut c, st);
+                        pixels.push(l);
+                        lit.push(emitter);
                     }
-                    let inv = 1.0 / f64::from(opts.spp.max(1));
-                    row.push(sum.map(|s| (s * inv) as f32));
-                    lit.push(emitter);
                 }
                 progress.tick(1);
-                (row, lit, c)
+                (pixels, lit, c)
             })
             .collect();
         progress.done();
         let mut image = Image::new(w, h);
-        let mut emitter_pixels = Vec::with_capacity(image.pixels.len());
+        let mut emitter_pixels = vec![false; image.pixels.len()];
         let mut counters = Counters::default();
-        image.pixels.clear();
-        for (row, lit, c) in rows {
-            image.pixels.extend_from_slice(&row);
-            emitter_pixels.extend_from_slice(&lit);
+        for (t, (pixels, lit, c)) in (0..).zip(tiles) {
+            let (x0, y0) = ((t % tw) * TILE, (t / tw) * TILE);
+            let tile_w = ((x0 + TILE).min(w) - x0) as usize;
+            for (k, (l, e)) in pixels.into_iter().zip(lit).enumerate() {
+                let (x, y) = (x0 as usize + k % tile_w, y0 as usize + k / tile_w);
+                let i = y * w as usize + x;
+                image.pixels[i] = l;
+                emitter_pixels[i] = e;
+            }
             counters.add(&c);
         }
         Frame {
@@ -495,7 +489,55 @@ impl<'a> Renderer<'a> {
             counters,
         }
     }
+
+    /// Pixel `(x, y)` of frame `frame`: its mean radiance over its camera
+    /// samples, and whether one of them saw the front of an emitter.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the frame's inputs, the pixel and the gatherer's state"
+    )]
+    fn pixel(
+        &self,
+        camera: &Camera,
+        opts: &RenderOptions,
+        frame: u64,
+        x: u32,
+        y: u32,
+        c: &mut Counters,
+        st: &mut gather::GatherState,
+    ) -> ([f32; 3], bool) {
+        let w = camera.width();
+        let pixel = u64::from(y) * u64::from(w) + u64::from(x);
+        // Camera jitter and shading draw from separate streams, so that
+        // settings which draw more or fewer shading numbers still see the
+        // same pixel positions.
+        let mut cam_rng = Rng::new(opts.seed, frame, pixel);
+        let mut rng = Rng::new(opts.seed, frame | SHADING_STREAM, pixel);
+        let mut sum = [0.0f64; 3];
+        let mut emitter = false;
+        for k in 0..opts.spp {
+            let q = (opts.sampler == Sampler::Sobol)
+                .then(|| OwenSobol::screen(opts.seed, frame | SHADING_STREAM, x, y, opts.spp, k));
+            let (u, v) = shade::draw2(q.as_ref(), shade::PAIR_CAMERA, &mut cam_rng);
+            let (o, d) = camera.ray(x, y, u, v);
+            c.primary_rays += 1;
+            let s = self.radiance(o, d, opts, &mut rng, q.as_ref(), c, st);
+            emitter |= s.emitter;
+            if s.l.iter().all(|v| v.is_finite()) {
+                for (acc, v) in sum.iter_mut().zip(s.l) {
+                    *acc += f64::from(v.max(0.0));
+                }
+            } else {
+                c.nonfinite_samples += 1;
+            }
+        }
+        let inv = 1.0 / f64::from(opts.spp.max(1));
+        (sum.map(|s| (s * inv) as f32), emitter)
+    }
 }
+
+/// Side of the square tiles a frame is shaded in, in pixels.
+pub const TILE: u32 = 16;
 
 /// A rendered frame.
 pub struct Frame {
