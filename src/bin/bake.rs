@@ -538,12 +538,14 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
         g("light_paths"),
         if s.contains_key("budget_wanted_paths") {
             format!(
-                " (chosen: a lit point sees {:.2} VPLs per path; {} paths would give it {}, the budget of {:.0e} cell-VPL pairs allows {})",
+                " (chosen: a lit point sees {:.2} VPLs per path, about {:.0} with these; the rule aims at {} within {:.0e} cell-VPL pairs ({} paths would give it), and at least {} within {:.0e})",
                 g("budget_visible_per_path"),
-                g("budget_wanted_paths"),
+                g("budget_visible_per_path") * g("light_paths"),
                 lls_bake::budget::VISIBLE_TARGET,
                 lls_bake::budget::PAIR_BUDGET,
-                g("light_paths")
+                g("budget_wanted_paths"),
+                lls_bake::budget::VISIBLE_FLOOR,
+                lls_bake::budget::FLOOR_PAIR_BUDGET,
             )
         } else {
             String::new()

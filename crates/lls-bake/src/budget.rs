@@ -18,12 +18,20 @@
 //! light path, and the budget is the target over that.
 //!
 //! One bound keeps the bake's time in hand: the light-set phase still
-//! visits every (cell, VPL) pair (most cheaply, but not for free), so the
-//! budget is held to [`PAIR_BUDGET`] pairs, `cells x VPLs`; a scene of many
-//! rooms reaches it first (the office floor: about 3400 light paths at the
-//! default 8192 cells, where the target alone would ask for 15000). Then
-//! within [`MIN_PATHS`]..[`MAX_PATHS`]. It depends only on the scene, the
-//! cell count and the seed, like every other decision of the bake.
+//! visits every (cell, VPL) pair (most cheaply, but not for free: on the
+//! office floor the bake takes 56 / 94 / 174 s at 1x / 2x / 4x the light
+//! paths, with 98 % of the pairs invisible), so the budget is held to
+//! [`PAIR_BUDGET`] pairs, `cells x VPLs`. A scene of many rooms reaches it
+//! first, and there a point may see too few VPLs: the office floor's
+//! points see about 60 within that budget. Below [`VISIBLE_FLOOR`] VPLs
+//! seen, a VPL set's structure dominates the error and render widens the
+//! clamp, so that gather rays (slow) take over the near field; the budget
+//! then goes on up to the floor, within [`FLOOR_PAIR_BUDGET`] pairs.
+//! Measured on the office floor (4 spp, three render seeds, block rel_rmse
+//! and frame time at 128x96): 60 / 125 / 250 VPLs seen per point give
+//! 0.0497 / 0.0427 / 0.0405 in 0.79 / 0.57 / 0.45 s. Then within
+//! [`MIN_PATHS`]..[`MAX_PATHS`]. It depends only on the scene, the cell
+//! count and the seed, like every other decision of the bake.
 
 use crate::cells::{SidePoint, line_hits};
 use crate::{BakeParams, streams, vpl};
@@ -44,8 +52,16 @@ pub const PILOT_PATHS: u64 = 256;
 /// Surface points of the pilot.
 pub const PILOT_POINTS: usize = 512;
 
-/// Most (cell, VPL) pairs the rule lets the bake visit.
+/// Most (cell, VPL) pairs the rule lets the bake visit for the target.
 pub const PAIR_BUDGET: f64 = 1e8;
+
+/// VPLs a lit point should see at least, beyond [`PAIR_BUDGET`] if need
+/// be: render's clamp stops widening at this count
+/// (`lls_render::CLAMP_VISIBLE_TARGET`).
+pub const VISIBLE_FLOOR: f64 = 500.0;
+
+/// Most (cell, VPL) pairs the rule lets the bake visit for the floor.
+pub const FLOOR_PAIR_BUDGET: f64 = 4e8;
 
 /// Fewest light paths the rule chooses.
 pub const MIN_PATHS: u64 = 256;
@@ -104,14 +120,32 @@ pub fn light_paths(
         MAX_PATHS
     };
     let vpls_per_path = vpls.len() as f64 / PILOT_PATHS as f64;
-    let affordable = (PAIR_BUDGET / (f64::from(params.cells) * vpls_per_path.max(1.0))) as u64;
+    let light_paths = choose(per_path, vpls_per_path, params.cells);
     Budget {
-        light_paths: wanted.min(affordable).clamp(MIN_PATHS, MAX_PATHS),
+        light_paths,
         visible_per_path: per_path,
         lit_points: lit.len(),
         vpls_per_path,
         wanted,
     }
+}
+
+/// The rule of the module doc: light paths for points that see
+/// `per_path` VPLs per light path, with `vpls_per_path` VPLs per path, at
+/// `cells` cells.
+pub fn choose(per_path: f64, vpls_per_path: f64, cells: u32) -> u64 {
+    let paths_for = |seen: f64| {
+        if per_path > 0.0 {
+            (seen / per_path).ceil()
+        } else {
+            MAX_PATHS as f64
+        }
+    };
+    let pairs_per_path = f64::from(cells) * vpls_per_path.max(1.0);
+    let affordable = (PAIR_BUDGET / pairs_per_path).floor();
+    let floor = paths_for(VISIBLE_FLOOR).min((FLOOR_PAIR_BUDGET / pairs_per_path).floor());
+    let paths = paths_for(VISIBLE_TARGET).min(affordable.max(floor));
+    (paths as u64).clamp(MIN_PATHS, MAX_PATHS)
 }
 
 /// How many of `vpls` point `x` sees (facing and unoccluded), or `None`
@@ -155,14 +189,35 @@ mod tests {
         assert!(a.visible_per_path > 0.5, "{a:?}");
         let expect = (VISIBLE_TARGET / a.visible_per_path).ceil() as u64;
         assert_eq!(a.wanted, expect);
-        let afford = (PAIR_BUDGET / (f64::from(p.cells) * a.vpls_per_path)) as u64;
         assert_eq!(
             a.light_paths,
-            expect.min(afford).clamp(MIN_PATHS, MAX_PATHS)
+            choose(a.visible_per_path, a.vpls_per_path, p.cells)
         );
         // Fewer cells afford more paths.
         let few = BakeParams { cells: 64, ..p };
         let b = light_paths(&scene, &emitters, &tracer, c, r, &few);
         assert!(b.light_paths >= a.light_paths);
+    }
+
+    #[test]
+    fn the_rule_aims_at_the_target_within_the_pairs_and_at_the_floor_beyond() {
+        // A single room: the target binds (4000 seen at 1.2 per path)...
+        assert_eq!(choose(1.2, 3.0, 8192), 3334);
+        // ...unless the pairs do first: 1e8 / (8192 * 4) = 3051.
+        assert_eq!(choose(1.2, 4.0, 8192), 3051);
+        // Many rooms: the target (4000 / 0.03 paths) is out of reach; the
+        // pair budget alone allows 1e8 / (8192 * 6) = 2034 paths, whose 61
+        // VPLs seen are below the floor, which 4e8 pairs cap at 8138.
+        assert_eq!(choose(0.03, 6.0, 8192), 8138);
+        // A floor within reach is met exactly: 500 / 0.1 paths.
+        assert_eq!(choose(0.1, 6.0, 8192), 5000);
+        // Where the pair budget already gives more than the floor, the
+        // floor changes nothing: 1e8 / (8192 * 8) = 1525 paths see 986.
+        assert_eq!(choose(0.6465, 8.0, 8192), 1525);
+        // Nothing seen: the most paths the pairs allow (not MAX_PATHS).
+        assert_eq!(choose(0.0, 6.0, 8192), 8138);
+        // Bounds.
+        assert_eq!(choose(100.0, 1.0, 64), MIN_PATHS);
+        assert_eq!(choose(1e-9, 1.0, 1), MAX_PATHS);
     }
 }
