@@ -56,8 +56,8 @@ pub(crate) struct GatherState {
 /// Seeds of a cell lookup kept by [`GatherState`].
 const RECENT_SSPS: usize = 4;
 
-/// Inclusion probabilities of one cell's cut nodes for a number of draws,
-/// and their running sums.
+/// Inclusion probabilities of one cell's cut nodes (or partly visible
+/// VPLs) for a number of draws, and their block sums.
 #[derive(Default)]
 struct Table {
     key: Option<(usize, u32)>,
