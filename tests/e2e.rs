@@ -281,6 +281,40 @@ fn walkthrough_shards_equal_the_full_run() {
 }
 
 #[test]
+fn frames_are_byte_identical_at_any_thread_count() {
+    // An odd size, so that the tiles on the right and bottom edges are
+    // cut; two samples per pixel, compensation, emitter samples: every
+    // per-thread table and seed the gatherers keep is exercised.
+    let d = scratch("frame-threads");
+    let cache = bake_cornell(&d, "c.llsc", &[]);
+    let cam = path("scenes/cornell-box/camera.json");
+    let mut frames = Vec::new();
+    for j in ["1", "2", "3"] {
+        let out = d.join(format!("j{j}.exr"));
+        ok(&render(&[
+            s(&cache),
+            "--camera",
+            &cam,
+            "--width",
+            "37",
+            "--height",
+            "21",
+            "--spp",
+            "2",
+            "-j",
+            j,
+            "-o",
+            s(&out),
+        ]));
+        let img = read_image(&out);
+        assert!(img.pixels.iter().any(|p| p[0] > 0.0), "a black frame");
+        frames.push(std::fs::read(&out).unwrap());
+    }
+    assert!(frames[0] == frames[1], "-j 1 and -j 2 give different bytes");
+    assert!(frames[0] == frames[2], "-j 1 and -j 3 give different bytes");
+}
+
+#[test]
 fn bad_input_gives_one_clean_error_line() {
     let d = scratch("bad-input");
     let cache = bake_cornell(&d, "c.llsc", &["--cells", "256"]);

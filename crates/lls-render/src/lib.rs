@@ -451,18 +451,13 @@ impl<'a> Renderer<'a> {
             // The gatherers' state (occluder memo, tables) only makes them
             // faster, never changes a result, so it may be per thread.
             .map_init(gather::GatherState::new, |st, t| {
-                let (x0, y0) = ((t % tw) * TILE, (t / tw) * TILE);
-                let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
-                let n = ((x1 - x0) * (y1 - y0)) as usize;
                 let mut c = Counters::default();
-                let mut pixels = Vec::with_capacity(n);
-                let mut lit = Vec::with_capacity(n);
-                for y in y0..y1 {
-                    for x in x0..x1 {
-                        let (l, emitter) = self.pixel(camera, opts, frame, x, y, &mut c, st);
-                        pixels.push(l);
-                        lit.push(emitter);
-                    }
+                let mut pixels = Vec::with_capacity((TILE * TILE) as usize);
+                let mut lit = Vec::with_capacity((TILE * TILE) as usize);
+                for (x, y) in tile_pixels(t, w, h) {
+                    let (l, emitter) = self.pixel(camera, opts, frame, x, y, &mut c, st);
+                    pixels.push(l);
+                    lit.push(emitter);
                 }
                 progress.tick(1);
                 (pixels, lit, c)
@@ -473,11 +468,8 @@ impl<'a> Renderer<'a> {
         let mut emitter_pixels = vec![false; image.pixels.len()];
         let mut counters = Counters::default();
         for (t, (pixels, lit, c)) in (0..).zip(tiles) {
-            let (x0, y0) = ((t % tw) * TILE, (t / tw) * TILE);
-            let tile_w = ((x0 + TILE).min(w) - x0) as usize;
-            for (k, (l, e)) in pixels.into_iter().zip(lit).enumerate() {
-                let (x, y) = (x0 as usize + k % tile_w, y0 as usize + k / tile_w);
-                let i = y * w as usize + x;
+            for ((x, y), (l, e)) in tile_pixels(t, w, h).zip(pixels.into_iter().zip(lit)) {
+                let i = y as usize * w as usize + x as usize;
                 image.pixels[i] = l;
                 emitter_pixels[i] = e;
             }
@@ -539,6 +531,16 @@ impl<'a> Renderer<'a> {
 /// Side of the square tiles a frame is shaded in, in pixels.
 pub const TILE: u32 = 16;
 
+/// The pixels of tile `t` of a `w` x `h` frame, row by row: tiles of
+/// [`TILE`] x [`TILE`] numbered row by row, those on the right and bottom
+/// edges cut to the frame. Shading and assembly both walk it.
+fn tile_pixels(t: u32, w: u32, h: u32) -> impl Iterator<Item = (u32, u32)> {
+    let tw = w.div_ceil(TILE).max(1);
+    let (x0, y0) = ((t % tw) * TILE, (t / tw) * TILE);
+    let (x1, y1) = ((x0 + TILE).min(w), (y0 + TILE).min(h));
+    (y0..y1).flat_map(move |y| (x0..x1).map(move |x| (x, y)))
+}
+
 /// A rendered frame.
 pub struct Frame {
     /// The image (linear RGB radiance).
@@ -554,6 +556,25 @@ pub struct Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tiles_cover_every_pixel_once() {
+        for (w, h) in [(1, 1), (16, 16), (17, 3), (37, 21), (640, 480), (5, 40)] {
+            let tiles = w.div_ceil(TILE) * h.div_ceil(TILE);
+            let mut seen = vec![0u32; (w * h) as usize];
+            for t in 0..tiles {
+                let px: Vec<(u32, u32)> = tile_pixels(t, w, h).collect();
+                assert!(!px.is_empty() && px.len() <= (TILE * TILE) as usize);
+                // Row by row within the tile.
+                assert!(px.windows(2).all(|p| (p[0].1, p[0].0) < (p[1].1, p[1].0)));
+                for (x, y) in px {
+                    assert!(x < w && y < h, "{w}x{h} tile {t}: ({x}, {y})");
+                    seen[(y * w + x) as usize] += 1;
+                }
+            }
+            assert!(seen.iter().all(|&n| n == 1), "{w}x{h}");
+        }
+    }
 
     #[test]
     fn clamp_factor_widens_only_where_points_see_few_vpls() {
