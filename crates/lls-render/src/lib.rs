@@ -559,7 +559,14 @@ mod tests {
 
     #[test]
     fn the_tiles_cover_every_pixel_once() {
-        for (w, h) in [(1, 1), (16, 16), (17, 3), (37, 21), (640, 480), (5, 40)] {
+        for (w, h) in [
+            (1u32, 1u32),
+            (16, 16),
+            (17, 3),
+            (37, 21),
+            (640, 480),
+            (5, 40),
+        ] {
             let tiles = w.div_ceil(TILE) * h.div_ceil(TILE);
             let mut seen = vec![0u32; (w * h) as usize];
             for t in 0..tiles {
