@@ -144,6 +144,91 @@ impl CutSoa {
     }
 }
 
+/// Every VPL's position and normal in packs of four lanes, for the
+/// facing test and geometry term of every VPL at once (all-vpls mode, and
+/// points without a cell): the same IEEE operations as
+/// [`lls_core::light::Coupling::geometry`] in each lane, so the terms are
+/// its bit for bit.
+#[derive(Debug, Default)]
+pub(crate) struct VplPacks {
+    pos: Vec<[Vec4; 3]>,
+    normal: Vec<[Vec4; 3]>,
+}
+
+impl VplPacks {
+    /// The packs of `vpls` (lanes past the last VPL face nothing).
+    pub(crate) fn new(vpls: &[Vpl]) -> VplPacks {
+        let mut out = VplPacks::default();
+        for quad in vpls.chunks(4) {
+            let mut pos = [Vec4::ZERO; 3];
+            let mut normal = [Vec4::ZERO; 3];
+            for (l, v) in quad.iter().enumerate() {
+                for a in 0..3 {
+                    pos[a][l] = v.pos[a];
+                    normal[a][l] = v.normal[a];
+                }
+            }
+            out.pos.push(pos);
+            out.normal.push(normal);
+        }
+        out
+    }
+
+    /// Calls `f(i, g)` for every VPL `i >= first` that faces receiver `(x,
+    /// n)` with a positive clamped denominator, in index order, `g` its
+    /// clamped geometry term `cos_x cos_v / (d2 max(d2, dmin2))` (VPLs
+    /// `0..clamps.lights` with the lights' clamp, the rest the
+    /// reflectors').
+    pub(crate) fn each_facing(
+        &self,
+        x: Vec3,
+        n: Vec3,
+        clamps: &Clamps,
+        first: usize,
+        mut f: impl FnMut(usize, f32),
+    ) {
+        let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
+        let (nx, ny, nz) = (Vec4::splat(n.x), Vec4::splat(n.y), Vec4::splat(n.z));
+        let light2 = clamps.light * clamps.light;
+        let reflect2 = clamps.reflect * clamps.reflect;
+        for (k, (p, nv)) in self
+            .pos
+            .iter()
+            .zip(&self.normal)
+            .enumerate()
+            .skip(first / 4)
+        {
+            let i0 = 4 * k;
+            let wx = p[0] - xx;
+            let wy = p[1] - xy;
+            let wz = p[2] - xz;
+            let cos_x = nx * wx + ny * wy + nz * wz;
+            let cos_v = -(nv[0] * wx + nv[1] * wy + nv[2] * wz);
+            let d2 = wx * wx + wy * wy + wz * wz;
+            let ok = cos_x.cmpgt(Vec4::ZERO) & cos_v.cmpgt(Vec4::ZERO);
+            if !ok.any() {
+                continue;
+            }
+            let mask = ok.bitmask();
+            for l in 0..4 {
+                let i = i0 + l;
+                if mask & (1 << l) == 0 || i < first {
+                    continue;
+                }
+                let dmin2 = if (i as u32) < clamps.lights {
+                    light2
+                } else {
+                    reflect2
+                };
+                let den = d2[l] * d2[l].max(dmin2);
+                if den > 0.0 {
+                    f(i, cos_x[l] * cos_v[l] / den);
+                }
+            }
+        }
+    }
+}
+
 fn key(cell: usize, clamps: &Clamps) -> (usize, u32, u32, u32) {
     (
         cell,
@@ -245,6 +330,48 @@ mod tests {
                         (got[c] - want[c]).abs() <= 1e-5 * want[0].max(want[1]),
                         "clamps {clamps:?}: {got:?} vs {want:?}"
                     );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_vpl_packs_give_the_coupling_geometry_bit_for_bit() {
+        let (vpls, _, _) = setup();
+        let clamps = Clamps {
+            reflect: 0.3,
+            light: 0.05,
+            lights: 9,
+        };
+        let packs = VplPacks::new(&vpls);
+        for (x, n) in [
+            (Vec3::ZERO, Vec3::Y),
+            (
+                Vec3::new(0.3, 0.2, -0.1),
+                Vec3::new(0.2, 1.0, 0.1).normalize(),
+            ),
+            (Vec3::new(-1.0, 1.0, 0.5), -Vec3::Y),
+        ] {
+            for first in [0, 3, 9, 36, 37] {
+                let mut got = Vec::new();
+                packs.each_facing(x, n, &clamps, first, |i, g| got.push((i, g.to_bits())));
+                let want: Vec<(usize, u32)> = vpls
+                    .iter()
+                    .enumerate()
+                    .skip(first)
+                    .filter_map(|(i, v)| {
+                        let c = lls_core::light::Coupling::new(
+                            x,
+                            n,
+                            Vec3::from(v.pos),
+                            Vec3::from(v.normal),
+                        );
+                        c.geometry(clamps.sq(i as u32)).map(|g| (i, g.to_bits()))
+                    })
+                    .collect();
+                assert_eq!(got, want, "x {x} first {first}");
+                if first == 0 {
+                    assert!(!want.is_empty());
                 }
             }
         }

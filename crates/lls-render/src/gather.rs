@@ -255,16 +255,27 @@ impl Renderer<'_> {
         } else {
             0
         };
-        for (i, v) in self.vpls.iter().enumerate().skip(first) {
-            c.vpl_evaluations += 1;
-            if let Some(contrib) = vpl_contribution(v, s, clamps.sq(i as u32)) {
-                st.cands.push(Candidate {
+        c.vpl_evaluations += self.vpls.len().saturating_sub(first) as u64;
+        // The geometry terms four VPLs at a time (bit for bit
+        // `vpl_contribution`'s), the contributions of the facing ones.
+        let cands = &mut st.cands;
+        self.vpl_packs
+            .each_facing(s.point.p, s.n, clamps, first, |i, g| {
+                if !g.is_finite() {
+                    return;
+                }
+                let v = &self.vpls[i];
+                let k = g * INV_PI2;
+                cands.push(Candidate {
                     vpl: i as u32,
-                    contribution: contrib,
+                    contribution: [
+                        s.kd[0] * v.flux[0] * k,
+                        s.kd[1] * v.flux[1] * k,
+                        s.kd[2] * v.flux[2] * k,
+                    ],
                     visible: 0.0,
                 });
-            }
-        }
+            });
         self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
         to_f32(acc)
     }

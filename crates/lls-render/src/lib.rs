@@ -313,6 +313,8 @@ pub struct Renderer<'a> {
     /// Per cell, the factor [`clamp_factor`] gives its reflectors' clamp
     /// (from the VPLs the cell sees); then the fallback points'.
     pub(crate) clamp_factors: Vec<f32>,
+    /// The VPLs in packs of four, for the points that test every VPL.
+    pub(crate) vpl_packs: cutsum::VplPacks,
 }
 
 /// Expected number of VPLs seen from a point of the cell, from what the
@@ -401,6 +403,7 @@ impl<'a> Renderer<'a> {
             frame: baked.frame,
             lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,
             clamp_factors,
+            vpl_packs: cutsum::VplPacks::new(baked.vpls),
         })
     }
 
