@@ -323,6 +323,7 @@ pub struct Renderer<'a> {
 fn visible_vpls(
     c: &CellInfo,
     cuts: &[CutEntry],
+    vpls: &[Vpl],
     nodes: &[LightNode],
     partials: &[PartialEntry],
 ) -> f64 {
@@ -331,7 +332,7 @@ fn visible_vpls(
         .get(range(c.cut_first, c.n_cut))
         .unwrap_or(&[])
         .iter()
-        .filter_map(|e| nodes.get(e.node as usize))
+        .filter_map(|e| lls_core::light::light_node(e.node, vpls, nodes))
         .map(|n| f64::from(n.count))
         .sum();
     let partly: f64 = partials
@@ -380,7 +381,15 @@ impl<'a> Renderer<'a> {
         let visible: Vec<f64> = baked
             .cells
             .iter()
-            .map(|c| visible_vpls(c, baked.cell_cuts, baked.light_nodes, baked.cell_partials))
+            .map(|c| {
+                visible_vpls(
+                    c,
+                    baked.cell_cuts,
+                    baked.vpls,
+                    baked.light_nodes,
+                    baked.cell_partials,
+                )
+            })
             .collect();
         let mut clamp_factors: Vec<f32> = visible.iter().map(|&v| clamp_factor(v)).collect();
         // Fallback points: the cells' mean.
@@ -559,6 +568,46 @@ pub struct Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cell_sees_the_vpls_of_its_cut_nodes_and_its_partly_visible_fractions() {
+        // Ten VPLs; internal node 10 + 2 covers VPLs 4..8.
+        let vpls = vec![Vpl::default(); 10];
+        let mut internal = vec![LightNode::default(); 9];
+        internal[2] = LightNode {
+            first: 4,
+            count: 4,
+            ..LightNode::default()
+        };
+        // The cut: leaf 9 and internal node 12 (the indices a bake stores).
+        let cuts = [
+            CutEntry { node: 9, cdf: 0.5 },
+            CutEntry { node: 12, cdf: 1.0 },
+        ];
+        let partials = [
+            PartialEntry {
+                vpl: 0,
+                visible: 0.25,
+                geometry: 0.0,
+                cdf: 0.5,
+            },
+            PartialEntry {
+                vpl: 1,
+                visible: 0.5,
+                geometry: 0.0,
+                cdf: 1.0,
+            },
+        ];
+        let cell = CellInfo {
+            cut_first: 0,
+            n_cut: 2,
+            partial_first: 0,
+            n_partial: 2,
+            ..CellInfo::default()
+        };
+        let v = visible_vpls(&cell, &cuts, &vpls, &internal, &partials);
+        assert_eq!(v, 1.0 + 4.0 + 0.25 + 0.5);
+    }
 
     #[test]
     fn the_tiles_cover_every_pixel_once() {
