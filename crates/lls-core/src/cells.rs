@@ -253,10 +253,8 @@ impl<'a> KdTree<'a> {
             if (far as usize) < n && sp < stack.len() {
                 let mut far_off = off;
                 far_off[axis] = far_off[axis].max(diff.abs());
-                if far_off.length_squared() <= bound2 {
-                    stack[sp] = (far, far_off);
-                    sp += 1;
-                }
+                stack[sp] = (far, far_off);
+                sp += 1;
             }
             if (near as usize) < n && sp < stack.len() {
                 stack[sp] = (near, off);

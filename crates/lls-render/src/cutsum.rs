@@ -60,18 +60,8 @@ impl CutSoa {
         for quad in cut.chunks(4) {
             let mut p = Pack::default();
             for (l, e) in quad.iter().enumerate() {
-                // A leaf straight from its VPL (what `leaf_node` would give,
-                // without the fields the sum does not read).
-                let (pos, flux_normal, first) = match vpls.get(e.node as usize) {
-                    Some(v) => {
-                        let n = Vec3::from(v.normal);
-                        (v.pos, v.flux.map(|f| (n * f).to_array()), e.node)
-                    }
-                    None => {
-                        let node = light_node(e.node, vpls, internal).unwrap_or_default();
-                        (node.pos, node.flux_normal, node.first)
-                    }
-                };
+                let node = light_node(e.node, vpls, internal).unwrap_or_default();
+                let (pos, flux_normal, first) = (node.pos, node.flux_normal, node.first);
                 for (a, &x) in pos.iter().enumerate() {
                     p.pos[a][l] = x;
                 }
@@ -111,7 +101,7 @@ impl CutSoa {
                 let cos_x = nx * wx + ny * wy + nz * wz;
                 let den = d2 * d2.max(p.dmin2);
                 // Facing needs cos_x > 0 and cos_v > 0 (NaN: no), and a
-                // positive denominator; cos_x * inv is then positive.
+                // positive denominator.
                 let ok = cos_x.cmpgt(Vec4::ZERO) & den.cmpgt(Vec4::ZERO);
                 let a = Vec4::select(ok, cos_x / den, Vec4::ZERO);
                 for (c, lane) in lanes.iter_mut().enumerate() {
@@ -189,8 +179,6 @@ impl VplPacks {
     ) {
         let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
         let (nx, ny, nz) = (Vec4::splat(n.x), Vec4::splat(n.y), Vec4::splat(n.z));
-        let light2 = clamps.light * clamps.light;
-        let reflect2 = clamps.reflect * clamps.reflect;
         for (k, (p, nv)) in self
             .pos
             .iter()
@@ -215,12 +203,7 @@ impl VplPacks {
                 if mask & (1 << l) == 0 || i < first {
                     continue;
                 }
-                let dmin2 = if (i as u32) < clamps.lights {
-                    light2
-                } else {
-                    reflect2
-                };
-                let den = d2[l] * d2[l].max(dmin2);
+                let den = d2[l] * d2[l].max(clamps.sq(i as u32));
                 if den > 0.0 {
                     f(i, cos_x[l] * cos_v[l] / den);
                 }

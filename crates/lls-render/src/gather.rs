@@ -5,7 +5,7 @@
 
 use crate::budget::{inclusion_probabilities, running_sums, systematic, systematic_in};
 use crate::cutsum::CutSoa;
-use crate::shade::{INV_PI2, Shading, add, to_f32, vpl_contribution};
+use crate::shade::{INV_PI2, Shading, add, contribution_of, to_f32, vpl_contribution};
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
@@ -261,20 +261,13 @@ impl Renderer<'_> {
         let cands = &mut st.cands;
         self.vpl_packs
             .each_facing(s.point.p, s.n, clamps, first, |i, g| {
-                if !g.is_finite() {
-                    return;
+                if let Some(contribution) = contribution_of(&self.vpls[i], s, g) {
+                    cands.push(Candidate {
+                        vpl: i as u32,
+                        contribution,
+                        visible: 0.0,
+                    });
                 }
-                let v = &self.vpls[i];
-                let k = g * INV_PI2;
-                cands.push(Candidate {
-                    vpl: i as u32,
-                    contribution: [
-                        s.kd[0] * v.flux[0] * k,
-                        s.kd[1] * v.flux[1] * k,
-                        s.kd[2] * v.flux[2] * k,
-                    ],
-                    visible: 0.0,
-                });
             });
         self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
         to_f32(acc)

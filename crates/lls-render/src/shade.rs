@@ -120,6 +120,13 @@ pub(crate) struct Shading {
 pub(crate) fn vpl_contribution(v: &Vpl, s: &Shading, dmin2: f32) -> Option<[f32; 3]> {
     let g =
         Coupling::new(s.point.p, s.n, Vec3::from(v.pos), Vec3::from(v.normal)).geometry(dmin2)?;
+    contribution_of(v, s, g)
+}
+
+/// [`vpl_contribution`] from VPL `v`'s clamped geometry term `g` at `s`
+/// (`None` where `g` is not finite).
+#[inline]
+pub(crate) fn contribution_of(v: &Vpl, s: &Shading, g: f32) -> Option<[f32; 3]> {
     if !g.is_finite() {
         return None;
     }
