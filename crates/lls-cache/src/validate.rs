@@ -241,7 +241,14 @@ impl Validator<'_> {
                 Sec::Vpls,
                 c.vpls.len(),
             )?;
-            v.finite(Sec::CellPartials, i, [e.visible, e.geometry, e.cdf])?;
+            let g = e.geometry();
+            if !(g.is_finite() && g >= 0.0) {
+                return Err(v.bad(
+                    Sec::CellPartials,
+                    i,
+                    format!("geometry {g} is not finite and non-negative"),
+                ));
+            }
         }
         for (i, e) in c.cell_emitters.iter().enumerate() {
             v.index(

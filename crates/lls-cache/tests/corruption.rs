@@ -394,7 +394,7 @@ fn record_edits_hit_index_validation() {
     let ce = section("cell_partials");
     assert!(ce.count > 2);
     let mut b = good.clone();
-    wr_u32(&mut b, ce.offset as usize + 16, 99999);
+    wr_u32(&mut b, ce.offset as usize + 8, 99999);
     reseal_all(&mut b);
     let err = open(&b);
     assert!(
@@ -471,6 +471,30 @@ fn record_edits_hit_index_validation() {
             ..
         }
     ));
+
+    // A partly visible entry whose geometry term (bfloat16, bytes 6..8 of
+    // the 8-byte entry) is infinite, then negative.
+    let ce = section("cell_partials");
+    for (bits, what) in [(0x7f80u16, "inf"), (0xbf80u16, "-1")] {
+        let mut b = good.clone();
+        let at = ce.offset as usize + 8 + 6;
+        b[at..at + 2].copy_from_slice(&bits.to_le_bytes());
+        reseal_all(&mut b);
+        let err = open(&b);
+        assert!(
+            matches!(
+                err,
+                CacheError::BadRecord {
+                    section: "cell_partials",
+                    index: 1,
+                    ..
+                }
+            ) && err
+                .to_string()
+                .contains(&format!("geometry {what} is not finite")),
+            "{err}"
+        );
+    }
 
     // A cell whose range overflows u32 arithmetic.
     let cells = section("cells");

@@ -13,7 +13,7 @@
 //! singularity clamp bounds `G` by replacing one `d^2` with
 //! `max(d^2, d_min^2)`; `d_min = 0` switches it off.
 
-use crate::records::{LightNode, Vpl};
+use crate::records::{LightNode, PartialEntry, Vpl};
 use crate::scene::luminance;
 use glam::Vec3;
 
@@ -23,6 +23,35 @@ use glam::Vec3;
 /// dilation), so no candidate is treated as certain. The value had the
 /// lowest error of 0–0.25 on the office and Cornell box (BENCHMARKS.md).
 pub const VISIBILITY_SPREAD: f32 = 0.05;
+
+/// Share of the uniform component in each cell's importance distributions
+/// (of its cut's nodes, its emitters and its partly visible VPLs): every
+/// entry's weight is raised by this share of their mean, so that none has
+/// probability zero where the bake's samples under-estimate it.
+pub const UNIFORM_SHARE: f32 = 0.01;
+
+/// The importance weights of a cell's partly visible `entries` for its
+/// shadow-ray draws, into `out`: [`PartialEntry::weight`] plus
+/// [`UNIFORM_SHARE`] of their mean (all 1 where the mean is 0). An entry
+/// whose VPL is not in `vpls` weighs 0 (the cache's validation rules that
+/// out).
+pub fn partial_weights(entries: &[PartialEntry], vpls: &[Vpl], out: &mut Vec<f32>) {
+    out.clear();
+    out.extend(
+        entries
+            .iter()
+            .map(|e| vpls.get(e.vpl as usize).map_or(0.0, |v| e.weight(v.flux))),
+    );
+    let total: f64 = out.iter().map(|&w| f64::from(w)).sum();
+    let floor = if total > 0.0 {
+        (f64::from(UNIFORM_SHARE) * total / out.len() as f64) as f32
+    } else {
+        1.0
+    };
+    for w in out.iter_mut() {
+        *w += floor;
+    }
+}
 
 /// A receiver's two clamp distances `d_min` and where the VPLs on lights
 /// end (they come first in the VPL array): VPLs `0..lights` (direct light)

@@ -219,23 +219,77 @@ pub struct CutEntry {
     pub cdf: f32,
 }
 
-/// One partly visible VPL of a cell.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+/// One partly visible VPL of a cell, in 8 bytes: they are most of a large
+/// scene's cache (11 million entries on the office floor).
+///
+/// The visible fraction and the mean geometry term are stored quantised:
+/// both feed only the control variate (whose total, `partial_cv`, the bake
+/// sums from these same quantised values, so it stays exact) and the
+/// shadow-ray importance weights ([`PartialEntry::weight`]; any positive
+/// weights keep the estimate unbiased).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 #[repr(C)]
 pub struct PartialEntry {
     /// Index into the VPL array.
     pub vpl: u32,
     /// The fraction of the cell's facing sample points that see it (0 for
-    /// one added by dilation, 1 for one demoted by it).
-    pub visible: f32,
+    /// one added by dilation, 1 for one demoted by it), in units of
+    /// 1/65535 ([`PartialEntry::visible`]).
+    pub visible_q: u16,
     /// The mean over the cell's sample points of its clamped geometry term
-    /// (0 where it does not face a point).
-    pub geometry: f32,
-    /// The importance table of shadow-ray draws: the inclusive CDF over
-    /// `lum(flux) geometry sqrt(visible (1 - visible) + 0.05)` plus a
-    /// uniform share of 0.01 of their mean, exactly 1 at the cell's last
-    /// partly visible entry.
-    pub cdf: f32,
+    /// (0 where it does not face a point), as the upper 16 bits of an f32
+    /// rounded to nearest even (bfloat16: f32's range, 8 significant bits;
+    /// [`PartialEntry::geometry`]).
+    pub geometry_q: u16,
+}
+
+impl PartialEntry {
+    /// The entry of VPL `vpl` with visible fraction `visible` (clamped to
+    /// 0..=1) and mean geometry term `geometry` (finite, non-negative),
+    /// quantised.
+    pub fn new(vpl: u32, visible: f32, geometry: f32) -> PartialEntry {
+        PartialEntry {
+            vpl,
+            visible_q: (visible.clamp(0.0, 1.0) * 65535.0).round() as u16,
+            geometry_q: bf16_bits(geometry.max(0.0)),
+        }
+    }
+
+    /// The visible fraction.
+    #[inline]
+    pub fn visible(&self) -> f32 {
+        f32::from(self.visible_q) / 65535.0
+    }
+
+    /// The mean geometry term.
+    #[inline]
+    pub fn geometry(&self) -> f32 {
+        f32::from_bits(u32::from(self.geometry_q) << 16)
+    }
+
+    /// The weight of the VPL (with `flux`) in the cell's shadow-ray
+    /// importance table: `lum(flux) geometry sqrt(f (1 - f) + spread)`, `f`
+    /// the visible fraction (before the table's uniform share).
+    #[inline]
+    pub fn weight(&self, flux: [f32; 3]) -> f32 {
+        let f = self.visible();
+        crate::scene::luminance(flux)
+            * self.geometry()
+            * (f * (1.0 - f) + crate::light::VISIBILITY_SPREAD).sqrt()
+    }
+}
+
+/// The bfloat16 bits of `x` (finite): its upper 16 bits, rounded to nearest
+/// even; a value that would round past f32's largest finite one stays at it.
+pub fn bf16_bits(x: f32) -> u16 {
+    let b = x.to_bits();
+    let rounded = (b + 0x7fff + ((b >> 16) & 1)) >> 16;
+    // Rounding up into the exponent of infinity: keep the largest finite.
+    if rounded & 0x7f80 == 0x7f80 && b & 0x7f80_0000 != 0x7f80_0000 {
+        (rounded - 1) as u16
+    } else {
+        rounded as u16
+    }
 }
 
 /// Child reference of a [`BvhNode`] slot that holds nothing (its box is
@@ -290,8 +344,50 @@ const _: () = {
     assert!(size_of::<CellInfo>() == 56);
     assert!(size_of::<CellEmitter>() == 12);
     assert!(size_of::<CutEntry>() == 8);
-    assert!(size_of::<PartialEntry>() == 16);
+    assert!(size_of::<PartialEntry>() == 8);
     assert!(size_of::<BvhNode>() == 256);
     assert!(size_of::<TriPack>() == 160);
     assert!(align_of::<BvhNode>() == 64 && align_of::<TriPack>() == 32);
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bfloat16_rounds_to_nearest_even_and_keeps_f32_range() {
+        for x in [0.0f32, 1.0, 0.5, 3.0, 1e-30, 1e30, 1.2e-38, f32::MAX] {
+            let q = f32::from_bits(u32::from(bf16_bits(x)) << 16);
+            assert!(q.is_finite(), "{x} -> {q}");
+            assert!((q - x).abs() <= x * 2f32.powi(-8), "{x} -> {q}");
+        }
+        // Ties go to even: 1 + 2^-8 is halfway between 1 and 1 + 2^-7.
+        assert_eq!(bf16_bits(1.0 + 2f32.powi(-8)), bf16_bits(1.0));
+        assert_eq!(
+            bf16_bits(1.0 + 3.0 * 2f32.powi(-8)),
+            bf16_bits(1.0 + 2f32.powi(-6))
+        );
+        // Exact values survive.
+        assert_eq!(bf16_bits(1.5), (1.5f32.to_bits() >> 16) as u16);
+    }
+
+    #[test]
+    fn a_partial_entry_round_trips_within_its_quantisation() {
+        for (v, g) in [
+            (0.0, 0.0),
+            (1.0, 1.0),
+            (0.3, 1e-12),
+            (0.999, 7e9),
+            (0.5, 0.25),
+        ] {
+            let e = PartialEntry::new(9, v, g);
+            assert_eq!(e.vpl, 9);
+            assert!((e.visible() - v).abs() <= 0.5 / 65535.0 + 1e-7, "{v}");
+            assert!((e.geometry() - g).abs() <= g * 2f32.powi(-8), "{g}");
+        }
+        assert_eq!(PartialEntry::new(0, 1.0, 0.0).visible(), 1.0);
+        assert_eq!(PartialEntry::new(0, 2.0, -1.0).visible(), 1.0);
+        assert_eq!(PartialEntry::new(0, 2.0, -1.0).geometry(), 0.0);
+        assert_eq!(PartialEntry::new(0, 0.5, f32::NAN).geometry(), 0.0);
+    }
+}

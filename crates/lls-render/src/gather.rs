@@ -9,7 +9,9 @@ use crate::shade::{INV_PI2, Shading, add, contribution_of, to_f32, vpl_contribut
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
-use lls_core::light::{Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped};
+use lls_core::light::{
+    Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped, partial_weights,
+};
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
 use lls_core::sampling::Rng;
@@ -416,7 +418,7 @@ impl Renderer<'_> {
                     st.cands.push(Candidate {
                         vpl: e.vpl,
                         contribution: contrib,
-                        visible: e.visible,
+                        visible: e.visible(),
                     });
                 }
             }
@@ -471,12 +473,7 @@ impl Renderer<'_> {
         let mut weights = std::mem::take(&mut st.weights);
         let table = &mut st.partial_tables[table_slot(ci, m)];
         if table.key != Some((ci, m)) {
-            weights.clear();
-            let mut lo = 0.0f32;
-            for e in partial {
-                weights.push((e.cdf - lo).max(0.0));
-                lo = e.cdf;
-            }
+            partial_weights(partial, self.vpls, &mut weights);
             inclusion_probabilities(&weights, m, &mut table.p);
             running_sums(&table.p, &mut table.cum);
             table.key = Some((ci, m));
@@ -497,7 +494,7 @@ impl Renderer<'_> {
                 vpl: e.vpl,
                 weight: 1.0 / f64::from(p),
                 contribution: vpl_contribution(v, s, clamps.sq(e.vpl)),
-                cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry * e.visible),
+                cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry() * e.visible()),
             });
         });
         let mut sum = [0.0f64; 3];

@@ -339,7 +339,7 @@ fn visible_vpls(
         .get(range(c.partial_first, c.n_partial))
         .unwrap_or(&[])
         .iter()
-        .map(|p| f64::from(p.visible))
+        .map(|p| f64::from(p.visible()))
         .sum();
     full + partly
 }
@@ -585,18 +585,8 @@ mod tests {
             CutEntry { node: 12, cdf: 1.0 },
         ];
         let partials = [
-            PartialEntry {
-                vpl: 0,
-                visible: 0.25,
-                geometry: 0.0,
-                cdf: 0.5,
-            },
-            PartialEntry {
-                vpl: 1,
-                visible: 0.5,
-                geometry: 0.0,
-                cdf: 1.0,
-            },
+            PartialEntry::new(0, 0.25, 0.0),
+            PartialEntry::new(1, 0.5, 0.0),
         ];
         let cell = CellInfo {
             cut_first: 0,
@@ -606,7 +596,11 @@ mod tests {
             ..CellInfo::default()
         };
         let v = visible_vpls(&cell, &cuts, &vpls, &internal, &partials);
-        assert_eq!(v, 1.0 + 4.0 + 0.25 + 0.5);
+        // The fractions as stored: 16384 and 32768 of 65535.
+        assert_eq!(
+            v,
+            1.0 + 4.0 + f64::from(16384.0f32 / 65535.0) + f64::from(32768.0f32 / 65535.0)
+        );
     }
 
     #[test]

@@ -1,11 +1,10 @@
 //! A cell's stored entries: the nodes of its cut with their importance
-//! CDF, and its partly visible VPLs with their visible fractions, mean
-//! geometry terms and their own importance CDF, and the cell's control
-//! variate over them.
+//! CDF, and its partly visible VPLs with their (quantised) visible
+//! fractions and mean geometry terms, and the cell's control variate over
+//! them.
 
 use super::cut::CutNode;
 use super::{Partial, UNIFORM_SHARE};
-use lls_core::light::VISIBILITY_SPREAD;
 use lls_core::records::{
     CellEmitter, CellInfo, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
 };
@@ -16,14 +15,13 @@ use std::collections::BTreeMap;
 /// (VPL-sorted) partly visible VPLs with their mean geometry terms `g`, and
 /// fills `info`'s counts, `full_total` (the sum of the `E`) and
 /// `partial_cv` (the sum over the partly visible VPLs of `flux g f`, `f`
-/// the visible fraction: render's control variate); the ranges' first
-/// indices are the caller's.
+/// the visible fraction, both as stored, quantised: render's control
+/// variate); the ranges' first indices are the caller's.
 ///
 /// The cut's CDF is inclusive, over the weights `E_i + UNIFORM_SHARE *
-/// mean(E)`; the partly visible VPLs', over `lum(flux) g sqrt(f (1 - f) +
-/// VISIBILITY_SPREAD)` with the same uniform share (the spread of a VPL's
-/// visibility over the cell, where shadow rays are worth spending); all
-/// equal where the mean is 0, accumulated in f64, the last entry exactly 1.
+/// mean(E)`, all equal where the mean is 0, accumulated in f64, the last
+/// entry exactly 1. The partly visible VPLs' importance weights are
+/// render's to compute from the entries ([`PartialEntry::weight`]).
 pub(super) fn cell_entries(
     cut: &[CutNode],
     partial: &[Partial],
@@ -38,27 +36,17 @@ pub(super) fn cell_entries(
         .zip(cut_cdf)
         .map(|(c, cdf)| CutEntry { node: c.node, cdf })
         .collect();
-    let weights = partial.iter().zip(geometry).map(|(e, &g)| {
-        let f = e.visible;
-        luminance(vpls[e.vpl as usize].flux) * g * (f * (1.0 - f) + VISIBILITY_SPREAD).sqrt()
-    });
-    let partial_cdf = cdf(weights);
     let mut cv = [0.0f64; 3];
     let partials = partial
         .iter()
         .zip(geometry)
-        .zip(partial_cdf)
-        .map(|((e, &g), cdf)| {
+        .map(|(e, &g)| {
+            let entry = PartialEntry::new(e.vpl, e.visible, g);
             let flux = vpls[e.vpl as usize].flux;
             for (c, f) in cv.iter_mut().zip(flux) {
-                *c += f64::from(f) * f64::from(g) * f64::from(e.visible);
+                *c += f64::from(f) * f64::from(entry.geometry()) * f64::from(entry.visible());
             }
-            PartialEntry {
-                vpl: e.vpl,
-                visible: e.visible,
-                geometry: g,
-                cdf,
-            }
+            entry
         })
         .collect();
     info.n_cut = cut.len() as u32;
@@ -197,7 +185,8 @@ mod tests {
         let (e, p, info) = entries_with(full, partial, &g);
         assert_eq!(p.len(), partial.len());
         for (p, q) in p.iter().zip(partial) {
-            assert_eq!((p.vpl, p.visible, p.geometry), (q.vpl, q.visible, 1.0));
+            assert_eq!((p.vpl, p.geometry()), (q.vpl, 1.0));
+            assert!((p.visible() - q.visible).abs() <= 0.5 / 65535.0);
         }
         (e, info)
     }
@@ -228,21 +217,47 @@ mod tests {
         let partial = [partial(1, 0.5), partial(4, 0.0), partial(6, 1.0)];
         let g = [1.0, 2.0, 0.5];
         let (_, p, info) = entries_with(&[], &partial, &g);
-        let s = VISIBILITY_SPREAD;
+        let s = lls_core::light::VISIBILITY_SPREAD;
         let w = [
             2.0 * 1.0 * (0.25 + s).sqrt(),
             5.0 * 2.0 * s.sqrt(),
             7.0 * 0.5 * s.sqrt(),
         ];
         let floor = UNIFORM_SHARE * w.iter().sum::<f32>() / 3.0;
-        let sum: f32 = w.iter().map(|x| x + floor).sum();
-        assert!((p[0].cdf - (w[0] + floor) / sum).abs() < 1e-6, "{p:?}");
-        assert!((p[1].cdf - (w[0] + w[1] + 2.0 * floor) / sum).abs() < 1e-6);
-        assert_eq!(p[2].cdf, 1.0);
-        // The control variate: sum of flux g f per channel.
-        let cv = 2.0 * 1.0 * 0.5 + 0.0 + 7.0 * 0.5 * 1.0;
-        assert_eq!(info.partial_cv, [cv; 3]);
-        assert_eq!(p.iter().map(|e| e.geometry).collect::<Vec<_>>(), g.to_vec());
+        let mut weights = Vec::new();
+        lls_core::light::partial_weights(&p, &vpls(), &mut weights);
+        for (got, want) in weights.iter().zip(w) {
+            assert!((got - (want + floor)).abs() < 1e-5, "{weights:?}");
+        }
+        // The control variate: sum of flux g f per channel, f as stored
+        // (0.5 is 32768 / 65535).
+        let cv = 2.0 * 1.0 * (32768.0 / 65535.0) + 0.0 + 7.0 * 0.5 * 1.0;
+        assert!(
+            (info.partial_cv[0] - cv).abs() < 1e-6,
+            "{:?}",
+            info.partial_cv
+        );
+        assert_eq!(
+            p.iter().map(|e| e.geometry()).collect::<Vec<_>>(),
+            g.to_vec()
+        );
+    }
+
+    #[test]
+    fn the_control_variate_sums_the_stored_quantised_values() {
+        // Values that do not survive quantisation: the total is that of
+        // what render reads, not of the unrounded ones.
+        let partial = [partial(2, 1.0 / 3.0), partial(3, 0.123_456_7)];
+        let g = [0.1, 1.234_567];
+        let (_, p, info) = entries_with(&[], &partial, &g);
+        let want: f64 = p
+            .iter()
+            .map(|e| {
+                f64::from((e.vpl + 1) as f32) * f64::from(e.geometry()) * f64::from(e.visible())
+            })
+            .sum();
+        assert_eq!(info.partial_cv, [want as f32; 3]);
+        assert_ne!(p[1].geometry(), g[1]);
     }
 
     #[test]

@@ -59,8 +59,7 @@ use std::collections::BTreeMap;
 /// radius.
 pub const IMPORTANCE_CLAMP: f32 = 1e-2;
 
-/// Share of the uniform component in each cell's importance distribution.
-pub const UNIFORM_SHARE: f32 = 0.01;
+pub use lls_core::light::UNIFORM_SHARE;
 
 /// The classified light sets and their figures.
 #[derive(Default)]

@@ -238,12 +238,11 @@ pub fn synthetic(seed: u64) -> Owned {
             });
         }
         for _ in 0..n_partial {
-            cell_partials.push(PartialEntry {
-                vpl: r.below(n_vpl as u64) as u32,
-                visible: r.f32(),
-                geometry: r.f32(),
-                cdf: r.f32(),
-            });
+            cell_partials.push(PartialEntry::new(
+                r.below(n_vpl as u64) as u32,
+                r.f32(),
+                r.f32(),
+            ));
         }
     }
     let mut stats = BTreeMap::new();
