@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench bench-embree tradeoff tradeoff-quick accuracy accuracy-quick oidn native determinism scenes clean cluster-test openjd-test
+.PHONY: build demo test lint unit bench bench-embree bake-scale tradeoff tradeoff-quick accuracy accuracy-quick oidn native determinism scenes clean cluster-test openjd-test
 
 build:
 	$(CARGO) build --release --locked
@@ -69,6 +69,11 @@ bench:
 
 bench-embree:
 	bash tools/raybench.sh $(OUT)/bench --embree
+
+## Bake growth (light paths x1/x4/x16, cells x1/x4, a 20x20-room floor) and a
+## 4-shard bake against the one-machine bake (issue 13; a benchmark, ~13 min).
+bake-scale: build
+	python3 tools/bake_scale.py --bin target/release --out $(OUT)/bake-scale
 
 ## Opt-in: tuned for this CPU (changes float results: caches stop being portable).
 native:
