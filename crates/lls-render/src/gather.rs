@@ -68,6 +68,26 @@ struct Table {
     cum: Vec<f64>,
 }
 
+impl Table {
+    /// Makes this the table of `key` (a cell and a number of draws `m`),
+    /// unless it is already: the inclusion probabilities of `m` draws over
+    /// the weights `weigh` puts into its scratch vector, and their block
+    /// sums.
+    fn ensure(
+        &mut self,
+        key: (usize, u32),
+        scratch: &mut Vec<f32>,
+        weigh: impl FnOnce(&mut Vec<f32>),
+    ) {
+        if self.key != Some(key) {
+            weigh(scratch);
+            inclusion_probabilities(scratch, key.1, &mut self.p);
+            running_sums(&self.p, &mut self.cum);
+            self.key = Some(key);
+        }
+    }
+}
+
 /// Slots of [`GatherState`]'s table cache.
 const TABLE_SLOTS: usize = 1024;
 
@@ -470,16 +490,10 @@ impl Renderer<'_> {
         for j in 0..3 {
             acc[j] += f64::from(k[j] * cell.partial_cv[j]);
         }
-        let mut weights = std::mem::take(&mut st.weights);
-        let table = &mut st.partial_tables[table_slot(ci, m)];
-        if table.key != Some((ci, m)) {
-            partial_weights(partial, self.vpls, &mut weights);
-            inclusion_probabilities(&weights, m, &mut table.p);
-            running_sums(&table.p, &mut table.cum);
-            table.key = Some((ci, m));
-        }
-        st.weights = weights;
-        let table = std::mem::take(&mut st.partial_tables[table_slot(ci, m)]);
+        let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, m)]);
+        table.ensure((ci, m), &mut st.weights, |w| {
+            partial_weights(partial, self.vpls, w)
+        });
         // The draws first, then their entries and VPLs (independent loads
         // from all over the cell's entries and the VPL array, which the
         // processor overlaps), then their shadow rays, summed in draw order.
@@ -570,20 +584,16 @@ impl Renderer<'_> {
         st: &mut GatherState,
         acc: &mut [f64; 3],
     ) {
-        let mut weights = std::mem::take(&mut st.weights);
         let table = &mut st.tables[table_slot(cell, m)];
-        if table.key != Some((cell, m)) {
-            weights.clear();
+        table.ensure((cell, m), &mut st.weights, |w| {
+            // The weights are the stored CDF's steps.
+            w.clear();
             let mut lo = 0.0f32;
             for e in cut {
-                weights.push((e.cdf - lo).max(0.0));
+                w.push((e.cdf - lo).max(0.0));
                 lo = e.cdf;
             }
-            inclusion_probabilities(&weights, m, &mut table.p);
-            running_sums(&table.p, &mut table.cum);
-            table.key = Some((cell, m));
-        }
-        st.weights = weights;
+        });
         let table = &st.tables[table_slot(cell, m)];
         // Summed locally (in registers), then added to the pixel's total.
         let mut sum = [0.0f32; 3];
