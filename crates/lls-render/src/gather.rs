@@ -534,18 +534,9 @@ impl Renderer<'_> {
         }
     }
 
-    /// A cell's cut and partly visible entries (empty where a corrupted
-    /// range would not fit; the cache's validation rules that out).
+    /// A cell's cut and partly visible entries ([`crate::cell_sets`]).
     fn sets(&self, cell: &CellInfo) -> (&[CutEntry], &[lls_core::records::PartialEntry]) {
-        let cut = self
-            .cuts
-            .get(cell.cut_first as usize..(cell.cut_first + cell.n_cut) as usize)
-            .unwrap_or(&[]);
-        let partial = self
-            .partials
-            .get(cell.partial_first as usize..(cell.partial_first + cell.n_partial) as usize)
-            .unwrap_or(&[]);
-        (cut, partial)
+        crate::cell_sets(cell, self.cuts, self.partials)
     }
 
     /// The clamped terms of cut entry `e` at `(p, n)` per channel, flux

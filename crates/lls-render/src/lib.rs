@@ -317,6 +317,22 @@ pub struct Renderer<'a> {
     pub(crate) vpl_packs: cutsum::VplPacks,
 }
 
+/// A cell's cut and partly visible entries (empty where a corrupted range
+/// would not fit; the cache's validation rules that out).
+pub(crate) fn cell_sets<'a>(
+    c: &CellInfo,
+    cuts: &'a [CutEntry],
+    partials: &'a [PartialEntry],
+) -> (&'a [CutEntry], &'a [PartialEntry]) {
+    let range = |first: u32, n: u32| first as usize..(first as usize).saturating_add(n as usize);
+    (
+        cuts.get(range(c.cut_first, c.n_cut)).unwrap_or(&[]),
+        partials
+            .get(range(c.partial_first, c.n_partial))
+            .unwrap_or(&[]),
+    )
+}
+
 /// Expected number of VPLs seen from a point of the cell, from what the
 /// bake stored: its fully visible VPLs (the counts of its cut's nodes) and
 /// its partly visible ones weighted by their visible fractions.
@@ -327,20 +343,13 @@ fn visible_vpls(
     nodes: &[LightNode],
     partials: &[PartialEntry],
 ) -> f64 {
-    let range = |first: u32, n: u32| first as usize..(first as usize).saturating_add(n as usize);
-    let full: f64 = cuts
-        .get(range(c.cut_first, c.n_cut))
-        .unwrap_or(&[])
+    let (cut, partial) = cell_sets(c, cuts, partials);
+    let full: f64 = cut
         .iter()
         .filter_map(|e| lls_core::light::light_node(e.node, vpls, nodes))
         .map(|n| f64::from(n.count))
         .sum();
-    let partly: f64 = partials
-        .get(range(c.partial_first, c.n_partial))
-        .unwrap_or(&[])
-        .iter()
-        .map(|p| f64::from(p.visible()))
-        .sum();
+    let partly: f64 = partial.iter().map(|p| f64::from(p.visible())).sum();
     full + partly
 }
 
