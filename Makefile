@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench bench-embree bake-scale tradeoff tradeoff-quick accuracy accuracy-quick oidn native determinism scenes clean cluster-test openjd-test
+.PHONY: build demo test lint unit bench bench-embree bake-scale untuned tradeoff tradeoff-quick accuracy accuracy-quick oidn native determinism scenes clean cluster-test openjd-test
 
 build:
 	$(CARGO) build --release --locked
@@ -74,6 +74,11 @@ bench-embree:
 ## 4-shard bake against the one-machine bake (issue 13; a benchmark, ~13 min).
 bake-scale: build
 	python3 tools/bake_scale.py --bin target/release --out $(OUT)/bake-scale
+
+## The defaults on three Cornell boxes of ../shared/scenes they were not tuned
+## on, against 4096-spp path-traced references (a benchmark, ~6 min).
+untuned: build
+	bash tools/untuned/run.sh target/release $(OUT)/untuned
 
 ## Opt-in: tuned for this CPU (changes float results: caches stop being portable).
 native:

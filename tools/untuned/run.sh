@@ -1,0 +1,25 @@
+#!/bin/bash
+# Defaults on scenes they were not tuned on (BENCHMARKS.md, "Scenes the
+# defaults were not tuned on"): three of ../shared/scenes/CornellBox, baked
+# with the defaults, rendered at 128x128 and 4 spp with three seeds against
+# a 4096-spp path-traced reference of each (cached in OUT).
+#   tools/untuned/run.sh [BIN] [OUT]
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+bin=${1:-$here/../../target/release}
+out=${2:-$here/../../out/untuned}
+src=$here/../../../shared/scenes/CornellBox
+[ -d "$src" ] || { echo "untuned: $src not found (the shared scenes sit beside the project)" >&2; exit 1; }
+mkdir -p "$out"
+for scene_cam in CornellBox-Original:open-side CornellBox-Original:corner CornellBox-Sphere:open-side CornellBox-Empty-Squashed:open-side; do
+  n=${scene_cam%%:*}; cam=${scene_cam##*:}
+  cp -n "$src/$n.obj" "$src/$n.mtl" "$out/"
+  [ -f "$out/$n.llsc" ] || "$bin/bake" "$out/$n.obj" -o "$out/$n.llsc" > "$out/$n.bake.log"
+  ref=$out/$n-$cam-ref.exr
+  [ -f "$ref" ] || "$bin/render" "$out/$n.llsc" --camera "$here/$cam.json" --mode path --spp 4096 -o "$ref" > /dev/null
+  for s in 1 2 3; do
+    "$bin/render" "$out/$n.llsc" --camera "$here/$cam.json" --spp 4 --seed $s -o "$out/$n-$cam.exr" \
+      --stats "$out/$n-$cam.json" --compare "$ref" > /dev/null
+    python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print(sys.argv[2], 'seed', sys.argv[3], 'block rel_rmse %.4f mean %.4f in %.2f s' % (d['block_rel_rmse'], d['block_mean_ratio'], d['render_seconds']))" "$out/$n-$cam.json" "$n $cam" $s
+  done
+done
