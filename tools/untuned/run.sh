@@ -14,12 +14,12 @@ mkdir -p "$out"
 for scene_cam in CornellBox-Original:open-side CornellBox-Original:corner CornellBox-Sphere:open-side CornellBox-Empty-Squashed:open-side; do
   n=${scene_cam%%:*}; cam=${scene_cam##*:}
   cp -n "$src/$n.obj" "$src/$n.mtl" "$out/"
-  [ -f "$out/$n.llsc" ] || "$bin/bake" "$out/$n.obj" -o "$out/$n.llsc" > "$out/$n.bake.log"
+  [ -f "$out/$n.llsc" ] || "$bin/bake" "$out/$n.obj" -o "$out/$n.llsc" > "$out/$n.bake.log" 2>&1
   ref=$out/$n-$cam-ref.exr
-  [ -f "$ref" ] || "$bin/render" "$out/$n.llsc" --camera "$here/$cam.json" --mode path --spp 4096 -o "$ref" > /dev/null
+  [ -f "$ref" ] || "$bin/render" "$out/$n.llsc" --camera "$here/$cam.json" --mode path --spp 4096 -o "$ref" > "$out/$n-$cam-ref.log" 2>&1
   for s in 1 2 3; do
     "$bin/render" "$out/$n.llsc" --camera "$here/$cam.json" --spp 4 --seed $s -o "$out/$n-$cam.exr" \
-      --stats "$out/$n-$cam.json" --compare "$ref" > /dev/null
+      --stats "$out/$n-$cam.json" --compare "$ref" > "$out/$n-$cam.log" 2>&1
     python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print(sys.argv[2], 'seed', sys.argv[3], 'block rel_rmse %.4f mean %.4f in %.2f s' % (d['block_rel_rmse'], d['block_mean_ratio'], d['render_seconds']))" "$out/$n-$cam.json" "$n $cam" $s
   done
 done
