@@ -32,15 +32,16 @@ pub const UNIFORM_SHARE: f32 = 0.01;
 
 /// The importance weights of a cell's partly visible `entries` for its
 /// shadow-ray draws, into `out`: [`PartialEntry::weight`] plus
-/// [`UNIFORM_SHARE`] of their mean (all 1 where the mean is 0). An entry
-/// whose VPL is not in `vpls` weighs 0 (the cache's validation rules that
-/// out).
-pub fn partial_weights(entries: &[PartialEntry], vpls: &[Vpl], out: &mut Vec<f32>) {
+/// [`UNIFORM_SHARE`] of their mean (all 1 where the mean is 0), from
+/// `vpl_lum`, every VPL's flux luminance ([`vpl_luminances`]: 4 bytes a
+/// VPL, where the VPLs themselves take 56). An entry whose VPL is not in
+/// it weighs 0 (the cache's validation rules that out).
+pub fn partial_weights(entries: &[PartialEntry], vpl_lum: &[f32], out: &mut Vec<f32>) {
     out.clear();
     out.extend(
         entries
             .iter()
-            .map(|e| vpls.get(e.vpl as usize).map_or(0.0, |v| e.weight(v.flux))),
+            .map(|e| vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| e.weight(l))),
     );
     let total: f64 = out.iter().map(|&w| f64::from(w)).sum();
     let floor = if total > 0.0 {
@@ -51,6 +52,11 @@ pub fn partial_weights(entries: &[PartialEntry], vpls: &[Vpl], out: &mut Vec<f32
     for w in out.iter_mut() {
         *w += floor;
     }
+}
+
+/// Every VPL's flux luminance, for [`partial_weights`].
+pub fn vpl_luminances(vpls: &[Vpl]) -> Vec<f32> {
+    vpls.iter().map(|v| luminance(v.flux)).collect()
 }
 
 /// A receiver's two clamp distances `d_min` and where the VPLs on lights

@@ -267,15 +267,13 @@ impl PartialEntry {
         f32::from_bits(u32::from(self.geometry_q) << 16)
     }
 
-    /// The weight of the VPL (with `flux`) in the cell's shadow-ray
-    /// importance table: `lum(flux) geometry sqrt(f (1 - f) + spread)`, `f`
-    /// the visible fraction (before the table's uniform share).
+    /// The weight of the VPL (of flux luminance `lum`) in the cell's
+    /// shadow-ray importance table: `lum geometry sqrt(f (1 - f) + spread)`,
+    /// `f` the visible fraction (before the table's uniform share).
     #[inline]
-    pub fn weight(&self, flux: [f32; 3]) -> f32 {
+    pub fn weight(&self, lum: f32) -> f32 {
         let f = self.visible();
-        crate::scene::luminance(flux)
-            * self.geometry()
-            * (f * (1.0 - f) + crate::light::VISIBILITY_SPREAD).sqrt()
+        lum * self.geometry() * (f * (1.0 - f) + crate::light::VISIBILITY_SPREAD).sqrt()
     }
 }
 

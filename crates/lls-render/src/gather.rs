@@ -492,7 +492,7 @@ impl Renderer<'_> {
         }
         let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, m)]);
         table.ensure((ci, m), &mut st.weights, |w| {
-            partial_weights(partial, self.vpls, w)
+            partial_weights(partial, &self.vpl_lum, w)
         });
         // The draws first, then their entries and VPLs (independent loads
         // from all over the cell's entries and the VPL array, which the

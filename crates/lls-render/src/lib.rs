@@ -315,6 +315,9 @@ pub struct Renderer<'a> {
     pub(crate) clamp_factors: Vec<f32>,
     /// The VPLs in packs of four, for the points that test every VPL.
     pub(crate) vpl_packs: cutsum::VplPacks,
+    /// Every VPL's flux luminance, for the partly visible VPLs' sampling
+    /// tables (`lls_core::light::partial_weights`).
+    pub(crate) vpl_lum: Vec<f32>,
 }
 
 /// A cell's cut and partly visible entries (empty where a corrupted range
@@ -422,6 +425,7 @@ impl<'a> Renderer<'a> {
             lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,
             clamp_factors,
             vpl_packs: cutsum::VplPacks::new(baked.vpls),
+            vpl_lum: lls_core::light::vpl_luminances(baked.vpls),
         })
     }
 
