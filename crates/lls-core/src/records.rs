@@ -281,7 +281,7 @@ impl PartialEntry {
 /// even; a value that would round past f32's largest finite one stays at it.
 pub fn bf16_bits(x: f32) -> u16 {
     let b = x.to_bits();
-    let rounded = (b + 0x7fff + ((b >> 16) & 1)) >> 16;
+    let rounded = b.wrapping_add(0x7fff + ((b >> 16) & 1)) >> 16;
     // Rounding up into the exponent of infinity: keep the largest finite.
     if rounded & 0x7f80 == 0x7f80 && b & 0x7f80_0000 != 0x7f80_0000 {
         (rounded - 1) as u16

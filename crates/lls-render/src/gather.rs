@@ -464,8 +464,9 @@ impl Renderer<'_> {
     /// from about `m` shadow rays: the cell's control variate `A = sum_i
     /// flux_i g_i f_i` (`g_i` the VPL's mean geometry term over the cell,
     /// `f_i` its visible fraction, both from the bake) plus, for each VPL
-    /// drawn with inclusion probability `p_i` from the cell's stored
-    /// importance table, `(flux_i G_i(x) V_i - flux_i g_i f_i) / p_i`. Where
+    /// drawn with inclusion probability `p_i` by the entries' importance
+    /// weights (`partial_weights`, from the stored `g_i` and `f_i`),
+    /// `(flux_i G_i(x) V_i - flux_i g_i f_i) / p_i`. Where
     /// the bake's means describe the point well, the untested VPLs cost no
     /// noise; and the cost is that of the draws, whatever the number of
     /// partly visible VPLs (a point in a cathedral sees thousands).
