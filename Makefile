@@ -48,11 +48,18 @@ cluster-test: build
 openjd-test: build
 	bash deploy/openjd-test.sh
 
-## Regenerate the project's own scenes, and the Sibenik edit (into out/, from ../shared).
+## Regenerate the project's own scenes, and the Sibenik and Sponza edits (into out/, from ../shared).
 scenes:
 	$(CARGO) run --release --locked -p lls-scenes -- office-floor --out scenes/office-floor
 	$(CARGO) run --release --locked -p lls-scenes -- sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \
 		--out $(OUT)/sibenik-lights --meta scenes/sibenik-lights
+	$(CARGO) run --release --locked -p lls-scenes -- sponza-lights --input ../shared/scenes/sponza-dabrovic/sponza.obj \
+		--out $(OUT)/sponza-lights --meta scenes/sponza-lights
+
+## The Sponza edit is generated (7.6 MB) rather than committed.
+$(OUT)/sponza-lights/sponza-lights.obj:
+	$(CARGO) run --release --locked -p lls-scenes -- sponza-lights --input ../shared/scenes/sponza-dabrovic/sponza.obj \
+		--out $(OUT)/sponza-lights --meta scenes/sponza-lights
 
 ## The Sibenik edit is generated (7 MB) rather than committed.
 $(OUT)/sibenik-lights/sibenik-lights.obj:
@@ -75,10 +82,11 @@ bench-embree:
 bake-scale: build
 	python3 tools/bake_scale.py --bin target/release --out $(OUT)/bake-scale
 
-## The defaults on three Cornell boxes of ../shared/scenes they were not tuned
-## on, against 4096-spp path-traced references (a benchmark, ~6 min).
-untuned: build
-	bash tools/untuned/run.sh target/release $(OUT)/untuned
+## The defaults on scenes of ../shared/scenes they were not tuned on (three
+## Cornell boxes, the Sponza atrium with lights added), against 4096-spp
+## path-traced references (a benchmark, ~20 min).
+untuned: build $(OUT)/sponza-lights/sponza-lights.obj
+	bash tools/untuned/run.sh target/release $(OUT)/untuned $(OUT)
 
 ## Opt-in: tuned for this CPU (changes float results: caches stop being portable).
 native:

@@ -1,20 +1,34 @@
 #!/bin/bash
 # Defaults on scenes they were not tuned on (BENCHMARKS.md, "Scenes the
-# defaults were not tuned on"): three of ../shared/scenes/CornellBox, baked
-# with the defaults, rendered at 128x128 and 4 spp with three seeds against
-# a 4096-spp path-traced reference of each (cached in OUT).
-#   tools/untuned/run.sh [BIN] [OUT]
+# defaults were not tuned on"): three of ../shared/scenes/CornellBox and the
+# Sponza atrium with lights added (`make scenes`' sponza-lights edit, which
+# OUT_SCENES holds), each baked with the defaults and rendered at its
+# camera's size (Cornell 128x128, Sponza 160x120) and 4 spp with three seeds
+# against a 4096-spp path-traced reference of each (cached in OUT).
+#   tools/untuned/run.sh [BIN] [OUT] [OUT_SCENES]
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 bin=${1:-$here/../../target/release}
 out=${2:-$here/../../out/untuned}
+scenes=${3:-$here/../../out}
 src=$here/../../../shared/scenes/CornellBox
 [ -d "$src" ] || { echo "untuned: $src not found (the shared scenes sit beside the project)" >&2; exit 1; }
+sponza=$scenes/sponza-lights/sponza-lights.obj
+[ -f "$sponza" ] || { echo "untuned: $sponza not found (make scenes writes it)" >&2; exit 1; }
 mkdir -p "$out"
-for scene_cam in CornellBox-Original:open-side CornellBox-Original:corner CornellBox-Sphere:open-side CornellBox-Empty-Squashed:open-side; do
-  n=${scene_cam%%:*}; cam=${scene_cam##*:}
+for n in CornellBox-Original CornellBox-Sphere CornellBox-Empty-Squashed; do
   cp -n "$src/$n.obj" "$src/$n.mtl" "$out/"
-  [ -f "$out/$n.llsc" ] || "$bin/bake" "$out/$n.obj" -o "$out/$n.llsc" > "$out/$n.bake.log" 2>&1
+done
+# name:OBJ:camera (a camera JSON beside this script)
+for entry in \
+    CornellBox-Original:$out/CornellBox-Original.obj:open-side \
+    CornellBox-Original:$out/CornellBox-Original.obj:corner \
+    CornellBox-Sphere:$out/CornellBox-Sphere.obj:open-side \
+    CornellBox-Empty-Squashed:$out/CornellBox-Empty-Squashed.obj:open-side \
+    sponza-lights:$sponza:sponza-court \
+    sponza-lights:$sponza:sponza-arcade; do
+  n=${entry%%:*}; rest=${entry#*:}; obj=${rest%:*}; cam=${rest##*:}
+  [ -f "$out/$n.llsc" ] || "$bin/bake" "$obj" -o "$out/$n.llsc" > "$out/$n.bake.log" 2>&1
   ref=$out/$n-$cam-ref.exr
   [ -f "$ref" ] || "$bin/render" "$out/$n.llsc" --camera "$here/$cam.json" --mode path --spp 4096 -o "$ref" > "$out/$n-$cam-ref.log" 2>&1
   for s in 1 2 3; do

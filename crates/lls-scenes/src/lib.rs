@@ -9,6 +9,9 @@
 //!   of rooms joined by doorways, furniture, and one area light per room.
 //! - [`sibenik`]: `sibenik-lights`, the public Sibenik cathedral with a row
 //!   of small emitting fixtures added in the nave.
+//! - [`sponza`]: `sponza-lights`, the public Dabrovic Sponza atrium (geometry
+//!   only) with a stone material and light fixtures under its arcades.
+//! - [`source`]: an original scene read as text and parsed for the checks.
 //! - [`mesh`]: the indexed mesh builder (integer millimetre vertices, shared
 //!   at edges, faces oriented towards a required normal).
 //! - [`view`]: camera and walkthrough JSON, and the renderer's Catmull-Rom
@@ -24,6 +27,8 @@ pub mod geom;
 pub mod mesh;
 pub mod office;
 pub mod sibenik;
+pub mod source;
+pub mod sponza;
 pub mod view;
 
 use std::path::{Path, PathBuf};

@@ -4,6 +4,8 @@
 //! lls-scenegen office-floor --out scenes/office-floor [--seed 5 --nx 10 --nz 10 --light-ke 10]
 //! lls-scenegen sibenik-lights --input ../shared/scenes/sibenik/sibenik.obj \
 //!     --out out/sibenik-lights --meta scenes/sibenik-lights
+//! lls-scenegen sponza-lights --input ../shared/scenes/sponza-dabrovic/sponza.obj \
+//!     --out out/sponza-lights --meta scenes/sponza-lights
 //! ```
 #![forbid(unsafe_code)]
 
@@ -11,7 +13,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use lls_scenes::{office, sibenik, write_file};
+use lls_scenes::{office, sibenik, sponza, write_file};
 
 #[derive(Parser)]
 #[command(
@@ -53,6 +55,19 @@ enum Scene {
         out: PathBuf,
         /// Folder for SOURCE.md, camera.json and path.json.
         #[arg(long, default_value = "scenes/sibenik-lights")]
+        meta: PathBuf,
+    },
+    /// The Sponza atrium with a stone material and light fixtures under
+    /// its arcades.
+    SponzaLights {
+        /// The original sponza.obj (geometry only).
+        #[arg(long)]
+        input: PathBuf,
+        /// Folder for the combined OBJ and MTL.
+        #[arg(long, default_value = "out/sponza-lights")]
+        out: PathBuf,
+        /// Folder for SOURCE.md, camera.json and path.json.
+        #[arg(long, default_value = "scenes/sponza-lights")]
         meta: PathBuf,
     },
 }
@@ -97,6 +112,17 @@ fn main() -> anyhow::Result<()> {
             }
             println!(
                 "sibenik-lights: {} original triangles + {} added ({} fixtures, {} emitting triangles)",
+                r.original_tris, r.added_tris, r.fixtures, r.emitting_tris
+            );
+        }
+        Scene::SponzaLights { input, out, meta } => {
+            let r = sponza::generate(&input, &out, &meta, &sponza::SponzaParams::default())
+                .context("sponza-lights")?;
+            for (path, size) in &r.files {
+                println!("wrote {} ({size} bytes)", path.display());
+            }
+            println!(
+                "sponza-lights: {} original triangles + {} added ({} fixtures, {} emitting triangles)",
                 r.original_tris, r.added_tris, r.fixtures, r.emitting_tris
             );
         }
