@@ -62,7 +62,8 @@
 //! above all write `tmin = 0`, which is traced as is. `--threads T`
 //! (default 1: on the calling thread) traces on a rayon pool of `T` threads
 //! in chunks of 4096 rays. `--hits-out FILE` writes, per ray, 12
-//! bytes (little-endian): the closest hit's `t` (`f32`, `inf` on a miss),
+//! bytes (little-endian): the closest hit's `t` along the record's own ray
+//! (`f32`, `inf` on a miss; the shifted start added back),
 //! its triangle (`u32`, `u32::MAX` on a miss) and the occlusion verdict
 //! (`u32`, 0 or 1), the format `tools/embree-bench/cmphits.py` compares.
 //!
@@ -452,12 +453,14 @@ fn default_view(tris: &[Triangle]) -> CameraDesc {
 
 // ---- Tracing ----
 
-/// A record as the project's queries take it: `o + t d`, `t` in `(0, t_max)`.
+/// A record as the project's queries take it: `o + t d`, `t` in `(0, t_max)`,
+/// with `o` the record's origin moved on by `shift` (its `tmin`, or 0).
 #[derive(Clone, Copy)]
 struct Query {
     o: Vec3,
     d: Vec3,
     t_max: f32,
+    shift: f32,
 }
 
 impl Query {
@@ -467,6 +470,7 @@ impl Query {
                 o: r.o + r.d * r.tmin,
                 d: r.d,
                 t_max: r.tmax - r.tmin,
+                shift: r.tmin,
             }
         } else {
             // A negative or NaN tmin counts as 0.
@@ -474,6 +478,7 @@ impl Query {
                 o: r.o,
                 d: r.d,
                 t_max: r.tmax,
+                shift: 0.0,
             }
         }
     }
@@ -545,15 +550,54 @@ fn best_of(
 fn write_hits(path: &Path, tracer: &Tracer, queries: &[Query]) -> Result<(), String> {
     let mut bytes = Vec::with_capacity(queries.len() * 12);
     for q in queries {
-        let hit = tracer.closest_hit(q.o, q.d, q.t_max);
-        let t = hit.map_or(f32::INFINITY, |h| h.t);
-        let prim = hit.map_or(u32::MAX, |h| h.point.triangle);
-        let occluded = u32::from(tracer.occluded(q.o, q.d, q.t_max));
+        let (t, prim, occluded) = answers(tracer, q);
         bytes.extend_from_slice(&t.to_le_bytes());
         bytes.extend_from_slice(&prim.to_le_bytes());
-        bytes.extend_from_slice(&occluded.to_le_bytes());
+        bytes.extend_from_slice(&u32::from(occluded).to_le_bytes());
     }
     std::fs::write(path, bytes).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// One ray's answers: the closest hit's `t` along the record's own ray (the
+/// shifted start added back; `inf` on a miss), its triangle (`u32::MAX` on
+/// a miss) and the occlusion verdict.
+fn answers(tracer: &Tracer, q: &Query) -> (f32, u32, bool) {
+    let hit = tracer.closest_hit(q.o, q.d, q.t_max);
+    let t = hit.map_or(f32::INFINITY, |h| h.t + q.shift);
+    let prim = hit.map_or(u32::MAX, |h| h.point.triangle);
+    (t, prim, tracer.occluded(q.o, q.d, q.t_max))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_record_with_tmin_reports_t_along_its_own_ray() {
+        // One triangle in the plane z = 3; rays from the origin along +z,
+        // direction of length 2, so the hit is at t = 1.5 whatever tmin is.
+        let tris = vec![Triangle {
+            v: [[-1.0, -1.0, 3.0], [1.0, -1.0, 3.0], [0.0, 1.0, 3.0]],
+        }];
+        let data = build_bvh(&tris);
+        let tracer = Tracer::new(&data.nodes, &data.packs, &tris).unwrap();
+        let rec = |tmin: f32, tmax: f32| Record {
+            o: Vec3::ZERO,
+            d: Vec3::new(0.0, 0.0, 2.0),
+            tmin,
+            tmax,
+        };
+        for tmin in [0.0f32, 0.5, -1.0, f32::NAN] {
+            let (t, prim, occluded) = answers(&tracer, &Query::new(&rec(tmin, f32::INFINITY)));
+            assert!((t - 1.5).abs() < 1e-6, "tmin {tmin}: t {t}");
+            assert_eq!((prim, occluded), (0, true), "tmin {tmin}");
+        }
+        // The segment ends before the triangle, or starts past it.
+        for (tmin, tmax) in [(0.0, 1.4), (1.6, 10.0)] {
+            let a = answers(&tracer, &Query::new(&rec(tmin, tmax)));
+            assert_eq!(a, (f32::INFINITY, u32::MAX, false), "[{tmin}, {tmax}]");
+        }
+    }
 }
 
 // ---- Terrain ----
