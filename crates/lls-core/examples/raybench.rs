@@ -568,38 +568,6 @@ fn answers(tracer: &Tracer, q: &Query) -> (f32, u32, bool) {
     (t, prim, tracer.occluded(q.o, q.d, q.t_max))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_record_with_tmin_reports_t_along_its_own_ray() {
-        // One triangle in the plane z = 3; rays from the origin along +z,
-        // direction of length 2, so the hit is at t = 1.5 whatever tmin is.
-        let tris = vec![Triangle {
-            v: [[-1.0, -1.0, 3.0], [1.0, -1.0, 3.0], [0.0, 1.0, 3.0]],
-        }];
-        let data = build_bvh(&tris);
-        let tracer = Tracer::new(&data.nodes, &data.packs, &tris).unwrap();
-        let rec = |tmin: f32, tmax: f32| Record {
-            o: Vec3::ZERO,
-            d: Vec3::new(0.0, 0.0, 2.0),
-            tmin,
-            tmax,
-        };
-        for tmin in [0.0f32, 0.5, -1.0, f32::NAN] {
-            let (t, prim, occluded) = answers(&tracer, &Query::new(&rec(tmin, f32::INFINITY)));
-            assert!((t - 1.5).abs() < 1e-6, "tmin {tmin}: t {t}");
-            assert_eq!((prim, occluded), (0, true), "tmin {tmin}");
-        }
-        // The segment ends before the triangle, or starts past it.
-        for (tmin, tmax) in [(0.0, 1.4), (1.6, 10.0)] {
-            let a = answers(&tracer, &Query::new(&rec(tmin, tmax)));
-            assert_eq!(a, (f32::INFINITY, u32::MAX, false), "[{tmin}, {tmax}]");
-        }
-    }
-}
-
 // ---- Terrain ----
 
 /// Writes the heightfield of at least `n` triangles (see the module
@@ -643,4 +611,36 @@ fn write_terrain(n: u64, out: &Path) -> Result<(), String> {
         2 * m * m
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_record_with_tmin_reports_t_along_its_own_ray() {
+        // One triangle in the plane z = 3; rays from the origin along +z,
+        // direction of length 2, so the hit is at t = 1.5 whatever tmin is.
+        let tris = vec![Triangle {
+            v: [[-1.0, -1.0, 3.0], [1.0, -1.0, 3.0], [0.0, 1.0, 3.0]],
+        }];
+        let data = build_bvh(&tris);
+        let tracer = Tracer::new(&data.nodes, &data.packs, &tris).unwrap();
+        let rec = |tmin: f32, tmax: f32| Record {
+            o: Vec3::ZERO,
+            d: Vec3::new(0.0, 0.0, 2.0),
+            tmin,
+            tmax,
+        };
+        for tmin in [0.0f32, 0.5, -1.0, f32::NAN] {
+            let (t, prim, occluded) = answers(&tracer, &Query::new(&rec(tmin, f32::INFINITY)));
+            assert!((t - 1.5).abs() < 1e-6, "tmin {tmin}: t {t}");
+            assert_eq!((prim, occluded), (0, true), "tmin {tmin}");
+        }
+        // The segment ends before the triangle, or starts past it.
+        for (tmin, tmax) in [(0.0, 1.4), (1.6, 10.0)] {
+            let a = answers(&tracer, &Query::new(&rec(tmin, tmax)));
+            assert_eq!(a, (f32::INFINITY, u32::MAX, false), "[{tmin}, {tmax}]");
+        }
+    }
 }
