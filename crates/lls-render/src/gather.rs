@@ -3,7 +3,9 @@
 //! its partly visible VPLs, shadow-tested) or over every VPL (all-vpls),
 //! with the budgeted estimators of [`crate::budget`].
 
-use crate::budget::{inclusion_probabilities, running_sums, systematic, systematic_in};
+use crate::budget::{
+    inclusion_probabilities, running_sums, systematic, systematic_in, systematic_in_stride,
+};
 use crate::cutsum::CutSoa;
 use crate::shade::{INV_PI2, Shading, add, contribution_of, to_f32, vpl_contribution};
 use crate::{Counters, Mode, RenderOptions, Renderer};
@@ -24,6 +26,11 @@ use std::time::Instant;
 pub(crate) struct Budget {
     pub is_samples: u32,
     pub shadow_rays: u32,
+    /// The draws the partly visible VPLs' sampling tables are made for
+    /// (at least `shadow_rays`): a point that draws fewer takes them from
+    /// the same table with a wider stride, so that the camera points and
+    /// the gather-ray hits of a cell share one table.
+    pub table_rays: u32,
 }
 
 /// Working state of the VPL gatherers, one per worker thread: the last
@@ -444,18 +451,7 @@ impl Renderer<'_> {
             }
             self.shadow_test(s, 0, rng, c, st, &mut acc);
         } else {
-            self.sample_partial(
-                s,
-                ci,
-                &cell,
-                partial,
-                budget.shadow_rays,
-                clamps,
-                rng,
-                c,
-                st,
-                &mut acc,
-            );
+            self.sample_partial(s, ci, &cell, partial, budget, clamps, rng, c, st, &mut acc);
         }
         to_f32(acc)
     }
@@ -480,19 +476,24 @@ impl Renderer<'_> {
         ci: usize,
         cell: &CellInfo,
         partial: &[lls_core::records::PartialEntry],
-        m: u32,
+        budget: Budget,
         clamps: &Clamps,
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
         acc: &mut [f64; 3],
     ) {
+        let (m, table_rays) = (budget.shadow_rays, budget.table_rays);
         let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
         for j in 0..3 {
             acc[j] += f64::from(k[j] * cell.partial_cv[j]);
         }
-        let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, m)]);
-        table.ensure((ci, m), &mut st.weights, |w| {
+        // The table of the cell's larger budget, drawn at a stride of
+        // `big / m`: each VPL with probability `p_i m / big`, unbiased.
+        let big = m.max(table_rays);
+        let stride = f64::from(big) / f64::from(m.max(1));
+        let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, big)]);
+        table.ensure((ci, big), &mut st.weights, |w| {
             partial_weights(partial, &self.vpl_lum, w)
         });
         // The draws first, then their entries and VPLs (independent loads
@@ -500,7 +501,7 @@ impl Renderer<'_> {
         // processor overlaps), then their shadow rays, summed in draw order.
         let mut draws = std::mem::take(&mut st.draws);
         draws.clear();
-        systematic_in(&table.p, &table.cum, rng.next_f32(), |i, p| {
+        systematic_in_stride(&table.p, &table.cum, rng.next_f32(), stride, |i, p| {
             let e = &partial[i];
             let Some(v) = self.vpls.get(e.vpl as usize) else {
                 return;
@@ -527,7 +528,7 @@ impl Renderer<'_> {
             }
         }
         st.draws = draws;
-        st.partial_tables[table_slot(ci, m)] = table;
+        st.partial_tables[table_slot(ci, big)] = table;
         if sum.iter().all(|x| x.is_finite()) {
             for j in 0..3 {
                 acc[j] += sum[j];

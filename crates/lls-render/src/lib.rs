@@ -136,6 +136,7 @@ impl RenderOptions {
         gather::Budget {
             is_samples: self.is_samples,
             shadow_rays: self.shadow_rays,
+            table_rays: self.shadow_rays.max(self.gather_shadow_rays),
         }
     }
 
@@ -144,6 +145,7 @@ impl RenderOptions {
         gather::Budget {
             is_samples: self.gather_is_samples,
             shadow_rays: self.gather_shadow_rays,
+            table_rays: self.shadow_rays.max(self.gather_shadow_rays),
         }
     }
 }
