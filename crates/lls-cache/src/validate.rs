@@ -18,6 +18,16 @@ use crate::{Baked, CacheError};
 /// `cells[i].first + n_full + n_partial <= cell_entries.len()` (no overflow),
 /// `cell_entries[i].vpl < vpls.len()`; and `tri_material`, `triangles` have
 /// one length, `ssps`, `kd_nodes`, `cells` another.
+/// Is the bfloat16 `q` a finite, non-negative value (`-0` included), as
+/// the geometry of a partly visible entry must be? The test of
+/// `f32::from_bits(q << 16)` on the bits.
+#[inline]
+fn geometry_ok(q: u16) -> bool {
+    let exponent_all_ones = q & 0x7f80 == 0x7f80;
+    let negative = q & 0x8000 != 0 && q & 0x7fff != 0;
+    !(exponent_all_ones | negative)
+}
+
 pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError> {
     let v = Validator { path };
     v.shapes(c)?;
@@ -221,7 +231,19 @@ impl Validator<'_> {
                     .chain(cell.partial_cv),
             )?;
         }
-        for (i, e) in c.cell_cuts.iter().enumerate() {
+        // The two largest arrays are checked first by a branch-free pass
+        // (which vectorises); only a cache that fails it is walked entry by
+        // entry below, for the first bad entry and its message.
+        let n_nodes = (c.vpls.len() + c.light_nodes.len()) as u64;
+        let cuts_bad = c.cell_cuts.iter().fold(false, |bad, e| {
+            bad | (u64::from(e.node) >= n_nodes) | !e.cdf.is_finite()
+        });
+        let n_vpls = c.vpls.len() as u64;
+        let partials_bad = c.cell_partials.iter().fold(false, |bad, e| {
+            bad | (u64::from(e.vpl) >= n_vpls) | !geometry_ok(e.geometry_q)
+        });
+        let cuts = if cuts_bad { c.cell_cuts } else { &[] };
+        for (i, e) in cuts.iter().enumerate() {
             v.index(
                 Sec::CellCuts,
                 i,
@@ -232,7 +254,8 @@ impl Validator<'_> {
             )?;
             v.finite(Sec::CellCuts, i, [e.cdf])?;
         }
-        for (i, e) in c.cell_partials.iter().enumerate() {
+        let partials = if partials_bad { c.cell_partials } else { &[] };
+        for (i, e) in partials.iter().enumerate() {
             v.index(
                 Sec::CellPartials,
                 i,
@@ -357,6 +380,23 @@ impl Validator<'_> {
             section: section.name(),
             index: index as u64,
             detail,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::geometry_ok;
+
+    #[test]
+    fn the_geometry_bit_test_is_the_float_test() {
+        for q in 0..=u16::MAX {
+            let g = f32::from_bits(u32::from(q) << 16);
+            assert_eq!(
+                geometry_ok(q),
+                g.is_finite() && g >= 0.0,
+                "bits {q:#06x}: {g}"
+            );
         }
     }
 }
