@@ -38,12 +38,14 @@ pub const UNIFORM_SHARE: f32 = 0.01;
 /// it weighs 0 (the cache's validation rules that out).
 pub fn partial_weights(entries: &[PartialEntry], vpl_lum: &[f32], out: &mut Vec<f32>) {
     out.clear();
-    out.extend(
-        entries
-            .iter()
-            .map(|e| vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| e.weight(l))),
-    );
-    let total: f64 = out.iter().map(|&w| f64::from(w)).sum();
+    // The total summed as the weights are made (the same order, so the
+    // same sum as a second pass would give).
+    let mut total = 0.0f64;
+    out.extend(entries.iter().map(|e| {
+        let w = vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| e.weight(l));
+        total += f64::from(w);
+        w
+    }));
     let floor = if total > 0.0 {
         (f64::from(UNIFORM_SHARE) * total / out.len() as f64) as f32
     } else {

@@ -15,18 +15,26 @@ pub(crate) fn inclusion_probabilities(w: &[f32], budget: u32, p: &mut Vec<f32>) 
         p.resize(w.len(), 1.0);
         return;
     }
-    // -1 marks an item not (yet) at probability 1.
-    p.resize(w.len(), -1.0);
     let mut left = n as f64;
     // The sum and the largest weight in one pass: where even the largest
-    // stays below the cap, no pass of the loop would cap anything (`x *
-    // scale` grows with `x`), so it is skipped.
+    // stays below the cap, no pass of the loop below would cap anything
+    // (`x * scale` grows with `x`), and every item gets `x * scale`
+    // straight away, as the loop's last step would give it.
     let (mut rest, largest) = w.iter().fold((0.0f64, 0.0f64), |(s, m), &x| {
         let x = f64::from(x.max(0.0));
         (s + x, m.max(x))
     });
-    let capless = rest > 0.0 && largest * (left / rest) < 1.0;
-    for _ in 0..if capless { 0 } else { 16 } {
+    if rest > 0.0 && largest * (left / rest) < 1.0 {
+        let scale = left / rest;
+        p.extend(
+            w.iter()
+                .map(|&x| (f64::from(x.max(0.0)) * scale).min(1.0) as f32),
+        );
+        return;
+    }
+    // -1 marks an item not (yet) at probability 1.
+    p.resize(w.len(), -1.0);
+    for _ in 0..16 {
         if !(rest > 0.0) || !(left > 0.0) {
             break;
         }
