@@ -13,6 +13,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
+use lls_scenes::source::Report;
 use lls_scenes::{office, sibenik, sponza, write_file};
 
 #[derive(Parser)]
@@ -107,25 +108,24 @@ fn main() -> anyhow::Result<()> {
         Scene::SibenikLights { input, out, meta } => {
             let r = sibenik::generate(&input, &out, &meta, &sibenik::SibenikParams::default())
                 .context("sibenik-lights")?;
-            for (path, size) in &r.files {
-                println!("wrote {} ({size} bytes)", path.display());
-            }
-            println!(
-                "sibenik-lights: {} original triangles + {} added ({} fixtures, {} emitting triangles)",
-                r.original_tris, r.added_tris, r.fixtures, r.emitting_tris
-            );
+            print_report("sibenik-lights", &r);
         }
         Scene::SponzaLights { input, out, meta } => {
             let r = sponza::generate(&input, &out, &meta, &sponza::SponzaParams::default())
                 .context("sponza-lights")?;
-            for (path, size) in &r.files {
-                println!("wrote {} ({size} bytes)", path.display());
-            }
-            println!(
-                "sponza-lights: {} original triangles + {} added ({} fixtures, {} emitting triangles)",
-                r.original_tris, r.added_tris, r.fixtures, r.emitting_tris
-            );
+            print_report("sponza-lights", &r);
         }
     }
     Ok(())
+}
+
+/// Prints what an edit of a public scene wrote.
+fn print_report(scene: &str, r: &Report) {
+    for (path, size) in &r.files {
+        println!("wrote {} ({size} bytes)", path.display());
+    }
+    println!(
+        "{scene}: {} original triangles + {} added ({} fixtures, {} emitting triangles)",
+        r.original_tris, r.added_tris, r.fixtures, r.emitting_tris
+    );
 }

@@ -157,6 +157,23 @@ impl Mesh {
         );
     }
 
+    /// Light fixtures: a closed box per `(min, max)` whose bottom face
+    /// (normal `-y`) emits `ke` with material `emitter` (index 1), the
+    /// other faces `light_housing` (index 0), both Kd 0.8.
+    pub fn fixtures(boxes: &[(P, P)], emitter: &str, ke: [f64; 3]) -> Mesh {
+        let mut m = Mesh::default();
+        let housing = m.material("light_housing", [0.8, 0.8, 0.8], [0.0; 3]);
+        let light = m.material(emitter, [0.8, 0.8, 0.8], ke);
+        for &(min, max) in boxes {
+            m.boxed(
+                [housing, housing, light, housing, housing, housing],
+                min,
+                max,
+            );
+        }
+        m
+    }
+
     /// The front normal (unnormalised, integer) of triangle `k`.
     pub fn normal(&self, k: usize) -> P {
         let t = self.tris[k].1;

@@ -8,14 +8,13 @@
 //! point of the camera path, is checked against the original triangles.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use crate::geom::V3;
+use crate::GenError;
 use crate::mesh::Mesh;
-use crate::source::read_text;
-pub use crate::source::{Source, parse_obj, read_obj};
+use crate::source::{Enclosure, Output, read_text};
+pub use crate::source::{Report, Source, parse_obj, read_obj};
 use crate::view::{self, View};
-use crate::{GenError, write_file};
 
 /// The OBJ file written.
 pub const OBJ_NAME: &str = "sibenik-lights.obj";
@@ -70,19 +69,10 @@ impl SibenikParams {
         out
     }
 
-    /// The fixtures as a mesh: material 0 the housing, 1 the emitter.
+    /// The fixtures as a mesh ([`Mesh::fixtures`]): material 0 the
+    /// housing, 1 the emitter `light_nave`.
     pub fn mesh(&self) -> Mesh {
-        let mut m = Mesh::default();
-        let housing = m.material("light_housing", [0.8, 0.8, 0.8], [0.0; 3]);
-        let light = m.material("light_nave", [0.8, 0.8, 0.8], self.ke);
-        for (min, max) in self.fixtures() {
-            m.boxed(
-                [housing, housing, light, housing, housing, housing],
-                min,
-                max,
-            );
-        }
-        m
+        Mesh::fixtures(&self.fixtures(), "light_nave", self.ke)
     }
 }
 
@@ -115,21 +105,6 @@ pub fn path() -> view::Path {
             key([1.0, -13.7, 0.0], [8.0, -9.0, 0.0]),
         ],
     }
-}
-
-/// What [`generate`] wrote.
-#[derive(Clone, Debug)]
-pub struct Report {
-    /// Triangles of the original scene.
-    pub original_tris: usize,
-    /// Triangles added (fixtures).
-    pub added_tris: usize,
-    /// Emitting triangles added.
-    pub emitting_tris: usize,
-    /// Fixtures added.
-    pub fixtures: usize,
-    /// Files written, with their sizes in bytes.
-    pub files: Vec<(PathBuf, usize)>,
 }
 
 /// The combined OBJ text: the original with its `mtllib` line pointing at
@@ -220,22 +195,14 @@ pub fn source_md(p: &SibenikParams) -> String {
 
 /// Checks the fixtures and the views against the original geometry.
 pub fn check(src: &Source, p: &SibenikParams) -> Result<(), GenError> {
-    let c = p.clearance as f64 / 1000.0;
-    for (k, (min, max)) in p.fixtures().iter().enumerate() {
-        let centre: V3 = std::array::from_fn(|i| (min[i] + max[i]) as f64 / 2000.0);
-        let half: V3 = std::array::from_fn(|i| (max[i] - min[i]) as f64 / 2000.0 + c);
-        if let Some(t) = src.touching(centre, half) {
-            return Err(GenError::Placement {
-                what: format!("sibenik fixture {k} at {centre:?} m"),
-                message: format!("original triangle {t} is within {c} m"),
-            });
-        }
-    }
-    src.check_eye("sibenik camera", camera().eye, 0.25)?;
-    for (k, (eye, _)) in path().samples(200).iter().enumerate() {
-        src.check_eye(&format!("sibenik path sample {k}"), *eye, 0.25)?;
-    }
-    Ok(())
+    src.check_edit(
+        "sibenik",
+        &p.fixtures(),
+        p.clearance,
+        &camera(),
+        &path(),
+        Enclosure::Roofed,
+    )
 }
 
 /// Reads the original at `input`, writes the combined OBJ, MTL and the
@@ -256,14 +223,9 @@ pub fn generate(
     let lights = p.mesh();
     let obj = merged_obj(&src, &lights);
     let mtl = merged_mtl(&original_mtl, &lights);
-    let mut files = Vec::new();
-    let mut put = |d: &Path, name: &str, bytes: &[u8]| -> Result<(), GenError> {
-        write_file(d, name, bytes)?;
-        files.push((d.join(name), bytes.len()));
-        Ok(())
-    };
-    put(out, OBJ_NAME, obj.as_bytes())?;
-    put(out, MTL_NAME, mtl.as_bytes())?;
+    let mut out_files = Output::default();
+    out_files.put(out, OBJ_NAME, obj.as_bytes())?;
+    out_files.put(out, MTL_NAME, mtl.as_bytes())?;
     // Textures named by the MTL, copied so the folder stands alone.
     let mut textures: Vec<&str> = original_mtl
         .lines()
@@ -279,23 +241,11 @@ pub fn generate(
     for name in textures {
         let from = dir.join(name);
         if let Ok(bytes) = std::fs::read(&from) {
-            put(out, name, &bytes)?;
+            out_files.put(out, name, &bytes)?;
         }
     }
-    put(meta, "SOURCE.md", source_md(p).as_bytes())?;
-    put(
-        meta,
-        "camera.json",
-        view::camera_json(&camera(), 320, 240).as_bytes(),
-    )?;
-    put(meta, "path.json", path().json().as_bytes())?;
-    Ok(Report {
-        original_tris: src.tris.len(),
-        added_tris: lights.tris.len(),
-        emitting_tris: lights.tris.iter().filter(|(m, _)| *m == 1).count(),
-        fixtures: p.fixtures().len(),
-        files,
-    })
+    out_files.put_views(meta, &source_md(p), &camera(), &path())?;
+    Ok(out_files.report(&src, &lights, p.fixtures().len()))
 }
 
 #[cfg(test)]
@@ -416,6 +366,9 @@ mod tests {
         };
         assert!(check(&src, &bad).is_err());
         // An eye outside the building is rejected.
-        assert!(src.check_eye("outside", [0.0, -13.7, 30.0], 0.25).is_err());
+        assert!(
+            src.check_eye("outside", [0.0, -13.7, 30.0], 0.25, Enclosure::Roofed)
+                .is_err()
+        );
     }
 }

@@ -1,11 +1,15 @@
 //! The original scenes an edit starts from: an OBJ file read as text
 //! (so the edit can copy it unchanged) and parsed just enough to check
-//! placements against its triangles.
+//! placements against its triangles; and what the edits share besides:
+//! those checks ([`Source::check_edit`]) and their output ([`Output`],
+//! [`Report`]).
 
 use std::path::{Path, PathBuf};
 
-use crate::GenError;
 use crate::geom::{V3, tri_box_overlap};
+use crate::mesh::Mesh;
+use crate::view::{self, View};
+use crate::{GenError, write_file};
 
 /// A parsed original scene.
 #[derive(Clone, Debug)]
@@ -178,8 +182,14 @@ impl Source {
 
     /// Checks that an eye at `e` (metres) is inside the building with
     /// `r` metres of free space: nothing within the box of half side `r`,
-    /// a floor below within 2 m, and a roof above.
-    pub fn check_eye(&self, what: &str, e: V3, r: f64) -> Result<(), GenError> {
+    /// a floor below within 2 m, and what `enclosure` says around it.
+    pub fn check_eye(
+        &self,
+        what: &str,
+        e: V3,
+        r: f64,
+        enclosure: Enclosure,
+    ) -> Result<(), GenError> {
         let bad = |message: String| GenError::Placement {
             what: what.to_owned(),
             message,
@@ -191,39 +201,127 @@ impl Source {
             Some(d) if d < 2.0 => {}
             other => return Err(bad(format!("{e:?}: no floor within 2 m below ({other:?})"))),
         }
-        if self.cast(e, [0.0, 1.0, 0.0]).is_none() {
-            return Err(bad(format!("{e:?}: nothing above (outside the building?)")));
+        match enclosure {
+            Enclosure::Roofed => {
+                if self.cast(e, [0.0, 1.0, 0.0]).is_none() {
+                    return Err(bad(format!("{e:?}: nothing above (outside the building?)")));
+                }
+            }
+            Enclosure::Walled => {
+                for d in [
+                    [1.0, 0.0, 0.0],
+                    [-1.0, 0.0, 0.0],
+                    [0.0, 0.0, 1.0],
+                    [0.0, 0.0, -1.0],
+                ] {
+                    if self.cast(e, d).is_none() {
+                        return Err(bad(format!(
+                            "{e:?}: no wall along {d:?} (outside the building?)"
+                        )));
+                    }
+                }
+            }
         }
         Ok(())
     }
 
-    /// [`Source::check_eye`] for a court open to the sky: instead of a roof
-    /// above, walls all around (a horizontal ray along each of `+x`, `-x`,
-    /// `+z`, `-z` meets a triangle).
-    pub fn check_eye_walled(&self, what: &str, e: V3, r: f64) -> Result<(), GenError> {
-        let bad = |message: String| GenError::Placement {
-            what: what.to_owned(),
-            message,
-        };
-        if let Some(k) = self.touching(e, [r; 3]) {
-            return Err(bad(format!("{e:?} is within {r} m of triangle {k}")));
-        }
-        match self.cast(e, [0.0, -1.0, 0.0]) {
-            Some(d) if d < 2.0 => {}
-            other => return Err(bad(format!("{e:?}: no floor within 2 m below ({other:?})"))),
-        }
-        for d in [
-            [1.0, 0.0, 0.0],
-            [-1.0, 0.0, 0.0],
-            [0.0, 0.0, 1.0],
-            [0.0, 0.0, -1.0],
-        ] {
-            if self.cast(e, d).is_none() {
-                return Err(bad(format!(
-                    "{e:?}: no wall along {d:?} (outside the building?)"
-                )));
+    /// Checks an edit of scene `name` against the original: no original
+    /// triangle within `clearance` (mm) of a fixture box (`(min, max)` in
+    /// mm), and the camera's eye and 200 points of the walkthrough inside
+    /// the building with 0.25 m of free space ([`Source::check_eye`]).
+    pub fn check_edit(
+        &self,
+        name: &str,
+        fixtures: &[([i64; 3], [i64; 3])],
+        clearance: i64,
+        camera: &View,
+        path: &view::Path,
+        enclosure: Enclosure,
+    ) -> Result<(), GenError> {
+        let c = clearance as f64 / 1000.0;
+        for (k, (min, max)) in fixtures.iter().enumerate() {
+            let centre: V3 = std::array::from_fn(|i| (min[i] + max[i]) as f64 / 2000.0);
+            let half: V3 = std::array::from_fn(|i| (max[i] - min[i]) as f64 / 2000.0 + c);
+            if let Some(t) = self.touching(centre, half) {
+                return Err(GenError::Placement {
+                    what: format!("{name} fixture {k} at {centre:?} m"),
+                    message: format!("original triangle {t} is within {c} m"),
+                });
             }
         }
+        self.check_eye(&format!("{name} camera"), camera.eye, 0.25, enclosure)?;
+        for (k, (eye, _)) in path.samples(200).iter().enumerate() {
+            self.check_eye(&format!("{name} path sample {k}"), *eye, 0.25, enclosure)?;
+        }
         Ok(())
+    }
+}
+
+/// What must surround a camera's eye besides the floor below it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Enclosure {
+    /// A roof above (a closed building).
+    Roofed,
+    /// Walls along `+x`, `-x`, `+z` and `-z` (a court open to the sky).
+    Walled,
+}
+
+/// What an edit's `generate` wrote.
+#[derive(Clone, Debug)]
+pub struct Report {
+    /// Triangles of the original scene.
+    pub original_tris: usize,
+    /// Triangles added (fixtures).
+    pub added_tris: usize,
+    /// Emitting triangles added.
+    pub emitting_tris: usize,
+    /// Fixtures added.
+    pub fixtures: usize,
+    /// Files written, with their sizes in bytes.
+    pub files: Vec<(PathBuf, usize)>,
+}
+
+/// An edit's files, each written as it is put, with their sizes.
+#[derive(Default)]
+pub(crate) struct Output {
+    files: Vec<(PathBuf, usize)>,
+}
+
+impl Output {
+    /// Writes `bytes` to `dir/name`.
+    pub(crate) fn put(&mut self, dir: &Path, name: &str, bytes: &[u8]) -> Result<(), GenError> {
+        write_file(dir, name, bytes)?;
+        self.files.push((dir.join(name), bytes.len()));
+        Ok(())
+    }
+
+    /// Writes the committed metadata into `meta`: `SOURCE.md`,
+    /// `camera.json` (320x240) and `path.json`.
+    pub(crate) fn put_views(
+        &mut self,
+        meta: &Path,
+        source_md: &str,
+        camera: &View,
+        path: &view::Path,
+    ) -> Result<(), GenError> {
+        self.put(meta, "SOURCE.md", source_md.as_bytes())?;
+        self.put(
+            meta,
+            "camera.json",
+            view::camera_json(camera, 320, 240).as_bytes(),
+        )?;
+        self.put(meta, "path.json", path.json().as_bytes())
+    }
+
+    /// The report of an edit of `src` that added `fixtures` fixture boxes
+    /// as `lights` ([`Mesh::fixtures`]: material 1 emits).
+    pub(crate) fn report(self, src: &Source, lights: &Mesh, fixtures: usize) -> Report {
+        Report {
+            original_tris: src.tris.len(),
+            added_tris: lights.tris.len(),
+            emitting_tris: lights.tris.iter().filter(|(m, _)| *m == 1).count(),
+            fixtures,
+            files: self.files,
+        }
     }
 }

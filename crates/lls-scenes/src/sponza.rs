@@ -12,11 +12,11 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use crate::geom::V3;
+use crate::GenError;
 use crate::mesh::Mesh;
-use crate::source::{Source, read_obj};
+pub use crate::source::Report;
+use crate::source::{Enclosure, Output, Source, read_obj};
 use crate::view::{self, View};
-use crate::{GenError, write_file};
 
 /// The OBJ file written.
 pub const OBJ_NAME: &str = "sponza-lights.obj";
@@ -80,19 +80,10 @@ impl SponzaParams {
         out
     }
 
-    /// The fixtures as a mesh: material 0 the housing, 1 the emitter.
+    /// The fixtures as a mesh ([`Mesh::fixtures`]): material 0 the
+    /// housing, 1 the emitter `light_arcade`.
     pub fn mesh(&self) -> Mesh {
-        let mut m = Mesh::default();
-        let housing = m.material("light_housing", [0.8, 0.8, 0.8], [0.0; 3]);
-        let light = m.material("light_arcade", [0.8, 0.8, 0.8], self.ke);
-        for (min, max) in self.fixtures() {
-            m.boxed(
-                [housing, housing, light, housing, housing, housing],
-                min,
-                max,
-            );
-        }
-        m
+        Mesh::fixtures(&self.fixtures(), "light_arcade", self.ke)
     }
 }
 
@@ -127,21 +118,6 @@ pub fn path() -> view::Path {
             key([8.0, 1.6, 0.0], [12.0, 9.0, 3.0]),
         ],
     }
-}
-
-/// What [`generate`] wrote.
-#[derive(Clone, Debug)]
-pub struct Report {
-    /// Triangles of the original scene.
-    pub original_tris: usize,
-    /// Triangles added (fixtures).
-    pub added_tris: usize,
-    /// Emitting triangles added.
-    pub emitting_tris: usize,
-    /// Fixtures added.
-    pub fixtures: usize,
-    /// Files written, with their sizes in bytes.
-    pub files: Vec<(std::path::PathBuf, usize)>,
 }
 
 /// The combined OBJ text: an `mtllib` line naming [`MTL_NAME`] and
@@ -244,22 +220,14 @@ pub fn check(src: &Source, p: &SponzaParams) -> Result<(), GenError> {
             message: format!("`{line}`: the edit expects the geometry-only original"),
         });
     }
-    let c = p.clearance as f64 / 1000.0;
-    for (k, (min, max)) in p.fixtures().iter().enumerate() {
-        let centre: V3 = std::array::from_fn(|i| (min[i] + max[i]) as f64 / 2000.0);
-        let half: V3 = std::array::from_fn(|i| (max[i] - min[i]) as f64 / 2000.0 + c);
-        if let Some(t) = src.touching(centre, half) {
-            return Err(GenError::Placement {
-                what: format!("sponza fixture {k} at {centre:?} m"),
-                message: format!("original triangle {t} is within {c} m"),
-            });
-        }
-    }
-    src.check_eye_walled("sponza camera", camera().eye, 0.25)?;
-    for (k, (eye, _)) in path().samples(200).iter().enumerate() {
-        src.check_eye_walled(&format!("sponza path sample {k}"), *eye, 0.25)?;
-    }
-    Ok(())
+    src.check_edit(
+        "sponza",
+        &p.fixtures(),
+        p.clearance,
+        &camera(),
+        &path(),
+        Enclosure::Walled,
+    )
 }
 
 /// Reads the original at `input`, writes the combined OBJ and MTL to `out`
@@ -275,28 +243,11 @@ pub fn generate(
     let lights = p.mesh();
     let obj = merged_obj(&src, &lights);
     let mtl = mtl(p, &lights);
-    let mut files = Vec::new();
-    let mut put = |d: &Path, name: &str, bytes: &[u8]| -> Result<(), GenError> {
-        write_file(d, name, bytes)?;
-        files.push((d.join(name), bytes.len()));
-        Ok(())
-    };
-    put(out, OBJ_NAME, obj.as_bytes())?;
-    put(out, MTL_NAME, mtl.as_bytes())?;
-    put(meta, "SOURCE.md", source_md(p).as_bytes())?;
-    put(
-        meta,
-        "camera.json",
-        view::camera_json(&camera(), 320, 240).as_bytes(),
-    )?;
-    put(meta, "path.json", path().json().as_bytes())?;
-    Ok(Report {
-        original_tris: src.tris.len(),
-        added_tris: lights.tris.len(),
-        emitting_tris: lights.tris.iter().filter(|(m, _)| *m == 1).count(),
-        fixtures: p.fixtures().len(),
-        files,
-    })
+    let mut out_files = Output::default();
+    out_files.put(out, OBJ_NAME, obj.as_bytes())?;
+    out_files.put(out, MTL_NAME, mtl.as_bytes())?;
+    out_files.put_views(meta, &source_md(p), &camera(), &path())?;
+    Ok(out_files.report(&src, &lights, p.fixtures().len()))
 }
 
 #[cfg(test)]
