@@ -264,12 +264,11 @@ impl Validator<'_> {
                 Sec::Vpls,
                 c.vpls.len(),
             )?;
-            let g = e.geometry();
-            if !(g.is_finite() && g >= 0.0) {
+            if !geometry_ok(e.geometry_q) {
                 return Err(v.bad(
                     Sec::CellPartials,
                     i,
-                    format!("geometry {g} is not finite and non-negative"),
+                    format!("geometry {} is not finite and non-negative", e.geometry()),
                 ));
             }
         }

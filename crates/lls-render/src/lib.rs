@@ -136,8 +136,15 @@ impl RenderOptions {
         gather::Budget {
             is_samples: self.is_samples,
             shadow_rays: self.shadow_rays,
-            table_rays: self.shadow_rays.max(self.gather_shadow_rays),
+            table_rays: self.partial_table_rays(),
         }
+    }
+
+    /// The draws a cell's partly visible sampling table is made for: the
+    /// larger of the camera points' and the gather hits' budgets, so that
+    /// both take their draws from one table ([`gather::Budget::table_rays`]).
+    fn partial_table_rays(&self) -> u32 {
+        self.shadow_rays.max(self.gather_shadow_rays)
     }
 
     /// The VPL budget where compensation gather rays land.
@@ -145,7 +152,7 @@ impl RenderOptions {
         gather::Budget {
             is_samples: self.gather_is_samples,
             shadow_rays: self.gather_shadow_rays,
-            table_rays: self.shadow_rays.max(self.gather_shadow_rays),
+            table_rays: self.partial_table_rays(),
         }
     }
 }
