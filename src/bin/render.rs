@@ -424,6 +424,7 @@ impl Ctx<'_> {
             "gather_hits": c.gather_hits,
             "light_samples": c.light_samples,
             "light_shadow_rays": c.light_shadow_rays,
+            "cut_decodes": c.cut_decodes,
             "thread_seconds": {
                 "primary": c.time.primary.as_secs_f64(),
                 "light_sets": c.time.light_sets.as_secs_f64(),

@@ -35,7 +35,7 @@ use lls_core::baked::{Baked, BakedFrame};
 use lls_core::bvh::{BvhData, BvhError, Tracer, build_bvh};
 use lls_core::cells::CELL_REACH;
 use lls_core::records::{
-    CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, PartialEntry, Ssp, Vpl,
+    CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, PartialEntry, Ssp, Vpl,
 };
 use lls_core::scene::Scene;
 use std::collections::BTreeMap;
@@ -227,8 +227,12 @@ impl BakeParams {
     }
 }
 
-/// Default [`BakeParams::cut_error`].
-pub const DEFAULT_CUT_ERROR: f32 = 0.05;
+/// Default [`BakeParams::cut_error`]: the error of the fully visible sums
+/// stays that of the cut before the restricted trees (0.05 over the tree's
+/// own nodes), measured on the Cornell box at 640x480 against the exact
+/// sums of a `--cut-error 0` bake: rel_rmse 0.0028 (BENCHMARKS.md, "The
+/// fully visible sum against the exact sum").
+pub const DEFAULT_CUT_ERROR: f32 = 0.03;
 
 /// The median over the cells of one of their clamp distances (the clamp of
 /// points no cell covers), or the largest clamp without cells.
@@ -288,9 +292,9 @@ pub struct BakeOutput {
     pub kd_nodes: Vec<KdNode>,
     /// One header per cell.
     pub cells: Vec<CellInfo>,
-    /// The light tree's internal nodes (node `|vpls| + i`; the leaves are
-    /// the VPLs themselves).
-    pub light_nodes: Vec<LightNode>,
+    /// The aggregate nodes of the cells' cuts (node `|vpls| + i`; the
+    /// leaves are the VPLs themselves), cell after cell.
+    pub cut_aggregates: Vec<CutAggregate>,
     /// The cells' cuts (their fully visible VPLs).
     pub cell_cuts: Vec<CutEntry>,
     /// The cells' partly visible VPLs.
@@ -323,7 +327,7 @@ impl BakeOutput {
             bvh_tris: &self.bvh.packs,
             emitters: &self.emitters,
             vpls: &self.vpls,
-            light_nodes: &self.light_nodes,
+            cut_aggregates: &self.cut_aggregates,
             ssps: &self.ssps,
             kd_nodes: &self.kd_nodes,
             cells: &self.cells,
@@ -502,7 +506,6 @@ impl Prepared {
         let first_s = timings.get("lightsets_first_pass").copied().unwrap_or(0.0);
         timings.insert("lightsets", first_s + finish_s);
         sets.add_stats(&mut stats);
-        let internal = sets.tree.nodes.get(vpls.len()..).unwrap_or(&[]).to_vec();
         Ok(BakeOutput {
             bvh,
             emitters,
@@ -519,7 +522,7 @@ impl Prepared {
                 direct_from_emitters: params.direct_from_emitters,
             },
             cells: sets.cells,
-            light_nodes: internal,
+            cut_aggregates: sets.aggregates,
             cell_cuts: sets.cuts,
             cell_partials: sets.partials,
             cell_emitters: sets.emitters,
@@ -661,10 +664,37 @@ mod tests {
         assert_eq!(out.ssps, whole.ssps);
         assert_eq!(out.kd_nodes, whole.kd_nodes);
         assert_eq!(out.cells, whole.cells);
-        assert_eq!(out.light_nodes, whole.light_nodes);
+        assert_eq!(out.cut_aggregates, whole.cut_aggregates);
         assert_eq!(out.cell_cuts, whole.cell_cuts);
         assert_eq!(out.cell_partials, whole.cell_partials);
         assert_eq!(out.frame, whole.frame);
+    }
+
+    #[test]
+    fn the_cuts_aggregates_are_stored_once_and_all_used() {
+        let scene = cornell();
+        let out = bake(&scene, &small(), &Silent).unwrap();
+        let n_vpls = out.vpls.len();
+        assert!(!out.cut_aggregates.is_empty());
+        let mut seen = std::collections::BTreeSet::new();
+        for a in &out.cut_aggregates {
+            let key: [u32; 14] = bytemuck::cast(*a);
+            assert!(seen.insert(key), "{a:?} stored twice");
+        }
+        let mut used = vec![0u32; out.cut_aggregates.len()];
+        for e in &out.cell_cuts {
+            if let Some(k) = (e.node as usize).checked_sub(n_vpls) {
+                used[k] += 1;
+            }
+        }
+        assert!(used.iter().all(|&u| u > 0), "an aggregate no cut uses");
+        // Shared by cells: fewer aggregates than the cuts' references.
+        let refs: u32 = used.iter().sum();
+        assert!(
+            (out.cut_aggregates.len() as u32) * 2 < refs,
+            "{} aggregates for {refs} references",
+            out.cut_aggregates.len()
+        );
     }
 
     #[test]

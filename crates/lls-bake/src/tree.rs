@@ -80,8 +80,10 @@ impl LightTree {
 }
 
 /// The parent of two adjacent nodes: the representative of one of them,
-/// drawn by power (see the module's documentation).
-fn merge(a: &LightNode, b: &LightNode, seed: u64) -> LightNode {
+/// drawn by power (see the module's documentation), from a hash of the
+/// first VPL and the number of both's VPLs (so the same VPLs give the same
+/// parent, which `lightsets::cut`'s restricted trees rely on).
+pub(crate) fn merge(a: &LightNode, b: &LightNode, seed: u64) -> LightNode {
     let (wa, wb) = (f64::from(a.power), f64::from(b.power));
     let key = u64::from(a.first) << 32 | u64::from(a.count + b.count);
     let u = (hash3(seed, LIGHT_TREE_STREAM, key) >> 11) as f64 / (1u64 << 53) as f64;

@@ -53,7 +53,7 @@ fn check(scene: &str, params: BakeParams) {
     assert_eq!(a.cells, b.cells);
     assert_eq!(a.cell_cuts, b.cell_cuts);
     assert_eq!(a.cell_partials, b.cell_partials);
-    assert_eq!(a.light_nodes, b.light_nodes);
+    assert_eq!(a.cut_aggregates, b.cut_aggregates);
 }
 
 #[test]

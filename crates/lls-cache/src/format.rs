@@ -6,8 +6,8 @@
 
 use lls_core::baked::{Baked, BakedFrame};
 use lls_core::records::{
-    BvhNode, CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry,
-    Ssp, TriPack, Triangle, Vpl,
+    BvhNode, CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
+    PartialEntry, Ssp, TriPack, Triangle, Vpl,
 };
 use xxhash_rust::xxh3::Xxh3;
 
@@ -134,7 +134,7 @@ array_sections! {
     BvhTris bvh_tris: TriPack,
     Emitters emitters: Emitter,
     Vpls vpls: Vpl,
-    LightNodes light_nodes: LightNode,
+    CutAggregates cut_aggregates: CutAggregate,
     Ssps ssps: Ssp,
     KdNodes kd_nodes: KdNode,
     Cells cells: CellInfo,

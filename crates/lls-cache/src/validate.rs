@@ -147,24 +147,24 @@ impl Validator<'_> {
             ));
         }
         let n_vpls = c.vpls.len() as u64;
-        for (i, node) in c.light_nodes.iter().enumerate() {
+        for (i, node) in c.cut_aggregates.iter().enumerate() {
+            // Its VPLs are `count` distinct ones from `first` on.
             let end = u64::from(node.first) + u64::from(node.count);
-            if node.count == 0 || end > n_vpls {
+            if node.count < 2 || end > n_vpls {
                 return Err(v.bad(
-                    Sec::LightNodes,
+                    Sec::CutAggregates,
                     i,
                     format!(
-                        "VPL range {}..{end} is empty or past the {n_vpls} VPLs",
-                        node.first
+                        "{} VPLs from VPL {}: fewer than 2, or past the {n_vpls} VPLs",
+                        node.count, node.first
                     ),
                 ));
             }
             let floats = node
                 .pos
                 .into_iter()
-                .chain([node.radius, node.power])
                 .chain(node.flux_normal.into_iter().flatten());
-            v.finite(Sec::LightNodes, i, floats)?;
+            v.finite(Sec::CutAggregates, i, floats)?;
         }
         Ok(())
     }
@@ -234,7 +234,7 @@ impl Validator<'_> {
         // The two largest arrays are checked first by a branch-free pass
         // (which vectorises); only a cache that fails it is walked entry by
         // entry below, for the first bad entry and its message.
-        let n_nodes = (c.vpls.len() + c.light_nodes.len()) as u64;
+        let n_nodes = (c.vpls.len() + c.cut_aggregates.len()) as u64;
         let cuts_bad = c.cell_cuts.iter().fold(false, |bad, e| {
             bad | (u64::from(e.node) >= n_nodes) | !e.cdf.is_finite()
         });
@@ -249,8 +249,8 @@ impl Validator<'_> {
                 i,
                 "node index",
                 e.node,
-                Sec::LightNodes,
-                c.vpls.len() + c.light_nodes.len(),
+                Sec::CutAggregates,
+                c.vpls.len() + c.cut_aggregates.len(),
             )?;
             v.finite(Sec::CellCuts, i, [e.cdf])?;
         }

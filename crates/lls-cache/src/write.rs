@@ -316,7 +316,7 @@ mod tests {
             ssps: &a.ssps,
             kd_nodes: &a.kd,
             cells: &a.cells,
-            light_nodes: &[],
+            cut_aggregates: &[],
             cell_cuts: &[],
             cell_partials: &[],
             cell_emitters: &[],

@@ -412,23 +412,38 @@ fn record_edits_hit_index_validation() {
     let err = open(&b);
     assert!(
         err.to_string()
-            .contains("node index 99999 out of range in cell_cuts[1] (`light_nodes` has "),
+            .contains("node index 99999 out of range in cell_cuts[1] (`cut_aggregates` has "),
         "{err}"
     );
 
-    // A light node past the VPLs.
-    let ln = section("light_nodes");
-    let mut b = good.clone();
-    wr_u32(&mut b, ln.offset as usize + 60, 99999);
-    reseal_all(&mut b);
-    assert!(matches!(
-        open(&b),
-        CacheError::BadRecord {
-            section: "light_nodes",
-            index: 0,
-            ..
-        }
-    ));
+    // A cut aggregate past the VPLs, of one VPL, or with an infinite
+    // normal sum (count at byte 16, the sums from 20).
+    let ln = section("cut_aggregates");
+    assert!(ln.count > 0);
+    // (what the message says, byte offset in the record, bytes written)
+    let cases: [(&str, usize, &[u8]); 3] = [
+        ("past the", 16, &99999u32.to_le_bytes()),
+        ("fewer than 2", 16, &1u32.to_le_bytes()),
+        ("non-finite", 20, &f32::INFINITY.to_le_bytes()),
+    ];
+    for (what, field, bytes) in cases {
+        let mut b = good.clone();
+        let at = ln.offset as usize + field;
+        b[at..at + bytes.len()].copy_from_slice(bytes);
+        reseal_all(&mut b);
+        let err = open(&b);
+        assert!(
+            matches!(
+                err,
+                CacheError::BadRecord {
+                    section: "cut_aggregates",
+                    index: 0,
+                    ..
+                }
+            ) && err.to_string().contains(what),
+            "{what}: {err}"
+        );
+    }
 
     // A BVH pack lane naming a triangle that does not exist (lane 1 of
     // pack 0: the lane indices follow the 144 bytes of vertices).

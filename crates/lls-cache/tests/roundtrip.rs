@@ -19,7 +19,7 @@ fn assert_same(cache: &Cache, o: &Owned) {
     assert_eq!(c.ssps, &o.ssps[..]);
     assert_eq!(c.kd_nodes, &o.kd_nodes[..]);
     assert_eq!(c.cells, &o.cells[..]);
-    assert_eq!(c.light_nodes, &o.light_nodes[..]);
+    assert_eq!(c.cut_aggregates, &o.cut_aggregates[..]);
     assert_eq!(c.cell_cuts, &o.cell_cuts[..]);
     assert_eq!(c.cell_partials, &o.cell_partials[..]);
 }
@@ -72,7 +72,7 @@ fn zero_copy_arrays_point_into_the_mapping() {
         c.baked().bvh_tris.as_ptr() as usize,
         c.baked().emitters.as_ptr() as usize,
         c.baked().vpls.as_ptr() as usize,
-        c.baked().light_nodes.as_ptr() as usize,
+        c.baked().cut_aggregates.as_ptr() as usize,
         c.baked().ssps.as_ptr() as usize,
         c.baked().kd_nodes.as_ptr() as usize,
         c.baked().cells.as_ptr() as usize,
@@ -141,7 +141,7 @@ fn documented_layout_holds() {
             "bvh_tris",
             "emitters",
             "vpls",
-            "light_nodes",
+            "cut_aggregates",
             "ssps",
             "kd_nodes",
             "cells",
@@ -257,7 +257,7 @@ fn empty_arrays_are_legal() {
         bvh_tris: &[],
         emitters: &[],
         vpls: &[],
-        light_nodes: &[],
+        cut_aggregates: &[],
         ssps: &[],
         kd_nodes: &[],
         cells: &[],

@@ -7,8 +7,8 @@
 
 use crate::cells::CellRule;
 use crate::records::{
-    BvhNode, CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material, PartialEntry,
-    Ssp, TriPack, Triangle, Vpl,
+    BvhNode, CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
+    PartialEntry, Ssp, TriPack, Triangle, Vpl,
 };
 use serde::{Deserialize, Serialize};
 
@@ -60,10 +60,10 @@ pub struct Baked<'a> {
     /// Virtual point lights, in Morton order of position.
     pub vpls: &'a [Vpl],
     /// The light tree's internal nodes: node `|vpls| + i` is
-    /// `light_nodes[i]` (each level's parents of consecutive pairs, the root
+    /// `cut_aggregates[i]` (each level's parents of consecutive pairs, the root
     /// last); the leaves, nodes `0 .. |vpls|`, are the VPLs themselves (see
     /// `light::light_node`).
-    pub light_nodes: &'a [LightNode],
+    pub cut_aggregates: &'a [CutAggregate],
     /// Surface sampling points, one per cell.
     pub ssps: &'a [Ssp],
     /// Flat kd-tree over `ssps`, one node per SSP.

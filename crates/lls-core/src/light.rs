@@ -13,7 +13,7 @@
 //! singularity clamp bounds `G` by replacing one `d^2` with
 //! `max(d^2, d_min^2)`; `d_min = 0` switches it off.
 
-use crate::records::{LightNode, PartialEntry, Vpl};
+use crate::records::{CutAggregate, LightNode, PartialEntry, Vpl};
 use crate::scene::luminance;
 use glam::Vec3;
 
@@ -127,15 +127,15 @@ pub fn leaf_node(i: u32, v: &Vpl) -> LightNode {
     }
 }
 
-/// Light-tree node `i`: the leaves are the VPLs themselves (node `i <
-/// |vpls|` is VPL `i`, see [`leaf_node`]), the rest `internal[i - |vpls|]`;
-/// `None` past both.
+/// Cut node `i`: the leaves are the VPLs themselves (node `i < |vpls|` is
+/// VPL `i`, see [`leaf_node`]), the rest the cuts' aggregates
+/// (`aggregates[i - |vpls|]`); `None` past both.
 #[inline]
-pub fn light_node(i: u32, vpls: &[Vpl], internal: &[LightNode]) -> Option<LightNode> {
+pub fn light_node(i: u32, vpls: &[Vpl], aggregates: &[CutAggregate]) -> Option<LightNode> {
     let i = i as usize;
     match vpls.get(i) {
         Some(v) => Some(leaf_node(i as u32, v)),
-        None => internal.get(i - vpls.len()).copied(),
+        None => aggregates.get(i - vpls.len()).map(CutAggregate::node),
     }
 }
 

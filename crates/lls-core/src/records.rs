@@ -134,6 +134,52 @@ pub struct LightNode {
     pub count: u32,
 }
 
+/// An aggregate node of a cell's cut as the cache stores it: a
+/// [`LightNode`] of two or more of the cell's fully visible VPLs, without
+/// the bake-only fields (56 bytes instead of 64).
+///
+/// The normal sums stay `f32`: quantised (bfloat16 was tried) they round
+/// differently at every scale of the emission, the cut's bound then keeps
+/// different nodes, and an image would no longer scale with its lights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct CutAggregate {
+    /// Representative position (one of its VPLs', see [`LightNode::pos`]).
+    pub pos: [f32; 3],
+    /// Its first (lowest-numbered) VPL, which gives the VPLs' kind.
+    pub first: u32,
+    /// Number of VPLs it stands for (at least 2).
+    pub count: u32,
+    /// [`LightNode::flux_normal`].
+    pub flux_normal: [[f32; 3]; 3],
+}
+
+impl CutAggregate {
+    /// The stored form of `node`.
+    pub fn new(node: &LightNode) -> CutAggregate {
+        CutAggregate {
+            pos: node.pos,
+            first: node.first,
+            count: node.count,
+            flux_normal: node.flux_normal,
+        }
+    }
+
+    /// The node render evaluates (`radius` and `power`, which render does
+    /// not use, are 0).
+    #[inline]
+    pub fn node(&self) -> LightNode {
+        LightNode {
+            pos: self.pos,
+            radius: 0.0,
+            flux_normal: self.flux_normal,
+            power: 0.0,
+            first: self.first,
+            count: self.count,
+        }
+    }
+}
+
 /// Per-cell header of the local light set.
 ///
 /// The cell's fully visible VPLs are represented by its *cut*,
@@ -339,6 +385,7 @@ const _: () = {
     assert!(size_of::<Ssp>() == 32);
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<LightNode>() == 64);
+    assert!(size_of::<CutAggregate>() == 56);
     assert!(size_of::<CellInfo>() == 56);
     assert!(size_of::<CellEmitter>() == 12);
     assert!(size_of::<CutEntry>() == 8);

@@ -16,7 +16,7 @@
 
 use glam::{Vec3, Vec4};
 use lls_core::light::{Clamps, light_node, node_terms_clamped};
-use lls_core::records::{CutEntry, LightNode, Vpl};
+use lls_core::records::{CutAggregate, CutEntry, Vpl};
 
 /// Four cut nodes, one per lane.
 #[derive(Clone, Copy, Debug, Default)]
@@ -52,7 +52,7 @@ impl CutSoa {
         cell: usize,
         cut: &[CutEntry],
         vpls: &[Vpl],
-        internal: &[LightNode],
+        internal: &[CutAggregate],
         clamps: &Clamps,
     ) {
         self.key = Some(key(cell, clamps));
@@ -86,7 +86,7 @@ impl CutSoa {
         x: Vec3,
         n: Vec3,
         clamps: &Clamps,
-        (cut, vpls, internal): (&[CutEntry], &[Vpl], &[LightNode]),
+        (cut, vpls, internal): (&[CutEntry], &[Vpl], &[CutAggregate]),
     ) -> [f64; 3] {
         let mut acc = [0.0f64; 3];
         let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
@@ -225,11 +225,12 @@ fn key(cell: usize, clamps: &Clamps) -> (usize, u32, u32, u32) {
 mod tests {
     use super::*;
     use lls_core::light::leaf_node;
+    use lls_core::records::LightNode;
     use lls_core::sampling::Rng;
 
     /// VPLs around a receiver (some behind it, some facing away, some
     /// within the clamp), leaves and internal nodes mixed in one cut.
-    fn setup() -> (Vec<Vpl>, Vec<LightNode>, Vec<CutEntry>) {
+    fn setup() -> (Vec<Vpl>, Vec<CutAggregate>, Vec<CutEntry>) {
         let mut r = Rng::new(3, 0, 0);
         let vpls: Vec<Vpl> = (0..37)
             .map(|_| {
@@ -248,7 +249,7 @@ mod tests {
             })
             .collect();
         // Internal nodes: pairs of VPLs (their flux-normal sums).
-        let internal: Vec<LightNode> = (0..8)
+        let internal: Vec<CutAggregate> = (0..8)
             .map(|k| {
                 let (a, b) = (
                     leaf_node(2 * k, &vpls[2 * k as usize]),
@@ -260,13 +261,13 @@ mod tests {
                         *f += bv;
                     }
                 }
-                LightNode {
+                CutAggregate::new(&LightNode {
                     pos: ((Vec3::from(a.pos) + Vec3::from(b.pos)) * 0.5).to_array(),
                     flux_normal: fnorm,
                     first: 2 * k,
                     count: 2,
                     ..a
-                }
+                })
             })
             .collect();
         let mut cut: Vec<CutEntry> = (0..8)

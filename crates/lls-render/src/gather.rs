@@ -422,6 +422,7 @@ impl Renderer<'_> {
             c.vpl_evaluations += cut.len() as u64;
             let soa = &mut st.cuts[ci % CUT_SLOTS];
             if !soa.is(ci, clamps) {
+                c.cut_decodes += 1;
                 soa.fill(ci, cut, self.vpls, self.nodes, clamps);
             }
             let t = soa.sum(s.point.p, s.n, clamps, (cut, self.vpls, self.nodes));

@@ -34,7 +34,8 @@ use lls_core::cells::{CellRule, KdTree};
 use lls_core::image::Image;
 use lls_core::progress::Progress;
 use lls_core::records::{
-    CellEmitter, CellInfo, CutEntry, Emitter, LightNode, Material, PartialEntry, VPL_ON_LIGHT, Vpl,
+    CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, Material, PartialEntry, VPL_ON_LIGHT,
+    Vpl,
 };
 use lls_core::sampling::{OwenSobol, Rng};
 use rayon::prelude::*;
@@ -240,6 +241,9 @@ pub struct Counters {
     pub light_samples: u64,
     /// Of the shadow rays, those toward emitter samples.
     pub light_shadow_rays: u64,
+    /// Cells' cuts decoded into the 4-wide sum's packs (once per thread
+    /// and cell while the cell stays in the thread's slots).
+    pub cut_decodes: u64,
     /// Where the time of camera samples went (summed over threads).
     pub time: TimeSplit,
 }
@@ -285,6 +289,7 @@ impl Counters {
         self.gather_hits += o.gather_hits;
         self.light_samples += o.light_samples;
         self.light_shadow_rays += o.light_shadow_rays;
+        self.cut_decodes += o.cut_decodes;
         self.time.add(&o.time);
     }
 }
@@ -310,7 +315,7 @@ pub struct Renderer<'a> {
     pub(crate) emitter_power: f32,
     pub(crate) vpls: &'a [Vpl],
     pub(crate) kd: KdTree<'a>,
-    pub(crate) nodes: &'a [LightNode],
+    pub(crate) nodes: &'a [CutAggregate],
     pub(crate) cells: &'a [CellInfo],
     pub(crate) cuts: &'a [CutEntry],
     pub(crate) partials: &'a [PartialEntry],
@@ -352,7 +357,7 @@ fn visible_vpls(
     c: &CellInfo,
     cuts: &[CutEntry],
     vpls: &[Vpl],
-    nodes: &[LightNode],
+    nodes: &[CutAggregate],
     partials: &[PartialEntry],
 ) -> f64 {
     let (cut, partial) = cell_sets(c, cuts, partials);
@@ -407,7 +412,7 @@ impl<'a> Renderer<'a> {
                     c,
                     baked.cell_cuts,
                     baked.vpls,
-                    baked.light_nodes,
+                    baked.cut_aggregates,
                     baked.cell_partials,
                 )
             })
@@ -424,7 +429,7 @@ impl<'a> Renderer<'a> {
             emitter_power: baked.emitters.iter().map(|e| e.power).sum(),
             vpls: baked.vpls,
             kd: KdTree::new(baked.kd_nodes, baked.ssps),
-            nodes: baked.light_nodes,
+            nodes: baked.cut_aggregates,
             cells: baked.cells,
             cuts: baked.cell_cuts,
             partials: baked.cell_partials,
@@ -595,11 +600,11 @@ mod tests {
     fn a_cell_sees_the_vpls_of_its_cut_nodes_and_its_partly_visible_fractions() {
         // Ten VPLs; internal node 10 + 2 covers VPLs 4..8.
         let vpls = vec![Vpl::default(); 10];
-        let mut internal = vec![LightNode::default(); 9];
-        internal[2] = LightNode {
+        let mut internal = vec![CutAggregate::default(); 9];
+        internal[2] = CutAggregate {
             first: 4,
             count: 4,
-            ..LightNode::default()
+            ..CutAggregate::default()
         };
         // The cut: leaf 9 and internal node 12 (the indices a bake stores).
         let cuts = [

@@ -2,17 +2,19 @@
 //! (Lightcuts, Walter et al. 2005, with the bound taken over the cell), and
 //! the cell's clamp distance.
 //!
-//! The cut covers exactly the fully visible VPLs: it is made of nodes all
-//! of whose VPLs are fully visible ("pure" nodes). Starting at the root,
-//! a node is kept if its aggregate (see [`LightNode`]) matches the exact sum
-//! of its VPLs, at every sample point of the cell and on a ring at the
-//! cell's reach, to within `eps` of that sum (or of [`NEGLIGIBLE`] of the
-//! cell's total there, for nodes that hardly matter); otherwise its
-//! children are tried. Holding each node to its own value rather than to
-//! the total, as Lightcuts does, matters because the errors of many nodes
-//! add up: measured, a bound of 1 % of the total per node darkened the
-//! Cornell box by 2 %. Leaves are exact, so `eps = 0` gives every fully
-//! visible VPL its own entry.
+//! The cut covers exactly the fully visible VPLs: it is made of nodes of
+//! the light tree restricted to them ([`restrict`]: each node stands for
+//! its fully visible VPLs only).
+//! Starting at the root, a node is kept if its aggregate (see
+//! [`LightNode`]), as the cache stores it ([`CutAggregate`]),
+//! matches the exact sum of its VPLs, at every sample point of the cell and
+//! on a ring at the cell's reach, to within `eps` of that sum (or of
+//! [`NEGLIGIBLE`] of the cell's total there, for nodes that hardly matter);
+//! otherwise its children are tried. Holding each node to its own value
+//! rather than to the total, as Lightcuts does, matters because the errors
+//! of many nodes add up: measured, a bound of 1 % of the total per node
+//! darkened the Cornell box by 2 %. Leaves are exact, so `eps = 0` gives
+//! every fully visible VPL its own entry.
 //!
 //! The clamp distance of a cell follows the density of the VPLs it sees:
 //! the distance from its SSP to the [`CLAMP_NEIGHBOURS`]-th nearest of them
@@ -26,7 +28,7 @@ use crate::cells::SidePoint;
 use crate::tree::LightTree;
 use glam::Vec3;
 use lls_core::light::{Clamps, Coupling, node_terms_clamped};
-use lls_core::records::{LightNode, Vpl};
+use lls_core::records::{CutAggregate, LightNode, Vpl};
 use lls_core::scene::luminance;
 
 /// The neighbour whose distance is a cell's clamp distance.
@@ -152,10 +154,30 @@ fn node_at(node: &LightNode, x: Vec3, n: Vec3, clamps: &Clamps) -> f64 {
     f64::from(luminance(node_terms_clamped(node, x, n, clamps)))
 }
 
+/// A cell's cut: its nodes, in the order of their first VPL, and the
+/// aggregates among them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(super) struct Cut {
+    /// The nodes: a VPL alone is its index (`< |vpls|`); an aggregate is
+    /// `|vpls| + i` for `aggregates[i]`.
+    pub nodes: Vec<CutNode>,
+    /// The aggregate nodes of the cut, each standing for two or more of the
+    /// cell's fully visible VPLs.
+    pub aggregates: Vec<CutAggregate>,
+}
+
 /// The cut of a cell with sample points `pts` over its fully visible VPLs
 /// `full` (sorted VPL indices), with the geometry term clamped as `clamps`
-/// says; the nodes come in tree order (by first VPL), none mixes the VPLs
-/// on lights with the others.
+/// says, from the light tree over all VPLs (`tree`, representatives drawn
+/// with `seed`) restricted to those VPLs ([`restrict`]); the nodes come in
+/// the order of their first VPL, none mixes the VPLs on lights with the
+/// others.
+///
+/// Over the tree itself a node could stand for the cell's VPLs only where
+/// all of them are fully visible from it, and where a cell sees some VPLs
+/// of a region fully and others partly (most cells) the cut fell apart
+/// into single VPLs: on the Cornell box 453 nodes per cell at a bound of
+/// 0.05 against 304 over the restricted tree at 0.03, for the same error.
 pub(super) fn build_cut(
     tree: &LightTree,
     vpls: &[Vpl],
@@ -163,37 +185,117 @@ pub(super) fn build_cut(
     full: &[u32],
     clamps: &Clamps,
     eps: f32,
-) -> Vec<CutNode> {
+    seed: u64,
+) -> Cut {
+    let mut cut = Cut::default();
     let Some(root) = tree.root() else {
-        return Vec::new();
+        return cut;
     };
-    if full.is_empty() {
-        return Vec::new();
-    }
+    let mut nodes = Vec::with_capacity(2 * full.len());
+    let Some(top) = restrict(tree, vpls, root, full, 0..full.len(), seed, &mut nodes) else {
+        return cut;
+    };
     let exact = ExactSums::new(vpls, pts, full, clamps);
-    let mut out = Vec::new();
-    let mut stack = vec![root];
-    while let Some(n) = stack.pop() {
-        let node = &tree.nodes[n as usize];
-        let lo = full.partition_point(|&v| v < node.first);
-        let hi = full.partition_point(|&v| v < node.first + node.count);
-        if lo == hi {
-            continue;
-        }
-        let mixed = node.first < clamps.lights && node.first + node.count > clamps.lights;
-        let pure = hi - lo == node.count as usize && !mixed;
-        if pure && (node.count == 1 || exact.accepts(node, pts, lo, hi, clamps, eps)) {
-            out.push(CutNode {
-                node: n,
+    // The VPLs on lights come first.
+    let split = full.partition_point(|&v| v < clamps.lights);
+    let mut stack = vec![top];
+    while let Some(k) = stack.pop() {
+        let r = &nodes[k];
+        let (lo, hi) = (r.span.start, r.span.end);
+        let mixed = lo < split && hi > split;
+        // An aggregate is judged as render will see it, as stored.
+        let stored = (r.node.count > 1).then(|| CutAggregate::new(&r.node));
+        if !mixed
+            && match &stored {
+                None => true,
+                Some(a) => exact.accepts(&a.node(), pts, lo, hi, clamps, eps),
+            }
+        {
+            let index = match stored {
+                None => r.node.first,
+                Some(a) => {
+                    cut.aggregates.push(a);
+                    (vpls.len() + cut.aggregates.len() - 1) as u32
+                }
+            };
+            cut.nodes.push(CutNode {
+                node: index,
                 expected: exact.mean(lo, hi) as f32,
             });
             continue;
         }
-        // Children in reverse, so that the cut comes out in tree order.
-        let kids: Vec<u32> = tree.children(n).collect();
-        stack.extend(kids.into_iter().rev());
+        // Children in reverse, so that the cut comes out in order.
+        if let Some((a, b)) = r.kids {
+            stack.push(b);
+            stack.push(a);
+        }
     }
-    out
+    cut
+}
+
+/// A node of the light tree restricted to a cell's fully visible VPLs: the
+/// aggregate of its fully visible VPLs, which are `full[span]`, and its two
+/// restricted children (none for a VPL).
+struct Restricted {
+    node: LightNode,
+    span: std::ops::Range<usize>,
+    kids: Option<(usize, usize)>,
+}
+
+/// Tree node `n` restricted to the VPLs `full[span]` (those of `full` it
+/// holds), pushed after its restricted descendants onto `out`; returns its
+/// index there, or `None` where it holds none. A node with VPLs in one
+/// child only is that child's restriction, so every restricted node but a
+/// VPL has two children; its aggregate is [`tree::merge`]'s of theirs, a
+/// function of its VPLs alone (the representative is drawn from their
+/// first index and number), so two cells that see the same VPLs of a node
+/// fully get the same aggregate, which the cache then stores once.
+///
+/// [`tree::merge`]: crate::tree::merge
+#[allow(clippy::too_many_arguments, reason = "the recursion's context")]
+fn restrict(
+    tree: &LightTree,
+    vpls: &[Vpl],
+    n: u32,
+    full: &[u32],
+    span: std::ops::Range<usize>,
+    seed: u64,
+    out: &mut Vec<Restricted>,
+) -> Option<usize> {
+    if span.is_empty() {
+        return None;
+    }
+    let mut kids = tree.children(n);
+    let (Some(a), b) = (kids.next(), kids.next()) else {
+        // A leaf: the VPL itself.
+        let i = full[span.start];
+        out.push(Restricted {
+            node: lls_core::light::leaf_node(i, &vpls[i as usize]),
+            span,
+            kids: None,
+        });
+        return Some(out.len() - 1);
+    };
+    let Some(b) = b else {
+        return restrict(tree, vpls, a, full, span, seed, out);
+    };
+    let first_b = tree.nodes[b as usize].first;
+    let mid = span.start + full[span.clone()].partition_point(|&v| v < first_b);
+    let ra = restrict(tree, vpls, a, full, span.start..mid, seed, out);
+    let rb = restrict(tree, vpls, b, full, mid..span.end, seed, out);
+    match (ra, rb) {
+        (Some(x), None) | (None, Some(x)) => Some(x),
+        (None, None) => None,
+        (Some(x), Some(y)) => {
+            let node = crate::tree::merge(&out[x].node, &out[y].node, seed);
+            out.push(Restricted {
+                node,
+                span,
+                kids: Some((x, y)),
+            });
+            Some(out.len() - 1)
+        }
+    }
 }
 
 /// The exact luminance contributions of a cell's fully visible VPLs at its
@@ -310,12 +412,17 @@ mod tests {
         (vpls, pts)
     }
 
-    fn cut_sum(tree: &LightTree, cut: &[CutNode], x: &SidePoint, clamps: &Clamps) -> f64 {
-        cut.iter()
-            .map(|c| {
-                let node = &tree.nodes[c.node as usize];
-                node_at(node, x.point.p, x.normal, clamps)
-            })
+    /// The node a cut entry stands for (a VPL, or one of the cut's
+    /// aggregates, as render reads them).
+    fn cut_node(vpls: &[Vpl], cut: &Cut, c: &CutNode) -> LightNode {
+        let aggregates = &cut.aggregates;
+        lls_core::light::light_node(c.node, vpls, aggregates).unwrap()
+    }
+
+    fn cut_sum(vpls: &[Vpl], cut: &Cut, x: &SidePoint, clamps: &Clamps) -> f64 {
+        cut.nodes
+            .iter()
+            .map(|c| node_at(&cut_node(vpls, cut, c), x.point.p, x.normal, clamps))
             .sum()
     }
 
@@ -324,6 +431,19 @@ mod tests {
         light: 1e-2,
         lights: 0,
     };
+
+    /// The fully visible VPLs each node of `cut` stands for, from the tree
+    /// over `full` (the VPLs a node covers are a run of `full`).
+    fn covered(vpls: &[Vpl], cut: &Cut, full: &[u32]) -> Vec<u32> {
+        cut.nodes
+            .iter()
+            .flat_map(|c| {
+                let n = cut_node(vpls, cut, c);
+                let at = full.iter().position(|&v| v == n.first).unwrap();
+                full[at..at + n.count as usize].to_vec()
+            })
+            .collect()
+    }
 
     #[test]
     fn a_cut_covers_exactly_the_fully_visible_vpls_and_is_within_its_bound() {
@@ -335,40 +455,110 @@ mod tests {
             .filter(|&i| !(100..180).contains(&i) && i % 37 != 5)
             .collect();
         for eps in [0.0f32, 0.01, 0.05] {
-            let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, eps);
-            let mut covered: Vec<u32> = cut
-                .iter()
-                .flat_map(|c| {
-                    let n = tree.nodes[c.node as usize];
-                    n.first..n.first + n.count
-                })
-                .collect();
-            covered.sort_unstable();
-            assert_eq!(covered, full, "eps {eps}: the cut covers other VPLs");
-            // In tree order.
-            assert!(cut.windows(2).all(
-                |w| tree.nodes[w[0].node as usize].first < tree.nodes[w[1].node as usize].first
-            ));
+            let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, eps, 1);
+            // Each VPL once, in order (so the nodes come in tree order).
+            assert_eq!(covered(&vpls, &cut, &full), full, "eps {eps}");
+            let aggregates = cut.nodes.iter().filter(|c| c.node as usize >= vpls.len());
+            assert_eq!(aggregates.count(), cut.aggregates.len());
             let exact = ExactSums::new(&vpls, &pts, &full, &CLAMPS);
             for (s, x) in pts.iter().enumerate() {
                 let total = exact.totals[s];
-                let err = (cut_sum(&tree, &cut, x, &CLAMPS) - total).abs();
+                let err = (cut_sum(&vpls, &cut, x, &CLAMPS) - total).abs();
                 // Each node within eps of its own share (or of NEGLIGIBLE of
                 // the total), so the whole within eps of the total and that.
-                let bound = f64::from(eps) * total * (1.0 + NEGLIGIBLE * cut.len() as f64);
+                let bound = f64::from(eps) * total * (1.0 + NEGLIGIBLE * cut.nodes.len() as f64);
                 assert!(err <= bound + 1e-5 * total, "eps {eps}: {err} > {bound}");
                 if eps == 0.0 {
-                    assert_eq!(cut.len(), full.len(), "eps 0 is every VPL alone");
+                    assert_eq!(cut.nodes.len(), full.len(), "eps 0 is every VPL alone");
+                    assert!(cut.aggregates.is_empty());
                 }
             }
             if eps >= 0.05 {
                 assert!(
-                    cut.len() * 4 < full.len() * 3,
+                    cut.nodes.len() * 4 < full.len() * 3,
                     "{} nodes for {} VPLs",
-                    cut.len(),
+                    cut.nodes.len(),
                     full.len()
                 );
             }
+        }
+    }
+
+    #[test]
+    fn a_cut_over_the_restricted_tree_needs_fewer_nodes_than_over_the_tree() {
+        // Every third VPL is only partly visible: of the tree's own nodes
+        // none above a pair holds only fully visible VPLs, and a cut of them
+        // would be almost every VPL alone.
+        // VPLs far enough for clusters of them to be within the bound.
+        let (mut vpls, pts) = setup(600);
+        for v in &mut vpls {
+            v.pos[1] = 20.0;
+        }
+        let tree = LightTree::build(&vpls, 1);
+        let full: Vec<u32> = (0..vpls.len() as u32).filter(|i| i % 3 != 0).collect();
+        let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, 0.05, 1);
+        assert_eq!(covered(&vpls, &cut, &full), full);
+        assert!(
+            cut.nodes.len() * 3 < full.len(),
+            "{} nodes for {} VPLs",
+            cut.nodes.len(),
+            full.len()
+        );
+    }
+
+    #[test]
+    fn a_restricted_node_is_a_function_of_its_vpls_alone() {
+        // Two cells that see different VPLs fully: wherever a node of the
+        // tree holds the same fully visible VPLs for both, both get the same
+        // aggregate (which the cache then stores once).
+        let (vpls, _) = setup(400);
+        let tree = LightTree::build(&vpls, 1);
+        let a: Vec<u32> = (0..400).filter(|i| !(100..180).contains(i)).collect();
+        let b: Vec<u32> = (0..400)
+            .filter(|i| !(250..260).contains(i) && i % 53 != 7)
+            .collect();
+        let (mut ra, mut rb) = (Vec::new(), Vec::new());
+        let root = tree.root().unwrap();
+        restrict(&tree, &vpls, root, &a, 0..a.len(), 1, &mut ra).unwrap();
+        restrict(&tree, &vpls, root, &b, 0..b.len(), 1, &mut rb).unwrap();
+        let mut shared = 0;
+        for x in ra.iter().filter(|x| x.kids.is_some()) {
+            let members = &a[x.span.clone()];
+            if let Some(y) = rb.iter().find(|y| &b[y.span.clone()] == members) {
+                assert_eq!(x.node, y.node, "{members:?}");
+                shared += 1;
+            }
+        }
+        assert!(shared > 100, "{shared} shared nodes");
+        // Every restricted node but a VPL has two children, and stands for
+        // their VPLs.
+        for x in &ra {
+            match x.kids {
+                None => assert_eq!(x.span.len(), 1),
+                Some((l, r)) => {
+                    assert_eq!(ra[l].span.start, x.span.start);
+                    assert_eq!(ra[l].span.end, ra[r].span.start);
+                    assert_eq!(ra[r].span.end, x.span.end);
+                    assert_eq!(x.node.count as usize, x.span.len());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_cut_never_mixes_the_vpls_on_lights_with_the_others() {
+        let (vpls, pts) = setup(300);
+        let tree = LightTree::build(&vpls, 1);
+        let full: Vec<u32> = (0..vpls.len() as u32).collect();
+        let clamps = Clamps {
+            lights: 77,
+            ..CLAMPS
+        };
+        let cut = build_cut(&tree, &vpls, &pts, &full, &clamps, 0.5, 1);
+        assert_eq!(covered(&vpls, &cut, &full), full);
+        for c in &cut.nodes {
+            let n = cut_node(&vpls, &cut, c);
+            assert!(n.first >= 77 || n.first + n.count <= 77, "{n:?}");
         }
     }
 
@@ -377,12 +567,15 @@ mod tests {
         let (vpls, pts) = setup(64);
         let tree = LightTree::build(&vpls, 1);
         let full: Vec<u32> = (0..64).collect();
-        let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, 0.02);
-        let total: f64 = cut.iter().map(|c| f64::from(c.expected)).sum();
+        let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, 0.02, 1);
+        let total: f64 = cut.nodes.iter().map(|c| f64::from(c.expected)).sum();
         let exact = ExactSums::new(&vpls, &pts, &full, &CLAMPS);
         let mean = exact.totals.iter().sum::<f64>() / pts.len() as f64;
         assert!((total - mean).abs() < 1e-4 * mean, "{total} vs {mean}");
-        assert!(build_cut(&tree, &vpls, &pts, &[], &CLAMPS, 0.02).is_empty());
+        assert_eq!(
+            build_cut(&tree, &vpls, &pts, &[], &CLAMPS, 0.02, 1),
+            Cut::default()
+        );
     }
 
     #[test]

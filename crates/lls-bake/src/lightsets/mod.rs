@@ -48,16 +48,24 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
 use lls_core::light::Clamps;
+use lls_core::records::CutAggregate;
 use lls_core::records::{
     CellEmitter, CellInfo, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
 };
 use lls_core::shard::{FirstPassCell, FirstPassPartial, FirstPassRecords, FullEntry};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
+use std::collections::HashMap;
 
 /// The geometry-term clamp of the importance weights, relative to the scene
 /// radius.
 pub const IMPORTANCE_CLAMP: f32 = 1e-2;
+
+/// A [`CutAggregate`]'s size in 32-bit words (its bytes are its key).
+const AGGREGATE_WORDS: usize = size_of::<CutAggregate>() / 4;
+
+/// Cells finished at a time (see [`finish`]).
+const FINISH_CHUNK: usize = 1024;
 
 pub use lls_core::light::UNIFORM_SHARE;
 
@@ -75,8 +83,9 @@ pub struct LightSets {
     pub emitters: Vec<CellEmitter>,
     /// Fully visible (cell, VPL) pairs the cuts stand for.
     pub cut_vpls: u64,
-    /// The light tree the cuts index.
-    pub tree: LightTree,
+    /// The aggregate nodes the cuts index (node `|vpls| + i` is
+    /// `aggregates[i]`), cell after cell.
+    pub aggregates: Vec<CutAggregate>,
     /// Shadow rays resolved (one per facing sample point and VPL).
     pub shadow_rays: u64,
     /// Of those, rays traced through the BVH one by one.
@@ -588,31 +597,6 @@ pub fn finish(
     let direct = params
         .direct_from_emitters
         .then(|| entries::EmitterMap::new(vpls, emitters));
-    let finished: Vec<FinishedCell> = (0..n)
-        .into_par_iter()
-        .map(|c| {
-            let r = &results[c];
-            let (full, partial) = match widened.get(c) {
-                Some(w) => (&w.full, &w.partial),
-                None => (&r.full_set, &r.partial_set),
-            };
-            let out = finish_cell(
-                &tree,
-                vpls,
-                cells,
-                c,
-                r.info,
-                full,
-                partial,
-                scene_radius,
-                params,
-                direct.as_ref(),
-            );
-            progress.tick(1);
-            out
-        })
-        .collect();
-    progress.done();
     let mut sets = LightSets::default();
     for (c, r) in results.iter().enumerate() {
         if r.info.n_samples == 0 {
@@ -624,17 +608,68 @@ pub fn finish(
         }
     }
     sets.count(&first.counters);
-    for (mut info, cut, partial, emitters, covered) in finished {
-        info.cut_first = sets.cuts.len() as u32;
-        info.partial_first = sets.partials.len() as u32;
-        info.emitter_first = sets.emitters.len() as u32;
-        sets.cuts.extend_from_slice(&cut);
-        sets.partials.extend_from_slice(&partial);
-        sets.emitters.extend_from_slice(&emitters);
-        sets.cells.push(info);
-        sets.cut_vpls += covered;
+    let n_vpls = vpls.len() as u32;
+    // Aggregates are stored once however many cells' cuts hold them: by
+    // their bytes, which are all render reads of them (looked up, never
+    // iterated, so the map's order does not reach the output).
+    let mut stored: HashMap<[u32; AGGREGATE_WORDS], u32> = HashMap::new();
+    // Cells are finished in parallel a chunk at a time and gathered in
+    // cell order, so that only one chunk's entries wait to be gathered.
+    let all: Vec<usize> = (0..n).collect();
+    for chunk in all.chunks(FINISH_CHUNK) {
+        let finished: Vec<FinishedCell> = chunk
+            .par_iter()
+            .map(|&c| {
+                let r = &results[c];
+                let (full, partial) = match widened.get(c) {
+                    Some(w) => (&w.full, &w.partial),
+                    None => (&r.full_set, &r.partial_set),
+                };
+                let out = finish_cell(
+                    &tree,
+                    vpls,
+                    cells,
+                    c,
+                    r.info,
+                    full,
+                    partial,
+                    scene_radius,
+                    params,
+                    direct.as_ref(),
+                );
+                progress.tick(1);
+                out
+            })
+            .collect();
+        for (mut info, cut, aggregates, partial, emitters, covered) in finished {
+            info.cut_first = sets.cuts.len() as u32;
+            let index: Vec<u32> = aggregates
+                .iter()
+                .map(|a| {
+                    let next = sets.aggregates.len() as u32;
+                    let i = *stored.entry(bytemuck::cast(*a)).or_insert(next);
+                    if i == next {
+                        sets.aggregates.push(*a);
+                    }
+                    n_vpls + i
+                })
+                .collect();
+            sets.cuts.extend(cut.iter().map(|e| CutEntry {
+                node: match e.node.checked_sub(n_vpls) {
+                    Some(k) => index[k as usize],
+                    None => e.node,
+                },
+                ..*e
+            }));
+            info.partial_first = sets.partials.len() as u32;
+            info.emitter_first = sets.emitters.len() as u32;
+            sets.partials.extend_from_slice(&partial);
+            sets.emitters.extend_from_slice(&emitters);
+            sets.cells.push(info);
+            sets.cut_vpls += covered;
+        }
     }
-    sets.tree = tree;
+    progress.done();
     Ok(sets)
 }
 
@@ -658,11 +693,13 @@ impl LightSets {
     }
 }
 
-/// One cell's header, cut, partly visible entries, emitter entries and
-/// the number of fully visible VPLs its cut stands for.
+/// One cell's header, cut (its aggregates numbered from `|vpls|`), the
+/// aggregates, partly visible entries, emitter entries and the number of
+/// fully visible VPLs its cut stands for.
 type FinishedCell = (
     CellInfo,
     Vec<CutEntry>,
+    Vec<CutAggregate>,
     Vec<PartialEntry>,
     Vec<CellEmitter>,
     u64,
@@ -692,7 +729,7 @@ fn finish_cell(
     (info.clamp, info.light_clamp) =
         cut::cell_clamps(ssp, vpls, &ids, partial, scene_radius, direct.is_some());
     if info.n_samples == 0 {
-        return (info, Vec::new(), Vec::new(), Vec::new(), 0);
+        return (info, Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
     }
     let lo = cells.offsets[c] as usize;
     let hi = cells.offsets[c + 1] as usize;
@@ -727,9 +764,10 @@ fn finish_cell(
         &ids[lit_full..],
         &clamps,
         params.cut_error,
+        params.seed,
     );
     let (cut_entries, partials) = entries::cell_entries(
-        &cut,
+        &cut.nodes,
         &partial[lit_partial..],
         &geometry[lit_partial..],
         vpls,
@@ -746,5 +784,12 @@ fn finish_cell(
     };
     info.n_emitters = emitters.len() as u32;
     let covered = (ids.len() - lit_full) as u64;
-    (info, cut_entries, partials, emitters, covered)
+    (
+        info,
+        cut_entries,
+        cut.aggregates,
+        partials,
+        emitters,
+        covered,
+    )
 }

@@ -13,8 +13,8 @@ use std::path::PathBuf;
 use lls_cache::{Baked, BakedFrame, Cache, CacheError, CacheMeta, write_cache};
 use lls_core::cells::CellRule;
 use lls_core::records::{
-    BVH_EMPTY, BvhNode, CellEmitter, CellInfo, CutEntry, Emitter, KdNode, LightNode, Material,
-    PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
+    BVH_EMPTY, BvhNode, CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, LightNode,
+    Material, PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
 };
 
 /// A 64-bit hash of `z` (SplitMix64: the project's mixer over `z` plus the
@@ -59,7 +59,7 @@ pub struct Owned {
     pub bvh_tris: Vec<TriPack>,
     pub emitters: Vec<Emitter>,
     pub vpls: Vec<Vpl>,
-    pub light_nodes: Vec<LightNode>,
+    pub cut_aggregates: Vec<CutAggregate>,
     pub ssps: Vec<Ssp>,
     pub kd_nodes: Vec<KdNode>,
     pub cells: Vec<CellInfo>,
@@ -78,7 +78,7 @@ impl Owned {
             bvh_tris: &self.bvh_tris,
             emitters: &self.emitters,
             vpls: &self.vpls,
-            light_nodes: &self.light_nodes,
+            cut_aggregates: &self.cut_aggregates,
             ssps: &self.ssps,
             kd_nodes: &self.kd_nodes,
             cells: &self.cells,
@@ -187,21 +187,21 @@ pub fn synthetic(seed: u64) -> Owned {
             axis: if 2 * i + 1 < n_ssp { (i % 3) as u32 } else { 3 },
         })
         .collect();
-    // A light tree's internal nodes (the leaves are the VPLs): one over
-    // all of them.
-    let light_nodes: Vec<LightNode> = if n_vpl > 1 {
-        vec![LightNode {
+    // A cut's aggregate nodes (the leaves are the VPLs): one over all of
+    // them.
+    let cut_aggregates: Vec<CutAggregate> = if n_vpl > 1 {
+        vec![CutAggregate::new(&LightNode {
             pos: r.v3(),
             radius: r.f32(),
             flux_normal: [r.v3(), r.v3(), r.v3()],
             power: r.f32(),
             first: 0,
             count: n_vpl as u32,
-        }]
+        })]
     } else {
         Vec::new()
     };
-    let n_nodes = n_vpl + light_nodes.len();
+    let n_nodes = n_vpl + cut_aggregates.len();
     let mut cells = Vec::new();
     let mut cell_cuts = Vec::new();
     let mut cell_partials = Vec::new();
@@ -282,7 +282,7 @@ pub fn synthetic(seed: u64) -> Owned {
         bvh_tris,
         emitters,
         vpls,
-        light_nodes,
+        cut_aggregates,
         ssps,
         kd_nodes,
         cells,
@@ -427,7 +427,7 @@ pub fn touch_everything(cache: &Cache) -> u64 {
     for cell in c.cells {
         let (first, n) = (cell.cut_first as usize, cell.n_cut as usize);
         for e in &c.cell_cuts[first..first + n] {
-            let node = lls_core::light::light_node(e.node, c.vpls, c.light_nodes).unwrap();
+            let node = lls_core::light::light_node(e.node, c.vpls, c.cut_aggregates).unwrap();
             for v in &c.vpls[node.first as usize..(node.first + node.count) as usize] {
                 acc += v.kind as u64;
             }
