@@ -1,6 +1,8 @@
 #!/bin/bash
 # Defaults on scenes they were not tuned on (BENCHMARKS.md, "Scenes the
-# defaults were not tuned on"): three of ../shared/scenes/CornellBox and the
+# defaults were not tuned on"): six of ../shared/scenes/CornellBox (their
+# glossy, mirror and glass materials read as diffuse Kd, as the project's
+# and the reference renderer's scene model has them) and the
 # Sponza atrium with lights added (`make scenes`' sponza-lights edit, which
 # OUT_SCENES holds), each baked with the defaults and rendered at its
 # camera's size (Cornell 128x128, Sponza 160x120) and 4 spp with three seeds
@@ -16,7 +18,7 @@ src=$here/../../../shared/scenes/CornellBox
 sponza=$scenes/sponza-lights/sponza-lights.obj
 [ -f "$sponza" ] || { echo "untuned: $sponza not found (make scenes writes it)" >&2; exit 1; }
 mkdir -p "$out"
-for n in CornellBox-Original CornellBox-Sphere CornellBox-Empty-Squashed; do
+for n in CornellBox-Original CornellBox-Sphere CornellBox-Empty-Squashed CornellBox-Water CornellBox-Glossy CornellBox-Empty-RG; do
   cp -n "$src/$n.obj" "$src/$n.mtl" "$out/"
 done
 # name:OBJ:camera (a camera JSON beside this script)
@@ -25,6 +27,9 @@ for entry in \
     CornellBox-Original:$out/CornellBox-Original.obj:corner \
     CornellBox-Sphere:$out/CornellBox-Sphere.obj:open-side \
     CornellBox-Empty-Squashed:$out/CornellBox-Empty-Squashed.obj:open-side \
+    CornellBox-Water:$out/CornellBox-Water.obj:open-side \
+    CornellBox-Glossy:$out/CornellBox-Glossy.obj:open-side \
+    CornellBox-Empty-RG:$out/CornellBox-Empty-RG.obj:open-side \
     sponza-lights:$sponza:sponza-court \
     sponza-lights:$sponza:sponza-arcade; do
   n=${entry%%:*}; rest=${entry#*:}; obj=${rest%:*}; cam=${rest##*:}
