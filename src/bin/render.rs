@@ -425,6 +425,7 @@ impl Ctx<'_> {
             "light_samples": c.light_samples,
             "light_shadow_rays": c.light_shadow_rays,
             "cut_decodes": c.cut_decodes,
+            "table_builds": c.table_builds,
             "thread_seconds": {
                 "primary": c.time.primary.as_secs_f64(),
                 "light_sets": c.time.light_sets.as_secs_f64(),

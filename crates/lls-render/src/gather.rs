@@ -79,19 +79,21 @@ impl Table {
     /// Makes this the table of `key` (a cell and a number of draws `m`),
     /// unless it is already: the inclusion probabilities of `m` draws over
     /// the weights `weigh` puts into its scratch vector, and their block
-    /// sums.
+    /// sums. Returns whether it was made.
     fn ensure(
         &mut self,
         key: (usize, u32),
         scratch: &mut Vec<f32>,
         weigh: impl FnOnce(&mut Vec<f32>),
-    ) {
-        if self.key != Some(key) {
-            weigh(scratch);
-            inclusion_probabilities(scratch, key.1, &mut self.p);
-            running_sums(&self.p, &mut self.cum);
-            self.key = Some(key);
+    ) -> bool {
+        if self.key == Some(key) {
+            return false;
         }
+        weigh(scratch);
+        inclusion_probabilities(scratch, key.1, &mut self.p);
+        running_sums(&self.p, &mut self.cum);
+        self.key = Some(key);
+        true
     }
 }
 
@@ -494,9 +496,9 @@ impl Renderer<'_> {
         let big = m.max(table_rays);
         let stride = f64::from(big) / f64::from(m.max(1));
         let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, big)]);
-        table.ensure((ci, big), &mut st.weights, |w| {
+        c.table_builds += u64::from(table.ensure((ci, big), &mut st.weights, |w| {
             partial_weights(partial, &self.vpl_lum, w)
-        });
+        }));
         // The draws first, then their entries and VPLs (independent loads
         // from all over the cell's entries and the VPL array, which the
         // processor overlaps), then their shadow rays, summed in draw order.
@@ -579,7 +581,7 @@ impl Renderer<'_> {
         acc: &mut [f64; 3],
     ) {
         let table = &mut st.tables[table_slot(cell, m)];
-        table.ensure((cell, m), &mut st.weights, |w| {
+        c.table_builds += u64::from(table.ensure((cell, m), &mut st.weights, |w| {
             // The weights are the stored CDF's steps.
             w.clear();
             let mut lo = 0.0f32;
@@ -587,7 +589,7 @@ impl Renderer<'_> {
                 w.push((e.cdf - lo).max(0.0));
                 lo = e.cdf;
             }
-        });
+        }));
         let table = &st.tables[table_slot(cell, m)];
         // Summed locally (in registers), then added to the pixel's total.
         let mut sum = [0.0f32; 3];

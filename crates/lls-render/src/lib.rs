@@ -244,6 +244,9 @@ pub struct Counters {
     /// Cells' cuts decoded into the 4-wide sum's packs (once per thread
     /// and cell while the cell stays in the thread's slots).
     pub cut_decodes: u64,
+    /// Sampling tables made (a cell's partly visible VPLs' or cut's, once
+    /// per thread while the cell stays in the thread's slots).
+    pub table_builds: u64,
     /// Where the time of camera samples went (summed over threads).
     pub time: TimeSplit,
 }
@@ -290,6 +293,7 @@ impl Counters {
         self.light_samples += o.light_samples;
         self.light_shadow_rays += o.light_shadow_rays;
         self.cut_decodes += o.cut_decodes;
+        self.table_builds += o.table_builds;
         self.time.add(&o.time);
     }
 }
