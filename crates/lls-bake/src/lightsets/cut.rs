@@ -252,7 +252,6 @@ struct Restricted {
 /// fully get the same aggregate, which the cache then stores once.
 ///
 /// [`tree::merge`]: crate::tree::merge
-#[allow(clippy::too_many_arguments, reason = "the recursion's context")]
 fn restrict(
     tree: &LightTree,
     vpls: &[Vpl],
