@@ -355,23 +355,27 @@ pub(crate) fn cell_sets<'a>(
 }
 
 /// Expected number of VPLs seen from a point of the cell, from what the
-/// bake stored: its fully visible VPLs (the counts of its cut's nodes) and
-/// its partly visible ones weighted by their visible fractions.
+/// bake stored: its fully visible VPLs (the counts of its cut's nodes: 1
+/// for a VPL, an aggregate's `count`) and its partly visible ones weighted
+/// by their visible fractions (summed as the stored integers, then divided
+/// once: exact, and a pass over every entry of the cache that vectorises).
 fn visible_vpls(
     c: &CellInfo,
     cuts: &[CutEntry],
-    vpls: &[Vpl],
-    nodes: &[CutAggregate],
+    n_vpls: usize,
+    aggregates: &[CutAggregate],
     partials: &[PartialEntry],
 ) -> f64 {
     let (cut, partial) = cell_sets(c, cuts, partials);
-    let full: f64 = cut
+    let full: u64 = cut
         .iter()
-        .filter_map(|e| lls_core::light::light_node(e.node, vpls, nodes))
-        .map(|n| f64::from(n.count))
+        .map(|e| match (e.node as usize).checked_sub(n_vpls) {
+            None => 1,
+            Some(k) => aggregates.get(k).map_or(0, |a| u64::from(a.count)),
+        })
         .sum();
-    let partly: f64 = partial.iter().map(|p| f64::from(p.visible())).sum();
-    full + partly
+    let visible_q: u64 = partial.iter().map(|p| u64::from(p.visible_q)).sum();
+    full as f64 + visible_q as f64 / 65535.0
 }
 
 /// The VPLs a point should see for its clamp to need no widening: below,
@@ -410,12 +414,12 @@ impl<'a> Renderer<'a> {
         let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_tris, baked.triangles)?;
         let visible: Vec<f64> = baked
             .cells
-            .iter()
+            .par_iter()
             .map(|c| {
                 visible_vpls(
                     c,
                     baked.cell_cuts,
-                    baked.vpls,
+                    baked.vpls.len(),
                     baked.cut_aggregates,
                     baked.cell_partials,
                 )
@@ -626,12 +630,9 @@ mod tests {
             n_partial: 2,
             ..CellInfo::default()
         };
-        let v = visible_vpls(&cell, &cuts, &vpls, &internal, &partials);
+        let v = visible_vpls(&cell, &cuts, vpls.len(), &internal, &partials);
         // The fractions as stored: 16384 and 32768 of 65535.
-        assert_eq!(
-            v,
-            1.0 + 4.0 + f64::from(16384.0f32 / 65535.0) + f64::from(32768.0f32 / 65535.0)
-        );
+        assert_eq!(v, 1.0 + 4.0 + (16384.0 + 32768.0) / 65535.0);
     }
 
     #[test]
