@@ -6,18 +6,6 @@ use std::path::Path;
 use crate::format::Sec;
 use crate::{Baked, CacheError};
 
-/// Checks every cross-array count and every stored index of `c`, and that
-/// all floating-point record fields are finite.
-///
-/// After this passes, for every `i` in range: `tri_material[i] <
-/// materials.len()`, every `bvh_tris[i].tri[lane]` is `< triangles.len()` or
-/// `BVH_EMPTY`, `emitters[i].triangle
-/// < triangles.len()`, `vpls[i].triangle < triangles.len()` and `vpls[i].kind`
-/// is a known kind, `ssps[i].triangle < triangles.len()`, `ssps[i].cell <
-/// cells.len()`, `kd_nodes[i].ssp < ssps.len()` and `kd_nodes[i].axis <= 3`,
-/// `cells[i].first + n_full + n_partial <= cell_entries.len()` (no overflow),
-/// `cell_entries[i].vpl < vpls.len()`; and `tri_material`, `triangles` have
-/// one length, `ssps`, `kd_nodes`, `cells` another.
 /// Is the bfloat16 `q` a finite, non-negative value (`-0` included), as
 /// the geometry of a partly visible entry must be? The test of
 /// `f32::from_bits(q << 16)` on the bits.
@@ -28,6 +16,21 @@ fn geometry_ok(q: u16) -> bool {
     !(exponent_all_ones | negative)
 }
 
+/// Checks every cross-array count and every stored index of `c`, and that
+/// all floating-point record fields are finite.
+///
+/// After this passes, for every `i` in range: `tri_material[i] <
+/// materials.len()`, every `bvh_tris[i].tri[lane]` is `< triangles.len()` or
+/// `BVH_EMPTY`, `emitters[i].triangle
+/// < triangles.len()`, `vpls[i].triangle < triangles.len()` and `vpls[i].kind`
+/// is a known kind, `ssps[i].triangle < triangles.len()`, `ssps[i].cell <
+/// cells.len()`, `kd_nodes[i].ssp < ssps.len()` and `kd_nodes[i].axis <= 3`,
+/// each cell's cut, partly visible and emitter entries lie inside their
+/// arrays (no overflow), `cell_cuts[i].node < vpls.len() +
+/// cut_aggregates.len()`, `cell_partials[i].vpl < vpls.len()`,
+/// `cell_emitters[i].emitter < emitters.len()`; and `tri_material`,
+/// `triangles` have one length, `ssps`, `kd_nodes`, `cells` another
+/// (cache-format.md, "Validation", lists every rule).
 pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError> {
     let v = Validator { path };
     v.shapes(c)?;

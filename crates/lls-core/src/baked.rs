@@ -59,10 +59,9 @@ pub struct Baked<'a> {
     pub emitters: &'a [Emitter],
     /// Virtual point lights, in Morton order of position.
     pub vpls: &'a [Vpl],
-    /// The light tree's internal nodes: node `|vpls| + i` is
-    /// `cut_aggregates[i]` (each level's parents of consecutive pairs, the root
-    /// last); the leaves, nodes `0 .. |vpls|`, are the VPLs themselves (see
-    /// `light::light_node`).
+    /// The aggregate nodes of the cells' cuts, each stored once: cut node
+    /// `|vpls| + i` is `cut_aggregates[i]`; nodes `0 .. |vpls|` are the VPLs
+    /// themselves (see `light::light_node`).
     pub cut_aggregates: &'a [CutAggregate],
     /// Surface sampling points, one per cell.
     pub ssps: &'a [Ssp],

@@ -139,6 +139,17 @@ pub fn light_node(i: u32, vpls: &[Vpl], aggregates: &[CutAggregate]) -> Option<L
     }
 }
 
+/// How many VPLs cut node `i` stands for (numbered as in [`light_node`],
+/// with `n_vpls` VPLs): 1 for a VPL, an aggregate's `count`; `None` past
+/// both. Without making the node.
+#[inline]
+pub fn node_count(i: u32, n_vpls: usize, aggregates: &[CutAggregate]) -> Option<u32> {
+    match (i as usize).checked_sub(n_vpls) {
+        None => Some(1),
+        Some(k) => aggregates.get(k).map(|a| a.count),
+    }
+}
+
 /// The unnormalised cosines and the squared distance between a receiver
 /// and a VPL: `cos_x = n_x . w`, `cos_v = -n_v . w`, `d2 = w . w` with
 /// `w = y - x` (so `G = cos_x cos_v / d2^2`).

@@ -1,5 +1,5 @@
 //! The fully visible sum in structure-of-arrays form: a cell's cut nodes
-//! (leaves and internal light-tree nodes alike) decoded once into packs of
+//! (VPLs and the cuts' aggregates alike) decoded once into packs of
 //! four lanes, so that the sum at each shading point of the cell is
 //! branch-free 4-wide arithmetic over contiguous memory, with no gather
 //! from the VPL and node arrays and no leaf/node branch per entry.
@@ -46,13 +46,13 @@ impl CutSoa {
     }
 
     /// Decodes cell `cell`'s `cut` (node indices into `vpls` then
-    /// `internal`) for `clamps`.
+    /// the cuts' `aggregates`) for `clamps`.
     pub(crate) fn fill(
         &mut self,
         cell: usize,
         cut: &[CutEntry],
         vpls: &[Vpl],
-        internal: &[CutAggregate],
+        aggregates: &[CutAggregate],
         clamps: &Clamps,
     ) {
         self.key = Some(key(cell, clamps));
@@ -60,7 +60,7 @@ impl CutSoa {
         for quad in cut.chunks(4) {
             let mut p = Pack::default();
             for (l, e) in quad.iter().enumerate() {
-                let node = light_node(e.node, vpls, internal).unwrap_or_default();
+                let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
                 let (pos, flux_normal, first) = (node.pos, node.flux_normal, node.first);
                 for (a, &x) in pos.iter().enumerate() {
                     p.pos[a][l] = x;
@@ -79,14 +79,14 @@ impl CutSoa {
     /// The unshadowed terms of every node at receiver `(x, n)`, per
     /// channel (flux included, the `kd / pi^2` factor not), summed in
     /// `f32` over runs of 64 nodes and in `f64` across them; a run that
-    /// overflows is summed term by term from `cut`, `vpls` and `internal`
+    /// overflows is summed term by term from `cut`, `vpls` and `aggregates`
     /// (what it was filled from), its finite terms only.
     pub(crate) fn sum(
         &self,
         x: Vec3,
         n: Vec3,
         clamps: &Clamps,
-        (cut, vpls, internal): (&[CutEntry], &[Vpl], &[CutAggregate]),
+        (cut, vpls, aggregates): (&[CutEntry], &[Vpl], &[CutAggregate]),
     ) -> [f64; 3] {
         let mut acc = [0.0f64; 3];
         let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
@@ -120,7 +120,7 @@ impl CutSoa {
                 let first = r * RUN_PACKS * 4;
                 let last = (first + RUN_PACKS * 4).min(cut.len());
                 for e in cut.get(first..last).unwrap_or(&[]) {
-                    let node = light_node(e.node, vpls, internal).unwrap_or_default();
+                    let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
                     let t = node_terms_clamped(&node, x, n, clamps);
                     if t.iter().all(|v| v.is_finite()) {
                         for (a, v) in acc.iter_mut().zip(t) {

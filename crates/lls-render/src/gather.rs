@@ -425,9 +425,9 @@ impl Renderer<'_> {
             let soa = &mut st.cuts[ci % CUT_SLOTS];
             if !soa.is(ci, clamps) {
                 c.cut_decodes += 1;
-                soa.fill(ci, cut, self.vpls, self.nodes, clamps);
+                soa.fill(ci, cut, self.vpls, self.aggregates, clamps);
             }
-            let t = soa.sum(s.point.p, s.n, clamps, (cut, self.vpls, self.nodes));
+            let t = soa.sum(s.point.p, s.n, clamps, (cut, self.vpls, self.aggregates));
             for j in 0..3 {
                 acc[j] += t[j] * f64::from(s.kd[j] * INV_PI2);
             }
@@ -613,6 +613,6 @@ impl Renderer<'_> {
     /// index would not fit; the cache's validation rules that out).
     #[inline]
     fn node(&self, e: &CutEntry) -> LightNode {
-        light_node(e.node, self.vpls, self.nodes).unwrap_or_default()
+        light_node(e.node, self.vpls, self.aggregates).unwrap_or_default()
     }
 }

@@ -319,7 +319,7 @@ pub struct Renderer<'a> {
     pub(crate) emitter_power: f32,
     pub(crate) vpls: &'a [Vpl],
     pub(crate) kd: KdTree<'a>,
-    pub(crate) nodes: &'a [CutAggregate],
+    pub(crate) aggregates: &'a [CutAggregate],
     pub(crate) cells: &'a [CellInfo],
     pub(crate) cuts: &'a [CutEntry],
     pub(crate) partials: &'a [PartialEntry],
@@ -369,10 +369,8 @@ fn visible_vpls(
     let (cut, partial) = cell_sets(c, cuts, partials);
     let full: u64 = cut
         .iter()
-        .map(|e| match (e.node as usize).checked_sub(n_vpls) {
-            None => 1,
-            Some(k) => aggregates.get(k).map_or(0, |a| u64::from(a.count)),
-        })
+        .filter_map(|e| lls_core::light::node_count(e.node, n_vpls, aggregates))
+        .map(u64::from)
         .sum();
     let visible_q: u64 = partial.iter().map(|p| u64::from(p.visible_q)).sum();
     full as f64 + visible_q as f64 / 65535.0
@@ -437,7 +435,7 @@ impl<'a> Renderer<'a> {
             emitter_power: baked.emitters.iter().map(|e| e.power).sum(),
             vpls: baked.vpls,
             kd: KdTree::new(baked.kd_nodes, baked.ssps),
-            nodes: baked.cut_aggregates,
+            aggregates: baked.cut_aggregates,
             cells: baked.cells,
             cuts: baked.cell_cuts,
             partials: baked.cell_partials,

@@ -6,7 +6,7 @@
 //! the light tree restricted to them ([`restrict`]: each node stands for
 //! its fully visible VPLs only).
 //! Starting at the root, a node is kept if its aggregate (see
-//! [`LightNode`]), as the cache stores it ([`CutAggregate`]),
+//! [`LightNode`]; the cache stores it as a [`CutAggregate`])
 //! matches the exact sum of its VPLs, at every sample point of the cell and
 //! on a ring at the cell's reach, to within `eps` of that sum (or of
 //! [`NEGLIGIBLE`] of the cell's total there, for nodes that hardly matter);
@@ -203,20 +203,15 @@ pub(super) fn build_cut(
         let r = &nodes[k];
         let (lo, hi) = (r.span.start, r.span.end);
         let mixed = lo < split && hi > split;
-        // An aggregate is judged as render will see it, as stored.
-        let stored = (r.node.count > 1).then(|| CutAggregate::new(&r.node));
-        if !mixed
-            && match &stored {
-                None => true,
-                Some(a) => exact.accepts(&a.node(), pts, lo, hi, clamps, eps),
-            }
-        {
-            let index = match stored {
-                None => r.node.first,
-                Some(a) => {
-                    cut.aggregates.push(a);
-                    (vpls.len() + cut.aggregates.len() - 1) as u32
-                }
+        // (The stored form keeps every field the test reads: the position,
+        // the normal sums and the first VPL.)
+        let vpl = r.node.count == 1;
+        if !mixed && (vpl || exact.accepts(&r.node, pts, lo, hi, clamps, eps)) {
+            let index = if vpl {
+                r.node.first
+            } else {
+                cut.aggregates.push(CutAggregate::new(&r.node));
+                (vpls.len() + cut.aggregates.len() - 1) as u32
             };
             cut.nodes.push(CutNode {
                 node: index,

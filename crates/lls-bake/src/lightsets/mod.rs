@@ -48,14 +48,12 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
 use lls_core::light::Clamps;
-use lls_core::records::CutAggregate;
 use lls_core::records::{
-    CellEmitter, CellInfo, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
+    CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
 };
 use lls_core::shard::{FirstPassCell, FirstPassPartial, FirstPassRecords, FullEntry};
 use rayon::prelude::*;
-use std::collections::BTreeMap;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 /// The geometry-term clamp of the importance weights, relative to the scene
 /// radius.
@@ -615,11 +613,10 @@ pub fn finish(
     let mut stored: HashMap<[u32; AGGREGATE_WORDS], u32> = HashMap::new();
     // Cells are finished in parallel a chunk at a time and gathered in
     // cell order, so that only one chunk's entries wait to be gathered.
-    let all: Vec<usize> = (0..n).collect();
-    for chunk in all.chunks(FINISH_CHUNK) {
-        let finished: Vec<FinishedCell> = chunk
-            .par_iter()
-            .map(|&c| {
+    for start in (0..n).step_by(FINISH_CHUNK) {
+        let finished: Vec<FinishedCell> = (start..(start + FINISH_CHUNK).min(n))
+            .into_par_iter()
+            .map(|c| {
                 let r = &results[c];
                 let (full, partial) = match widened.get(c) {
                     Some(w) => (&w.full, &w.partial),
