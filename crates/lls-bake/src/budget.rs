@@ -29,7 +29,9 @@
 //! then goes on up to the floor, within [`FLOOR_PAIR_BUDGET`] pairs.
 //! Measured on the office floor (4 spp, three render seeds, block rel_rmse
 //! and frame time at 128x96): 60 / 125 / 250 VPLs seen per point give
-//! 0.0497 / 0.0427 / 0.0405 in 0.79 / 0.57 / 0.45 s. Then within
+//! 0.0497 / 0.0427 / 0.0405 in 0.79 / 0.57 / 0.45 s; 250 / 500 give 0.0416
+//! / 0.0399 in 0.43 / 0.39 s, and the mean ratio on a second view 1.011 /
+//! 0.999 (one VPL set's luck shows less), for 1.8x the bake. Then within
 //! [`MIN_PATHS`]..[`MAX_PATHS`]. It depends only on the scene, the cell
 //! count and the seed, like every other decision of the bake.
 
@@ -61,7 +63,7 @@ pub const PAIR_BUDGET: f64 = 1e8;
 pub const VISIBLE_FLOOR: f64 = 500.0;
 
 /// Most (cell, VPL) pairs the rule lets the bake visit for the floor.
-pub const FLOOR_PAIR_BUDGET: f64 = 4e8;
+pub const FLOOR_PAIR_BUDGET: f64 = 8e8;
 
 /// Fewest light paths the rule chooses.
 pub const MIN_PATHS: u64 = 256;
@@ -207,15 +209,15 @@ mod tests {
         assert_eq!(choose(1.2, 4.0, 8192), 3051);
         // Many rooms: the target (4000 / 0.03 paths) is out of reach; the
         // pair budget alone allows 1e8 / (8192 * 6) = 2034 paths, whose 61
-        // VPLs seen are below the floor, which 4e8 pairs cap at 8138.
-        assert_eq!(choose(0.03, 6.0, 8192), 8138);
+        // VPLs seen are below the floor, which 8e8 pairs cap at 16276.
+        assert_eq!(choose(0.03, 6.0, 8192), 16276);
         // A floor within reach is met exactly: 500 / 0.1 paths.
         assert_eq!(choose(0.1, 6.0, 8192), 5000);
         // Where the pair budget already gives more than the floor, the
         // floor changes nothing: 1e8 / (8192 * 8) = 1525 paths see 986.
         assert_eq!(choose(0.6465, 8.0, 8192), 1525);
         // Nothing seen: the most paths the pairs allow (not MAX_PATHS).
-        assert_eq!(choose(0.0, 6.0, 8192), 8138);
+        assert_eq!(choose(0.0, 6.0, 8192), 16276);
         // Bounds.
         assert_eq!(choose(100.0, 1.0, 64), MIN_PATHS);
         assert_eq!(choose(1e-9, 1.0, 1), MAX_PATHS);

@@ -66,7 +66,7 @@ pub struct BakeParams {
     /// Number of light paths; each deposits one VPL on a light and one per
     /// diffuse bounce. `None`: chosen from the scene ([`budget`]: every
     /// lit point should see about 4000 VPLs within 1e8 (cell, VPL) pairs,
-    /// and at least 500 within 4e8).
+    /// and at least 500 within 8e8).
     pub light_paths: Option<u64>,
     /// Most reflector VPLs per light path (Russian roulette on albedo ends
     /// most paths sooner).
