@@ -78,7 +78,7 @@ struct Args {
     is_samples: u32,
     /// Expected shadow rays per shading point toward partly visible VPLs
     /// (all-vpls: toward all VPLs), drawn by contribution, unbiased (0: test
-    /// every one). Default: 16 in lls mode, 0 in all-vpls mode.
+    /// every one). Default: 12 in lls mode, 0 in all-vpls mode.
     #[arg(long)]
     shadow_rays: Option<u32>,
     /// Singularity clamp distance everywhere, relative to the scene radius

@@ -183,7 +183,7 @@ impl Default for RenderOptions {
 
 /// Default expected shadow rays per shading point toward partly visible
 /// VPLs (chosen from the measured time/error front; see BENCHMARKS.md).
-pub const DEFAULT_SHADOW_RAYS: u32 = 16;
+pub const DEFAULT_SHADOW_RAYS: u32 = 12;
 
 /// Default importance samples where a compensation gather ray lands.
 pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 64;
