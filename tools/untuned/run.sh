@@ -1,6 +1,6 @@
 #!/bin/bash
 # Defaults on scenes they were not tuned on (BENCHMARKS.md, "Scenes the
-# defaults were not tuned on"): six of ../shared/scenes/CornellBox (their
+# defaults were not tuned on"): seven of ../shared/scenes/CornellBox (their
 # glossy, mirror and glass materials read as diffuse Kd, as the project's
 # and the reference renderer's scene model has them) and the
 # Sponza atrium with lights added (`make scenes`' sponza-lights edit, which
@@ -18,7 +18,7 @@ src=$here/../../../shared/scenes/CornellBox
 sponza=$scenes/sponza-lights/sponza-lights.obj
 [ -f "$sponza" ] || { echo "untuned: $sponza not found (make scenes writes it)" >&2; exit 1; }
 mkdir -p "$out"
-for n in CornellBox-Original CornellBox-Sphere CornellBox-Empty-Squashed CornellBox-Water CornellBox-Glossy CornellBox-Empty-RG; do
+for n in CornellBox-Original CornellBox-Sphere CornellBox-Empty-Squashed CornellBox-Water CornellBox-Glossy CornellBox-Empty-RG CornellBox-Empty-White; do
   cp -n "$src/$n.obj" "$src/$n.mtl" "$out/"
 done
 # name:OBJ:camera (a camera JSON beside this script)
@@ -30,6 +30,7 @@ for entry in \
     CornellBox-Water:$out/CornellBox-Water.obj:open-side \
     CornellBox-Glossy:$out/CornellBox-Glossy.obj:open-side \
     CornellBox-Empty-RG:$out/CornellBox-Empty-RG.obj:open-side \
+    CornellBox-Empty-White:$out/CornellBox-Empty-White.obj:open-side \
     sponza-lights:$sponza:sponza-court \
     sponza-lights:$sponza:sponza-arcade; do
   n=${entry%%:*}; rest=${entry#*:}; obj=${rest%:*}; cam=${rest##*:}

@@ -68,8 +68,8 @@ pub struct BakeParams {
     /// lit point should see about 4000 VPLs within 1e8 (cell, VPL) pairs,
     /// and at least 500 within 8e8).
     pub light_paths: Option<u64>,
-    /// Most reflector VPLs per light path (Russian roulette on albedo ends
-    /// most paths sooner).
+    /// Most reflector VPLs per light path: a bound on the work, which
+    /// Russian roulette keeps far from in any scene (see [`vpl`]).
     pub max_bounces: u32,
     /// Number of cells (SSPs).
     pub cells: u32,
@@ -117,7 +117,7 @@ impl Default for BakeParams {
     fn default() -> Self {
         BakeParams {
             light_paths: None,
-            max_bounces: 16,
+            max_bounces: 256,
             cells: 8192,
             cell_samples: 25,
             min_cell_samples: 4,

@@ -8,8 +8,12 @@
 //! cosine-distributed direction and deposits a VPL at every diffuse hit,
 //! continuing surely while its throughput is at least
 //! [`ROULETTE_THROUGHPUT`] of the light's flux and with Russian roulette
-//! below. Flux is normalised by the number of *paths*, so the estimate
-//! stays unbiased however many VPLs a path leaves.
+//! below; past [`DEEP_BOUNCES`] bounces the roulette lets at most
+//! [`DEEP_SURVIVAL`] of the paths on, so that paths end where surfaces
+//! reflect (nearly) all light too, without a cut at a fixed depth (a cut
+//! at 16 bounces left an open white box 3.5 % too dark; `max_bounces`
+//! only bounds the work). Flux is normalised by the number of *paths*, so
+//! the estimate stays unbiased however many VPLs a path leaves.
 //!
 //! The point, the directions and the roulette draws of an emitter's paths
 //! are Owen-scrambled Sobol points ([`OwenSobol`], one dimension pair per
@@ -41,6 +45,13 @@ use std::f32::consts::PI;
 /// Share of its light's flux below which a light path's VPLs meet Russian
 /// roulette (see [`trace_path`]).
 pub const ROULETTE_THROUGHPUT: f32 = 0.25;
+
+/// Bounces after which a light path goes on with probability at most
+/// [`DEEP_SURVIVAL`], whatever its throughput.
+pub const DEEP_BOUNCES: u32 = 16;
+
+/// The most a light path's roulette lets through past [`DEEP_BOUNCES`].
+pub const DEEP_SURVIVAL: f32 = 0.9;
 
 /// Bounces whose roulette and direction take Sobol points (later ones
 /// draw from the path's counter-based generator).
@@ -247,7 +258,10 @@ pub(crate) fn trace_path(
         // that share). Roulette on the albedo from the first bounce makes
         // the number of VPLs a light's paths leave, and so the light a
         // room receives, vary by tens of percent between VPL sets.
-        let q = (luminance(vflux) / (ROULETTE_THROUGHPUT * light_lum)).min(1.0);
+        let mut q = (luminance(vflux) / (ROULETTE_THROUGHPUT * light_lum)).min(1.0);
+        if bounce + 1 >= DEEP_BOUNCES {
+            q = q.min(DEEP_SURVIVAL);
+        }
         let (r, (u1, u2)) = s.bounce(bounce);
         if r >= q {
             break;
@@ -362,6 +376,45 @@ pub(crate) mod tests {
             let p = Vec3::from(v.pos);
             assert!(n.dot(Vec3::splat(0.5) - p) > 0.0);
         }
+    }
+
+    #[test]
+    fn paths_in_a_nearly_white_furnace_are_not_cut_short() {
+        // Kd = 0.95: the VPLs carry power * Kd / (1 - Kd) in all, most of
+        // it past 16 bounces (0.95^16 = 44 % of it). The default bake's
+        // paths reach it; a cut at 16 bounces falls 44 % short.
+        let kd = 0.95;
+        let scene = furnace_box(kd, 1.0);
+        let emitters = scene.emitters();
+        let bvh = build_bvh(&scene.triangles);
+        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
+        let reflected = |max_bounces: u32| -> f64 {
+            let params = BakeParams {
+                light_paths: Some(20000),
+                max_bounces,
+                ..BakeParams::default()
+            };
+            generate(
+                &scene,
+                &emitters,
+                &tracer,
+                &params,
+                &crate::progress::Silent,
+            )
+            .iter()
+            .filter(|v| v.kind == VPL_ON_REFLECTOR)
+            .map(|v| f64::from(v.flux[0]))
+            .sum()
+        };
+        let power = std::f64::consts::PI * 6.0;
+        let expect = power * f64::from(kd) / (1.0 - f64::from(kd));
+        let full = reflected(BakeParams::default().max_bounces);
+        assert!(
+            (full / expect - 1.0).abs() < 0.03,
+            "reflected {full} expected {expect}"
+        );
+        let cut = reflected(16);
+        assert!(cut / expect < 0.6, "cut at 16: {cut} of {expect}");
     }
 
     #[test]
