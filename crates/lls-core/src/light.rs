@@ -36,13 +36,30 @@ pub const UNIFORM_SHARE: f32 = 0.01;
 /// `vpl_lum`, every VPL's flux luminance ([`vpl_luminances`]: 4 bytes a
 /// VPL, where the VPLs themselves take 56). An entry whose VPL is not in
 /// it weighs 0 (the cache's validation rules that out).
-pub fn partial_weights(entries: &[PartialEntry], vpl_lum: &[f32], out: &mut Vec<f32>) {
+///
+/// With `near`, each weight also gets [`BOUND_SHARE`] of the VPL's bound
+/// term `lum / max(d^2, clamp^2)`, `d` its distance from the ball that
+/// holds every point using the table ([`NearBound::g_max`]): the bake's
+/// mean geometry term can be all but zero for a VPL that a point of the
+/// cell sees from close by (its samples see it at grazing angles), and its
+/// draw then weighs as much as the table is small. The bound term caps
+/// what one draw can add at about `sum(w) / (BOUND_SHARE m)` for `m` draws
+/// (an unshadowed contribution is at most `lum / max(d^2, clamp^2)`);
+/// the weights stay positive, so the estimate stays unbiased.
+pub fn partial_weights(
+    entries: &[PartialEntry],
+    vpl_lum: &[f32],
+    near: Option<&NearBound>,
+    out: &mut Vec<f32>,
+) {
     out.clear();
     // The total summed as the weights are made (the same order, so the
     // same sum as a second pass would give).
     let mut total = 0.0f64;
     out.extend(entries.iter().map(|e| {
-        let w = vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| e.weight(l));
+        let w = vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| {
+            e.weight(l) + near.map_or(0.0, |b| BOUND_SHARE * l * b.g_max(e.vpl))
+        });
         total += f64::from(w);
         w
     }));
@@ -54,6 +71,44 @@ pub fn partial_weights(entries: &[PartialEntry], vpl_lum: &[f32], out: &mut Vec<
     for w in out.iter_mut() {
         *w += floor;
     }
+}
+
+/// Share of the bound term in [`partial_weights`].
+pub const BOUND_SHARE: f32 = 0.02;
+
+/// Where the points that use a cell's partly visible table lie, for the
+/// bound term of [`partial_weights`]: a ball, and the VPLs' positions and
+/// clamp distances.
+#[derive(Clone, Copy, Debug)]
+pub struct NearBound<'a> {
+    /// Every VPL's position.
+    pub vpl_pos: &'a [[f32; 3]],
+    /// The ball's centre (the cell's SSP).
+    pub center: Vec3,
+    /// The ball's radius (the cell's reach).
+    pub radius: f32,
+    /// The clamp distances of the points' geometry terms.
+    pub clamps: Clamps,
+}
+
+impl NearBound<'_> {
+    /// An upper bound on VPL `i`'s clamped geometry term at any point of
+    /// the ball, `1 / max(d^2, clamp^2)` (0 where that is not finite: no
+    /// clamp, and the VPL inside the ball).
+    #[inline]
+    pub fn g_max(&self, i: u32) -> f32 {
+        let Some(p) = self.vpl_pos.get(i as usize) else {
+            return 0.0;
+        };
+        let d = ((Vec3::from(*p) - self.center).length() - self.radius).max(0.0);
+        let g = 1.0 / (d * d).max(self.clamps.sq(i));
+        if g.is_finite() { g } else { 0.0 }
+    }
+}
+
+/// Every VPL's position, for [`NearBound`].
+pub fn vpl_positions(vpls: &[Vpl]) -> Vec<[f32; 3]> {
+    vpls.iter().map(|v| v.pos).collect()
 }
 
 /// Every VPL's flux luminance, for [`partial_weights`].
@@ -255,6 +310,60 @@ mod tests {
         let c = Coupling::new(Vec3::ZERO, Vec3::Y, y, -y.normalize());
         let g = c.geometry(0.0).unwrap();
         assert!((g - 0.5 / 4.0).abs() < 1e-6, "{g}");
+    }
+
+    #[test]
+    fn the_bound_term_covers_a_vpl_the_mean_misses() {
+        let clamps = Clamps {
+            reflect: 0.5,
+            light: 0.1,
+            lights: 1,
+        };
+        // VPL 0 on a light inside the ball, VPL 1 inside, VPL 2 at 3 from
+        // a ball of radius 1: d = 2.
+        let pos = [[0.0, 0.5, 0.0], [0.2, 0.0, 0.0], [3.0, 0.0, 0.0]];
+        let near = NearBound {
+            vpl_pos: &pos,
+            center: Vec3::ZERO,
+            radius: 1.0,
+            clamps,
+        };
+        assert!((near.g_max(0) - 100.0).abs() < 1e-3);
+        assert_eq!(near.g_max(1), 4.0);
+        assert_eq!(near.g_max(2), 0.25);
+        assert_eq!(near.g_max(3), 0.0);
+        // No clamp and the VPL inside: no finite bound, no term.
+        let open = NearBound {
+            clamps: Clamps {
+                reflect: 0.0,
+                light: 0.0,
+                lights: 0,
+            },
+            ..near
+        };
+        assert_eq!(open.g_max(1), 0.0);
+        // The bake's mean geometry term of VPL 1 is all but zero, VPL 2's
+        // is the bound: VPL 1's weight is its bound term, far above the
+        // uniform share alone.
+        let entries = [
+            PartialEntry::new(1, 0.5, 1e-12),
+            PartialEntry::new(2, 0.5, 0.25),
+        ];
+        let lum = [1.0, 2.0, 3.0];
+        let (mut with, mut without) = (Vec::new(), Vec::new());
+        partial_weights(&entries, &lum, Some(&near), &mut with);
+        partial_weights(&entries, &lum, None, &mut without);
+        let b1 = BOUND_SHARE * 2.0 * 4.0;
+        assert!(with[0] >= b1, "{with:?}");
+        assert!(without[0] < 0.1 * b1, "{without:?}");
+        // Every draw of m = 1 adds at most sum(w) / BOUND_SHARE times the
+        // VPL's bound share of its weight: here the ratio of its largest
+        // contribution to its probability.
+        let total: f32 = with.iter().sum();
+        for (k, e) in entries.iter().enumerate() {
+            let most = lum[e.vpl as usize] * near.g_max(e.vpl);
+            assert!(most / (with[k] / total) <= total / BOUND_SHARE * 1.0001);
+        }
     }
 
     #[test]

@@ -12,7 +12,7 @@ use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::light::{
-    Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped, partial_weights,
+    Clamps, Coupling, NearBound, VISIBILITY_SPREAD, light_node, node_terms_clamped, partial_weights,
 };
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
@@ -497,7 +497,15 @@ impl Renderer<'_> {
         let stride = f64::from(big) / f64::from(m.max(1));
         let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, big)]);
         c.table_builds += u64::from(table.ensure((ci, big), &mut st.weights, |w| {
-            partial_weights(partial, &self.vpl_lum, w)
+            // The points that use the cell's table lie within its reach of
+            // its SSP (`usable`).
+            let near = self.kd.ssp(ci).map(|x| NearBound {
+                vpl_pos: &self.vpl_pos,
+                center: Vec3::from(x.pos),
+                radius: self.frame.cell_reach * cell.radius,
+                clamps: *clamps,
+            });
+            partial_weights(partial, &self.vpl_lum, near.as_ref(), w)
         }));
         // The draws first, then their entries and VPLs (independent loads
         // from all over the cell's entries and the VPL array, which the

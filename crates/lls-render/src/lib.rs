@@ -336,6 +336,9 @@ pub struct Renderer<'a> {
     /// Every VPL's flux luminance, for the partly visible VPLs' sampling
     /// tables (`lls_core::light::partial_weights`).
     pub(crate) vpl_lum: Vec<f32>,
+    /// Every VPL's position, for the tables' bound terms
+    /// (`lls_core::light::NearBound`).
+    pub(crate) vpl_pos: Vec<[f32; 3]>,
 }
 
 /// A cell's cut and partly visible entries (empty where a corrupted range
@@ -446,6 +449,7 @@ impl<'a> Renderer<'a> {
             clamp_factors,
             vpl_packs: cutsum::VplPacks::new(baked.vpls),
             vpl_lum: lls_core::light::vpl_luminances(baked.vpls),
+            vpl_pos: lls_core::light::vpl_positions(baked.vpls),
         })
     }
 

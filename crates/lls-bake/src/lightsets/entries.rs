@@ -226,7 +226,7 @@ mod tests {
         let floor = UNIFORM_SHARE * w.iter().sum::<f32>() / 3.0;
         let mut weights = Vec::new();
         let lum = lls_core::light::vpl_luminances(&vpls());
-        lls_core::light::partial_weights(&p, &lum, &mut weights);
+        lls_core::light::partial_weights(&p, &lum, None, &mut weights);
         for (got, want) in weights.iter().zip(w) {
             assert!((got - (want + floor)).abs() < 1e-5, "{weights:?}");
         }
