@@ -268,24 +268,31 @@ fn parse(path: &Path, bytes: &[u8], opts: &OpenOptions) -> Result<Parsed, CacheE
     f.declared_size(header, bytes.len() as u64)?;
     let ranges = f.ranges(&sections, &slots)?;
     let regions = f.regions(&sections, table.len() + HEADER_SIZE)?;
-    if !opts.verify_checksums {
-        return contents(path, bytes, opts, sections, ranges);
-    }
-    f.padding(bytes, &regions)?;
-    // The checksums on a thread of their own, beside the contents' checks
-    // (which are safe on any bytes: they are all a reader without
-    // checksums has); a checksum's fault is reported before any other, as
-    // if the checksums had come first.
-    let (sums, rest) = std::thread::scope(|scope| {
-        let sums = scope.spawn(|| f.checksums(bytes, &sections));
-        let rest = contents(path, bytes, opts, sections.clone(), ranges);
-        (sums.join(), rest)
-    });
-    match sums {
-        Ok(sums) => sums?,
-        Err(panic) => std::panic::resume_unwind(panic),
-    }
-    rest
+    let (meta, frame) = if opts.verify_checksums {
+        f.padding(bytes, &regions)?;
+        // The checksums on a thread of their own, beside the contents'
+        // checks (which are safe on any bytes: they are all a reader
+        // without checksums has); a checksum's fault is reported before any
+        // other, as if the checksums had come first.
+        let (sums, rest) = std::thread::scope(|scope| {
+            let sums = scope.spawn(|| f.checksums(bytes, &sections));
+            let rest = contents(path, bytes, opts, &ranges);
+            (sums.join(), rest)
+        });
+        match sums {
+            Ok(sums) => sums?,
+            Err(panic) => std::panic::resume_unwind(panic),
+        }
+        rest?
+    } else {
+        contents(path, bytes, opts, &ranges)?
+    };
+    Ok(Parsed {
+        meta,
+        frame,
+        sections,
+        ranges,
+    })
 }
 
 /// The steps of [`parse`] after the checksums: the metadata, the scene
@@ -294,9 +301,8 @@ fn contents(
     path: &Path,
     bytes: &[u8],
     opts: &OpenOptions,
-    sections: Vec<SectionInfo>,
-    ranges: [Range<usize>; N_SECTIONS],
-) -> Result<Parsed, CacheError> {
+    ranges: &[Range<usize>; N_SECTIONS],
+) -> Result<(CacheMeta, BakedFrame), CacheError> {
     let (meta, frame) = crate::meta::decode(path, &bytes[ranges[Sec::Meta as usize].clone()])?;
     if let Some(expected) = opts.expected_scene_hash
         && expected != meta.scene_hash
@@ -311,16 +317,11 @@ fn contents(
     let src = Checked {
         path,
         bytes,
-        ranges: &ranges,
+        ranges,
     };
     let baked = borrow_arrays(frame, &src)?;
     validate_contents(path, &baked)?;
-    Ok(Parsed {
-        meta,
-        frame,
-        sections,
-        ranges,
-    })
+    Ok((meta, frame))
 }
 
 /// The error builders and checks of [`parse`], bound to one file.
