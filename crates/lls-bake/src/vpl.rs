@@ -329,41 +329,40 @@ pub(crate) mod tests {
         }
     }
 
+    /// The VPLs of `params` in [`furnace_box`]`(kd, 1.0)`.
+    fn furnace_vpls(kd: f32, params: &BakeParams) -> Vec<Vpl> {
+        let scene = furnace_box(kd, 1.0);
+        let emitters = scene.emitters();
+        let bvh = build_bvh(&scene.triangles);
+        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
+        generate(&scene, &emitters, &tracer, params, &crate::progress::Silent)
+    }
+
+    /// The red flux of the VPLs of `kind`, summed.
+    fn flux_of(vpls: &[Vpl], kind: u32) -> f64 {
+        vpls.iter()
+            .filter(|v| v.kind == kind)
+            .map(|v| f64::from(v.flux[0]))
+            .sum()
+    }
+
     #[test]
     fn furnace_flux_is_conserved() {
         // In a closed box where every surface emits Ke and reflects Kd, the
         // VPL flux per bounce is the emitted power times Kd^k, so the total
         // is power * 1/(1-Kd) in expectation.
         let kd = 0.5;
-        let scene = furnace_box(kd, 1.0);
-        let emitters = scene.emitters();
-        let bvh = build_bvh(&scene.triangles);
-        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
         let params = BakeParams {
             light_paths: Some(20000),
             max_bounces: 64,
             ..BakeParams::default()
         };
-        let vpls = generate(
-            &scene,
-            &emitters,
-            &tracer,
-            &params,
-            &crate::progress::Silent,
-        );
-        let emitted: f64 = vpls
-            .iter()
-            .filter(|v| v.kind == VPL_ON_LIGHT)
-            .map(|v| v.flux[0] as f64)
-            .sum();
+        let vpls = furnace_vpls(kd, &params);
+        let emitted = flux_of(&vpls, VPL_ON_LIGHT);
         let total_area = 6.0;
         let power = std::f64::consts::PI * total_area;
         assert!((emitted / power - 1.0).abs() < 1e-3, "emitted {emitted}");
-        let reflected: f64 = vpls
-            .iter()
-            .filter(|v| v.kind == VPL_ON_REFLECTOR)
-            .map(|v| v.flux[0] as f64)
-            .sum();
+        let reflected = flux_of(&vpls, VPL_ON_REFLECTOR);
         let kd = f64::from(kd);
         let expect = power * kd / (1.0 - kd);
         assert!(
@@ -384,27 +383,13 @@ pub(crate) mod tests {
         // it past 16 bounces (0.95^16 = 44 % of it). The default bake's
         // paths reach it; a cut at 16 bounces falls 44 % short.
         let kd = 0.95;
-        let scene = furnace_box(kd, 1.0);
-        let emitters = scene.emitters();
-        let bvh = build_bvh(&scene.triangles);
-        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
-        let reflected = |max_bounces: u32| -> f64 {
+        let reflected = |max_bounces: u32| {
             let params = BakeParams {
                 light_paths: Some(20000),
                 max_bounces,
                 ..BakeParams::default()
             };
-            generate(
-                &scene,
-                &emitters,
-                &tracer,
-                &params,
-                &crate::progress::Silent,
-            )
-            .iter()
-            .filter(|v| v.kind == VPL_ON_REFLECTOR)
-            .map(|v| f64::from(v.flux[0]))
-            .sum()
+            flux_of(&furnace_vpls(kd, &params), VPL_ON_REFLECTOR)
         };
         let power = std::f64::consts::PI * 6.0;
         let expect = power * f64::from(kd) / (1.0 - f64::from(kd));
