@@ -56,13 +56,23 @@ pub fn partial_weights(
     // The total summed as the weights are made (the same order, so the
     // same sum as a second pass would give).
     let mut total = 0.0f64;
-    out.extend(entries.iter().map(|e| {
-        let w = vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| {
-            e.weight(l) + near.map_or(0.0, |b| BOUND_SHARE * l * b.g_max(e.vpl))
-        });
+    let mut sum = |w: f32| {
         total += f64::from(w);
         w
-    }));
+    };
+    // One loop each, so that the bound's presence is not tested per entry.
+    match near {
+        None => out.extend(
+            entries
+                .iter()
+                .map(|e| sum(vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| e.weight(l)))),
+        ),
+        Some(b) => out.extend(entries.iter().map(|e| {
+            sum(vpl_lum
+                .get(e.vpl as usize)
+                .map_or(0.0, |&l| e.weight(l) + BOUND_SHARE * l * b.g_max(e.vpl)))
+        })),
+    }
     let floor = if total > 0.0 {
         (f64::from(UNIFORM_SHARE) * total / out.len() as f64) as f32
     } else {
@@ -100,8 +110,13 @@ impl NearBound<'_> {
         let Some(p) = self.vpl_pos.get(i as usize) else {
             return 0.0;
         };
-        let d = ((Vec3::from(*p) - self.center).length() - self.radius).max(0.0);
-        let g = 1.0 / (d * d).max(self.clamps.sq(i));
+        // `max(d, 0)^2` and `max(d^2, c2)`, as f32::max gives them (`d`
+        // cannot be NaN: finite positions), in plain comparisons: this runs
+        // for every entry of every table.
+        let d = (Vec3::from(*p) - self.center).length() - self.radius;
+        let d2 = if d > 0.0 { d * d } else { 0.0 };
+        let c2 = self.clamps.sq(i);
+        let g = 1.0 / if c2 > d2 { c2 } else { d2 };
         if g.is_finite() { g } else { 0.0 }
     }
 }
