@@ -53,25 +53,34 @@ pub fn partial_weights(
     out: &mut Vec<f32>,
 ) {
     out.clear();
+    out.reserve(entries.len());
     // The total summed as the weights are made (the same order, so the
     // same sum as a second pass would give).
     let mut total = 0.0f64;
-    let mut sum = |w: f32| {
-        total += f64::from(w);
-        w
+    // Four entries at a time: the quotients and square roots of four
+    // lanes in one instruction each, the same IEEE operations in the same
+    // order as [`partial_weight`]'s (so the same bits); an entry whose
+    // VPL is out of range takes the scalar path, which weighs it 0.
+    let n_vpls = match near {
+        Some(b) => vpl_lum.len().min(b.vpl_pos.len()),
+        None => vpl_lum.len(),
     };
-    // One loop each, so that the bound's presence is not tested per entry.
-    match near {
-        None => out.extend(
-            entries
-                .iter()
-                .map(|e| sum(vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| e.weight(l)))),
-        ),
-        Some(b) => out.extend(entries.iter().map(|e| {
-            sum(vpl_lum
-                .get(e.vpl as usize)
-                .map_or(0.0, |&l| e.weight(l) + BOUND_SHARE * l * b.g_max(e.vpl)))
-        })),
+    let mut chunks = entries.chunks_exact(4);
+    for q in &mut chunks {
+        let w = if q.iter().all(|e| (e.vpl as usize) < n_vpls) {
+            weights4(q, vpl_lum, near)
+        } else {
+            std::array::from_fn(|k| partial_weight(&q[k], vpl_lum, near))
+        };
+        for x in w {
+            total += f64::from(x);
+            out.push(x);
+        }
+    }
+    for e in chunks.remainder() {
+        let x = partial_weight(e, vpl_lum, near);
+        total += f64::from(x);
+        out.push(x);
     }
     let floor = if total > 0.0 {
         (f64::from(UNIFORM_SHARE) * total / out.len() as f64) as f32
@@ -81,6 +90,47 @@ pub fn partial_weights(
     for w in out.iter_mut() {
         *w += floor;
     }
+}
+
+/// One entry's weight in [`partial_weights`] before the uniform share (0
+/// where its VPL is not in `vpl_lum`).
+#[inline]
+pub fn partial_weight(e: &PartialEntry, vpl_lum: &[f32], near: Option<&NearBound>) -> f32 {
+    vpl_lum.get(e.vpl as usize).map_or(0.0, |&l| match near {
+        Some(b) => e.weight(l) + BOUND_SHARE * l * b.g_max(e.vpl),
+        None => e.weight(l),
+    })
+}
+
+/// [`partial_weight`] of four entries whose VPLs are all in range, in four
+/// lanes (`glam::Vec4`: SSE on x86_64): lane by lane the very operations
+/// of [`PartialEntry::weight`] and [`NearBound::g_max`], no fused
+/// multiply-add, so the same bits.
+#[inline]
+fn weights4(q: &[PartialEntry], vpl_lum: &[f32], near: Option<&NearBound>) -> [f32; 4] {
+    use glam::{BVec4A, Vec4};
+    let lane = |f: &dyn Fn(&PartialEntry) -> f32| Vec4::new(f(&q[0]), f(&q[1]), f(&q[2]), f(&q[3]));
+    let l = lane(&|e| vpl_lum[e.vpl as usize]);
+    let f = lane(&|e| f32::from(e.visible_q)) / Vec4::splat(65535.0);
+    let g = lane(&|e| e.geometry());
+    let spread = (f * (Vec4::ONE - f) + Vec4::splat(VISIBILITY_SPREAD)).sqrt();
+    let w = l * g * spread;
+    let Some(b) = near else {
+        return w.to_array();
+    };
+    let pos = |a: usize| lane(&|e| b.vpl_pos[e.vpl as usize][a]);
+    let (dx, dy, dz) = (
+        pos(0) - Vec4::splat(b.center.x),
+        pos(1) - Vec4::splat(b.center.y),
+        pos(2) - Vec4::splat(b.center.z),
+    );
+    let d = (dx * dx + dy * dy + dz * dz).sqrt() - Vec4::splat(b.radius);
+    let d2 = Vec4::select(d.cmpgt(Vec4::ZERO), d * d, Vec4::ZERO);
+    let c2 = lane(&|e| b.clamps.sq(e.vpl));
+    let g_max = Vec4::ONE / Vec4::select(c2.cmpgt(d2), c2, d2);
+    let finite: BVec4A = g_max.is_finite_mask();
+    let g_max = Vec4::select(finite, g_max, Vec4::ZERO);
+    (w + Vec4::splat(BOUND_SHARE) * l * g_max).to_array()
 }
 
 /// Share of the bound term in [`partial_weights`].
@@ -310,6 +360,51 @@ pub fn facing(cos_x: f32, cos_v: f32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn four_lane_weights_are_the_scalar_ones_bit_for_bit() {
+        let mut rng = crate::sampling::Rng::new(3, 0, 0);
+        let n_vpls = 50u32;
+        let pos: Vec<[f32; 3]> = (0..n_vpls)
+            .map(|_| std::array::from_fn(|_| rng.next_f32() * 4.0 - 2.0))
+            .collect();
+        let lum: Vec<f32> = (0..n_vpls).map(|_| rng.next_f32() * 10.0).collect();
+        // Entries of every kind: visible 0..1, tiny and zero geometry,
+        // VPLs on lights and reflectors, inside the ball, out of range.
+        let entries: Vec<PartialEntry> = (0..203)
+            .map(|i| {
+                let vpl = if i % 37 == 5 { n_vpls + 3 } else { i % n_vpls };
+                let g = match i % 5 {
+                    0 => 0.0,
+                    1 => 1e-30,
+                    _ => rng.next_f32() * 3.0,
+                };
+                PartialEntry::new(vpl, rng.next_f32(), g)
+            })
+            .collect();
+        for (reflect, light) in [(0.1, 0.05), (0.0, 0.0), (1e-3, 2.0)] {
+            let near = NearBound {
+                vpl_pos: &pos,
+                center: Vec3::new(0.3, -0.2, 0.1),
+                radius: 0.7,
+                clamps: Clamps {
+                    reflect,
+                    light,
+                    lights: 10,
+                },
+            };
+            for b in [Some(&near), None] {
+                let mut out = Vec::new();
+                partial_weights(&entries, &lum, b, &mut out);
+                let scalar: Vec<f32> = entries.iter().map(|e| partial_weight(e, &lum, b)).collect();
+                let total: f64 = scalar.iter().map(|&w| f64::from(w)).sum();
+                let floor = (f64::from(UNIFORM_SHARE) * total / entries.len() as f64) as f32;
+                for (k, (&w, &x)) in out.iter().zip(&scalar).enumerate() {
+                    assert_eq!(w.to_bits(), (x + floor).to_bits(), "entry {k}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn geometry_is_the_cosine_law_and_the_clamp_bounds_it() {

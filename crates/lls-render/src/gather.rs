@@ -17,7 +17,6 @@ use lls_core::light::{
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
 use lls_core::sampling::Rng;
-use std::time::Instant;
 
 /// How many VPLs a gather evaluates: importance samples among the cut's
 /// nodes (0: all) and expected shadow rays among the partly visible VPLs
@@ -419,7 +418,7 @@ impl Renderer<'_> {
         let (cut, partial) = self.sets(&cell);
         let mut acc = [0.0f64; 3];
         let m = budget.is_samples as usize;
-        let t0 = Instant::now();
+        let t0 = c.clock();
         if m == 0 || m >= cut.len() {
             c.vpl_evaluations += cut.len() as u64;
             let soa = &mut st.cuts[ci % CUT_SLOTS];
@@ -434,7 +433,7 @@ impl Renderer<'_> {
         } else {
             self.sample_cut(s, ci, cut, budget.is_samples, clamps, rng, c, st, &mut acc);
         }
-        c.time.full_sum += t0.elapsed();
+        c.time.full_sum += crate::shade::between(t0, c.clock());
         let budget_rays = budget.shadow_rays as usize;
         if budget_rays == 0 || partial.len() <= budget_rays {
             // Every partly visible VPL tested (exact lls).

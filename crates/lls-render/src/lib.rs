@@ -249,10 +249,27 @@ pub struct Counters {
     pub table_builds: u64,
     /// Where the time of camera samples went (summed over threads).
     pub time: TimeSplit,
+    /// Whether the current camera sample's parts are timed (one sample in
+    /// [`TIMED_EVERY`]: reading the clock costs about as much as a few
+    /// VPL evaluations, and a frame reads it millions of times).
+    #[serde(skip)]
+    timing: bool,
+    /// Camera samples shaded and, of them, timed, since the counters
+    /// started (one tile's); [`Counters::finish_timing`] scales the timed
+    /// ones' split up to all of them.
+    #[serde(skip)]
+    samples: (u64, u64),
 }
+
+/// One camera sample in this many is timed (see [`Counters`]'s `time`):
+/// a tile's split is its timed samples' split scaled by the ratio of all
+/// its samples to them, an estimate of where its time went (the samples
+/// timed are evenly spread over the tile's pixels and samples).
+pub const TIMED_EVERY: u64 = 8;
 
 /// Thread time of a frame's camera samples by part, summed over threads:
 /// the frame's wall time is about their sum over the thread count.
+/// Estimated from one sample in [`TIMED_EVERY`] of each tile.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct TimeSplit {
     /// Tracing the camera rays.
@@ -270,6 +287,16 @@ pub struct TimeSplit {
 }
 
 impl TimeSplit {
+    fn scaled(&self, f: f64) -> TimeSplit {
+        TimeSplit {
+            primary: self.primary.mul_f64(f),
+            light_sets: self.light_sets.mul_f64(f),
+            direct: self.direct.mul_f64(f),
+            gather: self.gather.mul_f64(f),
+            full_sum: self.full_sum.mul_f64(f),
+        }
+    }
+
     fn add(&mut self, o: &TimeSplit) {
         self.primary += o.primary;
         self.light_sets += o.light_sets;
@@ -280,6 +307,30 @@ impl TimeSplit {
 }
 
 impl Counters {
+    /// The clock's time now, if the current camera sample is timed.
+    #[inline]
+    pub(crate) fn clock(&self) -> Option<std::time::Instant> {
+        self.timing.then(std::time::Instant::now)
+    }
+
+    /// Starts camera sample number `self.samples.0`: timed or not.
+    #[inline]
+    fn start_sample(&mut self) {
+        self.timing = self.samples.0.is_multiple_of(TIMED_EVERY);
+        self.samples.0 += 1;
+        self.samples.1 += u64::from(self.timing);
+    }
+
+    /// Scales the timed samples' split up to all the samples shaded.
+    fn finish_timing(&mut self) {
+        let (all, timed) = self.samples;
+        if timed > 0 {
+            self.time = self.time.scaled(all as f64 / timed as f64);
+        }
+        self.timing = false;
+        self.samples = (0, 0);
+    }
+
     fn add(&mut self, o: &Counters) {
         self.primary_rays += o.primary_rays;
         self.shadow_rays += o.shadow_rays;
@@ -508,6 +559,7 @@ impl<'a> Renderer<'a> {
                     pixels.push(l);
                     lit.push(emitter);
                 }
+                c.finish_timing();
                 progress.tick(1);
                 (pixels, lit, c)
             })
@@ -562,6 +614,7 @@ impl<'a> Renderer<'a> {
             let (u, v) = shade::draw2(q.as_ref(), shade::PAIR_CAMERA, &mut cam_rng);
             let (o, d) = camera.ray(x, y, u, v);
             c.primary_rays += 1;
+            c.start_sample();
             let s = self.radiance(o, d, opts, &mut rng, q.as_ref(), c, st);
             emitter |= s.emitter;
             if s.l.iter().all(|v| v.is_finite()) {

@@ -28,7 +28,7 @@ use lls_core::ray::{SurfacePoint, offset_ray_origin};
 use lls_core::records::Vpl;
 use lls_core::sampling::{OwenSobol, Rng, cosine_hemisphere, orthonormal_basis};
 use std::f32::consts::PI;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 pub(crate) const INV_PI2: f32 = 1.0 / (PI * PI);
 
@@ -184,10 +184,10 @@ impl Renderer<'_> {
         c: &mut Counters,
         st: &mut GatherState,
     ) -> Sample {
-        let t0 = Instant::now();
+        let t0 = c.clock();
         let hit = self.tracer.closest_hit(o, d, f32::INFINITY);
-        let t1 = Instant::now();
-        c.time.primary += t1 - t0;
+        let t1 = c.clock();
+        c.time.primary += between(t0, t1);
         let Some(hit) = hit else {
             return Sample {
                 l: [0.0; 3],
@@ -204,8 +204,8 @@ impl Renderer<'_> {
             Mode::Lls | Mode::AllVpls => {
                 let (mut g, clamps, cell) =
                     self.vpl_radiance(&s, opts.primary_budget(), opts, rng, c, st);
-                let t2 = Instant::now();
-                c.time.light_sets += t2 - t1;
+                let t2 = c.clock();
+                c.time.light_sets += between(t1, t2);
                 let nee = self
                     .frame
                     .direct_from_emitters
@@ -221,14 +221,14 @@ impl Renderer<'_> {
                         g[k] += d[k];
                     }
                 }
-                let t3 = Instant::now();
-                c.time.direct += t3 - t2;
+                let t3 = c.clock();
+                c.time.direct += between(t2, t3);
                 if opts.compensate {
                     let r = self.compensation(&s, &clamps, nee.as_ref(), 0, opts, rng, q, c, st);
                     for k in 0..3 {
                         g[k] += r[k];
                     }
-                    c.time.gather += t3.elapsed();
+                    c.time.gather += between(t3, c.clock());
                 }
                 g
             }
@@ -372,6 +372,16 @@ impl Renderer<'_> {
             out[k] += s.kd[k] * lr[k] * w_reflect;
         }
         out
+    }
+}
+
+/// The time from `a` to `b` where both were read (a timed sample, see
+/// [`Counters::clock`]), else zero.
+#[inline]
+pub(crate) fn between(a: Option<Instant>, b: Option<Instant>) -> Duration {
+    match (a, b) {
+        (Some(a), Some(b)) => b - a,
+        _ => Duration::ZERO,
     }
 }
 
