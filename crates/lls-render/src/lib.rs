@@ -186,7 +186,14 @@ impl Default for RenderOptions {
 pub const DEFAULT_SHADOW_RAYS: u32 = 12;
 
 /// Default importance samples where a compensation gather ray lands.
-pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 64;
+/// Measured at 4 spp over three render seeds (block rel_rmse against the
+/// converged references, 64 / 16): Cornell box 0.0221, 0.0227, 0.0226 /
+/// 0.0220, 0.0229, 0.0225; office 0.0379, 0.0416, 0.0392 / 0.0372, 0.0402,
+/// 0.0394; Sibenik 0.0303, 0.0306, 0.0301 / 0.0306, 0.0300, 0.0303 (what
+/// the gather hits' cuts add is weighted by the clamp's share, and the
+/// strongest nodes are taken with certainty): the Cornell frame in 0.92x
+/// the CPU time, the others unchanged (their cuts are near 16 nodes).
+pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 16;
 
 /// Default expected shadow rays where a compensation gather ray lands.
 /// Measured at 4 spp over three render seeds (block rel_rmse, 8 / 4):
