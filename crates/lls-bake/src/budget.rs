@@ -2,7 +2,7 @@
 //! traces when `--light-paths` does not say.
 //!
 //! The rule: **every lit surface point should see about
-//! [`VISIBLE_TARGET`] VPLs.** That is what the error of instant radiosity
+//! [`VISIBLE_TARGET`] (8000) VPLs.** That is what the error of instant radiosity
 //! follows (the VPLs a point sums are a Monte Carlo estimate of its light;
 //! a point in one room of a floor of a hundred sees about a hundredth of
 //! them), and what local light sets make affordable: a cell pays for the
@@ -23,7 +23,7 @@
 //! paths, with 98 % of the pairs invisible), so the budget is held to
 //! [`PAIR_BUDGET`] pairs, `cells x VPLs`. A scene of many rooms reaches it
 //! first, and there a point may see too few VPLs: the office floor's
-//! points see about 60 within that budget. Below [`VISIBLE_FLOOR`] VPLs
+//! points see about 120 within that budget (60 within 1e8). Below [`VISIBLE_FLOOR`] VPLs
 //! seen, a VPL set's structure dominates the error and render widens the
 //! clamp, so that gather rays (slow) take over the near field; the budget
 //! then goes on up to the floor, within [`FLOOR_PAIR_BUDGET`] pairs.
@@ -46,7 +46,23 @@ use lls_core::scene::Scene;
 use rayon::prelude::*;
 
 /// VPLs a lit point should see.
-pub const VISIBLE_TARGET: f64 = 4000.0;
+///
+/// 8000 since 2026-12-23 (4000 before, with [`PAIR_BUDGET`] 1e8): in a
+/// single room the pair budget binds, and the structure of one VPL set
+/// (too few VPLs where light bounces between near surfaces: the gap
+/// between a Cornell box's tall block and its red wall came out 11 % dark
+/// at 64 spp, with two bake seeds alike) was most of the error of rooms
+/// the defaults were not tuned on. Doubling both, 4 spp, render seeds 1 /
+/// 2 / 3, block rel_rmse / mean ratio against 4096-spp references:
+/// CornellBox-Original (from `../shared/scenes`) 0.0274 / 0.9939, 0.0281
+/// / 0.9942, 0.0287 / 0.9931 → 0.0204 / 0.9981, 0.0220 / 0.9984, 0.0225 /
+/// 0.9974 (64 spp: 0.0214 → 0.0151); that box with the Stanford bunny on
+/// its short block 0.0306 / 0.0315 / 0.0320 → 0.0251 / 0.0255 / 0.0262
+/// (3x: 0.0214 / 0.0219 / 0.0231); the project's Cornell box 0.0221 →
+/// 0.0206, Sibenik 0.0306 → 0.0295 (`make accuracy`'s x2 rows). The cost:
+/// about 1.2–2x the bake (light sets visit every pair) and 1.2–1.4x the
+/// frame (larger cuts and partly visible tables).
+pub const VISIBLE_TARGET: f64 = 8000.0;
 
 /// Light paths of the pilot.
 pub const PILOT_PATHS: u64 = 256;
@@ -54,8 +70,9 @@ pub const PILOT_PATHS: u64 = 256;
 /// Surface points of the pilot.
 pub const PILOT_POINTS: usize = 512;
 
-/// Most (cell, VPL) pairs the rule lets the bake visit for the target.
-pub const PAIR_BUDGET: f64 = 1e8;
+/// Most (cell, VPL) pairs the rule lets the bake visit for the target
+/// (see [`VISIBLE_TARGET`]).
+pub const PAIR_BUDGET: f64 = 2e8;
 
 /// VPLs a lit point should see at least, beyond [`PAIR_BUDGET`] if need
 /// be: render's clamp stops widening at this count
@@ -203,19 +220,19 @@ mod tests {
 
     #[test]
     fn the_rule_aims_at_the_target_within_the_pairs_and_at_the_floor_beyond() {
-        // A single room: the target binds (4000 seen at 1.2 per path)...
-        assert_eq!(choose(1.2, 3.0, 8192), 3334);
-        // ...unless the pairs do first: 1e8 / (8192 * 4) = 3051.
-        assert_eq!(choose(1.2, 4.0, 8192), 3051);
-        // Many rooms: the target (4000 / 0.03 paths) is out of reach; the
-        // pair budget alone allows 1e8 / (8192 * 6) = 2034 paths, whose 61
+        // A single room: the target binds (8000 seen at 1.2 per path)...
+        assert_eq!(choose(1.2, 3.0, 8192), 6667);
+        // ...unless the pairs do first: 2e8 / (8192 * 4) = 6103.
+        assert_eq!(choose(1.2, 4.0, 8192), 6103);
+        // Many rooms: the target (8000 / 0.03 paths) is out of reach; the
+        // pair budget alone allows 2e8 / (8192 * 6) = 4069 paths, whose 122
         // VPLs seen are below the floor, which 8e8 pairs cap at 16276.
         assert_eq!(choose(0.03, 6.0, 8192), 16276);
         // A floor within reach is met exactly: 500 / 0.1 paths.
         assert_eq!(choose(0.1, 6.0, 8192), 5000);
         // Where the pair budget already gives more than the floor, the
-        // floor changes nothing: 1e8 / (8192 * 8) = 1525 paths see 986.
-        assert_eq!(choose(0.6465, 8.0, 8192), 1525);
+        // floor changes nothing: 2e8 / (8192 * 8) = 3051 paths see 1972.
+        assert_eq!(choose(0.6465, 8.0, 8192), 3051);
         // Nothing seen: the most paths the pairs allow (not MAX_PATHS).
         assert_eq!(choose(0.0, 6.0, 8192), 16276);
         // Bounds.
