@@ -667,6 +667,29 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_time_split_is_the_timed_samples_scaled_to_all() {
+        // A tile of 20 samples, each "taking" 1 ms of primary rays: 3 are
+        // timed (samples 0, 8, 16), and the split is scaled by 20 / 3.
+        let mut c = Counters::default();
+        let mut timed = 0;
+        for _ in 0..20 {
+            c.start_sample();
+            if c.clock().is_some() {
+                timed += 1;
+                c.time.primary += std::time::Duration::from_millis(1);
+            }
+        }
+        assert_eq!(timed, 3);
+        c.finish_timing();
+        let ms = c.time.primary.as_secs_f64() * 1e3;
+        assert!((ms - 20.0).abs() < 1e-6, "{ms}");
+        // The next tile starts afresh, untimed until its first sample.
+        assert!(c.clock().is_none());
+        c.start_sample();
+        assert!(c.clock().is_some());
+    }
+
+    #[test]
     fn a_cell_sees_the_vpls_of_its_cut_nodes_and_its_partly_visible_fractions() {
         // Ten VPLs; internal node 10 + 2 covers VPLs 4..8.
         let vpls = vec![Vpl::default(); 10];
