@@ -261,11 +261,11 @@ pub struct Counters {
     /// VPL evaluations, and a frame reads it millions of times).
     #[serde(skip)]
     timing: bool,
-    /// Camera samples shaded and, of them, timed, since the counters
-    /// started (one tile's); [`Counters::finish_timing`] scales the timed
-    /// ones' split up to all of them.
+    /// Camera samples shaded since the counters started (one tile's): the
+    /// first of every [`TIMED_EVERY`] was timed, and
+    /// [`Counters::finish_timing`] scales their split up to all of them.
     #[serde(skip)]
-    samples: (u64, u64),
+    samples: u64,
 }
 
 /// One camera sample in this many is timed (see [`Counters`]'s `time`):
@@ -320,22 +320,21 @@ impl Counters {
         self.timing.then(std::time::Instant::now)
     }
 
-    /// Starts camera sample number `self.samples.0`: timed or not.
+    /// Starts camera sample number `self.samples`: timed or not.
     #[inline]
     fn start_sample(&mut self) {
-        self.timing = self.samples.0.is_multiple_of(TIMED_EVERY);
-        self.samples.0 += 1;
-        self.samples.1 += u64::from(self.timing);
+        self.timing = self.samples.is_multiple_of(TIMED_EVERY);
+        self.samples += 1;
     }
 
     /// Scales the timed samples' split up to all the samples shaded.
     fn finish_timing(&mut self) {
-        let (all, timed) = self.samples;
+        let timed = self.samples.div_ceil(TIMED_EVERY);
         if timed > 0 {
-            self.time = self.time.scaled(all as f64 / timed as f64);
+            self.time = self.time.scaled(self.samples as f64 / timed as f64);
         }
         self.timing = false;
-        self.samples = (0, 0);
+        self.samples = 0;
     }
 
     fn add(&mut self, o: &Counters) {
