@@ -229,9 +229,15 @@ impl Validator<'_> {
             v.finite(
                 Sec::Cells,
                 i,
-                [cell.full_total, cell.radius, cell.clamp, cell.light_clamp]
-                    .into_iter()
-                    .chain(cell.partial_cv),
+                [
+                    cell.full_total,
+                    cell.radius,
+                    cell.clamp,
+                    cell.light_clamp,
+                    cell.cut_scale,
+                ]
+                .into_iter()
+                .chain(cell.partial_cv),
             )?;
         }
         // The two largest arrays are checked first by a branch-free pass

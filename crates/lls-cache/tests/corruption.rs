@@ -192,22 +192,23 @@ fn empty_and_foreign_files() {
 fn version_and_endianness() {
     let good = good_bytes(1);
     let mut b = good.clone();
-    wr_u32(&mut b, 8, 7);
+    let newer = FORMAT_VERSION + 1;
+    wr_u32(&mut b, 8, newer);
     reseal_header(&mut b);
     let err = Cache::from_bytes(&b, &OpenOptions::default()).unwrap_err();
     assert!(
         matches!(
             err,
             CacheError::NewerVersion {
-                found: 7,
+                found,
                 supported: FORMAT_VERSION,
                 ..
-            }
+            } if found == newer
         ),
         "{err}"
     );
     assert!(err.to_string().contains(&format!(
-        "format version 7 was written by a newer lls; this build reads {FORMAT_VERSION}"
+        "format version {newer} was written by a newer lls; this build reads {FORMAT_VERSION}"
     )));
     wr_u32(&mut b, 8, 0);
     reseal_header(&mut b);
@@ -534,7 +535,11 @@ fn record_edits_hit_index_validation() {
     // non-zero padding, which verification would report first).
     let mut b = good.clone();
     let i = entry_index(&good, "cells");
-    wr_u64(&mut b, entry_field(i, 24), cells.length - 56);
+    wr_u64(
+        &mut b,
+        entry_field(i, 24),
+        cells.length - size_of::<lls_core::records::CellInfo>() as u64,
+    );
     wr_u64(&mut b, entry_field(i, 32), cells.count - 1);
     reseal_all(&mut b);
     assert!(

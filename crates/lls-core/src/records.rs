@@ -229,6 +229,15 @@ pub struct CellInfo {
     pub emitter_first: u32,
     /// Number of emitter entries: the emitters whose VPLs the cell sees.
     pub n_emitters: u32,
+    /// What render multiplies the sum of the cell's cut by: the exact sum
+    /// of its fully visible VPLs over the cell's sample and reach points
+    /// divided by the cut's there (1 where the cut holds no aggregate).
+    /// Each aggregate is within the cut error of its VPLs at every point,
+    /// but its flux-weighted normal sum under-estimates VPLs on surfaces
+    /// that face the receiver more than their mean normal does (measured:
+    /// -0.65 % on a box whose walls are all white); the scale removes that
+    /// bias over the cell, leaving only the aggregates' spread.
+    pub cut_scale: f32,
 }
 
 /// One emitter a cell sees, for render's emitter sampling (next-event
@@ -386,7 +395,7 @@ const _: () = {
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<LightNode>() == 64);
     assert!(size_of::<CutAggregate>() == 56);
-    assert!(size_of::<CellInfo>() == 56);
+    assert!(size_of::<CellInfo>() == 60);
     assert!(size_of::<CellEmitter>() == 12);
     assert!(size_of::<CutEntry>() == 8);
     assert!(size_of::<PartialEntry>() == 8);

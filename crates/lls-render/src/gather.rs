@@ -433,6 +433,10 @@ impl Renderer<'_> {
         } else {
             self.sample_cut(s, ci, cut, budget.is_samples, clamps, rng, c, st, &mut acc);
         }
+        // (So far acc holds the cut's sum alone.)
+        for a in &mut acc {
+            *a *= f64::from(cell.cut_scale);
+        }
         c.time.full_sum += crate::shade::between(t0, c.clock());
         let budget_rays = budget.shadow_rays as usize;
         if budget_rays == 0 || partial.len() <= budget_rays {

@@ -156,7 +156,7 @@ fn node_at(node: &LightNode, x: Vec3, n: Vec3, clamps: &Clamps) -> f64 {
 
 /// A cell's cut: its nodes, in the order of their first VPL, and the
 /// aggregates among them.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub(super) struct Cut {
     /// The nodes: a VPL alone is its index (`< |vpls|`); an aggregate is
     /// `|vpls| + i` for `aggregates[i]`.
@@ -164,6 +164,30 @@ pub(super) struct Cut {
     /// The aggregate nodes of the cut, each standing for two or more of the
     /// cell's fully visible VPLs.
     pub aggregates: Vec<CutAggregate>,
+    /// The cell's cut scale ([`CellInfo::cut_scale`]): the exact sum of
+    /// its fully visible VPLs over the cell's points divided by the cut's
+    /// (1 for a cut of VPLs alone, or where either is 0), within
+    /// [`SCALE_RANGE`].
+    ///
+    /// [`CellInfo::cut_scale`]: lls_core::records::CellInfo::cut_scale
+    pub scale: f32,
+}
+
+/// The bounds of a cut's scale. Each node is within `eps` of its VPLs'
+/// exact sum at every point, so the scale is within `1 / (1 ± eps)` of 1
+/// but where nodes below [`NEGLIGIBLE`] of the total add up; the bound
+/// only keeps a degenerate cell from scaling its light by much.
+pub(super) const SCALE_RANGE: (f32, f32) = (0.5, 2.0);
+
+impl Default for Cut {
+    /// The empty cut (unscaled).
+    fn default() -> Cut {
+        Cut {
+            nodes: Vec::new(),
+            aggregates: Vec::new(),
+            scale: 1.0,
+        }
+    }
 }
 
 /// The cut of a cell with sample points `pts` over its fully visible VPLs
@@ -198,6 +222,9 @@ pub(super) fn build_cut(
     let exact = ExactSums::new(vpls, pts, full, clamps);
     // The VPLs on lights come first.
     let split = full.partition_point(|&v| v < clamps.lights);
+    // The cut's sum over every point: leaves exactly, aggregates as
+    // accepted.
+    let mut cut_sum = 0.0f64;
     let mut stack = vec![top];
     while let Some(k) = stack.pop() {
         let r = &nodes[k];
@@ -206,7 +233,13 @@ pub(super) fn build_cut(
         // (The stored form keeps every field the test reads: the position,
         // the normal sums and the first VPL.)
         let vpl = r.node.count == 1;
-        if !mixed && (vpl || exact.accepts(&r.node, pts, lo, hi, clamps, eps)) {
+        let accepted = match (mixed, vpl) {
+            (true, _) => None,
+            (false, true) => Some(exact.mean(lo, hi) * pts.len() as f64),
+            (false, false) => exact.accepts(&r.node, pts, lo, hi, clamps, eps),
+        };
+        if let Some(sum) = accepted {
+            cut_sum += sum;
             let index = if vpl {
                 r.node.first
             } else {
@@ -223,6 +256,13 @@ pub(super) fn build_cut(
         if let Some((a, b)) = r.kids {
             stack.push(b);
             stack.push(a);
+        }
+    }
+    if !cut.aggregates.is_empty() {
+        let exact_sum: f64 = exact.totals.iter().sum();
+        let scale = (exact_sum / cut_sum) as f32;
+        if scale.is_finite() && scale > 0.0 {
+            cut.scale = scale.clamp(SCALE_RANGE.0, SCALE_RANGE.1);
         }
     }
     cut
@@ -342,7 +382,8 @@ impl ExactSums {
 
     /// Does `node`'s aggregate (its VPLs are `full[lo..hi]`) match their
     /// exact sum at every point to within `eps` of the point's total (or of
-    /// a tenth of the mean total, where a point's own is smaller)?
+    /// a tenth of the mean total, where a point's own is smaller)? If so,
+    /// the aggregate's sum over the points.
     fn accepts(
         &self,
         node: &LightNode,
@@ -351,18 +392,23 @@ impl ExactSums {
         hi: usize,
         clamps: &Clamps,
         eps: f32,
-    ) -> bool {
+    ) -> Option<f64> {
         if !(eps > 0.0) {
-            return false;
+            return None;
         }
         let mean_total = self.totals.iter().sum::<f64>() / self.totals.len().max(1) as f64;
-        pts.iter().enumerate().all(|(s, x)| {
+        let mut sum = 0.0;
+        for (s, x) in pts.iter().enumerate() {
             let approx = node_at(node, x.point.p, x.normal, clamps);
             let exact = self.range(s, lo, hi);
             let total = self.totals[s].max(0.1 * mean_total);
             let tol = f64::from(eps) * exact.max(NEGLIGIBLE * total);
-            (approx - exact).abs() <= tol
-        })
+            if !((approx - exact).abs() <= tol) {
+                return None;
+            }
+            sum += approx;
+        }
+        Some(sum)
     }
 }
 
@@ -476,6 +522,58 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_cut_scale_makes_the_cut_exact_over_the_cells_points() {
+        // A corner: VPLs on the floor (normal +y) and on a wall (normal +x),
+        // interleaved in index order so that nodes mix the two, seen by a
+        // cell on a slope facing the corner. A node's flux-weighted normal
+        // sum weighs both walls alike at every receiver, where the exact
+        // sum favours the VPLs that face it.
+        let mut r = Rng::new(3, 0, 0);
+        let vpls: Vec<Vpl> = (0..2000)
+            .map(|i| {
+                let (a, b) = (r.next_f32() * 10.0, r.next_f32() * 10.0 - 5.0);
+                let (pos, normal) = if i % 2 == 0 {
+                    ([a, 0.0, b], [0.0, 1.0, 0.0])
+                } else {
+                    ([0.0, a, b], [1.0, 0.0, 0.0])
+                };
+                Vpl {
+                    pos,
+                    normal,
+                    flux: [1.0; 3],
+                    ..Vpl::default()
+                }
+            })
+            .collect();
+        let pts: Vec<SidePoint> = (0..25)
+            .map(|i| {
+                let (u, z) = ((i % 5) as f32 * 0.2, (i / 5) as f32 * 0.2);
+                point(Vec3::new(3.0 + u, 4.0, z), Vec3::NEG_Y)
+            })
+            .collect();
+        let tree = LightTree::build(&vpls, 1);
+        let full: Vec<u32> = (0..vpls.len() as u32).collect();
+        let exact = ExactSums::new(&vpls, &pts, &full, &CLAMPS);
+        let exact_sum: f64 = exact.totals.iter().sum();
+        let cut_total =
+            |cut: &Cut| -> f64 { pts.iter().map(|x| cut_sum(&vpls, cut, x, &CLAMPS)).sum() };
+        let exact_cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, 0.0, 1);
+        assert_eq!(exact_cut.scale, 1.0, "a cut of VPLs alone is not scaled");
+        let cut = build_cut(&tree, &vpls, &pts, &full, &CLAMPS, 0.05, 1);
+        assert!(!cut.aggregates.is_empty());
+        let unscaled = cut_total(&cut) / exact_sum;
+        assert!(
+            (unscaled - 1.0).abs() > 1e-3,
+            "the aggregates are biased here: {unscaled}"
+        );
+        let scaled = f64::from(cut.scale) * cut_total(&cut) / exact_sum;
+        assert!(
+            (scaled - 1.0).abs() < 1e-5,
+            "{scaled} (unscaled {unscaled})"
+        );
     }
 
     #[test]

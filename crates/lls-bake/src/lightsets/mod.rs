@@ -725,6 +725,7 @@ fn finish_cell(
     let ids: Vec<u32> = full.iter().map(|f| f.0).collect();
     (info.clamp, info.light_clamp) =
         cut::cell_clamps(ssp, vpls, &ids, partial, scene_radius, direct.is_some());
+    info.cut_scale = 1.0;
     if info.n_samples == 0 {
         return (info, Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
     }
@@ -763,6 +764,7 @@ fn finish_cell(
         params.cut_error,
         params.seed,
     );
+    info.cut_scale = cut.scale;
     let (cut_entries, partials) = entries::cell_entries(
         &cut.nodes,
         &partial[lit_partial..],

@@ -225,6 +225,7 @@ pub fn synthetic(seed: u64) -> Owned {
             partial_cv: r.v3(),
             emitter_first: cell_emitters.len() as u32,
             n_emitters: 1,
+            cut_scale: r.f32(),
         });
         cell_emitters.push(CellEmitter {
             emitter: r.below(emitters.len() as u64) as u32,
