@@ -123,6 +123,47 @@ fn lls_equals_all_vpls_where_nothing_is_occluded() {
 }
 
 #[test]
+fn the_cuts_are_unbiased_against_the_exact_fully_visible_sum() {
+    // In a convex room every VPL is fully visible, so a frame is the cut's
+    // sum alone; a bake whose cuts hold aggregates must match, in the
+    // mean, one whose cuts are every VPL alone (the cut's scale removes
+    // the aggregates' one-sided error: without it the mean was 0.9980).
+    let d = scratch("cut-bias");
+    let mut imgs = Vec::new();
+    for cut_error in ["0.03", "0"] {
+        let cache = d.join(format!("room-{cut_error}.llsc"));
+        ok(&bake(&[
+            &path(ROOM),
+            "-o",
+            s(&cache),
+            "--light-paths",
+            "400",
+            "--cells",
+            "1500",
+            "--cut-error",
+            cut_error,
+            "--direct",
+            "vpls",
+        ]));
+        let exr = d.join(format!("room-{cut_error}.exr"));
+        ok(&render(&[
+            s(&cache),
+            "--camera",
+            &path(ROOM_CAM),
+            "-o",
+            s(&exr),
+            "--spp",
+            "4",
+            "--no-compensation",
+        ]));
+        imgs.push(read_image(&exr));
+    }
+    let m = compare(&imgs[0], &imgs[1]).unwrap();
+    assert!((m.mean_ratio - 1.0).abs() < 7e-4, "cut vs exact: {m:?}");
+    assert!(m.rel_rmse < 0.005, "cut vs exact: {m:?}");
+}
+
+#[test]
 fn lls_is_close_to_all_vpls_on_cornell_with_far_fewer_shadow_rays() {
     let d = scratch("cornell-lls");
     // Direct light from the VPLs on lights: the light sets, not the two

@@ -763,15 +763,26 @@ fn sampled_estimators_converge_to_exact_lls() {
     let cam = path(CORNELL_CAM);
     let mut errs = Vec::new();
     for spp in ["4", "64"] {
-        // The same pixel positions (camera jitter) with and without sampling.
+        // The same pixel positions (camera jitter) with and without sampling,
+        // and the same clamp at both sample counts (the default widens it
+        // past 4 spp, which hands more light to the gather rays).
         let (exact, exact_st) = render_to(
             &cache,
             &cam,
             &d.join(format!("e{spp}.exr")),
             24,
-            &["--spp", spp, "--shadow-rays", "0"],
+            &["--spp", spp, "--shadow-rays", "0", "--clamp-scale", "2"],
         );
-        let flags = ["--spp", spp, "--shadow-rays", "8", "--is-samples", "32"];
+        let flags = [
+            "--spp",
+            spp,
+            "--shadow-rays",
+            "8",
+            "--is-samples",
+            "32",
+            "--clamp-scale",
+            "2",
+        ];
         let (img, st) = render_to(&cache, &cam, &d.join(format!("s{spp}.exr")), 24, &flags);
         let m = compare(&img, &exact).unwrap();
         println!(

@@ -46,6 +46,7 @@ RENDER_SWEEP = [
     ("defaults (4 spp)", []),
     ("--spp 16", ["--spp", "16"]),
     ("--spp 64", ["--spp", "64"]),
+    ("--spp 64 --clamp-scale 2", ["--spp", "64", "--clamp-scale", "2"]),
     ("--clamp-scale 1", ["--clamp-scale", "1"]),
     ("--clamp-scale 4", ["--clamp-scale", "4"]),
     ("--fixed-clamp-scale", ["--fixed-clamp-scale"]),
@@ -195,7 +196,7 @@ def main():
             st = run.render(c, scene, size, ["--spp", BASE_SPP], compare=ref)
             rs.append(row(f"bake --light-paths {auto * m} (x{m})", b, st, px))
             if not a.quick:
-                for extra in (["--spp", "64"], ["--spp", "64", "--clamp-scale", "4"]):
+                for extra in (["--spp", "64"], ["--spp", "64", "--clamp-scale", "2"]):
                     st = run.render(c, scene, size, extra, compare=ref)
                     rs.append(row(f"x{m} light paths, {' '.join(extra)}", b, st, px))
         if not a.quick:

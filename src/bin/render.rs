@@ -9,9 +9,9 @@ use lls_core::camera::{Camera, CameraDesc};
 use lls_core::image::{Image, compare, compare_blocks, dark_pixels};
 use lls_render::walk::CameraPath;
 use lls_render::{
-    Counters, DEFAULT_CLAMP_SCALE, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_LIGHT_SAMPLES,
-    DEFAULT_GATHER_SHADOW_RAYS, DEFAULT_LIGHT_SAMPLES, DEFAULT_SHADOW_RAYS, Mode, RenderOptions,
-    Renderer, Sampler,
+    Counters, DEFAULT_GATHER_IS_SAMPLES, DEFAULT_GATHER_LIGHT_SAMPLES, DEFAULT_GATHER_SHADOW_RAYS,
+    DEFAULT_LIGHT_SAMPLES, DEFAULT_SHADOW_RAYS, Mode, RenderOptions, Renderer, Sampler,
+    default_clamp_scale,
 };
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
@@ -91,9 +91,11 @@ struct Args {
     /// which more samples do not remove), more of the light from the
     /// compensation's gather rays (noise, which more samples do remove);
     /// with compensation the expected image does not depend on it, and as it
-    /// grows the gather rays become a path tracer.
-    #[arg(long, default_value_t = DEFAULT_CLAMP_SCALE)]
-    clamp_scale: f32,
+    /// grows the gather rays become a path tracer. Default: 2 up to 4 spp,
+    /// then 2 (spp / 4)^(1/4) (4 at 64 spp), so that more samples alone
+    /// converge.
+    #[arg(long)]
+    clamp_scale: Option<f32>,
     /// Keep the clamp's bias: no compensation gather rays (classic clamped
     /// instant radiosity, the sketch's behaviour).
     #[arg(long)]
@@ -190,7 +192,10 @@ fn run() -> Result<()> {
     {
         bail!("--clamp: must be finite and >= 0");
     }
-    if !(args.clamp_scale >= 0.0 && args.clamp_scale.is_finite()) {
+    let clamp_scale = args
+        .clamp_scale
+        .unwrap_or_else(|| default_clamp_scale(args.spp));
+    if !(clamp_scale >= 0.0 && clamp_scale.is_finite()) {
         bail!("--clamp-scale: must be finite and >= 0");
     }
     let mode = match args.mode {
@@ -208,7 +213,7 @@ fn run() -> Result<()> {
         seed: args.seed,
         is_samples: args.is_samples,
         clamp: args.clamp,
-        clamp_scale: args.clamp_scale,
+        clamp_scale,
         adaptive_clamp: !args.fixed_clamp_scale,
         max_depth: args.max_depth,
         compensate: !args.no_compensation,

@@ -210,6 +210,33 @@ pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 4;
 /// the gather rays' noise).
 pub const DEFAULT_CLAMP_SCALE: f32 = 2.0;
 
+/// Up to this many samples per pixel the default clamp scale is
+/// [`DEFAULT_CLAMP_SCALE`]; see [`default_clamp_scale`].
+pub const CLAMP_SCALE_SPP: u32 = 4;
+
+/// The default factor on the cells' clamp distances for frames of `spp`
+/// samples per pixel: [`DEFAULT_CLAMP_SCALE`] up to [`CLAMP_SCALE_SPP`],
+/// then growing as `(spp / 4)^(1/4)` (2.83 at 16 spp, 4 at 64, 5.66 at
+/// 256). A wider clamp trades the structure of one VPL set, which more
+/// samples leave as it is, for gather-ray noise, which they average away,
+/// so the best scale grows with the samples; with it, `--spp` alone makes
+/// lls converge. Measured at 128x96–128x128 against converged references
+/// (block rel_rmse, render seconds on a busy machine), scales 2 / 3 / 4 /
+/// 6: at 16 spp, Cornell box 0.0155 / 0.0146 / 0.0152 / 0.0207 in 2.5 /
+/// 2.7 / 3.7 / 5.6 s, office floor 0.0247 / 0.0224 / 0.0218 / 0.0237 in
+/// 2.9 / 4.1 / 5.0 / 7.3 s, Sibenik 0.0175 / 0.0175 / 0.0166 / 0.0178; at
+/// 64 spp, Cornell 0.0137 / 0.0113 / 0.0095 / 0.0111 in 8.8 / 10.3 / 13.1
+/// / 21.7 s, office 0.0199 / 0.0167 / 0.0165 / 0.0147 in 11.5 / 14.7 /
+/// 18.3 / 28.7 s, Sibenik 0.0142 / 0.0128 / 0.0117 / 0.0116 in 10.3 /
+/// 12.5 / 17.1 / 28.4 s: at 64 spp the scale of 4 costs 1.5–1.7x the time
+/// of 2 for 0.69x, 0.83x and 0.82x the error, where twice the samples at
+/// 2 buy almost nothing (0.0139 at 64 spp against 0.0158 at 16 on the
+/// Cornell box).
+pub fn default_clamp_scale(spp: u32) -> f32 {
+    let ratio = f64::from(spp.max(CLAMP_SCALE_SPP)) / f64::from(CLAMP_SCALE_SPP);
+    (f64::from(DEFAULT_CLAMP_SCALE) * ratio.powf(0.25)) as f32
+}
+
 /// Default emitter samples per camera hit.
 pub const DEFAULT_LIGHT_SAMPLES: u32 = 4;
 
@@ -743,6 +770,22 @@ mod tests {
             }
             assert!(seen.iter().all(|&n| n == 1), "{w}x{h}");
         }
+    }
+
+    #[test]
+    fn the_default_clamp_scale_grows_with_the_samples_past_four() {
+        for spp in [1, 2, 3, 4] {
+            assert_eq!(default_clamp_scale(spp), DEFAULT_CLAMP_SCALE);
+        }
+        assert!((default_clamp_scale(64) - 2.0 * DEFAULT_CLAMP_SCALE).abs() < 1e-6);
+        assert!((default_clamp_scale(16) - 2.0f32.sqrt() * DEFAULT_CLAMP_SCALE).abs() < 1e-6);
+        let mut last = 0.0;
+        for spp in (1..5000).step_by(7) {
+            let k = default_clamp_scale(spp);
+            assert!(k.is_finite() && k >= last, "{spp}: {k}");
+            last = k;
+        }
+        assert!(default_clamp_scale(u32::MAX).is_finite());
     }
 
     #[test]
