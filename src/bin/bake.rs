@@ -197,6 +197,7 @@ fn check_memory(est: &MemoryEstimate, max_memory: Option<&str>) -> Result<BTreeM
         ("memory_estimate_vpls".to_string(), est.vpls as f64),
         ("memory_estimate_pairs".to_string(), est.pairs as f64),
         ("memory_probe_share".to_string(), est.probe_share),
+        ("memory_probe_near_share".to_string(), est.probe_near_share),
     ]))
 }
 

@@ -18,12 +18,13 @@
 //!   occlusion (30 % in the Cornell box, about 1 % on the office floor), so
 //!   it is measured by a small probe: the first [`PROBE_PATHS`] light paths
 //!   and the first [`PROBE_CELLS`] SSPs of the bake itself (the same
-//!   counter-based draws), one shadow ray per facing (SSP, VPL) pair. The
-//!   estimate keeps twice the probe's share plus 2 % of all pairs (partly visible
-//!   pairs seen by other samples than the SSP, dilation, the probe's own
-//!   noise).
+//!   counter-based draws), where a facing (SSP, VPL) pair counts if the VPL
+//!   is seen from the SSP or from one of its [`PROBE_NEIGHBOURS`] nearest
+//!   compatible SSPs (as a cell keeps what its samples see partly and what
+//!   dilation adds from its neighbours' sets). The estimate keeps 1.5 times
+//!   that share plus 1.5 % of all pairs (see [`SHARE_FACTOR`]).
 
-use crate::cells::line_hits;
+use crate::cells::{SidePoint, line_hits};
 use crate::lightsets::Shard;
 use crate::{BakeParams, bounding_sphere, streams, vpl};
 use lls_core::bvh::{Tracer, build_bvh};
@@ -58,16 +59,24 @@ const CELL_PHASE_PER_SAMPLE: u64 = 2 * SAMPLE + 8 + 1 + 16 + SAMPLE;
 const CELL: u64 = size_of::<Ssp>() as u64 + SAMPLE + size_of::<KdNode>() as u64 + 4;
 /// Light-set bytes per kept (cell, VPL) pair at the phase's peak: the first
 /// pass's sets, the dilated copy, the cell's entries and the gathered
-/// output (measured: 25 on the Cornell box, where the sets dominate).
-const PER_PAIR: u64 = 32;
+/// output. Measured: the default bakes' peak resident set over their kept
+/// pairs (fully and partly visible, dilation's added), everything else
+/// included, is 20.4 bytes on the Cornell box, 26.3 on the office floor
+/// and 26.7 on Sibenik.
+const PER_PAIR: u64 = 28;
 /// A shard's bytes per kept pair: its first-pass sets and their records.
 const SHARD_PER_PAIR: u64 = 20;
-/// The kept share of pairs is at most this times the probe's visible share
-/// plus [`SHARE_MARGIN`] (partly visible pairs seen from other samples
-/// than the SSP, dilation, the probe's noise).
-const SHARE_FACTOR: f64 = 2.0;
+/// The kept share of pairs is at most this times the probe's near share
+/// ([`Probe::near_share`]) plus [`SHARE_MARGIN`] (the pairs seen from a
+/// cell's samples and its neighbours' but from none of the SSPs, the
+/// probe's noise). Measured on the default bakes, near share against kept
+/// share: Cornell box 0.275 / 0.299, office floor 0.0136 / 0.0332,
+/// Sibenik 0.147 / 0.213 (the SSPs' own shares, 0.264, 0.0047 and 0.064,
+/// were 1.1x, 7.1x and 3.3x short), so the rule's 0.427, 0.0354 and 0.236
+/// hold 1.43x, 1.07x and 1.11x what is kept.
+const SHARE_FACTOR: f64 = 1.5;
 /// See [`SHARE_FACTOR`].
-const SHARE_MARGIN: f64 = 0.02;
+const SHARE_MARGIN: f64 = 0.015;
 /// Light-set bytes per cell besides its pairs: its first-pass result, its
 /// dilated sets, its finished entries and its header.
 const PER_CELL_SETS: u64 = 192 + 64 + 88 + size_of::<CellInfo>() as u64;
@@ -103,6 +112,9 @@ pub struct MemoryEstimate {
     pub samples: u64,
     /// The probe's share of (cell, VPL) pairs visible.
     pub probe_share: f64,
+    /// The probe's share of (cell, VPL) pairs visible from the cell's SSP
+    /// or its neighbours' ([`Probe::near_share`]).
+    pub probe_near_share: f64,
     /// Kept (cell, VPL) pairs the estimate allows for.
     pub pairs: u64,
     /// Bytes of the scene and its BVH.
@@ -218,7 +230,17 @@ pub struct Probe {
     pub vpls_per_path: f64,
     /// Share of the probe's (SSP, VPL) pairs visible (1 where it has none).
     pub share: f64,
+    /// Share of the probe's (SSP, VPL) pairs where the VPL faces the SSP
+    /// and is seen from it or from one of its [`PROBE_NEIGHBOURS`] nearest
+    /// compatible SSPs (1 where it has none): what a cell keeps, its
+    /// samples' partly visible VPLs and its dilation by its neighbours'
+    /// sets included.
+    pub near_share: f64,
 }
+
+/// Neighbouring SSPs the probe also sees from (the cells whose sets a
+/// cell's dilation adds: [`crate::lightsets::NEIGHBOURS`]).
+pub const PROBE_NEIGHBOURS: usize = crate::lightsets::NEIGHBOURS;
 
 /// [`PROBE_PATHS`] of the bake's light paths, spread over its index range, and its first [`PROBE_CELLS`]
 /// SSPs (the same counter-based draws as the bake's): VPLs per path, and
@@ -243,16 +265,18 @@ pub fn probe(
         let i = (u128::from(k) * u128::from(light_paths) / u128::from(probe_paths)) as u64;
         vpl::trace_path(scene, emitters, tracer, &traced, i, &mut vpls);
     }
-    let want = PROBE_CELLS.min(params.cells as usize);
-    let (ssps, _) = line_hits(
+    // All the bake's SSPs (the same draws; a line per SSP or so, cheap
+    // beside the bake), of which the first are the probe's.
+    let (all, _) = line_hits(
         tracer,
         center,
         radius,
         params.seed,
         streams::SSP_LINES,
-        want,
+        params.cells as usize,
         &Silent,
     );
+    let ssps = &all[..PROBE_CELLS.min(all.len())];
     let paths = PROBE_PATHS.min(light_paths).max(1);
     let vpls_per_path = vpls.len() as f64 / paths as f64;
     let pairs = (ssps.len() * vpls.len()) as u64;
@@ -260,24 +284,72 @@ pub fn probe(
         return Probe {
             vpls_per_path,
             share: 1.0,
+            near_share: 1.0,
         };
     }
-    let seen: u64 = ssps
+    let rule = lls_core::cells::CellRule {
+        normal_cos: params.normal_cos,
+        plane_slope: params.plane_slope,
+        max_dist: f32::INFINITY,
+    };
+    let sees = |s: &SidePoint, v: &Vpl| {
+        let (p, n) = (glam::Vec3::from(v.pos), glam::Vec3::from(v.normal));
+        Coupling::new(s.point.p, s.normal, p, n).facing()
+            && tracer.visible(&s.point, p, glam::Vec3::from(v.pos_err), n)
+    };
+    let (seen, near): (u64, u64) = ssps
         .par_iter()
-        .map(|s| {
-            vpls.iter()
-                .filter(|v| {
-                    let (p, n) = (glam::Vec3::from(v.pos), glam::Vec3::from(v.normal));
-                    Coupling::new(s.point.p, s.normal, p, n).facing()
-                        && tracer.visible(&s.point, p, glam::Vec3::from(v.pos_err), n)
-                })
-                .count() as u64
+        .enumerate()
+        .map(|(i, s)| {
+            let neighbours = nearest_compatible(&all, i, &rule, PROBE_NEIGHBOURS);
+            let (mut seen, mut near) = (0u64, 0u64);
+            for v in &vpls {
+                let (p, n) = (glam::Vec3::from(v.pos), glam::Vec3::from(v.normal));
+                if !Coupling::new(s.point.p, s.normal, p, n).facing() {
+                    continue;
+                }
+                if sees(s, v) {
+                    seen += 1;
+                    near += 1;
+                } else if neighbours.iter().any(|&j| sees(&all[j], v)) {
+                    near += 1;
+                }
+            }
+            (seen, near)
         })
-        .sum();
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     Probe {
         vpls_per_path,
         share: seen as f64 / pairs as f64,
+        near_share: near as f64 / pairs as f64,
     }
+}
+
+/// The indices of the `k` points of `all` nearest to `all[i]` (itself
+/// left out) that `rule` accepts, nearest first (ties by index).
+fn nearest_compatible(
+    all: &[SidePoint],
+    i: usize,
+    rule: &lls_core::cells::CellRule,
+    k: usize,
+) -> Vec<usize> {
+    let q = &all[i];
+    let mut near: Vec<(f32, usize)> = all
+        .iter()
+        .enumerate()
+        .filter(|&(j, _)| j != i)
+        .filter_map(|(j, s)| {
+            rule.accepts(s.point.p, s.normal, q.point.p, q.normal)
+                .map(|d2| (d2, j))
+        })
+        .collect();
+    let k = k.min(near.len());
+    if k < near.len() {
+        near.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        near.truncate(k);
+    }
+    near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    near.into_iter().map(|(_, j)| j).collect()
 }
 
 /// The number of light paths a bake with `params` traces: the given one,
@@ -310,12 +382,12 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
         + tris * size_of::<Triangle>() as u64;
     let cell_bound = u64::from(params.cells) + u64::from(params.cells) / 8 + 16;
     let samples = u64::from(params.cells) * u64::from(params.cell_samples.saturating_sub(1));
-    let (vpls, cells, share, pairs, set_cells) = match job {
+    let (vpls, cells, (share, near_share), pairs, set_cells) = match job {
         Job::Merge {
             entries,
             vpls,
             cells,
-        } => (vpls, cells, 0.0, entries + entries / 8, cells),
+        } => (vpls, cells, (0.0, 0.0), entries + entries / 8, cells),
         Job::Whole | Job::Shard(_) => {
             let bvh = build_bvh(&scene.triangles);
             let emitters = scene.emitters();
@@ -329,6 +401,7 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
                     Probe {
                         vpls_per_path: 0.0,
                         share: 0.0,
+                        near_share: 0.0,
                     },
                     0,
                 ),
@@ -340,7 +413,7 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
             let kept = if no_sets {
                 0.0
             } else {
-                (SHARE_FACTOR * p.share + SHARE_MARGIN).min(1.0)
+                (SHARE_FACTOR * p.near_share + SHARE_MARGIN).min(1.0)
             };
             let pairs = (cell_bound as f64 * vpls as f64 * kept).ceil() as u64;
             match job {
@@ -349,12 +422,12 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
                     (
                         vpls,
                         cell_bound,
-                        p.share,
+                        (p.share, p.near_share),
                         pairs.div_ceil(n),
                         cell_bound.div_ceil(n),
                     )
                 }
-                _ => (vpls, cell_bound, p.share, pairs, cell_bound),
+                _ => (vpls, cell_bound, (p.share, p.near_share), pairs, cell_bound),
             }
         }
     };
@@ -379,6 +452,7 @@ pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> Memo
         cells,
         samples,
         probe_share: share,
+        probe_near_share: near_share,
         pairs,
         scene_bytes,
         vpl_bytes,
@@ -408,7 +482,8 @@ mod tests {
     #[test]
     fn the_estimate_bounds_measured_peaks() {
         const CORNELL: &str = "scenes/cornell-box/cornell.obj";
-        let cases: [(&str, u64, u32, u32, u64); 6] = [
+        const OFFICE: &str = "scenes/office-floor/office-floor.obj";
+        let cases: [(&str, u64, u32, u32, u64); 9] = [
             (CORNELL, 256, 2048, 25, 24_540),
             (CORNELL, 1024, 8192, 25, 211_160),
             (CORNELL, 1_000_000, 64, 1, 536_548),
@@ -421,6 +496,11 @@ mod tests {
                 25,
                 53_392,
             ),
+            // The default bakes of 2026-12-23 (their VmHWM): the Cornell
+            // box at its automatic budget and twice it, the office floor.
+            (CORNELL, 6127, 8192, 25, 1_129_980),
+            (CORNELL, 12_254, 8192, 25, 2_116_696),
+            (OFFICE, 16_430, 8192, 25, 700_508),
         ];
         for (path, light_paths, cells, cell_samples, peak_kb) in cases {
             let params = BakeParams {
