@@ -287,6 +287,45 @@ fn path_mode_white_furnace() {
 }
 
 #[test]
+fn kept_gatherer_states_never_change_a_frame() {
+    // The renderer keeps its gatherers' states (tables, memos) from frame
+    // to frame for the options they were made with: a frame rendered after
+    // others, and after frames with other options, is the frame a fresh
+    // renderer makes.
+    use lls_cache::{Cache, OpenOptions};
+    use lls_core::camera::{Camera, CameraDesc};
+    use lls_core::progress::Silent;
+    use lls_render::{RenderOptions, Renderer};
+    let d = scratch("kept-states");
+    let cache = bake_cornell(&d, "c.llsc", &[]);
+    let cache = Cache::open(&cache, &OpenOptions::default()).unwrap();
+    let desc = CameraDesc::load(std::path::Path::new(&path(CORNELL_CAM))).unwrap();
+    let camera = Camera::new(&desc, 40, 40).unwrap();
+    let a = RenderOptions {
+        spp: 2,
+        ..RenderOptions::default()
+    };
+    let b = RenderOptions {
+        clamp_scale: 5.0,
+        ..a.clone()
+    };
+    let fresh = |o: &RenderOptions, frame: u64| {
+        let r = Renderer::new(cache.baked()).unwrap();
+        r.render(&camera, o, frame, &Silent).image.pixels
+    };
+    let kept = Renderer::new(cache.baked()).unwrap();
+    let mut frames = Vec::new();
+    for (o, frame) in [(&a, 0), (&a, 1), (&b, 1), (&a, 1), (&b, 0)] {
+        frames.push(kept.render(&camera, o, frame, &Silent).image.pixels);
+    }
+    assert!(frames[1] == fresh(&a, 1), "a warm frame differs");
+    assert!(frames[2] == fresh(&b, 1), "other options' frame differs");
+    assert!(frames[3] == frames[1], "back to the first options differs");
+    assert!(frames[4] == fresh(&b, 0));
+    assert!(frames[2] != frames[1], "the options make no difference");
+}
+
+#[test]
 fn walkthrough_shards_equal_the_full_run() {
     let d = scratch("shards");
     let cache = bake_cornell(&d, "c.llsc", &[]);

@@ -423,6 +423,83 @@ pub struct Renderer<'a> {
     /// Every VPL's position, for the tables' bound terms
     /// (`lls_core::light::NearBound`).
     pub(crate) vpl_pos: Vec<[f32; 3]>,
+    /// Gatherers' states kept from one frame (and one run of tiles) to the
+    /// next, with the options they were made for: a walkthrough's frames
+    /// see mostly the same cells, whose sampling tables and decoded cuts
+    /// are then built once. A state only makes shading faster, never
+    /// changes a pixel ([`gather::GatherState`]).
+    states: StatePool,
+}
+
+/// [`Renderer`]'s idle gatherers' states and the options they hold tables
+/// for.
+#[derive(Default)]
+struct StatePool {
+    inner: std::sync::Mutex<PoolInner>,
+}
+
+#[derive(Default)]
+struct PoolInner {
+    /// The options the idle states were made for.
+    opts: Option<RenderOptions>,
+    /// Bumped whenever the options change: a state taken before does not
+    /// come back.
+    generation: u64,
+    idle: Vec<gather::GatherState>,
+}
+
+impl StatePool {
+    /// Makes the pool's states those of `opts`, dropping any made for
+    /// other options; returns the generation they belong to.
+    fn prepare(&self, opts: &RenderOptions) -> u64 {
+        let Ok(mut p) = self.inner.lock() else {
+            return u64::MAX;
+        };
+        if p.opts.as_ref() != Some(opts) {
+            p.opts = Some(opts.clone());
+            p.generation += 1;
+            p.idle.clear();
+        }
+        p.generation
+    }
+}
+
+/// A gatherer's state taken from a [`StatePool`] for one run of tiles and
+/// put back when the run ends (unless the pool's options changed
+/// meanwhile).
+struct Pooled<'p> {
+    state: Option<gather::GatherState>,
+    generation: u64,
+    pool: &'p StatePool,
+}
+
+impl<'p> Pooled<'p> {
+    /// An idle state of `pool` of `generation`, or a new one.
+    fn take(pool: &'p StatePool, generation: u64) -> Pooled<'p> {
+        let idle = match pool.inner.lock() {
+            Ok(mut p) if p.generation == generation => p.idle.pop(),
+            _ => None,
+        };
+        Pooled {
+            state: Some(idle.unwrap_or_else(gather::GatherState::new)),
+            generation,
+            pool,
+        }
+    }
+
+    fn state(&mut self) -> &mut gather::GatherState {
+        self.state.get_or_insert_with(gather::GatherState::new)
+    }
+}
+
+impl Drop for Pooled<'_> {
+    fn drop(&mut self) {
+        if let (Some(st), Ok(mut p)) = (self.state.take(), self.pool.inner.lock())
+            && p.generation == self.generation
+        {
+            p.idle.push(st);
+        }
+    }
 }
 
 /// A cell's cut and partly visible entries (empty where a corrupted range
@@ -534,6 +611,7 @@ impl<'a> Renderer<'a> {
             vpl_packs: cutsum::VplPacks::new(baked.vpls),
             vpl_lum: lls_core::light::vpl_luminances(baked.vpls),
             vpl_pos: lls_core::light::vpl_positions(baked.vpls),
+            states: StatePool::default(),
         })
     }
 
@@ -579,23 +657,30 @@ impl<'a> Renderer<'a> {
         let h = camera.height();
         let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
         progress.phase(&format!("frame {frame}"), u64::from(tw) * u64::from(th));
+        // The kept states' tables are for the options they were made with.
+        let generation = self.states.prepare(opts);
         let tiles: Vec<(Vec<[f32; 3]>, Vec<bool>, Counters)> = (0..tw * th)
             .into_par_iter()
             // The gatherers' state (occluder memo, tables) only makes them
-            // faster, never changes a result, so it may be per thread.
-            .map_init(gather::GatherState::new, |st, t| {
-                let mut c = Counters::default();
-                let mut pixels = Vec::with_capacity((TILE * TILE) as usize);
-                let mut lit = Vec::with_capacity((TILE * TILE) as usize);
-                for (x, y) in tile_pixels(t, w, h) {
-                    let (l, emitter) = self.pixel(camera, opts, frame, x, y, &mut c, st);
-                    pixels.push(l);
-                    lit.push(emitter);
-                }
-                c.finish_timing();
-                progress.tick(1);
-                (pixels, lit, c)
-            })
+            // faster, never changes a result, so it may be per thread and
+            // kept from frame to frame.
+            .map_init(
+                || Pooled::take(&self.states, generation),
+                |pooled, t| {
+                    let st = pooled.state();
+                    let mut c = Counters::default();
+                    let mut pixels = Vec::with_capacity((TILE * TILE) as usize);
+                    let mut lit = Vec::with_capacity((TILE * TILE) as usize);
+                    for (x, y) in tile_pixels(t, w, h) {
+                        let (l, emitter) = self.pixel(camera, opts, frame, x, y, &mut c, st);
+                        pixels.push(l);
+                        lit.push(emitter);
+                    }
+                    c.finish_timing();
+                    progress.tick(1);
+                    (pixels, lit, c)
+                },
+            )
             .collect();
         progress.done();
         let mut image = Image::new(w, h);
