@@ -86,7 +86,8 @@ pub struct RenderOptions {
     /// clamp distance (times `clamp_scale`); `Some(k)` uses `k` times the
     /// scene radius everywhere (0 switches the clamp off).
     pub clamp: Option<f32>,
-    /// Factor on the cells' clamp distances.
+    /// Factor on the cells' clamp distances ([`DEFAULT_CLAMP_SCALE`] by
+    /// default; `render` picks [`default_clamp_scale`] of its `--spp`).
     pub clamp_scale: f32,
     /// Widen each cell's reflector clamp further by [`clamp_factor`] of
     /// the VPLs it sees (`render --fixed-clamp-scale` turns it off).
