@@ -28,6 +28,7 @@ use crate::cells::{SidePoint, line_hits};
 use crate::lightsets::Shard;
 use crate::{BakeParams, bounding_sphere, streams, vpl};
 use lls_core::bvh::{Tracer, build_bvh};
+use lls_core::cells::{CellRule, KdTree, build_kdtree};
 use lls_core::light::Coupling;
 use lls_core::progress::Silent;
 use lls_core::records::{CellInfo, Emitter, KdNode, LightNode, Ssp, Triangle, Vpl};
@@ -71,8 +72,8 @@ const SHARD_PER_PAIR: u64 = 20;
 /// cell's samples and its neighbours' but from none of the SSPs, the
 /// probe's noise). Measured on the default bakes, near share against kept
 /// share: Cornell box 0.275 / 0.299, office floor 0.0136 / 0.0332,
-/// Sibenik 0.147 / 0.213 (the SSPs' own shares, 0.264, 0.0047 and 0.064,
-/// were 1.1x, 7.1x and 3.3x short), so the rule's 0.427, 0.0354 and 0.236
+/// Sibenik 0.148 / 0.213 (the SSPs' own shares, 0.264, 0.0047 and 0.064,
+/// were 1.1x, 7.1x and 3.3x short), so the rule's 0.428, 0.0354 and 0.237
 /// hold 1.43x, 1.07x and 1.11x what is kept.
 const SHARE_FACTOR: f64 = 1.5;
 /// See [`SHARE_FACTOR`].
@@ -287,31 +288,56 @@ pub fn probe(
             near_share: 1.0,
         };
     }
-    let rule = lls_core::cells::CellRule {
+    // Each probe SSP's neighbours as dilation finds them: the nearest
+    // compatible SSPs in the kd-tree over all of them (itself among them).
+    let all_ssps: Vec<Ssp> = all
+        .iter()
+        .enumerate()
+        .map(|(i, s)| Ssp {
+            pos: s.point.p.to_array(),
+            normal: s.normal.to_array(),
+            triangle: s.point.triangle,
+            cell: i as u32,
+        })
+        .collect();
+    let kd_nodes = build_kdtree(&all_ssps);
+    let tree = KdTree::new(&kd_nodes, &all_ssps);
+    let rule = CellRule {
         normal_cos: params.normal_cos,
         plane_slope: params.plane_slope,
         max_dist: f32::INFINITY,
     };
-    let sees = |s: &SidePoint, v: &Vpl| {
+    let visible = |s: &SidePoint, v: &Vpl| {
+        let n = glam::Vec3::from(v.normal);
+        tracer.visible(
+            &s.point,
+            glam::Vec3::from(v.pos),
+            glam::Vec3::from(v.pos_err),
+            n,
+        )
+    };
+    let facing = |s: &SidePoint, v: &Vpl| {
         let (p, n) = (glam::Vec3::from(v.pos), glam::Vec3::from(v.normal));
         Coupling::new(s.point.p, s.normal, p, n).facing()
-            && tracer.visible(&s.point, p, glam::Vec3::from(v.pos_err), n)
     };
     let (seen, near): (u64, u64) = ssps
         .par_iter()
         .enumerate()
         .map(|(i, s)| {
-            let neighbours = nearest_compatible(&all, i, &rule, PROBE_NEIGHBOURS);
+            let mut found = Vec::new();
+            tree.k_nearest_compatible(s.point.p, s.normal, &rule, PROBE_NEIGHBOURS + 1, &mut found);
+            let neighbours: Vec<&SidePoint> = found
+                .iter()
+                .filter(|&&(_, j)| j as usize != i)
+                .take(PROBE_NEIGHBOURS)
+                .map(|&(_, j)| &all[j as usize])
+                .collect();
             let (mut seen, mut near) = (0u64, 0u64);
-            for v in &vpls {
-                let (p, n) = (glam::Vec3::from(v.pos), glam::Vec3::from(v.normal));
-                if !Coupling::new(s.point.p, s.normal, p, n).facing() {
-                    continue;
-                }
-                if sees(s, v) {
+            for v in vpls.iter().filter(|v| facing(s, v)) {
+                if visible(s, v) {
                     seen += 1;
                     near += 1;
-                } else if neighbours.iter().any(|&j| sees(&all[j], v)) {
+                } else if neighbours.iter().any(|o| facing(o, v) && visible(o, v)) {
                     near += 1;
                 }
             }
@@ -323,33 +349,6 @@ pub fn probe(
         share: seen as f64 / pairs as f64,
         near_share: near as f64 / pairs as f64,
     }
-}
-
-/// The indices of the `k` points of `all` nearest to `all[i]` (itself
-/// left out) that `rule` accepts, nearest first (ties by index).
-fn nearest_compatible(
-    all: &[SidePoint],
-    i: usize,
-    rule: &lls_core::cells::CellRule,
-    k: usize,
-) -> Vec<usize> {
-    let q = &all[i];
-    let mut near: Vec<(f32, usize)> = all
-        .iter()
-        .enumerate()
-        .filter(|&(j, _)| j != i)
-        .filter_map(|(j, s)| {
-            rule.accepts(s.point.p, s.normal, q.point.p, q.normal)
-                .map(|d2| (d2, j))
-        })
-        .collect();
-    let k = k.min(near.len());
-    if k < near.len() {
-        near.select_nth_unstable_by(k, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        near.truncate(k);
-    }
-    near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    near.into_iter().map(|(_, j)| j).collect()
 }
 
 /// The number of light paths a bake with `params` traces: the given one,

@@ -233,13 +233,16 @@ pub(super) fn build_cut(
         // (The stored form keeps every field the test reads: the position,
         // the normal sums and the first VPL.)
         let vpl = r.node.count == 1;
+        // Accepted: with its sum over the points where it is an aggregate
+        // (a VPL's is its exact sum).
         let accepted = match (mixed, vpl) {
             (true, _) => None,
-            (false, true) => Some(exact.mean(lo, hi) * pts.len() as f64),
-            (false, false) => exact.accepts(&r.node, pts, lo, hi, clamps, eps),
+            (false, true) => Some(None),
+            (false, false) => exact.accepts(&r.node, pts, lo, hi, clamps, eps).map(Some),
         };
-        if let Some(sum) = accepted {
-            cut_sum += sum;
+        if let Some(approx) = accepted {
+            let mean = exact.mean(lo, hi);
+            cut_sum += approx.unwrap_or(mean * pts.len() as f64);
             let index = if vpl {
                 r.node.first
             } else {
@@ -248,7 +251,7 @@ pub(super) fn build_cut(
             };
             cut.nodes.push(CutNode {
                 node: index,
-                expected: exact.mean(lo, hi) as f32,
+                expected: mean as f32,
             });
             continue;
         }
