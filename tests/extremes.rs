@@ -806,6 +806,61 @@ fn sampled_estimators_converge_to_exact_lls() {
     );
 }
 
+/// The partly visible budget that follows each point's share of light
+/// (the default; `--fixed-shadow-rays` spends the whole budget everywhere)
+/// draws fewer shadow rays where the fully visible VPLs carry most of a
+/// point's light, and stays unbiased: at 64 spp its image approaches the
+/// exact lls image as closely as the fixed budget's does, with the same
+/// mean, for a fraction of the fixed budget's rays.
+#[test]
+fn the_shadow_rays_follow_the_partly_visible_share_without_bias() {
+    let d = scratch("extremes-share");
+    let cache = bake_to(&path(CORNELL), &d, "c.llsc", QUICK);
+    let cam = path(CORNELL_CAM);
+    let with = |extra: &[&'static str]| -> Vec<&'static str> {
+        let mut f = vec!["--spp", "64", "--clamp-scale", "2"];
+        f.extend_from_slice(extra);
+        f
+    };
+    let (exact, exact_st) = render_to(
+        &cache,
+        &cam,
+        &d.join("e.exr"),
+        24,
+        &with(&["--shadow-rays", "0"]),
+    );
+    let fixed_flags = with(&["--shadow-rays", "8", "--fixed-shadow-rays"]);
+    let (fixed, fixed_st) = render_to(&cache, &cam, &d.join("f.exr"), 24, &fixed_flags);
+    let (share, share_st) = render_to(
+        &cache,
+        &cam,
+        &d.join("s.exr"),
+        24,
+        &with(&["--shadow-rays", "8"]),
+    );
+    let mf = compare(&fixed, &exact).unwrap();
+    let ms = compare(&share, &exact).unwrap();
+    let rays = |st: &serde_json::Value| st["shadow_rays"].as_f64().unwrap();
+    println!(
+        "fixed {mf:?} ({} rays), share {ms:?} ({} rays), exact {} rays",
+        rays(&fixed_st),
+        rays(&share_st),
+        rays(&exact_st)
+    );
+    assert_eq!(
+        share_st["nonfinite_samples"].as_u64(),
+        Some(0),
+        "{share_st}"
+    );
+    // Most of the box's light comes from VPLs a cell sees whole.
+    assert!(rays(&share_st) < 0.6 * rays(&fixed_st), "{share_st}");
+    assert!((ms.mean_ratio - 1.0).abs() < 0.01, "{ms:?}");
+    assert!(
+        ms.rel_rmse < 1.5 * mf.rel_rmse.max(1e-3),
+        "{ms:?} vs {mf:?}"
+    );
+}
+
 /// Cells left without a light set (here: fewer than 14 of ~16 samples)
 /// lend their points to the nearest compatible cell that has one and
 /// covers them: most such points borrow a set instead of falling back to

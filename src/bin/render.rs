@@ -125,6 +125,12 @@ struct Args {
     /// sqrt(500 / V), at most 4x).
     #[arg(long)]
     fixed_clamp_scale: bool,
+    /// Spend `--shadow-rays` (and `--gather-shadow-rays`) at every point:
+    /// by default a point draws that many toward its cell's partly visible
+    /// VPLs only where they carry all of its VPL light, and fewer (at least
+    /// one) in proportion to their share of it.
+    #[arg(long)]
+    fixed_shadow_rays: bool,
     /// Where each camera sample's first decisions draw their numbers
     /// (`sobol`: stratified within the pixel and across its neighbours).
     #[arg(long, value_enum, default_value = "sobol")]
@@ -222,6 +228,7 @@ fn run() -> Result<()> {
         light_samples: args.light_samples,
         gather_light_samples: args.gather_light_samples,
         skip_whole_emitters: !args.test_every_emitter,
+        follow_share: !args.fixed_shadow_rays,
         sampler: match args.sampler {
             SamplerArg::Random => Sampler::Random,
             SamplerArg::Sobol => Sampler::Sobol,

@@ -30,6 +30,41 @@ pub(crate) struct Budget {
     /// the same table with a wider stride, so that the camera points and
     /// the gather-ray hits of a cell share one table.
     pub table_rays: u32,
+    /// Scale `shadow_rays` at each point by the share of its VPL light
+    /// that the partly visible VPLs carry ([`share_rays`]).
+    pub follow_share: bool,
+}
+
+/// The expected shadow rays a point spends on its cell's partly visible
+/// VPLs: `m` scaled by their share of the point's VPL light, `pcv / (full
+/// + pcv)` (`full` the luminance of its cut's sum, `pcv` that of the
+/// partly visible VPLs' bake-time expectation, the control variate), and
+/// rounded up: at least 1, at most `m`.
+///
+/// The estimate stays unbiased at any count; what the count buys is the
+/// noise of the partly visible part, whose standard deviation at a point
+/// follows that part's size while the frame's error is relative to the
+/// point's whole light: spending the draws in proportion to the share is
+/// the allocation that minimises the summed relative variance for the
+/// rays spent (`sum a_i^2 / (m_i L_i^2) + lambda m_i` is least at `m_i`
+/// proportional to `a_i / L_i`). Where a cell's light comes almost all
+/// from VPLs it sees whole (a convex room), a point draws one; where it
+/// comes from VPLs behind columns (a cathedral), the whole budget.
+/// Measured in BENCHMARKS.md ("The partly visible budget follows the
+/// share").
+pub(crate) fn share_rays(m: u32, full: f64, pcv: f64) -> u32 {
+    let total = full + pcv;
+    // Also where either is NaN (the comparison fails): the whole budget.
+    if !(total > 0.0) || !(pcv >= 0.0) {
+        return m;
+    }
+    let want = (f64::from(m) * (pcv / total)).ceil();
+    // `want` is in [0, m] here; a NaN would give m.
+    if want >= 1.0 {
+        (want as u32).min(m)
+    } else {
+        m.min(1)
+    }
 }
 
 /// Working state of the VPL gatherers, one per worker thread: the last
@@ -438,6 +473,12 @@ impl Renderer<'_> {
             *a *= f64::from(cell.cut_scale);
         }
         c.time.full_sum += crate::shade::between(t0, c.clock());
+        let mut budget = budget;
+        if budget.follow_share && budget.shadow_rays > 0 && !partial.is_empty() {
+            let lum = |a: [f64; 3]| a[0] + a[1] + a[2];
+            let pcv = lum([0, 1, 2].map(|j| f64::from(s.kd[j] * INV_PI2 * cell.partial_cv[j])));
+            budget.shadow_rays = share_rays(budget.shadow_rays, lum(acc), pcv);
+        }
         let budget_rays = budget.shadow_rays as usize;
         if budget_rays == 0 || partial.len() <= budget_rays {
             // Every partly visible VPL tested (exact lls).
@@ -625,5 +666,37 @@ impl Renderer<'_> {
     #[inline]
     fn node(&self, e: &CutEntry) -> LightNode {
         light_node(e.node, self.vpls, self.aggregates).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::share_rays;
+
+    #[test]
+    fn the_share_scales_the_budget_between_one_and_all() {
+        // All the light partly visible: the whole budget; none: one draw.
+        assert_eq!(share_rays(12, 0.0, 5.0), 12);
+        assert_eq!(share_rays(12, 5.0, 0.0), 1);
+        // In proportion, rounded up.
+        assert_eq!(share_rays(12, 3.0, 1.0), 3);
+        assert_eq!(share_rays(12, 1.0, 1.0), 6);
+        assert_eq!(share_rays(12, 1.0, 1e-9), 1);
+        assert_eq!(share_rays(4, 1.0, 3.0), 3);
+        // Monotone in the share, never above the budget.
+        let mut last = 0;
+        for k in 0..=100 {
+            let m = share_rays(12, f64::from(100 - k), f64::from(k));
+            assert!(m >= last && (1..=12).contains(&m), "share {k} %: {m}");
+            last = m;
+        }
+        // Nothing known (no light, NaN, a negative control variate): the
+        // whole budget.
+        assert_eq!(share_rays(12, 0.0, 0.0), 12);
+        assert_eq!(share_rays(12, f64::NAN, 1.0), 12);
+        assert_eq!(share_rays(12, 1.0, f64::NAN), 12);
+        assert_eq!(share_rays(12, 1.0, -0.5), 12);
+        assert_eq!(share_rays(12, f64::INFINITY, 1.0), 1);
+        assert_eq!(share_rays(0, 1.0, 1.0), 0);
     }
 }

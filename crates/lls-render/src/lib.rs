@@ -113,6 +113,11 @@ pub struct RenderOptions {
     /// Draw emitters a cell sees whole (every VPL on them fully visible)
     /// without shadow rays (`render --test-every-emitter` turns it off).
     pub skip_whole_emitters: bool,
+    /// Scale the shadow rays toward a cell's partly visible VPLs at each
+    /// point by their share of its VPL light (`shadow_rays` and
+    /// `gather_shadow_rays` are then the most a point draws; `render
+    /// --fixed-shadow-rays` turns it off): see `gather::share_rays`.
+    pub follow_share: bool,
     /// Where a camera sample's first decisions come from.
     pub sampler: Sampler,
 }
@@ -139,6 +144,7 @@ impl RenderOptions {
             is_samples: self.is_samples,
             shadow_rays: self.shadow_rays,
             table_rays: self.partial_table_rays(),
+            follow_share: self.follow_share,
         }
     }
 
@@ -155,6 +161,7 @@ impl RenderOptions {
             is_samples: self.gather_is_samples,
             shadow_rays: self.gather_shadow_rays,
             table_rays: self.partial_table_rays(),
+            follow_share: self.follow_share,
         }
     }
 }
@@ -177,6 +184,7 @@ impl Default for RenderOptions {
             light_samples: DEFAULT_LIGHT_SAMPLES,
             gather_light_samples: DEFAULT_GATHER_LIGHT_SAMPLES,
             skip_whole_emitters: true,
+            follow_share: true,
             sampler: Sampler::Sobol,
         }
     }
