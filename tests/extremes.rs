@@ -861,6 +861,41 @@ fn the_shadow_rays_follow_the_partly_visible_share_without_bias() {
     );
 }
 
+/// The cells' far fields (cache format 8: the cut nodes far from a cell
+/// summed as one expansion at the points on its plane) are used on the
+/// box's walls and move the frame by far less than the cut's own error
+/// bound; `--no-far-field` sums every node.
+#[test]
+fn the_far_field_stands_for_the_far_nodes_within_its_bound() {
+    let d = scratch("extremes-far");
+    let st = d.join("bake.json");
+    let mut flags = QUICK.to_vec();
+    flags.extend(["--stats", s(&st)]);
+    let cache = bake_to(&path(CORNELL), &d, "c.llsc", &flags);
+    let b = read_json(&st);
+    assert!(b["far_cells"].as_f64().unwrap() > 0.0, "{b}");
+    let cam = path(CORNELL_CAM);
+    let (all, all_st) = render_to(&cache, &cam, &d.join("all.exr"), 48, &["--no-far-field"]);
+    let (far, far_st) = render_to(&cache, &cam, &d.join("far.exr"), 48, &[]);
+    let m = compare(&far, &all).unwrap();
+    println!(
+        "{m:?}; far points {} of {}",
+        far_st["far_points"], far_st["cell_points"]
+    );
+    assert_eq!(all_st["far_points"].as_u64(), Some(0));
+    let used = far_st["far_points"].as_f64().unwrap();
+    assert!(
+        used > 0.2 * far_st["cell_points"].as_f64().unwrap(),
+        "{far_st}"
+    );
+    assert!(
+        far_st["vpl_evaluations"].as_f64().unwrap() < all_st["vpl_evaluations"].as_f64().unwrap(),
+        "{far_st}"
+    );
+    assert!(m.rel_rmse < 2e-3, "{m:?}");
+    assert!((m.mean_ratio - 1.0).abs() < 5e-4, "{m:?}");
+}
+
 /// Cells left without a light set (here: fewer than 14 of ~16 samples)
 /// lend their points to the nearest compatible cell that has one and
 /// covers them: most such points borrow a set instead of falling back to

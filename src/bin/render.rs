@@ -131,6 +131,13 @@ struct Args {
     /// one) in proportion to their share of it.
     #[arg(long)]
     fixed_shadow_rays: bool,
+    /// Sum every node of a cell's cut at every point: by default the nodes
+    /// far from a cell are summed, at the points on its plane, as one
+    /// second-order expansion the bake stored (within 0.1 % of their terms
+    /// at the cell's points; off the plane, or with clamps wider than the
+    /// bake's default, every node is summed anyway).
+    #[arg(long)]
+    no_far_field: bool,
     /// Where each camera sample's first decisions draw their numbers
     /// (`sobol`: stratified within the pixel and across its neighbours).
     #[arg(long, value_enum, default_value = "sobol")]
@@ -229,6 +236,7 @@ fn run() -> Result<()> {
         gather_light_samples: args.gather_light_samples,
         skip_whole_emitters: !args.test_every_emitter,
         follow_share: !args.fixed_shadow_rays,
+        far_field: !args.no_far_field,
         sampler: match args.sampler {
             SamplerArg::Random => Sampler::Random,
             SamplerArg::Sobol => Sampler::Sobol,
@@ -437,6 +445,7 @@ impl Ctx<'_> {
             "light_samples": c.light_samples,
             "light_shadow_rays": c.light_shadow_rays,
             "cut_decodes": c.cut_decodes,
+            "far_points": c.far_points,
             "table_builds": c.table_builds,
             "thread_seconds": {
                 "primary": c.time.primary.as_secs_f64(),

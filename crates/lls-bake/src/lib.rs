@@ -35,7 +35,7 @@ use lls_core::baked::{Baked, BakedFrame};
 use lls_core::bvh::{BvhData, BvhError, Tracer, build_bvh};
 use lls_core::cells::CELL_REACH;
 use lls_core::records::{
-    CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, PartialEntry, Ssp, Vpl,
+    CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, PartialEntry, Ssp, Vpl,
 };
 use lls_core::scene::Scene;
 use std::collections::BTreeMap;
@@ -302,6 +302,8 @@ pub struct BakeOutput {
     pub cell_partials: Vec<PartialEntry>,
     /// The emitters each cell sees (empty with `--direct vpls`).
     pub cell_emitters: Vec<CellEmitter>,
+    /// Each cell's far field.
+    pub cell_far: Vec<CellFar>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// The light paths traced (given, or chosen from the scene).
@@ -335,6 +337,7 @@ impl BakeOutput {
             cell_cuts: &self.cell_cuts,
             cell_partials: &self.cell_partials,
             cell_emitters: &self.cell_emitters,
+            cell_far: &self.cell_far,
             frame: self.frame,
         }
     }
@@ -527,6 +530,7 @@ impl Prepared {
             cell_cuts: sets.cuts,
             cell_partials: sets.partials,
             cell_emitters: sets.emitters,
+            cell_far: sets.cell_far,
             figures: stats,
             timings,
             light_paths,

@@ -6,7 +6,7 @@
 
 use lls_core::baked::{Baked, BakedFrame};
 use lls_core::records::{
-    BvhNode, CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
+    BvhNode, CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
     PartialEntry, Ssp, TriPack, Triangle, Vpl,
 };
 use xxhash_rust::xxh3::Xxh3;
@@ -141,6 +141,7 @@ array_sections! {
     CellCuts cell_cuts: CutEntry,
     CellPartials cell_partials: PartialEntry,
     CellEmitters cell_emitters: CellEmitter,
+    CellFar cell_far: CellFar,
 }
 
 const _: () = {

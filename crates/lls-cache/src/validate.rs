@@ -51,6 +51,7 @@ impl Validator<'_> {
         )?;
         v.counts(Sec::KdNodes, c.kd_nodes.len(), Sec::Ssps, c.ssps.len())?;
         v.counts(Sec::Cells, c.cells.len(), Sec::Ssps, c.ssps.len())?;
+        v.counts(Sec::CellFar, c.cell_far.len(), Sec::Cells, c.cells.len())?;
 
         let f = &c.frame;
         let meta_floats = [
@@ -298,6 +299,29 @@ impl Validator<'_> {
                 ));
             }
             v.finite(Sec::CellEmitters, i, [e.cdf])?;
+        }
+        for (i, (f, cell)) in c.cell_far.iter().zip(c.cells).enumerate() {
+            if u64::from(f.n_near) + u64::from(f.n_far) > u64::from(cell.n_cut) {
+                return Err(v.bad(
+                    Sec::CellFar,
+                    i,
+                    format!(
+                        "{} near and {} far entries, but the cell's cut has {}",
+                        f.n_near, f.n_far, cell.n_cut
+                    ),
+                ));
+            }
+            if f.far_clear.is_nan() || f.far_clear < 0.0 || f.reserved != 0 {
+                return Err(v.bad(
+                    Sec::CellFar,
+                    i,
+                    format!(
+                        "far_clear {} (expected >= 0) or reserved {} (expected 0)",
+                        f.far_clear, f.reserved
+                    ),
+                ));
+            }
+            v.finite(Sec::CellFar, i, f.coef.iter().flatten().copied())?;
         }
         Ok(())
     }

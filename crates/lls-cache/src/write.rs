@@ -291,6 +291,7 @@ mod tests {
         ssps: Vec<Ssp>,
         kd: Vec<KdNode>,
         cells: Vec<CellInfo>,
+        far: Vec<lls_core::records::CellFar>,
     }
 
     fn arrays(n_tri: usize) -> Arrays {
@@ -301,6 +302,7 @@ mod tests {
             ssps: vec![Ssp::default()],
             kd: vec![KdNode { ssp: 0, axis: 3 }],
             cells: vec![CellInfo::default()],
+            far: vec![lls_core::records::CellFar::default()],
         }
     }
 
@@ -320,6 +322,7 @@ mod tests {
             cell_cuts: &[],
             cell_partials: &[],
             cell_emitters: &[],
+            cell_far: &a.far,
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,

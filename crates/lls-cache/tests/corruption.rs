@@ -474,6 +474,32 @@ fn record_edits_hit_index_validation() {
         }
     ));
 
+    // A far field claiming more entries than its cell's cut, a NaN in its
+    // expansion, a negative reach.
+    let cf = section("cell_far");
+    for (at, bytes, what) in [
+        (0usize, u32::MAX.to_le_bytes(), "near and"),
+        (16, f32::NAN.to_le_bytes(), "non-finite value NaN"),
+        (8, (-1.0f32).to_le_bytes(), "far_clear -1"),
+    ] {
+        let mut b = good.clone();
+        let o = cf.offset as usize + 376 + at;
+        b[o..o + 4].copy_from_slice(&bytes);
+        reseal_all(&mut b);
+        let err = open(&b);
+        assert!(
+            matches!(
+                err,
+                CacheError::BadRecord {
+                    section: "cell_far",
+                    index: 1,
+                    ..
+                }
+            ) && err.to_string().contains(what),
+            "{what}: {err}"
+        );
+    }
+
     // A NaN in a VPL.
     let v = section("vpls");
     let mut b = good.clone();

@@ -7,7 +7,7 @@
 
 use crate::cells::CellRule;
 use crate::records::{
-    BvhNode, CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
+    BvhNode, CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
     PartialEntry, Ssp, TriPack, Triangle, Vpl,
 };
 use serde::{Deserialize, Serialize};
@@ -75,6 +75,8 @@ pub struct Baked<'a> {
     pub cell_partials: &'a [PartialEntry],
     /// The emitters each cell sees, cell after cell.
     pub cell_emitters: &'a [CellEmitter],
+    /// Each cell's far field (one per cell).
+    pub cell_far: &'a [CellFar],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

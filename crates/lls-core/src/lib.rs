@@ -31,6 +31,7 @@ pub mod baked;
 pub mod bvh;
 pub mod camera;
 pub mod cells;
+pub mod far;
 pub mod image;
 pub mod light;
 pub mod obj;

@@ -357,6 +357,47 @@ pub fn facing(cos_x: f32, cos_v: f32) -> bool {
     (cos_x > 0.0) & (cos_v > 0.0)
 }
 
+/// Default factor on the cells' clamp distances: measured at 4 and 16 spp
+/// against converged references (BENCHMARKS.md), 2 lowered the office
+/// floor's block error from 0.092 to 0.071 and from 0.138 to 0.090 (two VPL
+/// sets) and, at 16 spp, the Cornell box's from 0.031 to 0.029 and
+/// Sibenik's from 0.026 to 0.025 (at 4 spp those two lose 0.002–0.004 to
+/// the gather rays' noise).
+pub const DEFAULT_CLAMP_SCALE: f32 = 2.0;
+
+/// The VPLs a point should see for its clamp to need no widening: below,
+/// [`clamp_factor`] widens it.
+pub const CLAMP_VISIBLE_TARGET: f64 = 500.0;
+
+/// Largest factor [`clamp_factor`] applies.
+pub const MAX_CLAMP_FACTOR: f64 = 4.0;
+
+/// The factor on the reflectors' clamp (on top of `--clamp-scale`) of a
+/// cell whose points see `visible` VPLs: `sqrt(CLAMP_VISIBLE_TARGET /
+/// visible)`, between 1 and [`MAX_CLAMP_FACTOR`]. The structured error of
+/// a VPL set grows as the VPLs a point sees get fewer (about as one over
+/// their square root); a wider clamp hands more of the light to the
+/// compensation's gather rays, which turn that structure into noise, and
+/// where points see many VPLs the narrow clamp keeps the gather noise low.
+/// Measured at 4 spp (block rel_rmse against converged references; three
+/// VPL sets of the office floor, whose cells see about 80 VPLs; the Cornell
+/// box's thousands; Sibenik), target 250 / 500 / 1000 against a fixed
+/// scale of 2: office 0.043, 0.044, 0.066 / 0.048, 0.046, 0.057 / 0.051,
+/// 0.049, 0.056 against 0.040, 0.045, 0.095; Cornell 0.0223 / 0.0224 /
+/// 0.0231 against 0.0223; Sibenik 0.0300 / 0.0300 / 0.0303 against 0.0303.
+#[allow(
+    clippy::neg_cmp_op_on_partial_ord,
+    reason = "a NaN count takes the no-widening branch"
+)]
+pub fn clamp_factor(visible: f64) -> f32 {
+    if !(visible > 0.0) {
+        return 1.0;
+    }
+    (CLAMP_VISIBLE_TARGET / visible)
+        .sqrt()
+        .clamp(1.0, MAX_CLAMP_FACTOR) as f32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -260,6 +260,40 @@ pub struct CellEmitter {
     pub cdf: f32,
 }
 
+/// A cell's far field (cache format 8): the cut nodes far from the cell
+/// summed as one second-order expansion ([`crate::far`]) for the points
+/// that lie on the cell's plane.
+///
+/// The bake orders each cell's cut entries near first: entries `[0,
+/// n_near)` are summed term by term at every point; `[n_near, n_near +
+/// n_far)` are the far nodes, whose sum at a point on the plane of the
+/// cell's SSP (the SSP's normal, within [`crate::far::PLANE_COS`] and
+/// [`crate::far::PLANE_TOL`]) is the expansion's; the rest face away from
+/// every such point (their terms are 0 there). Points off the plane, and
+/// renders whose clamp distances exceed `far_clear`, sum every entry.
+/// `n_far == 0`: no far field (the coefficients are 0).
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+#[repr(C)]
+pub struct CellFar {
+    /// Cut entries summed term by term at every point.
+    pub n_near: u32,
+    /// Cut entries after them that the expansion stands for.
+    pub n_far: u32,
+    /// The largest clamp distance for which the expansion holds: every
+    /// far node is at least this far from every point of the cell.
+    pub far_clear: f32,
+    /// Zero.
+    pub reserved: u32,
+    /// Per colour channel, [`crate::far::FarField::coef`] about the SSP.
+    pub coef: [[f32; crate::far::CHANNEL_FLOATS]; 3],
+}
+
+impl Default for CellFar {
+    fn default() -> Self {
+        Zeroable::zeroed()
+    }
+}
+
 /// One node of a cell's cut (its fully visible VPLs).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 #[repr(C)]

@@ -36,7 +36,13 @@ const RUN_PACKS: usize = 16;
 pub(crate) struct CutSoa {
     /// What it was decoded for: the cell and its clamps' bits.
     key: Option<(usize, u32, u32, u32)>,
+    /// The packs of entries `[0, near)`, then those of `[near, len)` (a
+    /// pack never spans the two).
     packs: Vec<Pack>,
+    /// Packs of the first part.
+    near_packs: usize,
+    /// Entries of the first part ([`lls_core::records::CellFar::n_near`]).
+    near: usize,
 }
 
 impl CutSoa {
@@ -46,91 +52,129 @@ impl CutSoa {
     }
 
     /// Decodes cell `cell`'s `cut` (node indices into `vpls` then
-    /// the cuts' `aggregates`) for `clamps`.
+    /// the cuts' `aggregates`) for `clamps`, its first `near` entries in
+    /// packs of their own.
     pub(crate) fn fill(
         &mut self,
         cell: usize,
         cut: &[CutEntry],
+        near: usize,
         vpls: &[Vpl],
         aggregates: &[CutAggregate],
         clamps: &Clamps,
     ) {
         self.key = Some(key(cell, clamps));
         self.packs.clear();
-        for quad in cut.chunks(4) {
-            let mut p = Pack::default();
-            for (l, e) in quad.iter().enumerate() {
-                let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
-                let (pos, flux_normal, first) = (node.pos, node.flux_normal, node.first);
-                for (a, &x) in pos.iter().enumerate() {
-                    p.pos[a][l] = x;
-                }
-                for (lane, fc) in p.flux_normal.iter_mut().zip(&flux_normal) {
-                    for (la, &x) in lane.iter_mut().zip(fc) {
-                        la[l] = x;
+        let near = near.min(cut.len());
+        self.near = near;
+        for (part, entries) in [&cut[..near], &cut[near..]].into_iter().enumerate() {
+            for quad in entries.chunks(4) {
+                let mut p = Pack::default();
+                for (l, e) in quad.iter().enumerate() {
+                    let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
+                    let (pos, flux_normal, first) = (node.pos, node.flux_normal, node.first);
+                    for (a, &x) in pos.iter().enumerate() {
+                        p.pos[a][l] = x;
                     }
+                    for (lane, fc) in p.flux_normal.iter_mut().zip(&flux_normal) {
+                        for (la, &x) in lane.iter_mut().zip(fc) {
+                            la[l] = x;
+                        }
+                    }
+                    p.dmin2[l] = clamps.sq(first);
                 }
-                p.dmin2[l] = clamps.sq(first);
+                self.packs.push(p);
             }
-            self.packs.push(p);
+            if part == 0 {
+                self.near_packs = self.packs.len();
+            }
         }
     }
 
     /// The unshadowed terms of every node at receiver `(x, n)`, per
-    /// channel (flux included, the `kd / pi^2` factor not), summed in
-    /// `f32` over runs of 64 nodes and in `f64` across them; a run that
-    /// overflows is summed term by term from `cut`, `vpls` and `aggregates`
-    /// (what it was filled from), its finite terms only.
+    /// channel (flux included, the `kd / pi^2` factor not): of the first
+    /// part's nodes alone with `near_only`. Summed in `f32` over runs of 64
+    /// nodes and in `f64` across them; a run that overflows is summed term
+    /// by term from `cut`, `vpls` and `aggregates` (what it was filled
+    /// from), its finite terms only.
     pub(crate) fn sum(
         &self,
         x: Vec3,
         n: Vec3,
+        near_only: bool,
         clamps: &Clamps,
         (cut, vpls, aggregates): (&[CutEntry], &[Vpl], &[CutAggregate]),
     ) -> [f64; 3] {
         let mut acc = [0.0f64; 3];
-        let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
-        let (nx, ny, nz) = (Vec4::splat(n.x), Vec4::splat(n.y), Vec4::splat(n.z));
-        for (r, run) in self.packs.chunks(RUN_PACKS).enumerate() {
-            let mut lanes = [Vec4::ZERO; 3];
-            for p in run {
-                let wx = p.pos[0] - xx;
-                let wy = p.pos[1] - xy;
-                let wz = p.pos[2] - xz;
-                let d2 = wx * wx + wy * wy + wz * wz;
-                let cos_x = nx * wx + ny * wy + nz * wz;
-                let den = d2 * d2.max(p.dmin2);
-                // Facing needs cos_x > 0 and cos_v > 0 (NaN: no), and a
-                // positive denominator.
-                let ok = cos_x.cmpgt(Vec4::ZERO) & den.cmpgt(Vec4::ZERO);
-                let a = Vec4::select(ok, cos_x / den, Vec4::ZERO);
-                for (c, lane) in lanes.iter_mut().enumerate() {
-                    let f = &p.flux_normal[c];
-                    let cos_v = -(f[0] * wx + f[1] * wy + f[2] * wz);
-                    let t = Vec4::select(cos_v.cmpgt(Vec4::ZERO), a * cos_v, Vec4::ZERO);
-                    *lane += t;
-                }
+        let parts: [(&[Pack], &[CutEntry]); 2] = [
+            (
+                &self.packs[..self.near_packs],
+                cut.get(..self.near).unwrap_or(&[]),
+            ),
+            (
+                &self.packs[self.near_packs..],
+                cut.get(self.near..).unwrap_or(&[]),
+            ),
+        ];
+        let parts = if near_only { &parts[..1] } else { &parts[..] };
+        for &(packs, entries) in parts {
+            sum_packs(packs, x, n, clamps, (entries, vpls, aggregates), &mut acc);
+        }
+        acc
+    }
+}
+
+/// Adds the terms of `packs` (made from `cut`, four entries a pack) at `(x,
+/// n)` to `acc` ([`CutSoa::sum`]).
+#[inline(always)]
+fn sum_packs(
+    packs: &[Pack],
+    x: Vec3,
+    n: Vec3,
+    clamps: &Clamps,
+    (cut, vpls, aggregates): (&[CutEntry], &[Vpl], &[CutAggregate]),
+    acc: &mut [f64; 3],
+) {
+    let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
+    let (nx, ny, nz) = (Vec4::splat(n.x), Vec4::splat(n.y), Vec4::splat(n.z));
+    for (r, run) in packs.chunks(RUN_PACKS).enumerate() {
+        let mut lanes = [Vec4::ZERO; 3];
+        for p in run {
+            let wx = p.pos[0] - xx;
+            let wy = p.pos[1] - xy;
+            let wz = p.pos[2] - xz;
+            let d2 = wx * wx + wy * wy + wz * wz;
+            let cos_x = nx * wx + ny * wy + nz * wz;
+            let den = d2 * d2.max(p.dmin2);
+            // Facing needs cos_x > 0 and cos_v > 0 (NaN: no), and a
+            // positive denominator.
+            let ok = cos_x.cmpgt(Vec4::ZERO) & den.cmpgt(Vec4::ZERO);
+            let a = Vec4::select(ok, cos_x / den, Vec4::ZERO);
+            for (c, lane) in lanes.iter_mut().enumerate() {
+                let f = &p.flux_normal[c];
+                let cos_v = -(f[0] * wx + f[1] * wy + f[2] * wz);
+                let t = Vec4::select(cos_v.cmpgt(Vec4::ZERO), a * cos_v, Vec4::ZERO);
+                *lane += t;
             }
-            let sum = lanes.map(|l| (l.x + l.y) + (l.z + l.w));
-            if sum.iter().all(|s| s.is_finite()) {
-                for (a, s) in acc.iter_mut().zip(sum) {
-                    *a += f64::from(s);
-                }
-            } else {
-                let first = r * RUN_PACKS * 4;
-                let last = (first + RUN_PACKS * 4).min(cut.len());
-                for e in cut.get(first..last).unwrap_or(&[]) {
-                    let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
-                    let t = node_terms_clamped(&node, x, n, clamps);
-                    if t.iter().all(|v| v.is_finite()) {
-                        for (a, v) in acc.iter_mut().zip(t) {
-                            *a += f64::from(v);
-                        }
+        }
+        let sum = lanes.map(|l| (l.x + l.y) + (l.z + l.w));
+        if sum.iter().all(|s| s.is_finite()) {
+            for (a, s) in acc.iter_mut().zip(sum) {
+                *a += f64::from(s);
+            }
+        } else {
+            let first = r * RUN_PACKS * 4;
+            let last = (first + RUN_PACKS * 4).min(cut.len());
+            for e in cut.get(first..last).unwrap_or(&[]) {
+                let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
+                let t = node_terms_clamped(&node, x, n, clamps);
+                if t.iter().all(|v| v.is_finite()) {
+                    for (a, v) in acc.iter_mut().zip(t) {
+                        *a += f64::from(v);
                     }
                 }
             }
         }
-        acc
     }
 }
 
@@ -290,7 +334,7 @@ mod tests {
                 lights,
             };
             let mut soa = CutSoa::default();
-            soa.fill(5, &cut, &vpls, &internal, &clamps);
+            soa.fill(5, &cut, cut.len(), &vpls, &internal, &clamps);
             assert!(soa.is(5, &clamps) && !soa.is(6, &clamps));
             for (x, n) in [
                 (Vec3::ZERO, Vec3::Y),
@@ -299,7 +343,7 @@ mod tests {
                     Vec3::new(0.2, 1.0, 0.1).normalize(),
                 ),
             ] {
-                let got = soa.sum(x, n, &clamps, (&cut, &vpls, &internal));
+                let got = soa.sum(x, n, false, &clamps, (&cut, &vpls, &internal));
                 let mut want = [0.0f64; 3];
                 for e in &cut {
                     let node = light_node(e.node, &vpls, &internal).unwrap();
@@ -315,6 +359,43 @@ mod tests {
                         "clamps {clamps:?}: {got:?} vs {want:?}"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn a_cut_split_in_two_parts_sums_either_part_or_both() {
+        let (vpls, internal, cut) = setup();
+        let clamps = Clamps {
+            reflect: 0.3,
+            light: 0.1,
+            lights: 20,
+        };
+        let (x, n) = (
+            Vec3::new(0.3, 0.2, -0.1),
+            Vec3::new(0.2, 1.0, 0.1).normalize(),
+        );
+        let scalar = |entries: &[CutEntry]| {
+            let mut want = [0.0f64; 3];
+            for e in entries {
+                let node = light_node(e.node, &vpls, &internal).unwrap();
+                let t = node_terms_clamped(&node, x, n, &clamps);
+                for c in 0..3 {
+                    want[c] += f64::from(t[c]);
+                }
+            }
+            want
+        };
+        for near in [0, 1, 7, cut.len() - 1, cut.len()] {
+            let mut soa = CutSoa::default();
+            soa.fill(3, &cut, near, &vpls, &internal, &clamps);
+            let all = soa.sum(x, n, false, &clamps, (&cut, &vpls, &internal));
+            let first = soa.sum(x, n, true, &clamps, (&cut, &vpls, &internal));
+            let (want_all, want_first) = (scalar(&cut), scalar(&cut[..near]));
+            for c in 0..3 {
+                let tol = 1e-5 * want_all[0].max(want_all[1]);
+                assert!((all[c] - want_all[c]).abs() <= tol, "near {near}");
+                assert!((first[c] - want_first[c]).abs() <= tol, "near {near}");
             }
         }
     }
@@ -379,8 +460,8 @@ mod tests {
             ..Vpl::default()
         };
         let mut soa = CutSoa::default();
-        soa.fill(0, &cut, &vpls, &internal, &clamps);
-        let got = soa.sum(x, n, &clamps, (&cut, &vpls, &internal));
+        soa.fill(0, &cut, cut.len(), &vpls, &internal, &clamps);
+        let got = soa.sum(x, n, false, &clamps, (&cut, &vpls, &internal));
         let mut want = [0.0f64; 3];
         let mut overflowed = 0;
         for e in &cut {

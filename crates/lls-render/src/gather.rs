@@ -11,6 +11,7 @@ use crate::shade::{INV_PI2, Shading, add, contribution_of, to_f32, vpl_contribut
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
+use lls_core::far::{FarField, PLANE_COS, PLANE_TOL};
 use lls_core::light::{
     Clamps, Coupling, NearBound, VISIBILITY_SPREAD, light_node, node_terms_clamped, partial_weights,
 };
@@ -33,6 +34,9 @@ pub(crate) struct Budget {
     /// Scale `shadow_rays` at each point by the share of its VPL light
     /// that the partly visible VPLs carry ([`share_rays`]).
     pub follow_share: bool,
+    /// Sum a cell's far cut nodes through its far field where it applies
+    /// ([`lls_core::records::CellFar`]).
+    pub far_field: bool,
 }
 
 /// The expected shadow rays a point spends on its cell's partly visible
@@ -455,13 +459,43 @@ impl Renderer<'_> {
         let m = budget.is_samples as usize;
         let t0 = c.clock();
         if m == 0 || m >= cut.len() {
-            c.vpl_evaluations += cut.len() as u64;
+            let far = self.cell_far.get(ci).filter(|f| f.n_far > 0);
+            let near = far.map_or(cut.len(), |f| f.n_near as usize);
             let soa = &mut st.cuts[ci % CUT_SLOTS];
             if !soa.is(ci, clamps) {
                 c.cut_decodes += 1;
-                soa.fill(ci, cut, self.vpls, self.aggregates, clamps);
+                soa.fill(ci, cut, near, self.vpls, self.aggregates, clamps);
             }
-            let t = soa.sum(s.point.p, s.n, clamps, (cut, self.vpls, self.aggregates));
+            // The far field, where the point lies on the cell's plane and
+            // the clamps are within the field's reach.
+            let field = match (far, self.kd.ssp(ci)) {
+                (Some(f), Some(ssp)) if budget.far_field && clamps.max() <= f.far_clear => {
+                    let (c0, ns) = (Vec3::from(ssp.pos), Vec3::from(ssp.normal));
+                    let reach = self.frame.cell_reach * cell.radius;
+                    (s.n.dot(ns) >= PLANE_COS && ns.dot(s.point.p - c0).abs() <= PLANE_TOL * reach)
+                        .then(|| FarField { coef: f.coef }.eval(s.point.p - c0, s.n))
+                }
+                _ => None,
+            };
+            let mut t = soa.sum(
+                s.point.p,
+                s.n,
+                field.is_some(),
+                clamps,
+                (cut, self.vpls, self.aggregates),
+            );
+            // Node evaluations: the expansion counts as one.
+            c.vpl_evaluations += match field {
+                Some(_) => near as u64 + 1,
+                None => cut.len() as u64,
+            };
+            if let Some(f) = field {
+                c.far_points += 1;
+                for j in 0..3 {
+                    // Never below zero (a far sum of grazing terms).
+                    t[j] = (t[j] + f64::from(f[j])).max(0.0);
+                }
+            }
             for j in 0..3 {
                 acc[j] += t[j] * f64::from(s.kd[j] * INV_PI2);
             }

@@ -32,10 +32,13 @@ use lls_core::bvh::{BvhError, Tracer};
 use lls_core::camera::Camera;
 use lls_core::cells::{CellRule, KdTree};
 use lls_core::image::Image;
+pub use lls_core::light::{
+    CLAMP_VISIBLE_TARGET, DEFAULT_CLAMP_SCALE, MAX_CLAMP_FACTOR, clamp_factor,
+};
 use lls_core::progress::Progress;
 use lls_core::records::{
-    CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, Material, PartialEntry, VPL_ON_LIGHT,
-    Vpl,
+    CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, Material, PartialEntry,
+    VPL_ON_LIGHT, Vpl,
 };
 use lls_core::sampling::{OwenSobol, Rng};
 use rayon::prelude::*;
@@ -118,6 +121,9 @@ pub struct RenderOptions {
     /// `gather_shadow_rays` are then the most a point draws; `render
     /// --fixed-shadow-rays` turns it off): see `gather::share_rays`.
     pub follow_share: bool,
+    /// Sum the cells' far cut nodes through their far fields where they
+    /// apply (`render --no-far-field` sums every node).
+    pub far_field: bool,
     /// Where a camera sample's first decisions come from.
     pub sampler: Sampler,
 }
@@ -145,6 +151,7 @@ impl RenderOptions {
             shadow_rays: self.shadow_rays,
             table_rays: self.partial_table_rays(),
             follow_share: self.follow_share,
+            far_field: self.far_field,
         }
     }
 
@@ -162,6 +169,7 @@ impl RenderOptions {
             shadow_rays: self.gather_shadow_rays,
             table_rays: self.partial_table_rays(),
             follow_share: self.follow_share,
+            far_field: self.far_field,
         }
     }
 }
@@ -185,6 +193,7 @@ impl Default for RenderOptions {
             gather_light_samples: DEFAULT_GATHER_LIGHT_SAMPLES,
             skip_whole_emitters: true,
             follow_share: true,
+            far_field: true,
             sampler: Sampler::Sobol,
         }
     }
@@ -210,14 +219,6 @@ pub const DEFAULT_GATHER_IS_SAMPLES: u32 = 16;
 /// 0.0299 / 0.0300, for 11 % less frame time on the office (640x480, 1
 /// spp: 4.52 s / 4.01 s), where gather rays land most (2.7 per camera hit).
 pub const DEFAULT_GATHER_SHADOW_RAYS: u32 = 4;
-
-/// Default factor on the cells' clamp distances: measured at 4 and 16 spp
-/// against converged references (BENCHMARKS.md), 2 lowered the office
-/// floor's block error from 0.092 to 0.071 and from 0.138 to 0.090 (two VPL
-/// sets) and, at 16 spp, the Cornell box's from 0.031 to 0.029 and
-/// Sibenik's from 0.026 to 0.025 (at 4 spp those two lose 0.002–0.004 to
-/// the gather rays' noise).
-pub const DEFAULT_CLAMP_SCALE: f32 = 2.0;
 
 /// Up to this many samples per pixel the default clamp scale is
 /// [`DEFAULT_CLAMP_SCALE`]; see [`default_clamp_scale`].
@@ -287,6 +288,8 @@ pub struct Counters {
     /// Cells' cuts decoded into the 4-wide sum's packs (once per thread
     /// and cell while the cell stays in the thread's slots).
     pub cut_decodes: u64,
+    /// Points whose cell's far cut nodes were summed through its far field.
+    pub far_points: u64,
     /// Sampling tables made (a cell's partly visible VPLs' or cut's, once
     /// per thread while the cell stays in the thread's slots).
     pub table_builds: u64,
@@ -386,6 +389,7 @@ impl Counters {
         self.light_samples += o.light_samples;
         self.light_shadow_rays += o.light_shadow_rays;
         self.cut_decodes += o.cut_decodes;
+        self.far_points += o.far_points;
         self.table_builds += o.table_builds;
         self.time.add(&o.time);
     }
@@ -417,6 +421,7 @@ pub struct Renderer<'a> {
     pub(crate) cuts: &'a [CutEntry],
     pub(crate) partials: &'a [PartialEntry],
     pub(crate) cell_emitters: &'a [CellEmitter],
+    pub(crate) cell_far: &'a [CellFar],
     pub(crate) rule: CellRule,
     pub(crate) frame: BakedFrame,
     /// The VPLs `0..lights` are on lights (the bake stores them first).
@@ -549,35 +554,6 @@ fn visible_vpls(
     full as f64 + visible_q as f64 / 65535.0
 }
 
-/// The VPLs a point should see for its clamp to need no widening: below,
-/// [`clamp_factor`] widens it.
-pub const CLAMP_VISIBLE_TARGET: f64 = 500.0;
-
-/// Largest factor [`clamp_factor`] applies.
-pub const MAX_CLAMP_FACTOR: f64 = 4.0;
-
-/// The factor on the reflectors' clamp (on top of `--clamp-scale`) of a
-/// cell whose points see `visible` VPLs: `sqrt(CLAMP_VISIBLE_TARGET /
-/// visible)`, between 1 and [`MAX_CLAMP_FACTOR`]. The structured error of
-/// a VPL set grows as the VPLs a point sees get fewer (about as one over
-/// their square root); a wider clamp hands more of the light to the
-/// compensation's gather rays, which turn that structure into noise, and
-/// where points see many VPLs the narrow clamp keeps the gather noise low.
-/// Measured at 4 spp (block rel_rmse against converged references; three
-/// VPL sets of the office floor, whose cells see about 80 VPLs; the Cornell
-/// box's thousands; Sibenik), target 250 / 500 / 1000 against a fixed
-/// scale of 2: office 0.043, 0.044, 0.066 / 0.048, 0.046, 0.057 / 0.051,
-/// 0.049, 0.056 against 0.040, 0.045, 0.095; Cornell 0.0223 / 0.0224 /
-/// 0.0231 against 0.0223; Sibenik 0.0300 / 0.0300 / 0.0303 against 0.0303.
-pub fn clamp_factor(visible: f64) -> f32 {
-    if !(visible > 0.0) {
-        return 1.0;
-    }
-    (CLAMP_VISIBLE_TARGET / visible)
-        .sqrt()
-        .clamp(1.0, MAX_CLAMP_FACTOR) as f32
-}
-
 impl<'a> Renderer<'a> {
     /// Borrows everything from `baked` (whose indices a cache checked when
     /// it opened; the BVH's are checked here).
@@ -613,6 +589,7 @@ impl<'a> Renderer<'a> {
             cuts: baked.cell_cuts,
             partials: baked.cell_partials,
             cell_emitters: baked.cell_emitters,
+            cell_far: baked.cell_far,
             rule: baked.frame.rule,
             frame: baked.frame,
             lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,

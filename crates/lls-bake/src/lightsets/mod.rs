@@ -32,6 +32,7 @@ mod cell;
 mod cut;
 mod dilate;
 mod entries;
+mod far;
 mod occluders;
 mod order;
 #[cfg(test)]
@@ -47,9 +48,10 @@ use crate::{BakeParams, Progress};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
-use lls_core::light::Clamps;
+use lls_core::light::{Clamps, DEFAULT_CLAMP_SCALE, clamp_factor};
 use lls_core::records::{
-    CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
+    CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT,
+    Vpl,
 };
 use lls_core::shard::{FirstPassCell, FirstPassPartial, FirstPassRecords, FullEntry};
 use rayon::prelude::*;
@@ -79,6 +81,10 @@ pub struct LightSets {
     /// All cells' emitter entries, cell after cell (none with
     /// `--direct vpls`).
     pub emitters: Vec<CellEmitter>,
+    /// Each cell's far field.
+    pub cell_far: Vec<CellFar>,
+    /// Cut nodes the far fields stand for.
+    pub far_nodes: u64,
     /// Fully visible (cell, VPL) pairs the cuts stand for.
     pub cut_vpls: u64,
     /// The aggregate nodes the cuts index (node `|vpls| + i` is
@@ -152,6 +158,11 @@ impl LightSets {
         stats.insert("pairs_demoted".into(), self.pairs_demoted as f64);
         stats.insert("pairs_added".into(), self.pairs_added as f64);
         stats.insert("cut_entries".into(), self.cuts.len() as f64);
+        stats.insert("far_nodes".into(), self.far_nodes as f64);
+        stats.insert(
+            "far_cells".into(),
+            self.cell_far.iter().filter(|f| f.n_far > 0).count() as f64,
+        );
         stats.insert("partial_entries".into(), self.partials.len() as f64);
         stats.insert("cut_vpls".into(), self.cut_vpls as f64);
     }
@@ -638,7 +649,7 @@ pub fn finish(
                 out
             })
             .collect();
-        for (mut info, cut, aggregates, partial, emitters, covered) in finished {
+        for (mut info, cut, aggregates, partial, emitters, covered, far) in finished {
             info.cut_first = sets.cuts.len() as u32;
             let index: Vec<u32> = aggregates
                 .iter()
@@ -664,6 +675,8 @@ pub fn finish(
             sets.emitters.extend_from_slice(&emitters);
             sets.cells.push(info);
             sets.cut_vpls += covered;
+            sets.far_nodes += u64::from(far.n_far);
+            sets.cell_far.push(far);
         }
     }
     progress.done();
@@ -700,6 +713,7 @@ type FinishedCell = (
     Vec<PartialEntry>,
     Vec<CellEmitter>,
     u64,
+    CellFar,
 );
 
 /// Cell `c`'s clamp distance, cut and entries from its final sets; with
@@ -727,7 +741,15 @@ fn finish_cell(
         cut::cell_clamps(ssp, vpls, &ids, partial, scene_radius, direct.is_some());
     info.cut_scale = 1.0;
     if info.n_samples == 0 {
-        return (info, Vec::new(), Vec::new(), Vec::new(), Vec::new(), 0);
+        return (
+            info,
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            0,
+            CellFar::default(),
+        );
     }
     let lo = cells.offsets[c] as usize;
     let hi = cells.offsets[c + 1] as usize;
@@ -765,8 +787,27 @@ fn finish_cell(
         params.seed,
     );
     info.cut_scale = cut.scale;
-    let (cut_entries, partials) = entries::cell_entries(
+    // The far field, for the clamp render uses at its default scale (the
+    // cell's clamp widened as render widens it: `clamp_factor` of the VPLs
+    // the cell's stored sets say it sees, counted as render counts them).
+    let visible_q: u64 = partial[lit_partial..]
+        .iter()
+        .map(|e| u64::from(PartialEntry::new(e.vpl, e.visible, 0.0).visible_q))
+        .sum();
+    let visible = (ids.len() - lit_full) as f64 + visible_q as f64 / 65535.0;
+    let clamp = info.clamp * DEFAULT_CLAMP_SCALE * clamp_factor(visible);
+    let far = far::far_field(
         &cut.nodes,
+        vpls,
+        &cut.aggregates,
+        &cells.ssp_points[c],
+        CELL_REACH * info.radius,
+        clamp,
+        &pts,
+    );
+    let nodes: Vec<cut::CutNode> = far.order.iter().map(|&i| cut.nodes[i]).collect();
+    let (cut_entries, partials) = entries::cell_entries(
+        &nodes,
         &partial[lit_partial..],
         &geometry[lit_partial..],
         vpls,
@@ -790,5 +831,6 @@ fn finish_cell(
         partials,
         emitters,
         covered,
+        far.record,
     )
 }

@@ -13,8 +13,8 @@ use std::path::PathBuf;
 use lls_cache::{Baked, BakedFrame, Cache, CacheError, CacheMeta, write_cache};
 use lls_core::cells::CellRule;
 use lls_core::records::{
-    BVH_EMPTY, BvhNode, CellEmitter, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, LightNode,
-    Material, PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
+    BVH_EMPTY, BvhNode, CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode,
+    LightNode, Material, PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
 };
 
 /// A 64-bit hash of `z` (SplitMix64: the project's mixer over `z` plus the
@@ -66,6 +66,7 @@ pub struct Owned {
     pub cell_cuts: Vec<CutEntry>,
     pub cell_partials: Vec<PartialEntry>,
     pub cell_emitters: Vec<CellEmitter>,
+    pub cell_far: Vec<CellFar>,
 }
 
 impl Owned {
@@ -85,6 +86,7 @@ impl Owned {
             cell_cuts: &self.cell_cuts,
             cell_partials: &self.cell_partials,
             cell_emitters: &self.cell_emitters,
+            cell_far: &self.cell_far,
             frame: self.frame,
         }
     }
@@ -250,6 +252,13 @@ pub fn synthetic(seed: u64) -> Owned {
     stats.insert("bake_seconds".to_string(), 1.25);
     stats.insert("vpls".to_string(), n_vpl as f64);
     stats.insert("mean_full".to_string(), r.f32() as f64);
+    let cell_far = cells
+        .iter()
+        .map(|c| CellFar {
+            n_near: c.n_cut,
+            ..CellFar::default()
+        })
+        .collect();
     Owned {
         meta: CacheMeta {
             producer: "lls 0.1.0".into(),
@@ -290,6 +299,7 @@ pub fn synthetic(seed: u64) -> Owned {
         cell_cuts,
         cell_partials,
         cell_emitters,
+        cell_far,
     }
 }
 
