@@ -311,13 +311,14 @@ impl Validator<'_> {
                     ),
                 ));
             }
-            if f.far_clear.is_nan() || f.far_clear < 0.0 || f.reserved != 0 {
+            let bad = |x: f32| x.is_nan() || x < 0.0;
+            if bad(f.far_clear) || bad(f.inner_clamp) || !f.inner_clamp.is_finite() {
                 return Err(v.bad(
                     Sec::CellFar,
                     i,
                     format!(
-                        "far_clear {} (expected >= 0) or reserved {} (expected 0)",
-                        f.far_clear, f.reserved
+                        "far_clear {} or inner_clamp {} (expected >= 0, the latter finite)",
+                        f.far_clear, f.inner_clamp
                     ),
                 ));
             }

@@ -54,26 +54,28 @@ pub struct FarSum {
 /// A 3x3 matrix, row-major.
 type Mat3 = [[f64; 3]; 3];
 
-/// `g(w) = w s / q^2` with `s = -M.w`, its Jacobian in `w` and its
-/// Hessian in `w` (`t[i][j][k] = d^2 g_i / dw_j dw_k`).
-fn g_derivatives(w: [f64; 3], m: [f64; 3]) -> ([f64; 3], Mat3, [Mat3; 3]) {
+/// `g(w) = w s / q^p` with `s = -M.w` (`p` 2 beyond the clamp, 1 within
+/// it), its Jacobian in `w` and its Hessian in `w` (`t[i][j][k] = d^2 g_i /
+/// dw_j dw_k`).
+fn g_derivatives(w: [f64; 3], m: [f64; 3], p: i32) -> ([f64; 3], Mat3, [Mat3; 3]) {
     let q = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
     let s = -(m[0] * w[0] + m[1] * w[1] + m[2] * w[2]);
-    let q2 = q * q;
-    let q3 = q2 * q;
-    let q4 = q3 * q;
+    let pf = f64::from(p);
+    let a0 = q.powi(-p);
+    let a1 = a0 / q;
+    let a2 = a1 / q;
     let kd = |a: usize, b: usize| if a == b { 1.0 } else { 0.0 };
-    let g = std::array::from_fn(|i| w[i] * s / q2);
+    let g = std::array::from_fn(|i| w[i] * s * a0);
     let d = std::array::from_fn(|i| {
-        std::array::from_fn(|j| (kd(i, j) * s - w[i] * m[j]) / q2 - 4.0 * s * w[i] * w[j] / q3)
+        std::array::from_fn(|j| (kd(i, j) * s - w[i] * m[j]) * a0 - 2.0 * pf * s * w[i] * w[j] * a1)
     });
     let t = std::array::from_fn(|i| {
         std::array::from_fn(|j| {
             std::array::from_fn(|k| {
-                -4.0 * s / q3 * (kd(i, j) * w[k] + kd(i, k) * w[j] + kd(j, k) * w[i])
-                    + 4.0 / q3 * w[i] * (w[k] * m[j] + w[j] * m[k])
-                    - (kd(i, j) * m[k] + kd(i, k) * m[j]) / q2
-                    + 24.0 * s / q4 * w[i] * w[j] * w[k]
+                -2.0 * pf * s * a1 * (kd(i, j) * w[k] + kd(i, k) * w[j] + kd(j, k) * w[i])
+                    + 2.0 * pf * a1 * w[i] * (w[k] * m[j] + w[j] * m[k])
+                    - (kd(i, j) * m[k] + kd(i, k) * m[j]) * a0
+                    + 4.0 * pf * (pf + 1.0) * s * a2 * w[i] * w[j] * w[k]
             })
         })
     });
@@ -102,12 +104,25 @@ impl FarSum {
     }
 
     /// Adds the node at `pos` with flux-weighted normal sums
-    /// `flux_normal[c]`.
+    /// `flux_normal[c]`, beyond the clamp (`n . g`).
     pub fn add(&mut self, pos: [f32; 3], flux_normal: &[[f32; 3]; 3]) {
+        self.add_term(pos, flux_normal, 2, 1.0);
+    }
+
+    /// Adds the node at `pos` with flux-weighted normal sums
+    /// `flux_normal[c]` within the clamp distance `clamp` of every point:
+    /// its term there is `(n.w) (-M.w) / (q clamp^2)`.
+    pub fn add_clamped(&mut self, pos: [f32; 3], flux_normal: &[[f32; 3]; 3], clamp: f32) {
+        let c = f64::from(clamp);
+        self.add_term(pos, flux_normal, 1, 1.0 / (c * c));
+    }
+
+    /// Adds `scale` times the node's `n . w s / q^p`.
+    fn add_term(&mut self, pos: [f32; 3], flux_normal: &[[f32; 3]; 3], p: i32, scale: f64) {
         let w: [f64; 3] = std::array::from_fn(|a| f64::from(pos[a]) - self.center[a]);
         for (c, fc) in flux_normal.iter().enumerate() {
-            let m = fc.map(f64::from);
-            let (g, d, t) = g_derivatives(w, m);
+            let m = fc.map(|x| f64::from(x) * scale);
+            let (g, d, t) = g_derivatives(w, m, p);
             let out = &mut self.coef[c];
             for i in 0..3 {
                 out[i] += g[i];
@@ -192,32 +207,34 @@ mod tests {
     fn the_derivatives_match_finite_differences() {
         let w = [0.7, -2.1, 3.3];
         let m = [0.2, 0.9, -1.4];
-        let (g, d, t) = g_derivatives(w, m);
-        let h = 1e-5;
-        for j in 0..3 {
-            let mut wp = w;
-            let mut wm = w;
-            wp[j] += h;
-            wm[j] -= h;
-            let (gp, dp, _) = g_derivatives(wp, m);
-            let (gm, dm, _) = g_derivatives(wm, m);
-            for i in 0..3 {
-                let fd = (gp[i] - gm[i]) / (2.0 * h);
-                assert!(
-                    (fd - d[i][j]).abs() < 1e-6 * (1.0 + fd.abs()),
-                    "d[{i}][{j}]"
-                );
-                for k in 0..3 {
-                    let fd2 = (dp[i][k] - dm[i][k]) / (2.0 * h);
+        for p in [1, 2] {
+            let (g, d, t) = g_derivatives(w, m, p);
+            let h = 1e-5;
+            for j in 0..3 {
+                let mut wp = w;
+                let mut wm = w;
+                wp[j] += h;
+                wm[j] -= h;
+                let (gp, dp, _) = g_derivatives(wp, m, p);
+                let (gm, dm, _) = g_derivatives(wm, m, p);
+                for i in 0..3 {
+                    let fd = (gp[i] - gm[i]) / (2.0 * h);
                     assert!(
-                        (fd2 - t[i][k][j]).abs() < 1e-5 * (1.0 + fd2.abs()),
-                        "t[{i}][{k}][{j}]: {fd2} vs {}",
-                        t[i][k][j]
+                        (fd - d[i][j]).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "d[{i}][{j}]"
                     );
+                    for k in 0..3 {
+                        let fd2 = (dp[i][k] - dm[i][k]) / (2.0 * h);
+                        assert!(
+                            (fd2 - t[i][k][j]).abs() < 1e-5 * (1.0 + fd2.abs()),
+                            "t[{i}][{k}][{j}]: {fd2} vs {}",
+                            t[i][k][j]
+                        );
+                    }
                 }
             }
+            assert!(g.iter().all(|x| x.is_finite()));
         }
-        assert!(g.iter().all(|x| x.is_finite()));
     }
 
     #[test]

@@ -270,7 +270,8 @@ pub struct CellEmitter {
 /// cell's SSP (the SSP's normal, within [`crate::far::PLANE_COS`] and
 /// [`crate::far::PLANE_TOL`]) is the expansion's; the rest face away from
 /// every such point (their terms are 0 there). Points off the plane, and
-/// renders whose clamp distances exceed `far_clear`, sum every entry.
+/// renders whose clamp distances exceed `far_clear` (or whose reflectors'
+/// clamp is not `inner_clamp`, where that is not 0), sum every entry.
 /// `n_far == 0`: no far field (the coefficients are 0).
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 #[repr(C)]
@@ -280,10 +281,13 @@ pub struct CellFar {
     /// Cut entries after them that the expansion stands for.
     pub n_far: u32,
     /// The largest clamp distance for which the expansion holds: every
-    /// far node is at least this far from every point of the cell.
+    /// far node beyond the clamp is at least this far from every point of
+    /// the cell (`+inf` where none is).
     pub far_clear: f32,
-    /// Zero.
-    pub reserved: u32,
+    /// The reflectors' clamp distance folded into the expansion's nodes
+    /// within it (render uses the field only at exactly this clamp); 0
+    /// where it has none.
+    pub inner_clamp: f32,
     /// Per colour channel, [`crate::far::FarField::coef`] about the SSP.
     pub coef: [[f32; crate::far::CHANNEL_FLOATS]; 3],
 }

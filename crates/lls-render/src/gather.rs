@@ -469,7 +469,11 @@ impl Renderer<'_> {
             // The far field, where the point lies on the cell's plane and
             // the clamps are within the field's reach.
             let field = match (far, self.kd.ssp(ci)) {
-                (Some(f), Some(ssp)) if budget.far_field && clamps.max() <= f.far_clear => {
+                (Some(f), Some(ssp))
+                    if budget.far_field
+                        && clamps.max() <= f.far_clear
+                        && (f.inner_clamp == 0.0 || clamps.reflect == f.inner_clamp) =>
+                {
                     let (c0, ns) = (Vec3::from(ssp.pos), Vec3::from(ssp.normal));
                     let reach = self.frame.cell_reach * cell.radius;
                     (s.n.dot(ns) >= PLANE_COS && ns.dot(s.point.p - c0).abs() <= PLANE_TOL * reach)

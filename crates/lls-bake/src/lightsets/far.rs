@@ -20,6 +20,11 @@
 //! plane's tolerance at render ([`lls_core::far::PLANE_COS`],
 //! [`lls_core::far::PLANE_TOL`]).
 //!
+//! A node of VPLs on reflectors *within* the clamp of every such point
+//! (`d0 + R` at most the clamp `c`) lights them through `(n.w) (-M.w) / (q
+//! c^2)`, as smooth: it joins the expansion too (with `1 / c^2` folded in,
+//! so render uses the field only at that very clamp, `inner_clamp`).
+//!
 //! The expansion is then evaluated against the far nodes' exact terms at
 //! the cell's points on its plane (its samples and the ring at its reach);
 //! where it misses by more than [`FAR_ERROR`] of a point's whole cut sum,
@@ -91,7 +96,8 @@ pub(super) struct Far {
 
 /// The far field of the cell whose SSP is `ssp` (reach `reach`) and whose
 /// cut is `cut` (node numbers as [`light_node`] takes them with
-/// `aggregates`), for clamp distances up to `clamp`, checked at `pts`.
+/// `aggregates`; VPLs `0..lights` on lights), for the reflectors' clamp
+/// distance `clamp` (render's at its default scale), checked at `pts`.
 pub(super) fn far_field(
     cut: &[CutNode],
     vpls: &[Vpl],
@@ -99,6 +105,7 @@ pub(super) fn far_field(
     ssp: &SidePoint,
     reach: f32,
     clamp: f32,
+    lights: u32,
     pts: &[SidePoint],
 ) -> Far {
     let all = || Far {
@@ -170,7 +177,11 @@ pub(super) fn far_field(
             } else {
                 1.0
             };
-            if lit && d0 >= MIN_K * r && d0 - r >= clamp {
+            // Beyond the clamp from every point, or (a node of VPLs on
+            // reflectors, which share the reflectors' clamp) within it.
+            let outside = d0 - r >= clamp;
+            let inside = d0 + r <= clamp * (1.0 - 1e-6) && node.first >= lights;
+            if lit && d0 >= MIN_K * r && (outside || inside) {
                 (Kind::Far, d0, ratio * ratio * ratio * share)
             } else {
                 (Kind::Near, d0, 0.0)
@@ -216,8 +227,14 @@ pub(super) fn far_field(
             return all();
         }
         let mut sum = FarSum::new(c0);
+        let mut inner = false;
         for &i in &far {
-            sum.add(nodes[i].pos, &nodes[i].flux_normal);
+            if kinds[i].1 - r >= clamp {
+                sum.add(nodes[i].pos, &nodes[i].flux_normal);
+            } else {
+                sum.add_clamped(nodes[i].pos, &nodes[i].flux_normal, clamp);
+                inner = true;
+            }
         }
         let field = sum.to_field();
         let ok = plane.iter().all(|p| {
@@ -245,6 +262,7 @@ pub(super) fn far_field(
             let clear = far
                 .iter()
                 .map(|&i| kinds[i].1 - r)
+                .filter(|&lo| lo >= clamp)
                 .fold(f32::INFINITY, f32::min);
             return Far {
                 order,
@@ -254,7 +272,7 @@ pub(super) fn far_field(
                     // Rounded down a little: the render compares its clamp
                     // with it.
                     far_clear: clear * (1.0 - 1e-6),
-                    reserved: 0,
+                    inner_clamp: if inner { clamp } else { 0.0 },
                     coef: field.coef,
                 },
             };
@@ -327,7 +345,7 @@ mod tests {
             })
             .collect();
         let clamp = 0.05;
-        let far = far_field(&cut, &vpls, &[], &ssp, r, clamp, &pts);
+        let far = far_field(&cut, &vpls, &[], &ssp, r, clamp, 0, &pts);
         let rec = far.record;
         assert_eq!(rec.n_far, 30, "{:?}", far.order);
         assert_eq!(rec.n_near, 2);
@@ -369,6 +387,65 @@ mod tests {
     }
 
     #[test]
+    fn nodes_within_the_clamp_join_the_expansion_at_that_clamp() {
+        // The ceiling VPLs of the test above, all within a clamp of 5 from
+        // every point of the cell: clamped terms, summed by the expansion.
+        let vpls: Vec<Vpl> = (0..20)
+            .map(|i| {
+                let a = i as f32 * 0.9;
+                vpl(
+                    Vec3::new(2.0 * a.cos(), 3.0, 2.0 * a.sin()),
+                    Vec3::new(0.1 * a.sin(), -1.0, 0.0),
+                    1.0 + i as f32 * 0.1,
+                )
+            })
+            .collect();
+        let cut: Vec<CutNode> = (0..vpls.len() as u32)
+            .map(|i| CutNode {
+                node: i,
+                expected: 1.0,
+            })
+            .collect();
+        let ssp = point(Vec3::ZERO, Vec3::Y);
+        let pts: Vec<SidePoint> = (0..8)
+            .map(|k| {
+                let a = k as f32 * 0.8;
+                point(Vec3::new(0.1 * a.cos(), 0.0, 0.1 * a.sin()), Vec3::Y)
+            })
+            .collect();
+        let clamp = 5.0;
+        let far = far_field(&cut, &vpls, &[], &ssp, 0.1, clamp, 0, &pts);
+        assert_eq!(far.record.n_far, 20);
+        assert_eq!(far.record.inner_clamp, clamp);
+        assert_eq!(far.record.far_clear, f32::INFINITY);
+        // With the VPLs counted as on lights (another clamp), none joins.
+        let lit = far_field(&cut, &vpls, &[], &ssp, 0.1, clamp, 20, &pts);
+        assert_eq!(lit.record.n_far, 0);
+        let field = lls_core::far::FarField {
+            coef: far.record.coef,
+        };
+        let dmin2 = f64::from(clamp * clamp);
+        for k in 0..20 {
+            let a = k as f32 * 1.3;
+            let x = Vec3::new(0.1 * a.cos(), 0.0, 0.1 * a.sin()) * (k as f32 / 20.0);
+            let mut exact = [0.0f64; 3];
+            for (j, v) in vpls.iter().enumerate() {
+                let t = term(&lls_core::light::leaf_node(j as u32, v), x, Vec3::Y, dmin2);
+                for c in 0..3 {
+                    exact[c] += t[c];
+                }
+            }
+            let got = field.eval(x, Vec3::Y);
+            for c in 0..3 {
+                assert!(
+                    (f64::from(got[c]) - exact[c]).abs() <= FAR_ERROR * exact[c],
+                    "x {x}: {got:?} vs {exact:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn a_cell_without_far_nodes_keeps_its_order() {
         let vpls = vec![vpl(Vec3::new(0.05, 0.12, 0.0), -Vec3::Y, 1.0)];
         let cut = vec![CutNode {
@@ -376,7 +453,7 @@ mod tests {
             expected: 1.0,
         }];
         let ssp = point(Vec3::ZERO, Vec3::Y);
-        let far = far_field(&cut, &vpls, &[], &ssp, 0.1, 0.05, &[ssp]);
+        let far = far_field(&cut, &vpls, &[], &ssp, 0.1, 0.05, 0, &[ssp]);
         assert_eq!(far.order, vec![0]);
         assert_eq!((far.record.n_near, far.record.n_far), (1, 0));
     }

@@ -803,6 +803,7 @@ fn finish_cell(
         &cells.ssp_points[c],
         CELL_REACH * info.radius,
         clamp,
+        clamps.lights,
         &pts,
     );
     let nodes: Vec<cut::CutNode> = far.order.iter().map(|&i| cut.nodes[i]).collect();
