@@ -98,6 +98,10 @@ pub(super) struct Far {
 /// cut is `cut` (node numbers as [`light_node`] takes them with
 /// `aggregates`; VPLs `0..lights` on lights), for the reflectors' clamp
 /// distance `clamp` (render's at its default scale), checked at `pts`.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one cell's cut, its nodes' arrays, its geometry and the clamp"
+)]
 pub(super) fn far_field(
     cut: &[CutNode],
     vpls: &[Vpl],
