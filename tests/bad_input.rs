@@ -255,12 +255,12 @@ fn damaged_caches_fail_cleanly() {
     let out = d.join("o.exr");
     let cache = Cache::open(&good, &OpenOptions::default()).unwrap();
     let sections = cache.sections();
-    assert_eq!(sections.len(), 15);
+    assert_eq!(sections.len(), 16);
     drop(cache);
 
     // Truncation at every section boundary, in each section's middle, and
     // at the header's and table's field boundaries.
-    let mut cuts: Vec<(String, usize)> = [8, 12, 32, 56, 63, 64, 65, 64 + 64 * 14 - 1]
+    let mut cuts: Vec<(String, usize)> = [8, 12, 32, 56, 63, 64, 65, 64 + 64 * 15 - 1]
         .iter()
         .map(|&c| (format!("header{c}"), c))
         .collect();
