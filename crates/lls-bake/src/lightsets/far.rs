@@ -27,7 +27,8 @@
 //!
 //! The expansion is then evaluated against the far nodes' exact terms at
 //! the cell's points on its plane (its samples and the ring at its reach);
-//! where it misses by more than [`FAR_ERROR`] of a point's whole cut sum,
+//! where it misses by more than [`CUT_ERROR_SHARE`] of the cut's own bound
+//! (of a point's whole cut sum),
 //! the bound on a far node's share of the error tightens ([`FIRST_TAU`]).
 
 use super::cut::CutNode;
@@ -59,10 +60,16 @@ const TAU_STEP: f32 = 4.0;
 const TAU_TRIES: usize = 4;
 
 /// The expansion's largest error at a checked point, relative to the
-/// point's whole cut sum. Measured on the Cornell box at 640x480 (see
-/// BENCHMARKS.md): the far field moves the frame by a block rel_rmse of
-/// about 1e-4.
-pub(super) const FAR_ERROR: f64 = 5e-3;
+/// point's whole cut sum, as a share of the cut's own error bound
+/// (`--cut-error`; 0.5 % at its default of 3 %, and no far field where the
+/// cut is exact, `--cut-error 0`). Measured on the Cornell box at 640x480
+/// (BENCHMARKS.md): the far field moves the frame by a block rel_rmse of
+/// about 5e-5.
+pub(super) const CUT_ERROR_SHARE: f64 = 1.0 / 6.0;
+
+/// [`CUT_ERROR_SHARE`] of the default cut error, for the tests.
+#[cfg(test)]
+const FAR_ERROR: f64 = 5e-3;
 
 /// What a node is to the points on a cell's plane.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -97,7 +104,8 @@ pub(super) struct Far {
 /// The far field of the cell whose SSP is `ssp` (reach `reach`) and whose
 /// cut is `cut` (node numbers as [`light_node`] takes them with
 /// `aggregates`; VPLs `0..lights` on lights), for the reflectors' clamp
-/// distance `clamp` (render's at its default scale), checked at `pts`.
+/// distance `clamp` (render's at its default scale), checked at `pts` to
+/// within `error` of each point's whole cut sum (none where `error` is 0).
 #[allow(
     clippy::too_many_arguments,
     reason = "one cell's cut, its nodes' arrays, its geometry and the clamp"
@@ -111,6 +119,7 @@ pub(super) fn far_field(
     clamp: f32,
     lights: u32,
     pts: &[SidePoint],
+    error: f64,
 ) -> Far {
     let all = || Far {
         order: (0..cut.len()).collect(),
@@ -126,7 +135,7 @@ pub(super) fn far_field(
     let c0 = ssp.point.p;
     let ns = ssp.normal;
     let r = reach;
-    if !(r > 0.0 && r.is_finite() && clamp.is_finite()) || nodes.is_empty() {
+    if !(r > 0.0 && r.is_finite() && clamp.is_finite() && error > 0.0) || nodes.is_empty() {
         return all();
     }
     // The render's tolerance on a point's plane, as margins: its normal
@@ -255,7 +264,7 @@ pub(super) fn far_field(
                 }
             }
             let got = field.eval(x - c0, ns);
-            (0..3).all(|c| (f64::from(got[c]) - exact[c]).abs() <= FAR_ERROR * whole[c] + 1e-30)
+            (0..3).all(|c| (f64::from(got[c]) - exact[c]).abs() <= error * whole[c] + 1e-30)
         });
         if ok {
             let mut order: Vec<usize> = Vec::with_capacity(nodes.len());
@@ -349,7 +358,7 @@ mod tests {
             })
             .collect();
         let clamp = 0.05;
-        let far = far_field(&cut, &vpls, &[], &ssp, r, clamp, 0, &pts);
+        let far = far_field(&cut, &vpls, &[], &ssp, r, clamp, 0, &pts, FAR_ERROR);
         let rec = far.record;
         assert_eq!(rec.n_far, 30, "{:?}", far.order);
         assert_eq!(rec.n_near, 2);
@@ -418,12 +427,12 @@ mod tests {
             })
             .collect();
         let clamp = 5.0;
-        let far = far_field(&cut, &vpls, &[], &ssp, 0.1, clamp, 0, &pts);
+        let far = far_field(&cut, &vpls, &[], &ssp, 0.1, clamp, 0, &pts, FAR_ERROR);
         assert_eq!(far.record.n_far, 20);
         assert_eq!(far.record.inner_clamp, clamp);
         assert_eq!(far.record.far_clear, f32::INFINITY);
         // With the VPLs counted as on lights (another clamp), none joins.
-        let lit = far_field(&cut, &vpls, &[], &ssp, 0.1, clamp, 20, &pts);
+        let lit = far_field(&cut, &vpls, &[], &ssp, 0.1, clamp, 20, &pts, FAR_ERROR);
         assert_eq!(lit.record.n_far, 0);
         let field = lls_core::far::FarField {
             coef: far.record.coef,
@@ -457,7 +466,7 @@ mod tests {
             expected: 1.0,
         }];
         let ssp = point(Vec3::ZERO, Vec3::Y);
-        let far = far_field(&cut, &vpls, &[], &ssp, 0.1, 0.05, 0, &[ssp]);
+        let far = far_field(&cut, &vpls, &[], &ssp, 0.1, 0.05, 0, &[ssp], FAR_ERROR);
         assert_eq!(far.order, vec![0]);
         assert_eq!((far.record.n_near, far.record.n_far), (1, 0));
     }

@@ -805,6 +805,7 @@ fn finish_cell(
         clamp,
         clamps.lights,
         &pts,
+        f64::from(params.cut_error) * far::CUT_ERROR_SHARE,
     );
     let nodes: Vec<cut::CutNode> = far.order.iter().map(|&i| cut.nodes[i]).collect();
     let (cut_entries, partials) = entries::cell_entries(
