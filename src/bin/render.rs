@@ -133,9 +133,9 @@ struct Args {
     fixed_shadow_rays: bool,
     /// Sum every node of a cell's cut at every point: by default the nodes
     /// far from a cell are summed, at the points on its plane, as one
-    /// second-order expansion the bake stored (within 0.1 % of their terms
-    /// at the cell's points; off the plane, or with clamps wider than the
-    /// bake's default, every node is summed anyway).
+    /// second-order expansion the bake stored (within a sixth of the cut
+    /// error of each point's cut sum; off the plane, or with clamps other
+    /// than the default scale's, every node is summed anyway).
     #[arg(long)]
     no_far_field: bool,
     /// Where each camera sample's first decisions draw their numbers
