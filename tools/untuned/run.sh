@@ -34,7 +34,9 @@ for entry in \
     sponza-lights:$sponza:sponza-court \
     sponza-lights:$sponza:sponza-arcade; do
   n=${entry%%:*}; rest=${entry#*:}; obj=${rest%:*}; cam=${rest##*:}
-  [ -f "$out/$n.llsc" ] || "$bin/bake" "$obj" -o "$out/$n.llsc" > "$out/$n.bake.log" 2>&1
+  # Baked anew when missing or older than the bake binary (a new build may
+  # write another cache format, which render refuses to read).
+  [ -f "$out/$n.llsc" ] && [ "$out/$n.llsc" -nt "$bin/bake" ] || "$bin/bake" "$obj" -o "$out/$n.llsc" > "$out/$n.bake.log" 2>&1
   ref=$out/$n-$cam-ref.exr
   [ -f "$ref" ] || "$bin/render" "$out/$n.llsc" --camera "$here/$cam.json" --mode path --spp 4096 -o "$ref" > "$out/$n-$cam-ref.log" 2>&1
   for s in 1 2 3; do

@@ -54,8 +54,7 @@ pub(crate) struct Budget {
 /// proportional to `a_i / L_i`). Where a cell's light comes almost all
 /// from VPLs it sees whole (a convex room), a point draws one; where it
 /// comes from VPLs behind columns (a cathedral), the whole budget.
-/// Measured in BENCHMARKS.md ("The partly visible budget follows the
-/// share").
+/// Measured in BENCHMARKS.md ("A third stop of 2026-12-23", item 1).
 pub(crate) fn share_rays(m: u32, full: f64, pcv: f64) -> u32 {
     let total = full + pcv;
     // Also where either is NaN (the comparison fails): the whole budget.
