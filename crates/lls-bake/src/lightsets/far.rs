@@ -13,12 +13,11 @@
 //! unclamped term: it is *far* if also `d0 >= 2 R` and `(R / d0)^3` times
 //! its share of the cell's expected light is small (the expansion's error
 //! falls as `(R / d0)^3`). A node with `ns . w0 < 0`, or `-M . w0 <= -|M_t|
-//! R` in every channel, lights none of them; nor, within [`NEGLIGIBLE`], does
-//! one that both the plane and its VPLs see edge-on (VPLs on the cell's own
-//! wall). The rest (near the cell, or
-//! grazing its plane) are summed term by term. The margins cover the
-//! plane's tolerance at render ([`lls_core::far::PLANE_COS`],
-//! [`lls_core::far::PLANE_TOL`]).
+//! R` in every channel, lights none of them; nor, within [`NEGLIGIBLE`],
+//! does one that both the plane and its VPLs see edge-on (VPLs on the
+//! cell's own wall). The rest (near the cell, or grazing its plane) are
+//! summed term by term. The margins cover the plane's tolerance at render
+//! ([`lls_core::far::PLANE_COS`], [`lls_core::far::PLANE_TOL`]).
 //!
 //! A node of VPLs on reflectors *within* the clamp of every such point
 //! (`d0 + R` at most the clamp `c`) lights them through `(n.w) (-M.w) / (q
@@ -28,8 +27,8 @@
 //! The expansion is then evaluated against the far nodes' exact terms at
 //! the cell's points on its plane (its samples and the ring at its reach);
 //! where it misses by more than [`CUT_ERROR_SHARE`] of the cut's own bound
-//! (of a point's whole cut sum),
-//! the bound on a far node's share of the error tightens ([`FIRST_TAU`]).
+//! (relative to a point's whole cut sum), the bound on the far nodes' error
+//! measure tightens ([`FIRST_TAU`]).
 
 use super::cut::CutNode;
 use crate::cells::SidePoint;
