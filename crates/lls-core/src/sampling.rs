@@ -179,9 +179,58 @@ pub fn owen_scramble(x: u32, seed: u32) -> u32 {
 /// (0, 2)-sequence, so every aligned block of `2^k` consecutive indices is
 /// a (0, k, 2)-net (one point in each of the `2^k` elementary intervals of
 /// every shape).
+///
+/// The second dimension is the XOR of the generator columns of the index's
+/// set bits (column `k + 1` is column `k` XOR itself shifted right once);
+/// it is taken a byte of the index at a time from [`SOBOL2_BYTES`], the
+/// same bits as the bit-by-bit loop ([`sobol2_bits_loop`], the tests'
+/// reference) in a fraction of the time.
 #[inline]
 pub fn sobol2_bits(index: u32) -> (u32, u32) {
     let x = index.reverse_bits();
+    let t = &SOBOL2_BYTES;
+    let b = index.to_le_bytes();
+    let y = t[0][b[0] as usize] ^ t[1][b[1] as usize] ^ t[2][b[2] as usize] ^ t[3][b[3] as usize];
+    (x, y)
+}
+
+/// Per byte `k` of an index and value `b` of that byte, the XOR of the
+/// second Sobol dimension's generator columns `8k .. 8k + 8` that `b`
+/// selects ([`sobol2_bits`]).
+const SOBOL2_BYTES: [[u32; 256]; 4] = {
+    let mut cols = [0u32; 32];
+    let mut v = 1u32 << 31;
+    let mut k = 0;
+    while k < 32 {
+        cols[k] = v;
+        v ^= v >> 1;
+        k += 1;
+    }
+    let mut t = [[0u32; 256]; 4];
+    let mut byte = 0;
+    while byte < 4 {
+        let mut b = 0;
+        while b < 256 {
+            let mut y = 0u32;
+            let mut j = 0;
+            while j < 8 {
+                if (b >> j) & 1 == 1 {
+                    y ^= cols[8 * byte + j];
+                }
+                j += 1;
+            }
+            t[byte][b] = y;
+            b += 1;
+        }
+        byte += 1;
+    }
+    t
+};
+
+/// [`sobol2_bits`]'s second dimension bit by bit: the reference its byte
+/// tables are checked against.
+#[cfg(test)]
+fn sobol2_bits_loop(index: u32) -> u32 {
     let mut y = 0u32;
     let mut v = 1u32 << 31;
     let mut i = index;
@@ -192,7 +241,7 @@ pub fn sobol2_bits(index: u32) -> (u32, u32) {
         i >>= 1;
         v ^= v >> 1;
     }
-    (x, y)
+    y
 }
 
 /// Owen-scrambled 2D Sobol points, one sequence per dimension pair: the
@@ -269,6 +318,19 @@ pub fn morton2(x: u32, y: u32) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sobol2_byte_tables_equal_the_bit_loop() {
+        let mut r = Rng::new(5, 0, 0);
+        let edge = [0u32, 1, 2, 3, 255, 256, 65535, 65536, 1 << 31, u32::MAX];
+        for i in edge
+            .into_iter()
+            .chain((0..100_000).map(|_| r.next_u64() as u32))
+        {
+            assert_eq!(sobol2_bits(i).1, sobol2_bits_loop(i), "index {i}");
+            assert_eq!(sobol2_bits(i).0, i.reverse_bits());
+        }
+    }
 
     #[test]
     fn hash3_depends_on_every_word() {
