@@ -36,6 +36,20 @@ pub struct SidePoint {
     pub normal: Vec3,
 }
 
+/// The SSP records of `points`, point `i` the SSP of cell `i`.
+pub(crate) fn ssps_of(points: &[SidePoint]) -> Vec<Ssp> {
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, s)| Ssp {
+            pos: s.point.p.to_array(),
+            normal: s.normal.to_array(),
+            triangle: s.point.triangle,
+            cell: i as u32,
+        })
+        .collect()
+}
+
 /// The cells: SSPs, their kd-tree and every cell's sample points.
 pub struct CellSet {
     /// One SSP per cell.
@@ -187,16 +201,7 @@ pub fn build(
         progress,
     );
     progress.done();
-    let ssps: Vec<Ssp> = ssp_points
-        .iter()
-        .enumerate()
-        .map(|(i, s)| Ssp {
-            pos: s.point.p.to_array(),
-            normal: s.normal.to_array(),
-            triangle: s.point.triangle,
-            cell: i as u32,
-        })
-        .collect();
+    let ssps = ssps_of(&ssp_points);
     let kd_nodes = build_kdtree(&ssps);
 
     // Mean spacing of SSPs over both sides of every surface.

@@ -290,16 +290,7 @@ pub fn probe(
     }
     // Each probe SSP's neighbours as dilation finds them: the nearest
     // compatible SSPs in the kd-tree over all of them (itself among them).
-    let all_ssps: Vec<Ssp> = all
-        .iter()
-        .enumerate()
-        .map(|(i, s)| Ssp {
-            pos: s.point.p.to_array(),
-            normal: s.normal.to_array(),
-            triangle: s.point.triangle,
-            cell: i as u32,
-        })
-        .collect();
+    let all_ssps = crate::cells::ssps_of(&all);
     let kd_nodes = build_kdtree(&all_ssps);
     let tree = KdTree::new(&kd_nodes, &all_ssps);
     let rule = CellRule {

@@ -138,8 +138,11 @@ impl FarSum {
         }
     }
 
-    /// The far terms' sum at `x` with normal `n` from the `f64` sums.
-    pub fn eval(&self, x: Vec3, n: Vec3) -> [f64; 3] {
+    /// The far terms' sum at `x` with normal `n` from the `f64` sums (the
+    /// tests' reference for [`FarField::eval`], which is what the bake checks
+    /// and render evaluates).
+    #[cfg(test)]
+    fn eval(&self, x: Vec3, n: Vec3) -> [f64; 3] {
         let d: [f64; 3] = std::array::from_fn(|a| f64::from(x[a]) - self.center[a]);
         let n = [n.x, n.y, n.z].map(f64::from);
         let mono = PAIRS.map(|(a, b, _)| d[a] * d[b]);

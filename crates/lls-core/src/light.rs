@@ -365,6 +365,16 @@ pub fn facing(cos_x: f32, cos_v: f32) -> bool {
 /// the gather rays' noise).
 pub const DEFAULT_CLAMP_SCALE: f32 = 2.0;
 
+/// How many VPLs the points of a cell see, for [`clamp_factor`]: its `full`
+/// fully visible VPLs plus the visible fractions (`visible_q`, in units of
+/// 1/65535, as `PartialEntry` stores them) of its partly visible ones.
+/// Render widens a cell's clamp by the factor of this count, and the bake
+/// chooses the cell's far field for that clamp, so both count with this.
+pub fn seen_vpls(full: u64, visible_q: impl IntoIterator<Item = u16>) -> f64 {
+    let q: u64 = visible_q.into_iter().map(u64::from).sum();
+    full as f64 + q as f64 / 65535.0
+}
+
 /// The VPLs a point should see for its clamp to need no widening: below,
 /// [`clamp_factor`] widens it.
 pub const CLAMP_VISIBLE_TARGET: f64 = 500.0;

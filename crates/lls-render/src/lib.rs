@@ -550,8 +550,7 @@ fn visible_vpls(
         .filter_map(|e| lls_core::light::node_count(e.node, n_vpls, aggregates))
         .map(u64::from)
         .sum();
-    let visible_q: u64 = partial.iter().map(|p| u64::from(p.visible_q)).sum();
-    full as f64 + visible_q as f64 / 65535.0
+    lls_core::light::seen_vpls(full, partial.iter().map(|p| p.visible_q))
 }
 
 impl<'a> Renderer<'a> {

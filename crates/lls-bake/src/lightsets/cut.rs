@@ -418,20 +418,8 @@ impl ExactSums {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use lls_core::ray::SurfacePoint;
+    use crate::lightsets::testing::side_point as point;
     use lls_core::sampling::Rng;
-
-    fn point(p: Vec3, n: Vec3) -> SidePoint {
-        SidePoint {
-            point: SurfacePoint {
-                p,
-                p_err: Vec3::ZERO,
-                ng: n,
-                triangle: 0,
-            },
-            normal: n,
-        }
-    }
 
     /// A cell on the floor near the origin, VPLs on a ceiling at height 2
     /// facing down, in Morton-like (x) order.

@@ -134,21 +134,13 @@ fn faces_cell(cells: &CellSet, c: usize, vpl: Option<&Vpl>) -> bool {
 mod tests {
     use super::*;
     use crate::cells::SidePoint;
+    use crate::lightsets::testing::side_point;
     use lls_core::cells::build_kdtree;
-    use lls_core::ray::SurfacePoint;
     use lls_core::records::{CellInfo, Ssp};
 
     /// A point on the plane z = 0, seen from above.
     fn point(x: f32) -> SidePoint {
-        SidePoint {
-            point: SurfacePoint {
-                p: Vec3::new(x, 0.0, 0.0),
-                p_err: Vec3::ZERO,
-                ng: Vec3::Z,
-                triangle: 0,
-            },
-            normal: Vec3::Z,
-        }
+        side_point(Vec3::new(x, 0.0, 0.0), Vec3::Z)
     }
 
     /// Cells on the plane z = 0: one per `(ssp x, sample xs)`.

@@ -229,6 +229,29 @@ pub(super) fn far_field(
         .filter(|p| p.normal.dot(ns) >= PLANE_COS && ns.dot(p.point.p - c0).abs() <= slab)
         .collect();
     let dmin2 = f64::from(clamp) * f64::from(clamp);
+    // Every node's exact term at every such point, and their sums: the
+    // same for every bound tried.
+    let terms: Vec<Vec<[f64; 3]>> = plane
+        .iter()
+        .map(|p| {
+            nodes
+                .iter()
+                .map(|node| term(node, p.point.p, ns, dmin2))
+                .collect()
+        })
+        .collect();
+    let wholes: Vec<[f64; 3]> = terms
+        .iter()
+        .map(|row| {
+            let mut whole = [0.0f64; 3];
+            for t in row {
+                for c in 0..3 {
+                    whole[c] += t[c];
+                }
+            }
+            whole
+        })
+        .collect();
     let mut tau = FIRST_TAU;
     for _ in 0..TAU_TRIES {
         let kinds = kinds(tau);
@@ -249,22 +272,22 @@ pub(super) fn far_field(
             }
         }
         let field = sum.to_field();
-        let ok = plane.iter().all(|p| {
-            let x = p.point.p;
-            let mut whole = [0.0f64; 3];
-            let mut exact = [0.0f64; 3];
-            for (i, node) in nodes.iter().enumerate() {
-                let t = term(node, x, ns, dmin2);
-                for c in 0..3 {
-                    whole[c] += t[c];
-                    if kinds[i].0 == Kind::Far {
-                        exact[c] += t[c];
+        let ok = plane
+            .iter()
+            .zip(&terms)
+            .zip(&wholes)
+            .all(|((p, row), whole)| {
+                let mut exact = [0.0f64; 3];
+                for (t, k) in row.iter().zip(&kinds) {
+                    if k.0 == Kind::Far {
+                        for c in 0..3 {
+                            exact[c] += t[c];
+                        }
                     }
                 }
-            }
-            let got = field.eval(x - c0, ns);
-            (0..3).all(|c| (f64::from(got[c]) - exact[c]).abs() <= error * whole[c] + 1e-30)
-        });
+                let got = field.eval(p.point.p - c0, ns);
+                (0..3).all(|c| (f64::from(got[c]) - exact[c]).abs() <= error * whole[c] + 1e-30)
+            });
         if ok {
             let mut order: Vec<usize> = Vec::with_capacity(nodes.len());
             for want in [Kind::Near, Kind::Far, Kind::Dark] {
@@ -297,19 +320,7 @@ pub(super) fn far_field(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use lls_core::ray::SurfacePoint;
-
-    fn point(p: Vec3, n: Vec3) -> SidePoint {
-        SidePoint {
-            point: SurfacePoint {
-                p,
-                p_err: Vec3::ZERO,
-                ng: n,
-                triangle: 0,
-            },
-            normal: n,
-        }
-    }
+    use crate::lightsets::testing::side_point as point;
 
     /// A VPL at `p` facing `n` with flux `flux`.
     fn vpl(p: Vec3, n: Vec3, flux: f32) -> Vpl {
@@ -322,13 +333,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn far_nodes_are_summed_by_the_expansion_within_its_bound() {
-        // A floor cell at the origin, reach 0.1; VPLs on a ceiling 3 above
-        // (far), one close above (near), one grazing the floor's plane
-        // (near), one under the floor (facing away) and one on a wall
-        // that faces away from the cell (facing away).
-        let mut vpls: Vec<Vpl> = (0..30)
+    /// `n` VPLs on a ceiling 3 above the origin, facing (nearly) down.
+    fn ceiling(n: usize) -> Vec<Vpl> {
+        (0..n)
             .map(|i| {
                 let a = i as f32 * 0.9;
                 vpl(
@@ -337,25 +344,45 @@ mod tests {
                     1.0 + i as f32 * 0.1,
                 )
             })
-            .collect();
-        vpls.push(vpl(Vec3::new(0.05, 0.12, 0.0), -Vec3::Y, 1.0));
-        vpls.push(vpl(Vec3::new(2.0, 0.0, 0.0), -Vec3::X, 1.0));
-        vpls.push(vpl(Vec3::new(0.0, -1.0, 1.0), Vec3::Y, 1.0));
-        vpls.push(vpl(Vec3::new(-2.0, 1.0, 0.0), -Vec3::X, 1.0));
-        let cut: Vec<CutNode> = (0..vpls.len() as u32)
+            .collect()
+    }
+
+    /// A cut of every VPL of `vpls` as a leaf.
+    fn leaves(vpls: &[Vpl]) -> Vec<CutNode> {
+        (0..vpls.len() as u32)
             .map(|i| CutNode {
                 node: i,
                 expected: 1.0,
             })
-            .collect();
+            .collect()
+    }
+
+    /// `n` floor points at distance `radius` from the origin, `step`
+    /// radians apart.
+    fn ring(n: usize, radius: f32, step: f32) -> Vec<SidePoint> {
+        (0..n)
+            .map(|k| {
+                let a = k as f32 * step;
+                point(Vec3::new(radius * a.cos(), 0.0, radius * a.sin()), Vec3::Y)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn far_nodes_are_summed_by_the_expansion_within_its_bound() {
+        // A floor cell at the origin, reach 0.1; VPLs on a ceiling 3 above
+        // (far), one close above (near), one grazing the floor's plane
+        // (near), one under the floor (facing away) and one on a wall
+        // that faces away from the cell (facing away).
+        let mut vpls = ceiling(30);
+        vpls.push(vpl(Vec3::new(0.05, 0.12, 0.0), -Vec3::Y, 1.0));
+        vpls.push(vpl(Vec3::new(2.0, 0.0, 0.0), -Vec3::X, 1.0));
+        vpls.push(vpl(Vec3::new(0.0, -1.0, 1.0), Vec3::Y, 1.0));
+        vpls.push(vpl(Vec3::new(-2.0, 1.0, 0.0), -Vec3::X, 1.0));
+        let cut = leaves(&vpls);
         let ssp = point(Vec3::ZERO, Vec3::Y);
         let r = 0.1;
-        let pts: Vec<SidePoint> = (0..16)
-            .map(|k| {
-                let a = k as f32 * 0.4;
-                point(Vec3::new(0.09 * a.cos(), 0.0, 0.09 * a.sin()), Vec3::Y)
-            })
-            .collect();
+        let pts = ring(16, 0.09, 0.4);
         let clamp = 0.05;
         let far = far_field(&cut, &vpls, &[], &ssp, r, clamp, 0, &pts, FAR_ERROR);
         let rec = far.record;
@@ -402,29 +429,10 @@ mod tests {
     fn nodes_within_the_clamp_join_the_expansion_at_that_clamp() {
         // The ceiling VPLs of the test above, all within a clamp of 5 from
         // every point of the cell: clamped terms, summed by the expansion.
-        let vpls: Vec<Vpl> = (0..20)
-            .map(|i| {
-                let a = i as f32 * 0.9;
-                vpl(
-                    Vec3::new(2.0 * a.cos(), 3.0, 2.0 * a.sin()),
-                    Vec3::new(0.1 * a.sin(), -1.0, 0.0),
-                    1.0 + i as f32 * 0.1,
-                )
-            })
-            .collect();
-        let cut: Vec<CutNode> = (0..vpls.len() as u32)
-            .map(|i| CutNode {
-                node: i,
-                expected: 1.0,
-            })
-            .collect();
+        let vpls = ceiling(20);
+        let cut = leaves(&vpls);
         let ssp = point(Vec3::ZERO, Vec3::Y);
-        let pts: Vec<SidePoint> = (0..8)
-            .map(|k| {
-                let a = k as f32 * 0.8;
-                point(Vec3::new(0.1 * a.cos(), 0.0, 0.1 * a.sin()), Vec3::Y)
-            })
-            .collect();
+        let pts = ring(8, 0.1, 0.8);
         let clamp = 5.0;
         let far = far_field(&cut, &vpls, &[], &ssp, 0.1, clamp, 0, &pts, FAR_ERROR);
         assert_eq!(far.record.n_far, 20);
@@ -460,10 +468,7 @@ mod tests {
     #[test]
     fn a_cell_without_far_nodes_keeps_its_order() {
         let vpls = vec![vpl(Vec3::new(0.05, 0.12, 0.0), -Vec3::Y, 1.0)];
-        let cut = vec![CutNode {
-            node: 0,
-            expected: 1.0,
-        }];
+        let cut = leaves(&vpls);
         let ssp = point(Vec3::ZERO, Vec3::Y);
         let far = far_field(&cut, &vpls, &[], &ssp, 0.1, 0.05, 0, &[ssp], FAR_ERROR);
         assert_eq!(far.order, vec![0]);

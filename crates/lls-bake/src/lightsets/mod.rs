@@ -48,7 +48,7 @@ use crate::{BakeParams, Progress};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
-use lls_core::light::{Clamps, DEFAULT_CLAMP_SCALE, clamp_factor};
+use lls_core::light::{Clamps, DEFAULT_CLAMP_SCALE, clamp_factor, seen_vpls};
 use lls_core::records::{
     CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT,
     Vpl,
@@ -790,11 +790,12 @@ fn finish_cell(
     // The far field, for the clamp render uses at its default scale (the
     // cell's clamp widened as render widens it: `clamp_factor` of the VPLs
     // the cell's stored sets say it sees, counted as render counts them).
-    let visible_q: u64 = partial[lit_partial..]
-        .iter()
-        .map(|e| u64::from(PartialEntry::new(e.vpl, e.visible, 0.0).visible_q))
-        .sum();
-    let visible = (ids.len() - lit_full) as f64 + visible_q as f64 / 65535.0;
+    let visible = seen_vpls(
+        (ids.len() - lit_full) as u64,
+        partial[lit_partial..]
+            .iter()
+            .map(|e| PartialEntry::new(e.vpl, e.visible, 0.0).visible_q),
+    );
     let clamp = info.clamp * DEFAULT_CLAMP_SCALE * clamp_factor(visible);
     let far = far::far_field(
         &cut.nodes,

@@ -1,7 +1,9 @@
 //! Random inputs for the light-set modules' tests, from the project's
 //! counter-based generator.
 
+use crate::cells::SidePoint;
 use glam::Vec3;
+use lls_core::ray::SurfacePoint;
 use lls_core::records::{VPL_ON_REFLECTOR, Vpl};
 use lls_core::sampling::{Rng, uniform_sphere};
 
@@ -40,5 +42,18 @@ pub fn random_vpl(r: &mut Rng, scale: f32) -> Vpl {
         flux: [1.0; 3],
         kind: VPL_ON_REFLECTOR,
         triangle: 0,
+    }
+}
+
+/// A sample point at `p` (exact, on triangle 0) seen from the side `n`.
+pub fn side_point(p: Vec3, n: Vec3) -> SidePoint {
+    SidePoint {
+        point: SurfacePoint {
+            p,
+            p_err: Vec3::ZERO,
+            ng: n,
+            triangle: 0,
+        },
+        normal: n,
     }
 }
