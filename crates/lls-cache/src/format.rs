@@ -205,3 +205,51 @@ pub(crate) fn header_checksum(header: &[u8; 64], table: &[u8]) -> u64 {
 pub(crate) fn section_checksum(bytes: &[u8]) -> u64 {
     xxhash_rust::xxh3::xxh3_64(bytes)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{N_SECTIONS, SECTIONS};
+    use crate::FORMAT_VERSION;
+
+    /// The contract at the repository root.
+    fn contract() -> String {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../cache-format.md");
+        std::fs::read_to_string(path).expect("cache-format.md beside the workspace")
+    }
+
+    /// `cache-format.md` states the version, the writer's section count and
+    /// every section's number, name and record size as this module does, so
+    /// that the contract cannot drift from the code.
+    #[test]
+    fn the_contract_states_this_version_and_its_sections() {
+        let doc = contract();
+        let version = format!("Format version: `{FORMAT_VERSION}`.");
+        assert!(doc.contains(&version), "cache-format.md lacks {version:?}");
+        let count = format!("(the writer: {N_SECTIONS})");
+        assert!(doc.contains(&count), "cache-format.md lacks {count:?}");
+        let heading = format!("### Sections of version {FORMAT_VERSION}");
+        let table = doc
+            .split(&heading)
+            .nth(1)
+            .unwrap_or_else(|| panic!("cache-format.md lacks {heading:?}"));
+        // The rows of that table: `| # | `name` | type | size | ...`.
+        let rows: Vec<(usize, String, u32)> = table
+            .lines()
+            .skip_while(|l| !l.starts_with('|'))
+            .take_while(|l| l.starts_with('|'))
+            .filter_map(|l| {
+                let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+                let number = cells.get(1)?.parse().ok()?;
+                let name = cells.get(2)?.trim_matches('`').to_string();
+                let size = cells.get(4)?.parse().ok()?;
+                Some((number, name, size))
+            })
+            .collect();
+        let want: Vec<(usize, String, u32)> = SECTIONS
+            .iter()
+            .enumerate()
+            .map(|(i, &(name, size))| (i, name.to_string(), size))
+            .collect();
+        assert_eq!(rows, want, "the sections table of cache-format.md");
+    }
+}
