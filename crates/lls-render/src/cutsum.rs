@@ -43,6 +43,10 @@ pub(crate) struct CutSoa {
     near_packs: usize,
     /// Entries of the first part ([`lls_core::records::CellFar::n_near`]).
     near: usize,
+    /// Whether the second part is decoded too: it is decoded when a point
+    /// first needs it, since the points on a cell's plane sum its far
+    /// nodes as one expansion and never read their packs.
+    far_done: bool,
 }
 
 impl CutSoa {
@@ -53,7 +57,7 @@ impl CutSoa {
 
     /// Decodes cell `cell`'s `cut` (node indices into `vpls` then
     /// the cuts' `aggregates`) for `clamps`, its first `near` entries in
-    /// packs of their own.
+    /// packs of their own; the rest when [`CutSoa::sum`] first needs them.
     pub(crate) fn fill(
         &mut self,
         cell: usize,
@@ -67,28 +71,9 @@ impl CutSoa {
         self.packs.clear();
         let near = near.min(cut.len());
         self.near = near;
-        for (part, entries) in [&cut[..near], &cut[near..]].into_iter().enumerate() {
-            for quad in entries.chunks(4) {
-                let mut p = Pack::default();
-                for (l, e) in quad.iter().enumerate() {
-                    let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
-                    let (pos, flux_normal, first) = (node.pos, node.flux_normal, node.first);
-                    for (a, &x) in pos.iter().enumerate() {
-                        p.pos[a][l] = x;
-                    }
-                    for (lane, fc) in p.flux_normal.iter_mut().zip(&flux_normal) {
-                        for (la, &x) in lane.iter_mut().zip(fc) {
-                            la[l] = x;
-                        }
-                    }
-                    p.dmin2[l] = clamps.sq(first);
-                }
-                self.packs.push(p);
-            }
-            if part == 0 {
-                self.near_packs = self.packs.len();
-            }
-        }
+        push_packs(&mut self.packs, &cut[..near], vpls, aggregates, clamps);
+        self.near_packs = self.packs.len();
+        self.far_done = near == cut.len();
     }
 
     /// The unshadowed terms of every node at receiver `(x, n)`, per
@@ -98,13 +83,18 @@ impl CutSoa {
     /// by term from `cut`, `vpls` and `aggregates` (what it was filled
     /// from), its finite terms only.
     pub(crate) fn sum(
-        &self,
+        &mut self,
         x: Vec3,
         n: Vec3,
         near_only: bool,
         clamps: &Clamps,
         (cut, vpls, aggregates): (&[CutEntry], &[Vpl], &[CutAggregate]),
     ) -> [f64; 3] {
+        if !near_only && !self.far_done {
+            let far = cut.get(self.near..).unwrap_or(&[]);
+            push_packs(&mut self.packs, far, vpls, aggregates, clamps);
+            self.far_done = true;
+        }
         let mut acc = [0.0f64; 3];
         let parts: [(&[Pack], &[CutEntry]); 2] = [
             (
@@ -121,6 +111,34 @@ impl CutSoa {
             sum_packs(packs, x, n, clamps, (entries, vpls, aggregates), &mut acc);
         }
         acc
+    }
+}
+
+/// Appends the packs of `entries` (four a pack, the last one padded with
+/// lanes of zero flux).
+fn push_packs(
+    packs: &mut Vec<Pack>,
+    entries: &[CutEntry],
+    vpls: &[Vpl],
+    aggregates: &[CutAggregate],
+    clamps: &Clamps,
+) {
+    for quad in entries.chunks(4) {
+        let mut p = Pack::default();
+        for (l, e) in quad.iter().enumerate() {
+            let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
+            let (pos, flux_normal, first) = (node.pos, node.flux_normal, node.first);
+            for (a, &x) in pos.iter().enumerate() {
+                p.pos[a][l] = x;
+            }
+            for (lane, fc) in p.flux_normal.iter_mut().zip(&flux_normal) {
+                for (la, &x) in lane.iter_mut().zip(fc) {
+                    la[l] = x;
+                }
+            }
+            p.dmin2[l] = clamps.sq(first);
+        }
+        packs.push(p);
     }
 }
 
@@ -386,6 +404,7 @@ mod tests {
             }
             want
         };
+        let mut reused = CutSoa::default();
         for near in [0, 1, 7, cut.len() - 1, cut.len()] {
             let mut soa = CutSoa::default();
             soa.fill(3, &cut, near, &vpls, &internal, &clamps);
@@ -397,6 +416,14 @@ mod tests {
                 assert!((all[c] - want_all[c]).abs() <= tol, "near {near}");
                 assert!((first[c] - want_first[c]).abs() <= tol, "near {near}");
             }
+            // The second part decoded only when first needed (near part
+            // first, then both), and a decoding reused for another split
+            // starts over: the same bits either way.
+            reused.fill(3, &cut, near, &vpls, &internal, &clamps);
+            let lazy_first = reused.sum(x, n, true, &clamps, (&cut, &vpls, &internal));
+            let lazy_all = reused.sum(x, n, false, &clamps, (&cut, &vpls, &internal));
+            assert_eq!(lazy_first, first, "near {near}");
+            assert_eq!(lazy_all, all, "near {near}");
         }
     }
 
