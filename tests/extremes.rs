@@ -199,7 +199,7 @@ fn scene_scale_and_offset_do_not_change_the_image() {
     // land on the other triangle and draw other samples there, and the
     // cells' clamp distances and cuts, decided from those positions, differ
     // a little: changes at the level of noise and of the cut error
-    // (measured 5.1e-4 in mean), not a bias.
+    // (measured 4.0e-4 in mean), not a bias.
     let maps: Vec<(&str, Map, f64, f64)> = vec![
         (
             "scale_1e-4",
@@ -858,6 +858,63 @@ fn the_shadow_rays_follow_the_partly_visible_share_without_bias() {
     assert!(
         ms.rel_rmse < 1.5 * mf.rel_rmse.max(1e-3),
         "{ms:?} vs {mf:?}"
+    );
+}
+
+/// The gather-ray hits draw their cut nodes and partly visible VPLs by
+/// the CDFs the cache stores (the cuts' and, cache format 9, each cell's
+/// block CDF), with replacement and no per-cell table: unbiased against
+/// gather hits that sum every cut node and test every partly visible VPL,
+/// and they build no sampling table (every table of the frame is a camera
+/// point's).
+#[test]
+fn the_gather_hits_draw_by_the_stored_cdfs_without_bias() {
+    let d = scratch("extremes-stored-cdfs");
+    let cache = bake_to(&path(CORNELL), &d, "c.llsc", QUICK);
+    let cam = path(CORNELL_CAM);
+    // One thread, so that each frame's table cache sees the same points
+    // in the same order.
+    let base = ["--spp", "64", "--clamp-scale", "2", "-j", "1"];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> {
+        let mut f = base.to_vec();
+        f.extend_from_slice(extra);
+        f
+    };
+    let exact_flags = with(&["--gather-shadow-rays", "0", "--gather-is-samples", "0"]);
+    let (exact, exact_st) = render_to(&cache, &cam, &d.join("e.exr"), 24, &exact_flags);
+    let (drawn, drawn_st) = render_to(&cache, &cam, &d.join("d.exr"), 24, &with(&[]));
+    let (_, camera_st) = render_to(
+        &cache,
+        &cam,
+        &d.join("n.exr"),
+        24,
+        &with(&["--no-compensation"]),
+    );
+    let m = compare(&drawn, &exact).unwrap();
+    let builds = |st: &serde_json::Value| st["table_builds"].as_f64().unwrap();
+    println!(
+        "drawn vs exact gather hits {m:?}; table builds {} (without gather rays {}), exact {}",
+        builds(&drawn_st),
+        builds(&camera_st),
+        builds(&exact_st)
+    );
+    assert!(
+        drawn_st["gather_hits"].as_f64().unwrap() > 1000.0,
+        "{drawn_st}"
+    );
+    assert_eq!(
+        drawn_st["nonfinite_samples"].as_u64(),
+        Some(0),
+        "{drawn_st}"
+    );
+    assert!((m.mean_ratio - 1.0).abs() < 0.01, "{m:?}");
+    assert!(m.rel_rmse < 0.05, "{m:?}");
+    // The gather hits add no table to the camera points' (the same points:
+    // the camera samples do not depend on compensation).
+    assert_eq!(
+        builds(&drawn_st),
+        builds(&camera_st),
+        "{drawn_st} {camera_st}"
     );
 }
 

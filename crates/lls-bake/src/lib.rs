@@ -304,6 +304,8 @@ pub struct BakeOutput {
     pub cell_emitters: Vec<CellEmitter>,
     /// Each cell's far field.
     pub cell_far: Vec<CellFar>,
+    /// Each cell's block CDF over its partly visible entries.
+    pub partial_blocks: Vec<f32>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// The light paths traced (given, or chosen from the scene).
@@ -338,6 +340,7 @@ impl BakeOutput {
             cell_partials: &self.cell_partials,
             cell_emitters: &self.cell_emitters,
             cell_far: &self.cell_far,
+            partial_blocks: &self.partial_blocks,
             frame: self.frame,
         }
     }
@@ -531,6 +534,7 @@ impl Prepared {
             cell_partials: sets.partials,
             cell_emitters: sets.emitters,
             cell_far: sets.cell_far,
+            partial_blocks: sets.blocks,
             figures: stats,
             timings,
             light_paths,

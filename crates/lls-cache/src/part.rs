@@ -17,7 +17,7 @@ use crate::write::{create_temp, sync_dir};
 /// The eight bytes every partial file starts with.
 const PART_MAGIC: [u8; 8] = *b"LLSSHARD";
 /// The partial-file format version this build writes and reads.
-pub const PART_VERSION: u32 = 3;
+pub const PART_VERSION: u32 = 4;
 /// Size of the header.
 const HEADER: usize = 64;
 /// Alignment of the record arrays (after the metadata).

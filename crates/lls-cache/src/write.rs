@@ -323,6 +323,7 @@ mod tests {
             cell_partials: &[],
             cell_emitters: &[],
             cell_far: &a.far,
+            partial_blocks: &[],
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,

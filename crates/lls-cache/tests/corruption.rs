@@ -500,6 +500,60 @@ fn record_edits_hit_index_validation() {
         );
     }
 
+    // A cell's block CDF (cache format 9) that is not strictly
+    // increasing from above 0, does not end at exactly 1, or holds a NaN;
+    // and a block range past the section.
+    let o = synthetic(2);
+    let (ci, cell) = o
+        .cells
+        .iter()
+        .enumerate()
+        .find(|(_, c)| c.n_partial > 16)
+        .expect("a cell with two blocks or more");
+    let first = cell.block_first as usize;
+    let last = first + cell.n_partial.div_ceil(16) as usize - 1;
+    let pb = section("partial_blocks");
+    assert_eq!(pb.count as usize, o.partial_blocks.len());
+    // (value index, value written, what the message says, the index it names)
+    for (at, value, what, index) in [
+        (first, 0.0f32, "block CDF value 0 after 0", first),
+        (
+            first,
+            o.partial_blocks[first + 1],
+            "strictly increasing",
+            first + 1,
+        ),
+        (last, 0.999, "exactly 1 at a cell's last block", last),
+        (first + 1, f32::NAN, "block CDF value NaN", first + 1),
+    ] {
+        let mut b = good.clone();
+        let o = pb.offset as usize + 4 * at;
+        b[o..o + 4].copy_from_slice(&value.to_le_bytes());
+        reseal_all(&mut b);
+        let err = open(&b);
+        assert!(
+            matches!(
+                err,
+                CacheError::BadRecord {
+                    section: "partial_blocks",
+                    index: i,
+                    ..
+                } if i as usize == index
+            ) && err.to_string().contains(what),
+            "{what}: {err}"
+        );
+    }
+    let cells = section("cells");
+    let mut b = good.clone();
+    wr_u32(
+        &mut b,
+        cells.offset as usize + 64 * ci + 60,
+        pb.count as u32,
+    );
+    reseal_all(&mut b);
+    let err = open(&b);
+    assert!(err.to_string().contains("block range end"), "{err}");
+
     // A NaN in a VPL.
     let v = section("vpls");
     let mut b = good.clone();

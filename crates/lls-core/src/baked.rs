@@ -77,6 +77,9 @@ pub struct Baked<'a> {
     pub cell_emitters: &'a [CellEmitter],
     /// Each cell's far field (one per cell).
     pub cell_far: &'a [CellFar],
+    /// Each cell's block CDF over its partly visible entries
+    /// ([`CellInfo::block_first`]), cell after cell.
+    pub partial_blocks: &'a [f32],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

@@ -13,7 +13,7 @@
 //! singularity clamp bounds `G` by replacing one `d^2` with
 //! `max(d^2, d_min^2)`; `d_min = 0` switches it off.
 
-use crate::records::{CutAggregate, LightNode, PartialEntry, Vpl};
+use crate::records::{CutAggregate, LightNode, PARTIAL_BLOCK, PartialEntry, Vpl};
 use crate::scene::luminance;
 use glam::Vec3;
 
@@ -168,6 +168,54 @@ impl NearBound<'_> {
         let c2 = self.clamps.sq(i);
         let g = 1.0 / if c2 > d2 { c2 } else { d2 };
         if g.is_finite() { g } else { 0.0 }
+    }
+}
+
+/// The block CDF of a cell's partly visible `entries` (cache format 9's
+/// `partial_blocks`), into `out`: per block of [`PARTIAL_BLOCK`] entries
+/// (the last may be shorter), the inclusive cumulative share of the
+/// [`partial_weights`] of `entries` (with `vpl_lum` and `near` as render's
+/// tables at its default clamps take them), accumulated in `f64` and
+/// rounded to `f32`; each value raised where needed to just above the one
+/// before, so that the CDF is strictly increasing and no block has
+/// probability 0; the last exactly 1. Empty for no entries.
+///
+/// Render draws a block by it and then an entry of the block by the
+/// weights of the block's entries alone, so that entry `i` of block `b`
+/// has probability `(cdf[b] - cdf[b - 1]) w_i / sum_b(w)`: unbiased
+/// whatever the stored values, and the full table's `w_i / sum(w)` where
+/// they are exact.
+pub fn partial_block_cdf(
+    entries: &[PartialEntry],
+    vpl_lum: &[f32],
+    near: Option<&NearBound>,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    let mut w = Vec::with_capacity(entries.len());
+    partial_weights(entries, vpl_lum, near, &mut w);
+    let sums: Vec<f64> = w
+        .chunks(PARTIAL_BLOCK)
+        .map(|b| b.iter().map(|&x| f64::from(x)).sum())
+        .collect();
+    let total: f64 = sums.iter().sum();
+    let n = sums.len();
+    let mut acc = 0.0f64;
+    let mut prev = 0.0f32;
+    for (b, s) in sums.iter().enumerate() {
+        acc += s;
+        let share = if total > 0.0 && total.is_finite() {
+            (acc / total) as f32
+        } else {
+            (b + 1) as f32 / n as f32
+        };
+        let v = if b + 1 == n {
+            1.0
+        } else {
+            share.max(prev.next_up()).min(1.0f32.next_down())
+        };
+        out.push(v);
+        prev = v;
     }
 }
 

@@ -186,8 +186,10 @@ impl CutAggregate {
 /// `cell_cuts[cut_first .. cut_first + n_cut]` (light-tree nodes whose VPLs
 /// are all fully visible, together exactly the fully visible ones); its
 /// partly visible VPLs are `cell_partials[partial_first .. partial_first +
-/// n_partial]`; the emitters it sees, `cell_emitters[emitter_first ..
-/// emitter_first + n_emitters]`.
+/// n_partial]`, in blocks of [`PARTIAL_BLOCK`] whose sampling CDF is
+/// `partial_blocks[block_first .. block_first + partial_block_count(n_partial)]`;
+/// the emitters it sees, `cell_emitters[emitter_first .. emitter_first +
+/// n_emitters]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 #[repr(C)]
 pub struct CellInfo {
@@ -238,6 +240,25 @@ pub struct CellInfo {
     /// -0.65 % on a box whose walls are all white); the scale removes that
     /// bias over the cell, leaving only the aggregates' spread.
     pub cut_scale: f32,
+    /// Index of the cell's first value in `partial_blocks`: the inclusive
+    /// CDF over its partly visible entries' blocks of [`PARTIAL_BLOCK`]
+    /// (the last block may be shorter), strictly increasing, exactly 1 at
+    /// the last, [`partial_block_count`] values
+    /// ([`crate::light::partial_block_cdf`]).
+    pub block_first: u32,
+}
+
+/// Partly visible entries per block of a cell's block CDF (cache format 9):
+/// render draws a block by the stored CDF, then an entry of the block by
+/// the weights it computes for those entries alone, so that a point drawing
+/// a few of a cell's partly visible VPLs reads a few blocks, not the
+/// cell's whole set.
+pub const PARTIAL_BLOCK: usize = 16;
+
+/// The number of blocks of `n_partial` partly visible entries.
+#[inline]
+pub fn partial_block_count(n_partial: u32) -> u32 {
+    n_partial.div_ceil(PARTIAL_BLOCK as u32)
 }
 
 /// One emitter a cell sees, for render's emitter sampling (next-event
@@ -433,7 +454,7 @@ const _: () = {
     assert!(size_of::<KdNode>() == 8);
     assert!(size_of::<LightNode>() == 64);
     assert!(size_of::<CutAggregate>() == 56);
-    assert!(size_of::<CellInfo>() == 60);
+    assert!(size_of::<CellInfo>() == 64);
     assert!(size_of::<CellEmitter>() == 12);
     assert!(size_of::<CutEntry>() == 8);
     assert!(size_of::<PartialEntry>() == 8);

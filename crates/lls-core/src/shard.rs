@@ -65,7 +65,7 @@ pub struct FirstPassRecords {
 
 const _: () = {
     assert!(size_of::<FirstPassCell>() == 16 + size_of::<CellInfo>());
-    assert!(size_of::<FirstPassCell>() == 76);
+    assert!(size_of::<FirstPassCell>() == 80);
     assert!(size_of::<FirstPassPartial>() == 8);
     assert!(size_of::<FullEntry>() == 8);
 };

@@ -167,6 +167,74 @@ pub(crate) fn systematic_in_stride(
     }
 }
 
+/// Draws `m` items with replacement by an inclusive CDF over `n` items
+/// (`cdf(i)`, non-decreasing, exactly 1 at the last), at the systematic
+/// points `(q + u) / m`, `q < m`: calls `take(i, p_i)` for each draw, `p_i =
+/// cdf(i) - cdf(i - 1)` the item's probability per draw. Each point is
+/// uniform on its stratum, so `sum_draws x_i / (m p_i)` is an unbiased
+/// estimate of the sum of `x` over the items of positive probability (an
+/// item whose step is 0 is never drawn). `u` is uniform in `[0, 1)`, an
+/// `f64`, so that the probabilities are the CDF's steps to 2^-53, however
+/// small. Each point costs a binary search; nothing is built.
+pub(crate) fn cdf_draws(
+    n: usize,
+    cdf: impl Fn(usize) -> f32,
+    m: u32,
+    u: f64,
+    mut take: impl FnMut(usize, f64),
+) {
+    let mut i = 0usize;
+    for q in 0..m {
+        let t = (f64::from(q) + u) / f64::from(m);
+        // The first item whose CDF passes `t`, from the last one on (the
+        // points increase).
+        let (mut lo, mut hi) = (i, n);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if f64::from(cdf(mid)) <= t {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        i = lo;
+        if i >= n {
+            // Only a CDF that does not end at 1.
+            break;
+        }
+        let below = if i == 0 { 0.0 } else { f64::from(cdf(i - 1)) };
+        take(i, f64::from(cdf(i)) - below);
+    }
+}
+
+/// Draws `m` items by a two-level table: a block by the inclusive,
+/// strictly increasing `cdf` over the blocks (exactly 1 at the last), as
+/// [`cdf_draws`] draws, then an item of that block by `pick(b)`, which
+/// returns the item and its probability within the block (drawn by the
+/// caller, with weights of that block alone). Calls `take(i, p)` for each
+/// draw, `p` the item's probability per draw, `(cdf[b] - cdf[b - 1])
+/// p_within`, so that `sum_draws x_i / (m p_i)` is an unbiased estimate of
+/// `sum_i x_i`. The cost is that of the blocks drawn, not of the items.
+pub(crate) fn block_draws(
+    cdf: &[f32],
+    m: u32,
+    u: f64,
+    mut pick: impl FnMut(usize) -> Option<(usize, f64)>,
+    mut take: impl FnMut(usize, f64),
+) {
+    cdf_draws(
+        cdf.len(),
+        |b| cdf[b],
+        m,
+        u,
+        |b, pb| {
+            if let Some((i, within)) = pick(b) {
+                take(i, pb * within);
+            }
+        },
+    );
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -228,6 +296,138 @@ mod tests {
         assert_eq!(p[2], 0.0);
         inclusion_probabilities(&[0.0; 8], 2, &mut p);
         assert!(p.iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn cdf_draws_take_each_item_with_its_step() {
+        // Steps of a CDF with a zero step (item 2, never drawn) and one
+        // wider than a stratum (item 0, drawn several times per call).
+        let cdf = [0.4f32, 0.55, 0.55, 0.9, 1.0];
+        let x = [2.0f64, 0.5, 7.0, 1.5, 0.25];
+        let want: f64 = x
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| i != 2)
+            .map(|(_, v)| v)
+            .sum();
+        for m in [1u32, 3, 4, 16] {
+            let runs = 10_000;
+            let mut est = 0.0f64;
+            let mut hits = [0u32; 5];
+            for j in 0..runs {
+                let u = (f64::from(j) + 0.5) / f64::from(runs);
+                let mut draws = 0;
+                cdf_draws(
+                    cdf.len(),
+                    |i| cdf[i],
+                    m,
+                    u,
+                    |i, p| {
+                        let lo = if i == 0 { 0.0 } else { f64::from(cdf[i - 1]) };
+                        assert_eq!(p, f64::from(cdf[i]) - lo);
+                        est += x[i] / (f64::from(m) * p);
+                        hits[i] += 1;
+                        draws += 1;
+                    },
+                );
+                assert_eq!(draws, m);
+            }
+            assert_eq!(hits[2], 0);
+            let mean = est / f64::from(runs);
+            assert!((mean / want - 1.0).abs() < 1e-3, "m {m}: {mean} vs {want}");
+        }
+    }
+
+    #[test]
+    fn block_draws_are_unbiased_and_take_each_item_with_its_probability() {
+        use lls_core::records::PARTIAL_BLOCK as B;
+        for (n, m) in [
+            (1usize, 1u32),
+            (15, 3),
+            (16, 1),
+            (17, 4),
+            (100, 4),
+            (333, 12),
+        ] {
+            // Uneven weights; a block CDF from some other weights (any
+            // strictly increasing CDF keeps the draws unbiased).
+            let w: Vec<f32> = (0..n)
+                .map(|i| (i as f32 * 0.37).sin().abs() + 0.2)
+                .collect();
+            let nb = n.div_ceil(B);
+            let mut cdf = Vec::new();
+            let mut acc = 0.0f64;
+            let stored: Vec<f64> = (0..nb).map(|b| 1.0 + (b % 3) as f64).collect();
+            let total: f64 = stored.iter().sum();
+            for (b, s) in stored.iter().enumerate() {
+                acc += s;
+                cdf.push(if b + 1 == nb {
+                    1.0
+                } else {
+                    (acc / total) as f32
+                });
+            }
+            let x: Vec<f64> = (0..n).map(|i| (i as f64).sin().abs() + 0.05).collect();
+            let exact: f64 = x.iter().sum();
+            let mut hits = vec![0.0f64; n];
+            let mut want = vec![0.0f64; n];
+            for (b, block) in w.chunks(B).enumerate() {
+                let lo = if b == 0 { 0.0 } else { f64::from(cdf[b - 1]) };
+                let pb = f64::from(cdf[b]) - lo;
+                let sum: f64 = block.iter().map(|&v| f64::from(v)).sum();
+                for (k, &v) in block.iter().enumerate() {
+                    want[b * B + k] = pb * f64::from(v) / sum;
+                }
+            }
+            let runs = 40_000;
+            let mut rng = Rng::new(3, n as u64, 0);
+            let mut est = 0.0f64;
+            for j in 0..runs {
+                let u = (f64::from(j) + 0.5) / f64::from(runs);
+                let mut draws = 0;
+                block_draws(
+                    &cdf,
+                    m,
+                    u,
+                    |b| {
+                        let block = &w[b * B..(b * B + B).min(n)];
+                        let sum: f64 = block.iter().map(|&v| f64::from(v)).sum();
+                        let mut t = rng.next_f64() * sum;
+                        for (k, &v) in block.iter().enumerate() {
+                            t -= f64::from(v);
+                            if t < 0.0 || k + 1 == block.len() {
+                                return Some((b * B + k, f64::from(v) / sum));
+                            }
+                        }
+                        None
+                    },
+                    |i, p| {
+                        assert!((p - want[i]).abs() <= 1e-6 * want[i], "item {i}: {p}");
+                        hits[i] += 1.0;
+                        est += x[i] / (f64::from(m) * p);
+                        draws += 1;
+                    },
+                );
+                assert_eq!(draws, m, "n {n}");
+            }
+            let mean = est / f64::from(runs);
+            assert!(
+                (mean / exact - 1.0).abs() < 0.01,
+                "n {n} m {m}: {mean} vs {exact}"
+            );
+            // Each item's share of the draws, within five standard
+            // deviations of its probability.
+            let draws = f64::from(runs) * f64::from(m);
+            for i in 0..n {
+                let f = hits[i] / draws;
+                let sigma = (want[i] / draws).sqrt();
+                assert!(
+                    (f - want[i]).abs() < 5.0 * sigma,
+                    "item {i}: {f} vs {}",
+                    want[i]
+                );
+            }
+        }
     }
 
     #[test]

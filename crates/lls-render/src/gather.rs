@@ -4,7 +4,8 @@
 //! with the budgeted estimators of [`crate::budget`].
 
 use crate::budget::{
-    inclusion_probabilities, running_sums, systematic, systematic_in, systematic_in_stride,
+    block_draws, cdf_draws, inclusion_probabilities, running_sums, systematic, systematic_in,
+    systematic_in_stride,
 };
 use crate::cutsum::CutSoa;
 use crate::shade::{INV_PI2, Shading, add, contribution_of, to_f32, vpl_contribution};
@@ -16,7 +17,7 @@ use lls_core::light::{
     Clamps, Coupling, NearBound, VISIBILITY_SPREAD, light_node, node_terms_clamped, partial_weights,
 };
 use lls_core::ray::{Segment, SurfacePoint};
-use lls_core::records::{CellInfo, CutEntry, LightNode, Vpl};
+use lls_core::records::{CellInfo, CutEntry, LightNode, PARTIAL_BLOCK, Vpl, partial_block_count};
 use lls_core::sampling::Rng;
 
 /// How many VPLs a gather evaluates: importance samples among the cut's
@@ -27,10 +28,18 @@ pub(crate) struct Budget {
     pub is_samples: u32,
     pub shadow_rays: u32,
     /// The draws the partly visible VPLs' sampling tables are made for
-    /// (at least `shadow_rays`): a point that draws fewer takes them from
-    /// the same table with a wider stride, so that the camera points and
-    /// the gather-ray hits of a cell share one table.
+    /// (at least `shadow_rays`): a point that draws fewer (the share of
+    /// its light they carry is small) takes them from the same table with
+    /// a wider stride, so that a cell's points share one table.
     pub table_rays: u32,
+    /// Draw by the CDFs the cache stores, with replacement, instead of
+    /// building a cell's sampling tables (from all its entries, once per
+    /// cell and thread, then shared by every point of the cell that thread
+    /// shades): the cut's nodes by their CDF, the partly visible VPLs by
+    /// the cell's block CDF, reading only the blocks drawn
+    /// ([`crate::budget::block_draws`]). For points scattered over many
+    /// cells, a few each (the gather-ray hits).
+    pub stored_cdfs: bool,
     /// Scale `shadow_rays` at each point by the share of its VPL light
     /// that the partly visible VPLs carry ([`share_rays`]).
     pub follow_share: bool,
@@ -503,7 +512,8 @@ impl Renderer<'_> {
                 acc[j] += t[j] * f64::from(s.kd[j] * INV_PI2);
             }
         } else {
-            self.sample_cut(s, ci, cut, budget.is_samples, clamps, rng, c, st, &mut acc);
+            let (m, stored) = (budget.is_samples, budget.stored_cdfs);
+            self.sample_cut(s, ci, cut, (m, stored), clamps, rng, c, st, &mut acc);
         }
         // (So far acc holds the cut's sum alone.)
         for a in &mut acc {
@@ -534,6 +544,8 @@ impl Renderer<'_> {
                 }
             }
             self.shadow_test(s, 0, rng, c, st, &mut acc);
+        } else if budget.stored_cdfs {
+            self.sample_partial_blocks(s, ci, &cell, partial, budget, clamps, rng, c, st, &mut acc);
         } else {
             self.sample_partial(s, ci, &cell, partial, budget, clamps, rng, c, st, &mut acc);
         }
@@ -605,8 +617,115 @@ impl Renderer<'_> {
                 cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry() * e.visible()),
             });
         });
+        st.partial_tables[table_slot(ci, big)] = table;
+        self.shadow_draws(s, &draws, c, st, acc);
+        st.draws = draws;
+    }
+
+    /// [`Renderer::sample_partial`] with the VPLs drawn by the cell's block
+    /// CDF: `m` draws, each a block by the stored CDF and then one of its
+    /// entries by the weights [`partial_weights`] gives the block's entries
+    /// at this point's clamps, with replacement; each draw weighs `1 / (m
+    /// p_i)`. Unbiased (`block_draws`), and it reads only the blocks it
+    /// draws, where the table reads every entry of the cell once per thread.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the gatherer's state, passed down"
+    )]
+    fn sample_partial_blocks(
+        &self,
+        s: &Shading,
+        ci: usize,
+        cell: &CellInfo,
+        partial: &[lls_core::records::PartialEntry],
+        budget: Budget,
+        clamps: &Clamps,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+        acc: &mut [f64; 3],
+    ) {
+        let first = cell.block_first as usize;
+        let n_blocks = partial_block_count(cell.n_partial) as usize;
+        let Some(cdf) = self.partial_blocks.get(first..first + n_blocks) else {
+            // Only a cache whose ranges the reader would refuse.
+            return;
+        };
+        let m = budget.shadow_rays.max(1);
+        let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
+        for j in 0..3 {
+            acc[j] += f64::from(k[j] * cell.partial_cv[j]);
+        }
+        let near = self.kd.ssp(ci).map(|x| NearBound {
+            vpl_pos: &self.vpl_pos,
+            center: Vec3::from(x.pos),
+            radius: self.frame.cell_reach * cell.radius,
+            clamps: *clamps,
+        });
+        let mut draws = std::mem::take(&mut st.draws);
+        draws.clear();
+        let mut weights = std::mem::take(&mut st.weights);
+        // The block whose weights `weights` holds.
+        let mut held = usize::MAX;
+        // Two numbers of the point's stream whatever the number of draws
+        // (which follows the point's share of light): the points' streams
+        // stay in step where a nearby point draws one more or one fewer.
+        let u = rng.next_f64();
+        let mut within = Rng::new(rng.next_u64(), ci as u64, 0);
+        block_draws(
+            cdf,
+            m,
+            u,
+            |b| {
+                let lo = b * PARTIAL_BLOCK;
+                let entries = partial.get(lo..(lo + PARTIAL_BLOCK).min(partial.len()))?;
+                if held != b {
+                    partial_weights(entries, &self.vpl_lum, near.as_ref(), &mut weights);
+                    held = b;
+                }
+                let sum: f64 = weights.iter().map(|&w| f64::from(w)).sum();
+                let mut t = within.next_f64() * sum;
+                let last = weights.len().checked_sub(1)?;
+                for (j, &w) in weights.iter().enumerate() {
+                    t -= f64::from(w);
+                    if t < 0.0 || j == last {
+                        return Some((lo + j, f64::from(w) / sum));
+                    }
+                }
+                None
+            },
+            |i, p| {
+                let e = &partial[i];
+                let Some(v) = self.vpls.get(e.vpl as usize) else {
+                    return;
+                };
+                draws.push(Draw {
+                    vpl: e.vpl,
+                    weight: 1.0 / (f64::from(m) * p),
+                    contribution: vpl_contribution(v, s, clamps.sq(e.vpl)),
+                    cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry() * e.visible()),
+                });
+            },
+        );
+        st.weights = weights;
+        self.shadow_draws(s, &draws, c, st, acc);
+        st.draws = draws;
+    }
+
+    /// Adds the draws' estimate of the partly visible VPLs' shadowed sum
+    /// beyond the control variate: `sum (contribution V - cv) weight`, each
+    /// draw's shadow ray traced in draw order (all of it, or nothing where
+    /// it is not finite).
+    fn shadow_draws(
+        &self,
+        s: &Shading,
+        draws: &[Draw],
+        c: &mut Counters,
+        st: &mut GatherState,
+        acc: &mut [f64; 3],
+    ) {
         let mut sum = [0.0f64; 3];
-        for d in &draws {
+        for d in draws {
             c.vpl_evaluations += 1;
             let mut shadowed = [0.0f32; 3];
             if let Some(contrib) = d.contribution {
@@ -619,8 +738,6 @@ impl Renderer<'_> {
                 sum[j] += (f64::from(shadowed[j]) - f64::from(d.cv[j])) * d.weight;
             }
         }
-        st.draws = draws;
-        st.partial_tables[table_slot(ci, big)] = table;
         if sum.iter().all(|x| x.is_finite()) {
             for j in 0..3 {
                 acc[j] += sum[j];
@@ -652,7 +769,10 @@ impl Renderer<'_> {
     /// nodes: each is taken with a probability proportional to its
     /// expected contribution in the cell (capped at 1, so the strongest are
     /// always taken and cost no noise) and weighted by its inverse; the
-    /// draws are systematic (one random offset, evenly spaced).
+    /// draws are systematic (one random offset, evenly spaced). With
+    /// `stored`, `m` draws with replacement by the cut's stored CDF instead
+    /// (each node with its CDF step as probability per draw): no table to
+    /// build, for points that land a few per cell.
     #[allow(
         clippy::too_many_arguments,
         reason = "the gatherer's state, passed down"
@@ -662,13 +782,38 @@ impl Renderer<'_> {
         s: &Shading,
         cell: usize,
         cut: &[CutEntry],
-        m: u32,
+        (m, stored): (u32, bool),
         clamps: &Clamps,
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
         acc: &mut [f64; 3],
     ) {
+        if stored {
+            // Drawn by the stored CDF itself, with replacement: no table.
+            let mut sum = [0.0f32; 3];
+            let mut evals = 0u64;
+            let (p, n) = (s.point.p, s.n);
+            cdf_draws(
+                cut.len(),
+                |i| cut[i].cdf,
+                m,
+                rng.next_f64(),
+                |i, pi| {
+                    evals += 1;
+                    let t = self.entry_terms(&cut[i], p, n, clamps);
+                    let w = (f64::from(INV_PI2) / (f64::from(m) * pi)) as f32;
+                    for k in 0..3 {
+                        sum[k] += s.kd[k] * t[k] * w;
+                    }
+                },
+            );
+            c.vpl_evaluations += evals;
+            if sum.iter().all(|x| x.is_finite()) {
+                add(acc, sum, 1.0);
+            }
+            return;
+        }
         let table = &mut st.tables[table_slot(cell, m)];
         c.table_builds += u64::from(table.ensure((cell, m), &mut st.weights, |w| {
             // The weights are the stored CDF's steps.

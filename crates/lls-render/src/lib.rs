@@ -149,25 +149,23 @@ impl RenderOptions {
         gather::Budget {
             is_samples: self.is_samples,
             shadow_rays: self.shadow_rays,
-            table_rays: self.partial_table_rays(),
+            table_rays: self.shadow_rays,
+            stored_cdfs: false,
             follow_share: self.follow_share,
             far_field: self.far_field,
         }
     }
 
-    /// The draws a cell's partly visible sampling table is made for: the
-    /// larger of the camera points' and the gather hits' budgets, so that
-    /// both take their draws from one table ([`gather::Budget::table_rays`]).
-    fn partial_table_rays(&self) -> u32 {
-        self.shadow_rays.max(self.gather_shadow_rays)
-    }
-
-    /// The VPL budget where compensation gather rays land.
+    /// The VPL budget where compensation gather rays land: their points
+    /// lie in cells all over the scene, a few per cell, so they draw by the
+    /// CDFs the cache stores rather than build a cell's sampling tables
+    /// for a few draws.
     pub(crate) fn gather_budget(&self) -> gather::Budget {
         gather::Budget {
             is_samples: self.gather_is_samples,
             shadow_rays: self.gather_shadow_rays,
-            table_rays: self.partial_table_rays(),
+            table_rays: self.gather_shadow_rays,
+            stored_cdfs: true,
             follow_share: self.follow_share,
             far_field: self.far_field,
         }
@@ -422,6 +420,7 @@ pub struct Renderer<'a> {
     pub(crate) partials: &'a [PartialEntry],
     pub(crate) cell_emitters: &'a [CellEmitter],
     pub(crate) cell_far: &'a [CellFar],
+    pub(crate) partial_blocks: &'a [f32],
     pub(crate) rule: CellRule,
     pub(crate) frame: BakedFrame,
     /// The VPLs `0..lights` are on lights (the bake stores them first).
@@ -589,6 +588,7 @@ impl<'a> Renderer<'a> {
             partials: baked.cell_partials,
             cell_emitters: baked.cell_emitters,
             cell_far: baked.cell_far,
+            partial_blocks: baked.partial_blocks,
             rule: baked.frame.rule,
             frame: baked.frame,
             lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,

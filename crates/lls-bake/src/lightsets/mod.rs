@@ -48,7 +48,10 @@ use crate::{BakeParams, Progress};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
-use lls_core::light::{Clamps, DEFAULT_CLAMP_SCALE, clamp_factor, seen_vpls};
+use lls_core::light::{
+    Clamps, DEFAULT_CLAMP_SCALE, NearBound, clamp_factor, partial_block_cdf, seen_vpls,
+    vpl_luminances, vpl_positions,
+};
 use lls_core::records::{
     CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT,
     Vpl,
@@ -83,6 +86,9 @@ pub struct LightSets {
     pub emitters: Vec<CellEmitter>,
     /// Each cell's far field.
     pub cell_far: Vec<CellFar>,
+    /// Every cell's block CDF over its partly visible entries
+    /// (`CellInfo::block_first`), cell after cell.
+    pub blocks: Vec<f32>,
     /// Cut nodes the far fields stand for.
     pub far_nodes: u64,
     /// Fully visible (cell, VPL) pairs the cuts stand for.
@@ -606,6 +612,8 @@ pub fn finish(
     let direct = params
         .direct_from_emitters
         .then(|| entries::EmitterMap::new(vpls, emitters));
+    let vpl_lum = vpl_luminances(vpls);
+    let vpl_pos = vpl_positions(vpls);
     let mut sets = LightSets::default();
     for (c, r) in results.iter().enumerate() {
         if r.info.n_samples == 0 {
@@ -644,12 +652,13 @@ pub fn finish(
                     scene_radius,
                     params,
                     direct.as_ref(),
+                    (&vpl_lum, &vpl_pos),
                 );
                 progress.tick(1);
                 out
             })
             .collect();
-        for (mut info, cut, aggregates, partial, emitters, covered, far) in finished {
+        for (mut info, cut, aggregates, partial, emitters, covered, far, blocks) in finished {
             info.cut_first = sets.cuts.len() as u32;
             let index: Vec<u32> = aggregates
                 .iter()
@@ -671,7 +680,9 @@ pub fn finish(
             }));
             info.partial_first = sets.partials.len() as u32;
             info.emitter_first = sets.emitters.len() as u32;
+            info.block_first = sets.blocks.len() as u32;
             sets.partials.extend_from_slice(&partial);
+            sets.blocks.extend_from_slice(&blocks);
             sets.emitters.extend_from_slice(&emitters);
             sets.cells.push(info);
             sets.cut_vpls += covered;
@@ -704,8 +715,9 @@ impl LightSets {
 }
 
 /// One cell's header, cut (its aggregates numbered from `|vpls|`), the
-/// aggregates, partly visible entries, emitter entries and the number of
-/// fully visible VPLs its cut stands for.
+/// aggregates, partly visible entries, emitter entries, the number of
+/// fully visible VPLs its cut stands for, its far field and the block CDF
+/// of its partly visible entries.
 type FinishedCell = (
     CellInfo,
     Vec<CutEntry>,
@@ -714,11 +726,14 @@ type FinishedCell = (
     Vec<CellEmitter>,
     u64,
     CellFar,
+    Vec<f32>,
 );
 
 /// Cell `c`'s clamp distance, cut and entries from its final sets; with
 /// `direct` (`--direct emitters`), the VPLs on lights go into the cell's
-/// emitter entries instead of its cut and partly visible entries.
+/// emitter entries instead of its cut and partly visible entries. `vpl_lum`
+/// and `vpl_pos` are every VPL's flux luminance and position (for the
+/// block CDF of its partly visible entries).
 #[allow(
     clippy::too_many_arguments,
     reason = "one cell's sets and the bake's context"
@@ -734,6 +749,7 @@ fn finish_cell(
     scene_radius: f32,
     params: &BakeParams,
     direct: Option<&entries::EmitterMap>,
+    (vpl_lum, vpl_pos): (&[f32], &[[f32; 3]]),
 ) -> FinishedCell {
     let ssp = Vec3::from(cells.ssps[c].pos);
     let ids: Vec<u32> = full.iter().map(|f| f.0).collect();
@@ -749,6 +765,7 @@ fn finish_cell(
             Vec::new(),
             0,
             CellFar::default(),
+            Vec::new(),
         );
     }
     let lo = cells.offsets[c] as usize;
@@ -826,6 +843,22 @@ fn finish_cell(
         None => Vec::new(),
     };
     info.n_emitters = emitters.len() as u32;
+    // The partly visible entries' block CDF, from the weights render's
+    // tables give them at its default clamps (any positive values would
+    // keep render's draws unbiased; these make a block's probability its
+    // share of the table's).
+    let near = NearBound {
+        vpl_pos,
+        center: ssp,
+        radius: CELL_REACH * info.radius,
+        clamps: Clamps {
+            reflect: clamp,
+            light: info.light_clamp.min(clamp),
+            lights: clamps.lights,
+        },
+    };
+    let mut blocks = Vec::new();
+    partial_block_cdf(&partials, vpl_lum, Some(&near), &mut blocks);
     let covered = (ids.len() - lit_full) as u64;
     (
         info,
@@ -835,5 +868,6 @@ fn finish_cell(
         emitters,
         covered,
         far.record,
+        blocks,
     )
 }

@@ -15,6 +15,7 @@ use lls_core::cells::CellRule;
 use lls_core::records::{
     BVH_EMPTY, BvhNode, CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode,
     LightNode, Material, PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
+    partial_block_count,
 };
 
 /// A 64-bit hash of `z` (SplitMix64: the project's mixer over `z` plus the
@@ -67,6 +68,7 @@ pub struct Owned {
     pub cell_partials: Vec<PartialEntry>,
     pub cell_emitters: Vec<CellEmitter>,
     pub cell_far: Vec<CellFar>,
+    pub partial_blocks: Vec<f32>,
 }
 
 impl Owned {
@@ -87,6 +89,7 @@ impl Owned {
             cell_partials: &self.cell_partials,
             cell_emitters: &self.cell_emitters,
             cell_far: &self.cell_far,
+            partial_blocks: &self.partial_blocks,
             frame: self.frame,
         }
     }
@@ -208,11 +211,13 @@ pub fn synthetic(seed: u64) -> Owned {
     let mut cell_cuts = Vec::new();
     let mut cell_partials = Vec::new();
     let mut cell_emitters = Vec::new();
+    let mut partial_blocks = Vec::new();
     for _ in 0..n_ssp {
+        // Up to three blocks of partly visible entries.
         let (n_cut, n_partial) = if n_vpl == 0 {
             (0, 0)
         } else {
-            (r.below(6) as u32, r.below(4) as u32)
+            (r.below(6) as u32, r.below(40) as u32)
         };
         cells.push(CellInfo {
             cut_first: cell_cuts.len() as u32,
@@ -228,7 +233,10 @@ pub fn synthetic(seed: u64) -> Owned {
             emitter_first: cell_emitters.len() as u32,
             n_emitters: 1,
             cut_scale: r.f32(),
+            block_first: partial_blocks.len() as u32,
         });
+        let n_blocks = partial_block_count(n_partial);
+        partial_blocks.extend((1..=n_blocks).map(|b| b as f32 / n_blocks as f32));
         cell_emitters.push(CellEmitter {
             emitter: r.below(emitters.len() as u64) as u32,
             whole: r.below(2) as u32,
@@ -300,6 +308,7 @@ pub fn synthetic(seed: u64) -> Owned {
         cell_partials,
         cell_emitters,
         cell_far,
+        partial_blocks,
     }
 }
 
