@@ -182,6 +182,18 @@ const MEMO_SLOTS: usize = 1024;
 /// a light set from (the nearest first).
 const BORROW_CELLS: usize = 4;
 
+/// A point whose share of light from its cell's partly visible VPLs asks
+/// for at most this many draws ([`share_rays`]) takes them by the cell's
+/// block CDF ([`Renderer::sample_partial_blocks`]) rather than from the
+/// cell's table: at one or two draws, drawing with replacement costs no
+/// more noise than the table's inclusion probabilities, and a point pays
+/// for the blocks it draws instead of a table of every entry. Measured
+/// (BENCHMARKS.md, "A fourth stop of 2026-12-23"): the Cornell box's
+/// camera points, whose light comes almost all from the VPLs their cells
+/// see whole, build 323 tables instead of 3160 at 320x240, for 7.5 % fewer
+/// instructions; the same error at 2, 4 and 6 on the three scenes.
+const BLOCK_DRAWS_MAX: u32 = 2;
+
 /// The cell a shading point is shaded through.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum CellOf {
@@ -544,7 +556,7 @@ impl Renderer<'_> {
                 }
             }
             self.shadow_test(s, 0, rng, c, st, &mut acc);
-        } else if budget.stored_cdfs {
+        } else if budget.stored_cdfs || budget.shadow_rays <= BLOCK_DRAWS_MAX {
             self.sample_partial_blocks(s, ci, &cell, partial, budget, clamps, rng, c, st, &mut acc);
         } else {
             self.sample_partial(s, ci, &cell, partial, budget, clamps, rng, c, st, &mut acc);
@@ -623,7 +635,7 @@ impl Renderer<'_> {
     }
 
     /// [`Renderer::sample_partial`] with the VPLs drawn by the cell's block
-    /// CDF: `m` draws, each a block by the stored CDF and then one of its
+    /// CDF (gather hits, and points that draw at most [`BLOCK_DRAWS_MAX`]): `m` draws, each a block by the stored CDF and then one of its
     /// entries by the weights [`partial_weights`] gives the block's entries
     /// at this point's clamps, with replacement; each draw weighs `1 / (m
     /// p_i)`. Unbiased (`block_draws`), and it reads only the blocks it
