@@ -305,7 +305,7 @@ pub struct BakeOutput {
     /// Each cell's far field.
     pub cell_far: Vec<CellFar>,
     /// Each cell's block CDF over its partly visible entries.
-    pub partial_blocks: Vec<f32>,
+    pub partial_blocks: Vec<u32>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// The light paths traced (given, or chosen from the scene).

@@ -142,7 +142,7 @@ array_sections! {
     CellPartials cell_partials: PartialEntry,
     CellEmitters cell_emitters: CellEmitter,
     CellFar cell_far: CellFar,
-    PartialBlocks partial_blocks: f32,
+    PartialBlocks partial_blocks: u32,
 }
 
 const _: () = {

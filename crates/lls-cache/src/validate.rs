@@ -5,6 +5,7 @@ use std::path::Path;
 
 use crate::format::Sec;
 use crate::{Baked, CacheError};
+use lls_core::light::BLOCK_CDF_ONE;
 use lls_core::records::partial_block_count;
 
 /// Is the bfloat16 `q` a finite, non-negative value (`-0` included), as
@@ -334,25 +335,24 @@ impl Validator<'_> {
             v.finite(Sec::CellFar, i, f.coef.iter().flatten().copied())?;
         }
         // Each cell's block CDF: strictly increasing from above 0 (so no
-        // block has probability 0), exactly 1 at its last value (the
-        // ranges were checked above).
+        // block has probability 0), exactly BLOCK_CDF_ONE at its last value
+        // (the ranges were checked above).
         for cell in c.cells {
             let first = cell.block_first as usize;
             let n = partial_block_count(cell.n_partial) as usize;
             let Some(cdf) = c.partial_blocks.get(first..first + n) else {
                 continue;
             };
-            let mut prev = 0.0f32;
+            let mut prev = 0u32;
             for (k, &x) in cdf.iter().enumerate() {
                 let last = k + 1 == n;
-                let increasing = x.partial_cmp(&prev) == Some(std::cmp::Ordering::Greater);
-                if !increasing || x > 1.0 || (last && x != 1.0) {
+                if x <= prev || (last && x != BLOCK_CDF_ONE) {
                     return Err(v.bad(
                         Sec::PartialBlocks,
                         first + k,
                         format!(
-                            "block CDF value {x} after {prev} (expected strictly increasing \
-                             in (0, 1], exactly 1 at a cell's last block)"
+                            "block CDF value {x} after {prev} (expected strictly increasing, \
+                             exactly {BLOCK_CDF_ONE} at a cell's last block)"
                         ),
                     ));
                 }

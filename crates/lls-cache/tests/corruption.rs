@@ -500,9 +500,9 @@ fn record_edits_hit_index_validation() {
         );
     }
 
-    // A cell's block CDF (cache format 9) that is not strictly
-    // increasing from above 0, does not end at exactly 1, or holds a NaN;
-    // and a block range past the section.
+    // A cell's block CDF (cache format 9, fixed point) that is not
+    // strictly increasing from above 0 or does not end at exactly
+    // u32::MAX; and a block range past the section.
     let o = synthetic(2);
     let (ci, cell) = o
         .cells
@@ -516,15 +516,20 @@ fn record_edits_hit_index_validation() {
     assert_eq!(pb.count as usize, o.partial_blocks.len());
     // (value index, value written, what the message says, the index it names)
     for (at, value, what, index) in [
-        (first, 0.0f32, "block CDF value 0 after 0", first),
+        (first, 0u32, "block CDF value 0 after 0", first),
         (
             first,
             o.partial_blocks[first + 1],
             "strictly increasing",
             first + 1,
         ),
-        (last, 0.999, "exactly 1 at a cell's last block", last),
-        (first + 1, f32::NAN, "block CDF value NaN", first + 1),
+        (
+            last,
+            u32::MAX - 1,
+            "exactly 4294967295 at a cell's last block",
+            last,
+        ),
+        (first, u32::MAX, "block CDF value", first + 1),
     ] {
         let mut b = good.clone();
         let o = pb.offset as usize + 4 * at;

@@ -79,7 +79,7 @@ pub struct Baked<'a> {
     pub cell_far: &'a [CellFar],
     /// Each cell's block CDF over its partly visible entries
     /// ([`CellInfo::block_first`]), cell after cell.
-    pub partial_blocks: &'a [f32],
+    pub partial_blocks: &'a [u32],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

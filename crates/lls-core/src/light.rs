@@ -171,25 +171,30 @@ impl NearBound<'_> {
     }
 }
 
+/// The largest value of a block CDF ([`partial_block_cdf`]): the CDF is in
+/// units of `1 / BLOCK_CDF_ONE`, and every cell's ends at exactly it.
+pub const BLOCK_CDF_ONE: u32 = u32::MAX;
+
 /// The block CDF of a cell's partly visible `entries` (cache format 9's
 /// `partial_blocks`), into `out`: per block of [`PARTIAL_BLOCK`] entries
 /// (the last may be shorter), the inclusive cumulative share of the
 /// [`partial_weights`] of `entries` (with `vpl_lum` and `near` as render's
-/// tables at its default clamps take them), accumulated in `f64` and
-/// rounded to `f32`; each value raised where needed to just above the one
-/// before, so that the CDF is strictly increasing and no block has
-/// probability 0; the last exactly 1. Empty for no entries.
+/// tables at its default clamps take them), accumulated in `f64`, in fixed
+/// point: block `b`'s value is `floor(share_b (ONE - n)) + b + 1` for `n`
+/// blocks and `ONE` = [`BLOCK_CDF_ONE`], so that every block has at least
+/// one unit (probability above 0, however small its share), the values
+/// strictly increase, and the last is exactly `ONE`. Empty for no entries.
 ///
 /// Render draws a block by it and then an entry of the block by the
 /// weights of the block's entries alone, so that entry `i` of block `b`
-/// has probability `(cdf[b] - cdf[b - 1]) w_i / sum_b(w)`: unbiased
-/// whatever the stored values, and the full table's `w_i / sum(w)` where
-/// they are exact.
+/// has probability `(cdf[b] - cdf[b - 1]) / ONE * w_i / sum_b(w)`: unbiased
+/// whatever the stored values, and within `n / ONE` of the full table's
+/// `w_i / sum(w)`.
 pub fn partial_block_cdf(
     entries: &[PartialEntry],
     vpl_lum: &[f32],
     near: Option<&NearBound>,
-    out: &mut Vec<f32>,
+    out: &mut Vec<u32>,
 ) {
     out.clear();
     let mut w = Vec::with_capacity(entries.len());
@@ -199,23 +204,23 @@ pub fn partial_block_cdf(
         .map(|b| b.iter().map(|&x| f64::from(x)).sum())
         .collect();
     let total: f64 = sums.iter().sum();
-    let n = sums.len();
+    let n = sums.len() as u64;
+    // The units shared by share (each block has one of its own besides).
+    let free = (u64::from(BLOCK_CDF_ONE)).saturating_sub(n) as f64;
     let mut acc = 0.0f64;
-    let mut prev = 0.0f32;
     for (b, s) in sums.iter().enumerate() {
         acc += s;
         let share = if total > 0.0 && total.is_finite() {
-            (acc / total) as f32
+            (acc / total).clamp(0.0, 1.0)
         } else {
-            (b + 1) as f32 / n as f32
+            (b + 1) as f64 / n as f64
         };
-        let v = if b + 1 == n {
-            1.0
+        let v = if b as u64 + 1 == n {
+            BLOCK_CDF_ONE
         } else {
-            share.max(prev.next_up()).min(1.0f32.next_down())
+            ((share * free).floor() as u64 + b as u64 + 1).min(u64::from(BLOCK_CDF_ONE)) as u32
         };
         out.push(v);
-        prev = v;
     }
 }
 
@@ -459,6 +464,50 @@ pub fn clamp_factor(visible: f64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The block CDF is strictly increasing, ends at exactly one, and
+    /// gives each block its share of the weights to within a unit per
+    /// block, also beside a block that holds nearly all the weight.
+    #[test]
+    fn the_block_cdf_shares_the_weights_and_starves_no_block() {
+        for (n, huge) in [
+            (1usize, false),
+            (16, false),
+            (17, false),
+            (1000, false),
+            (40_000, true),
+        ] {
+            let entries: Vec<PartialEntry> = (0..n)
+                .map(|i| PartialEntry::new(i as u32, 0.5, 0.25 + (i % 7) as f32 * 0.1))
+                .collect();
+            let mut lum: Vec<f32> = (0..n).map(|i| 1.0 + (i % 5) as f32).collect();
+            if huge {
+                lum[0] = 1e12;
+            }
+            let mut cdf = Vec::new();
+            partial_block_cdf(&entries, &lum, None, &mut cdf);
+            assert_eq!(cdf.len(), n.div_ceil(PARTIAL_BLOCK));
+            assert_eq!(*cdf.last().unwrap(), BLOCK_CDF_ONE);
+            assert!(cdf[0] > 0 && cdf.windows(2).all(|p| p[0] < p[1]), "n {n}");
+            let mut w = Vec::new();
+            partial_weights(&entries, &lum, None, &mut w);
+            let total: f64 = w.iter().map(|&x| f64::from(x)).sum();
+            let one = f64::from(BLOCK_CDF_ONE);
+            for (b, block) in w.chunks(PARTIAL_BLOCK).enumerate() {
+                let share: f64 = block.iter().map(|&x| f64::from(x)).sum::<f64>() / total;
+                let lo = if b == 0 { 0 } else { cdf[b - 1] };
+                let p = f64::from(cdf[b] - lo) / one;
+                let slack = (cdf.len() as f64 + 1.0) / one;
+                assert!(
+                    (p - share).abs() <= slack,
+                    "n {n} block {b}: {p} vs {share}"
+                );
+            }
+        }
+        let mut cdf = vec![7];
+        partial_block_cdf(&[], &[], None, &mut cdf);
+        assert!(cdf.is_empty());
+    }
 
     #[test]
     fn four_lane_weights_are_the_scalar_ones_bit_for_bit() {

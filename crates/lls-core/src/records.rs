@@ -242,9 +242,9 @@ pub struct CellInfo {
     pub cut_scale: f32,
     /// Index of the cell's first value in `partial_blocks`: the inclusive
     /// CDF over its partly visible entries' blocks of [`PARTIAL_BLOCK`]
-    /// (the last block may be shorter), strictly increasing, exactly 1 at
-    /// the last, [`partial_block_count`] values
-    /// ([`crate::light::partial_block_cdf`]).
+    /// (the last block may be shorter), in fixed point, strictly
+    /// increasing, exactly [`crate::light::BLOCK_CDF_ONE`] at the last,
+    /// [`partial_block_count`] values ([`crate::light::partial_block_cdf`]).
     pub block_first: u32,
 }
 

@@ -4,6 +4,8 @@
 //! probability from one uniform number. The shadow-ray budget and the
 //! importance sampling of a cell's cut both use them.
 
+use lls_core::light::BLOCK_CDF_ONE;
+
 /// Inclusion probabilities for at most `budget` expected draws among
 /// weights `w` (proportional to weight, capped at 1, the cap's excess
 /// handed on to the rest: "water filling"), written into `p`. Every
@@ -168,7 +170,7 @@ pub(crate) fn systematic_in_stride(
 }
 
 /// Draws `m` items with replacement by an inclusive CDF over `n` items
-/// (`cdf(i)`, non-decreasing, exactly 1 at the last), at the systematic
+/// (`cdf(i)` in `f64`, non-decreasing, exactly 1 at the last), at the systematic
 /// points `(q + u) / m`, `q < m`: calls `take(i, p_i)` for each draw, `p_i =
 /// cdf(i) - cdf(i - 1)` the item's probability per draw. Each point is
 /// uniform on its stratum, so `sum_draws x_i / (m p_i)` is an unbiased
@@ -178,7 +180,7 @@ pub(crate) fn systematic_in_stride(
 /// small. Each point costs a binary search; nothing is built.
 pub(crate) fn cdf_draws(
     n: usize,
-    cdf: impl Fn(usize) -> f32,
+    cdf: impl Fn(usize) -> f64,
     m: u32,
     u: f64,
     mut take: impl FnMut(usize, f64),
@@ -191,7 +193,7 @@ pub(crate) fn cdf_draws(
         let (mut lo, mut hi) = (i, n);
         while lo < hi {
             let mid = lo + (hi - lo) / 2;
-            if f64::from(cdf(mid)) <= t {
+            if cdf(mid) <= t {
                 lo = mid + 1;
             } else {
                 hi = mid;
@@ -202,29 +204,32 @@ pub(crate) fn cdf_draws(
             // Only a CDF that does not end at 1.
             break;
         }
-        let below = if i == 0 { 0.0 } else { f64::from(cdf(i - 1)) };
-        take(i, f64::from(cdf(i)) - below);
+        let below = if i == 0 { 0.0 } else { cdf(i - 1) };
+        take(i, cdf(i) - below);
     }
 }
 
 /// Draws `m` items by a two-level table: a block by the inclusive,
-/// strictly increasing `cdf` over the blocks (exactly 1 at the last), as
+/// strictly increasing fixed-point `cdf` over the blocks (in units of
+/// `1 / BLOCK_CDF_ONE`, exactly [`BLOCK_CDF_ONE`] at the last), as
 /// [`cdf_draws`] draws, then an item of that block by `pick(b)`, which
 /// returns the item and its probability within the block (drawn by the
 /// caller, with weights of that block alone). Calls `take(i, p)` for each
-/// draw, `p` the item's probability per draw, `(cdf[b] - cdf[b - 1])
-/// p_within`, so that `sum_draws x_i / (m p_i)` is an unbiased estimate of
-/// `sum_i x_i`. The cost is that of the blocks drawn, not of the items.
+/// draw, `p` the item's probability per draw, `(cdf[b] - cdf[b - 1]) /
+/// BLOCK_CDF_ONE p_within`, so that `sum_draws x_i / (m p_i)` is an
+/// unbiased estimate of `sum_i x_i`. The cost is that of the blocks drawn,
+/// not of the items.
 pub(crate) fn block_draws(
-    cdf: &[f32],
+    cdf: &[u32],
     m: u32,
     u: f64,
     mut pick: impl FnMut(usize) -> Option<(usize, f64)>,
     mut take: impl FnMut(usize, f64),
 ) {
+    let one = f64::from(BLOCK_CDF_ONE);
     cdf_draws(
         cdf.len(),
-        |b| cdf[b],
+        |b| f64::from(cdf[b]) / one,
         m,
         u,
         |b, pb| {
@@ -319,7 +324,7 @@ mod tests {
                 let mut draws = 0;
                 cdf_draws(
                     cdf.len(),
-                    |i| cdf[i],
+                    |i| f64::from(cdf[i]),
                     m,
                     u,
                     |i, p| {
@@ -362,9 +367,9 @@ mod tests {
             for (b, s) in stored.iter().enumerate() {
                 acc += s;
                 cdf.push(if b + 1 == nb {
-                    1.0
+                    BLOCK_CDF_ONE
                 } else {
-                    (acc / total) as f32
+                    (acc / total * f64::from(BLOCK_CDF_ONE)) as u32
                 });
             }
             let x: Vec<f64> = (0..n).map(|i| (i as f64).sin().abs() + 0.05).collect();
@@ -372,8 +377,13 @@ mod tests {
             let mut hits = vec![0.0f64; n];
             let mut want = vec![0.0f64; n];
             for (b, block) in w.chunks(B).enumerate() {
-                let lo = if b == 0 { 0.0 } else { f64::from(cdf[b - 1]) };
-                let pb = f64::from(cdf[b]) - lo;
+                let one = f64::from(BLOCK_CDF_ONE);
+                let lo = if b == 0 {
+                    0.0
+                } else {
+                    f64::from(cdf[b - 1]) / one
+                };
+                let pb = f64::from(cdf[b]) / one - lo;
                 let sum: f64 = block.iter().map(|&v| f64::from(v)).sum();
                 for (k, &v) in block.iter().enumerate() {
                     want[b * B + k] = pb * f64::from(v) / sum;

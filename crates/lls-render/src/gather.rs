@@ -635,7 +635,8 @@ impl Renderer<'_> {
     }
 
     /// [`Renderer::sample_partial`] with the VPLs drawn by the cell's block
-    /// CDF (gather hits, and points that draw at most [`BLOCK_DRAWS_MAX`]): `m` draws, each a block by the stored CDF and then one of its
+    /// CDF (gather hits, and points that draw at most [`BLOCK_DRAWS_MAX`]):
+    /// `m` draws, each a block by the stored CDF and then one of its
     /// entries by the weights [`partial_weights`] gives the block's entries
     /// at this point's clamps, with replacement; each draw weighs `1 / (m
     /// p_i)`. Unbiased (`block_draws`), and it reads only the blocks it
@@ -808,7 +809,7 @@ impl Renderer<'_> {
             let (p, n) = (s.point.p, s.n);
             cdf_draws(
                 cut.len(),
-                |i| cut[i].cdf,
+                |i| f64::from(cut[i].cdf),
                 m,
                 rng.next_f64(),
                 |i, pi| {

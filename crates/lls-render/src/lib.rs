@@ -420,7 +420,7 @@ pub struct Renderer<'a> {
     pub(crate) partials: &'a [PartialEntry],
     pub(crate) cell_emitters: &'a [CellEmitter],
     pub(crate) cell_far: &'a [CellFar],
-    pub(crate) partial_blocks: &'a [f32],
+    pub(crate) partial_blocks: &'a [u32],
     pub(crate) rule: CellRule,
     pub(crate) frame: BakedFrame,
     /// The VPLs `0..lights` are on lights (the bake stores them first).

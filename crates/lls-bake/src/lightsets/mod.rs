@@ -88,7 +88,7 @@ pub struct LightSets {
     pub cell_far: Vec<CellFar>,
     /// Every cell's block CDF over its partly visible entries
     /// (`CellInfo::block_first`), cell after cell.
-    pub blocks: Vec<f32>,
+    pub blocks: Vec<u32>,
     /// Cut nodes the far fields stand for.
     pub far_nodes: u64,
     /// Fully visible (cell, VPL) pairs the cuts stand for.
@@ -726,7 +726,7 @@ type FinishedCell = (
     Vec<CellEmitter>,
     u64,
     CellFar,
-    Vec<f32>,
+    Vec<u32>,
 );
 
 /// Cell `c`'s clamp distance, cut and entries from its final sets; with

@@ -68,7 +68,7 @@ pub struct Owned {
     pub cell_partials: Vec<PartialEntry>,
     pub cell_emitters: Vec<CellEmitter>,
     pub cell_far: Vec<CellFar>,
-    pub partial_blocks: Vec<f32>,
+    pub partial_blocks: Vec<u32>,
 }
 
 impl Owned {
@@ -236,7 +236,10 @@ pub fn synthetic(seed: u64) -> Owned {
             block_first: partial_blocks.len() as u32,
         });
         let n_blocks = partial_block_count(n_partial);
-        partial_blocks.extend((1..=n_blocks).map(|b| b as f32 / n_blocks as f32));
+        partial_blocks.extend(
+            (1..=n_blocks)
+                .map(|b| (u64::from(u32::MAX) * u64::from(b) / u64::from(n_blocks)) as u32),
+        );
         cell_emitters.push(CellEmitter {
             emitter: r.below(emitters.len() as u64) as u32,
             whole: r.below(2) as u32,
