@@ -27,8 +27,9 @@ fn geometry_ok(q: u16) -> bool {
 /// < triangles.len()`, `vpls[i].triangle < triangles.len()` and `vpls[i].kind`
 /// is a known kind, `ssps[i].triangle < triangles.len()`, `ssps[i].cell <
 /// cells.len()`, `kd_nodes[i].ssp < ssps.len()` and `kd_nodes[i].axis <= 3`,
-/// each cell's cut, partly visible and emitter entries lie inside their
-/// arrays (no overflow), `cell_cuts[i].node < vpls.len() +
+/// each cell's cut, partly visible, block CDF and emitter entries lie
+/// inside their arrays (no overflow) and its block CDF strictly increases
+/// to exactly `BLOCK_CDF_ONE`, `cell_cuts[i].node < vpls.len() +
 /// cut_aggregates.len()`, `cell_partials[i].vpl < vpls.len()`,
 /// `cell_emitters[i].emitter < emitters.len()`; and `tri_material`,
 /// `triangles` have one length, `ssps`, `kd_nodes`, `cells` another
