@@ -592,24 +592,14 @@ impl Renderer<'_> {
         acc: &mut [f64; 3],
     ) {
         let (m, table_rays) = (budget.shadow_rays, budget.table_rays);
-        let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
-        for j in 0..3 {
-            acc[j] += f64::from(k[j] * cell.partial_cv[j]);
-        }
+        let k = add_control_variate(s, cell, acc);
         // The table of the cell's larger budget, drawn at a stride of
         // `big / m`: each VPL with probability `p_i m / big`, unbiased.
         let big = m.max(table_rays);
         let stride = f64::from(big) / f64::from(m.max(1));
         let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, big)]);
         c.table_builds += u64::from(table.ensure((ci, big), &mut st.weights, |w| {
-            // The points that use the cell's table lie within its reach of
-            // its SSP (`usable`).
-            let near = self.kd.ssp(ci).map(|x| NearBound {
-                vpl_pos: &self.vpl_pos,
-                center: Vec3::from(x.pos),
-                radius: self.frame.cell_reach * cell.radius,
-                clamps: *clamps,
-            });
+            let near = self.near_bound(ci, cell, clamps);
             partial_weights(partial, &self.vpl_lum, near.as_ref(), w)
         }));
         // The draws first, then their entries and VPLs (independent loads
@@ -618,16 +608,7 @@ impl Renderer<'_> {
         let mut draws = std::mem::take(&mut st.draws);
         draws.clear();
         systematic_in_stride(&table.p, &table.cum, rng.next_f32(), stride, |i, p| {
-            let e = &partial[i];
-            let Some(v) = self.vpls.get(e.vpl as usize) else {
-                return;
-            };
-            draws.push(Draw {
-                vpl: e.vpl,
-                weight: 1.0 / f64::from(p),
-                contribution: vpl_contribution(v, s, clamps.sq(e.vpl)),
-                cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry() * e.visible()),
-            });
+            draws.extend(self.draw(s, &partial[i], 1.0 / f64::from(p), clamps, k));
         });
         st.partial_tables[table_slot(ci, big)] = table;
         self.shadow_draws(s, &draws, c, st, acc);
@@ -665,16 +646,8 @@ impl Renderer<'_> {
             return;
         };
         let m = budget.shadow_rays.max(1);
-        let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
-        for j in 0..3 {
-            acc[j] += f64::from(k[j] * cell.partial_cv[j]);
-        }
-        let near = self.kd.ssp(ci).map(|x| NearBound {
-            vpl_pos: &self.vpl_pos,
-            center: Vec3::from(x.pos),
-            radius: self.frame.cell_reach * cell.radius,
-            clamps: *clamps,
-        });
+        let k = add_control_variate(s, cell, acc);
+        let near = self.near_bound(ci, cell, clamps);
         let mut draws = std::mem::take(&mut st.draws);
         draws.clear();
         let mut weights = std::mem::take(&mut st.weights);
@@ -707,22 +680,42 @@ impl Renderer<'_> {
                 }
                 None
             },
-            |i, p| {
-                let e = &partial[i];
-                let Some(v) = self.vpls.get(e.vpl as usize) else {
-                    return;
-                };
-                draws.push(Draw {
-                    vpl: e.vpl,
-                    weight: 1.0 / (f64::from(m) * p),
-                    contribution: vpl_contribution(v, s, clamps.sq(e.vpl)),
-                    cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry() * e.visible()),
-                });
-            },
+            |i, p| draws.extend(self.draw(s, &partial[i], 1.0 / (f64::from(m) * p), clamps, k)),
         );
         st.weights = weights;
         self.shadow_draws(s, &draws, c, st, acc);
         st.draws = draws;
+    }
+
+    /// The bound term's ball for cell `ci`'s table weights: the points that
+    /// use the cell lie within its reach of its SSP (`usable`).
+    fn near_bound(&self, ci: usize, cell: &CellInfo, clamps: &Clamps) -> Option<NearBound<'_>> {
+        self.kd.ssp(ci).map(|x| NearBound {
+            vpl_pos: &self.vpl_pos,
+            center: Vec3::from(x.pos),
+            radius: self.frame.cell_reach * cell.radius,
+            clamps: *clamps,
+        })
+    }
+
+    /// The draw of partly visible entry `e` with weight `weight` (its
+    /// unshadowed contribution at the point and its control-variate term,
+    /// `k` the point's `kd / pi^2`); none where its VPL is not in the array.
+    fn draw(
+        &self,
+        s: &Shading,
+        e: &lls_core::records::PartialEntry,
+        weight: f64,
+        clamps: &Clamps,
+        k: [f32; 3],
+    ) -> Option<Draw> {
+        let v = self.vpls.get(e.vpl as usize)?;
+        Some(Draw {
+            vpl: e.vpl,
+            weight,
+            contribution: vpl_contribution(v, s, clamps.sq(e.vpl)),
+            cv: [0, 1, 2].map(|j| k[j] * v.flux[j] * e.geometry() * e.visible()),
+        })
     }
 
     /// Adds the draws' estimate of the partly visible VPLs' shadowed sum
@@ -862,6 +855,17 @@ impl Renderer<'_> {
     fn node(&self, e: &CutEntry) -> LightNode {
         light_node(e.node, self.vpls, self.aggregates).unwrap_or_default()
     }
+}
+
+/// Adds cell `cell`'s control variate for its partly visible VPLs at point
+/// `s` (`kd / pi^2` times the bake's expected shadowed sum) to `acc`, and
+/// returns the point's `kd / pi^2`, which the draws' terms share.
+fn add_control_variate(s: &Shading, cell: &CellInfo, acc: &mut [f64; 3]) -> [f32; 3] {
+    let k = [s.kd[0] * INV_PI2, s.kd[1] * INV_PI2, s.kd[2] * INV_PI2];
+    for j in 0..3 {
+        acc[j] += f64::from(k[j] * cell.partial_cv[j]);
+    }
+    k
 }
 
 #[cfg(test)]
