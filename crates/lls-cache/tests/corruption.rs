@@ -390,6 +390,21 @@ fn record_edits_hit_index_validation() {
     let e = entries(&good);
     let section = |name: &str| e[entry_index(&good, name)].clone();
     let open = |b: &[u8]| Cache::from_bytes(b, &OpenOptions::default()).unwrap_err();
+    // The error of `good` with `bytes` written at `at`, resealed.
+    let edited = |at: usize, bytes: &[u8]| {
+        let mut b = good.clone();
+        b[at..at + bytes.len()].copy_from_slice(bytes);
+        reseal_all(&mut b);
+        open(&b)
+    };
+    // Is `err` a bad record of `section` at `index` whose message says `what`?
+    let bad_record = |err: &CacheError, section: &str, index: usize, what: &str| {
+        matches!(
+            err,
+            CacheError::BadRecord { section: s, index: i, .. }
+                if *s == section && *i as usize == index
+        ) && err.to_string().contains(what)
+    };
 
     // cell_partials[1].vpl = 99999.
     let ce = section("cell_partials");
@@ -428,22 +443,8 @@ fn record_edits_hit_index_validation() {
         ("non-finite", 20, &f32::INFINITY.to_le_bytes()),
     ];
     for (what, field, bytes) in cases {
-        let mut b = good.clone();
-        let at = ln.offset as usize + field;
-        b[at..at + bytes.len()].copy_from_slice(bytes);
-        reseal_all(&mut b);
-        let err = open(&b);
-        assert!(
-            matches!(
-                err,
-                CacheError::BadRecord {
-                    section: "cut_aggregates",
-                    index: 0,
-                    ..
-                }
-            ) && err.to_string().contains(what),
-            "{what}: {err}"
-        );
+        let err = edited(ln.offset as usize + field, bytes);
+        assert!(bad_record(&err, "cut_aggregates", 0, what), "{what}: {err}");
     }
 
     // A BVH pack lane naming a triangle that does not exist (lane 1 of
@@ -482,22 +483,8 @@ fn record_edits_hit_index_validation() {
         (16, f32::NAN.to_le_bytes(), "non-finite value NaN"),
         (8, (-1.0f32).to_le_bytes(), "far_clear -1"),
     ] {
-        let mut b = good.clone();
-        let o = cf.offset as usize + 376 + at;
-        b[o..o + 4].copy_from_slice(&bytes);
-        reseal_all(&mut b);
-        let err = open(&b);
-        assert!(
-            matches!(
-                err,
-                CacheError::BadRecord {
-                    section: "cell_far",
-                    index: 1,
-                    ..
-                }
-            ) && err.to_string().contains(what),
-            "{what}: {err}"
-        );
+        let err = edited(cf.offset as usize + 376 + at, &bytes);
+        assert!(bad_record(&err, "cell_far", 1, what), "{what}: {err}");
     }
 
     // A cell's block CDF (cache format 9, fixed point) that is not
@@ -531,32 +518,17 @@ fn record_edits_hit_index_validation() {
         ),
         (first, u32::MAX, "block CDF value", first + 1),
     ] {
-        let mut b = good.clone();
-        let o = pb.offset as usize + 4 * at;
-        b[o..o + 4].copy_from_slice(&value.to_le_bytes());
-        reseal_all(&mut b);
-        let err = open(&b);
+        let err = edited(pb.offset as usize + 4 * at, &value.to_le_bytes());
         assert!(
-            matches!(
-                err,
-                CacheError::BadRecord {
-                    section: "partial_blocks",
-                    index: i,
-                    ..
-                } if i as usize == index
-            ) && err.to_string().contains(what),
+            bad_record(&err, "partial_blocks", index, what),
             "{what}: {err}"
         );
     }
     let cells = section("cells");
-    let mut b = good.clone();
-    wr_u32(
-        &mut b,
+    let err = edited(
         cells.offset as usize + 64 * ci + 60,
-        pb.count as u32,
+        &(pb.count as u32).to_le_bytes(),
     );
-    reseal_all(&mut b);
-    let err = open(&b);
     assert!(err.to_string().contains("block range end"), "{err}");
 
     // A NaN in a VPL.
@@ -577,24 +549,9 @@ fn record_edits_hit_index_validation() {
     // the 8-byte entry) is infinite, then negative.
     let ce = section("cell_partials");
     for (bits, what) in [(0x7f80u16, "inf"), (0xbf80u16, "-1")] {
-        let mut b = good.clone();
-        let at = ce.offset as usize + 8 + 6;
-        b[at..at + 2].copy_from_slice(&bits.to_le_bytes());
-        reseal_all(&mut b);
-        let err = open(&b);
-        assert!(
-            matches!(
-                err,
-                CacheError::BadRecord {
-                    section: "cell_partials",
-                    index: 1,
-                    ..
-                }
-            ) && err
-                .to_string()
-                .contains(&format!("geometry {what} is not finite")),
-            "{err}"
-        );
+        let err = edited(ce.offset as usize + 8 + 6, &bits.to_le_bytes());
+        let what = format!("geometry {what} is not finite");
+        assert!(bad_record(&err, "cell_partials", 1, &what), "{err}");
     }
 
     // A cell whose range overflows u32 arithmetic.
