@@ -538,3 +538,23 @@ fn lls_is_close_to_all_vpls_in_the_occluded_office() {
         rays[1]
     );
 }
+
+/// `bake --help` states the VPL budget's rule with the numbers the bake
+/// uses (`lls_bake::budget`), so that the documented default cannot drift
+/// from the code.
+#[test]
+fn bake_help_states_the_budget_the_bake_uses() {
+    use lls_bake::budget::{FLOOR_PAIR_BUDGET, PAIR_BUDGET, VISIBLE_FLOOR, VISIBLE_TARGET};
+    let o = bake(&["--help"]);
+    ok(&o);
+    let help = String::from_utf8_lossy(&o.stdout)
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
+    let rule = format!(
+        "sees about {VISIBLE_TARGET} VPLs (a pilot of {} paths measures how many a point sees per path), \
+         within {PAIR_BUDGET:e} (cell, VPL) pairs, but at least {VISIBLE_FLOOR} within {FLOOR_PAIR_BUDGET:e}",
+        lls_bake::budget::PILOT_PATHS
+    );
+    assert!(help.contains(&rule), "bake --help lacks {rule:?}:\n{help}");
+}

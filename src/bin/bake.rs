@@ -46,8 +46,8 @@ struct Args {
     output: PathBuf,
     /// Light paths; each leaves one VPL on a light and one per bounce.
     /// Default: chosen from the scene, so that every lit point sees about
-    /// 4000 VPLs (a pilot of 256 paths measures how many a point sees per
-    /// path), within 1e8 (cell, VPL) pairs, but at least 500 within 8e8.
+    /// 8000 VPLs (a pilot of 256 paths measures how many a point sees per
+    /// path), within 2e8 (cell, VPL) pairs, but at least 500 within 8e8.
     #[arg(long)]
     light_paths: Option<u64>,
     /// Most bounces (reflector VPLs) per light path.

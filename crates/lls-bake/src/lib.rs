@@ -65,8 +65,9 @@ pub mod streams {
 pub struct BakeParams {
     /// Number of light paths; each deposits one VPL on a light and one per
     /// diffuse bounce. `None`: chosen from the scene ([`budget`]: every
-    /// lit point should see about 4000 VPLs within 1e8 (cell, VPL) pairs,
-    /// and at least 500 within 8e8).
+    /// lit point should see about [`budget::VISIBLE_TARGET`] VPLs within
+    /// [`budget::PAIR_BUDGET`] (cell, VPL) pairs, and at least
+    /// [`budget::VISIBLE_FLOOR`] within [`budget::FLOOR_PAIR_BUDGET`]).
     pub light_paths: Option<u64>,
     /// Most reflector VPLs per light path: a bound on the work, which
     /// Russian roulette keeps far from in any scene (see [`vpl`]).
