@@ -4,7 +4,7 @@ BIN := target/release
 OUT := out
 SCENE := scenes/cornell-box
 
-.PHONY: build demo test lint unit bench bench-embree bake-scale untuned tradeoff tradeoff-quick accuracy accuracy-quick oidn native determinism scenes clean cluster-test openjd-test
+.PHONY: build demo test lint unit bench bench-embree bake-scale untuned tradeoff tradeoff-quick accuracy accuracy-quick oidn path-ratio native determinism scenes clean cluster-test openjd-test
 
 build:
 	$(CARGO) build --release --locked
@@ -112,6 +112,16 @@ accuracy-quick: build
 ## reuses make accuracy's bakes and references).
 oidn: build $(OUT)/sibenik-lights/sibenik-lights.obj
 	python3 tools/oidn.py --bin $(BIN)
+
+## path-ratio: the default lls frame against --mode path at equal error, one
+## run per scene (issue 10's "1/10 of the path tracer's time"), with the bake's
+## time and the break-even frame count (results/path-ratio/summary.md; reuses
+## make accuracy's bakes and references; the Cornell box also at 256x256
+## against ../shared/reference/cornell-555's Mitsuba 3 image, and Sibenik at
+## 256x192 against a 4096-spp reference rendered once: about 25 minutes from
+## make accuracy's cache).
+path-ratio: build $(OUT)/sibenik-lights/sibenik-lights.obj
+	python3 tools/path_ratio.py --bin $(BIN)
 
 ## Time/error trade-off (issue 5): sweeps bake and render knobs per scene, writes
 ## results/tradeoff/{summary.md,<scene>.csv,<scene>.svg} (about 20 minutes on 2 cores);

@@ -511,7 +511,8 @@ fn a_single_cell() {
 
 /// `--cell-samples 1` leaves every cell below the minimum sample count
 /// (4): no cell has a light set (none to borrow either), every point falls
-/// back to testing every VPL, and exact lls equals all-vpls exactly. (Duplicate SSP positions are
+/// back to every VPL: exact lls equals exact all-vpls exactly, and with a
+/// shadow-ray budget lls draws it down the light tree. (Duplicate SSP positions are
 /// covered by `kdtree_matches_linear_scan` in crates/lls-core/src/cells.rs,
 /// whose 5000-point case duplicates positions.)
 #[test]
@@ -536,24 +537,45 @@ fn cells_without_samples_fall_back_to_all_vpls() {
     let b = read_json(&st);
     assert_eq!(b["cells_without_set"], b["cells"], "{b}");
     let cam = path(CORNELL_CAM);
-    // Exact lls (`--shadow-rays 0`): the fallback tests every VPL.
-    let (lls, st) = render_to(
-        &cache,
-        &cam,
-        &d.join("lls.exr"),
-        32,
-        &["--shadow-rays", "0"],
-    );
+    // Exact lls (`--shadow-rays 0`, and at the gather hits): the fallback
+    // tests every VPL.
+    let exact = ["--shadow-rays", "0", "--gather-shadow-rays", "0"];
+    let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &exact);
     let (all, _) = render_to(
         &cache,
         &cam,
         &d.join("all.exr"),
         32,
-        &["--mode", "all-vpls"],
+        &[&exact[..], &["--mode", "all-vpls"]].concat(),
     );
     assert_eq!(st["cell_points"].as_u64(), Some(0), "{st}");
     assert!(st["fallback_points"].as_u64().unwrap() > 0, "{st}");
     assert!(lls.pixels == all.pixels, "lls differs from all-vpls");
+
+    // With a shadow-ray budget (the default) the fallback points draw it
+    // down the light tree over every VPL: the same image up to noise (no
+    // compensation in either, so that only the draws differ), and a draw
+    // weighs the VPLs of one leaf, not every VPL.
+    let spp = ["--spp", "64", "--no-compensation"];
+    let (drawn, st) = render_to(&cache, &cam, &d.join("drawn.exr"), 32, &spp);
+    let (exact, _) = render_to(
+        &cache,
+        &cam,
+        &d.join("exact.exr"),
+        32,
+        &[&spp[..], &["--mode", "all-vpls"]].concat(),
+    );
+    let m = lls_core::image::compare_blocks(&drawn, &exact, 4, None).unwrap();
+    println!("tree draws vs every VPL: {m:?}, stats {st}");
+    assert!((m.mean_ratio - 1.0).abs() < 0.01, "{m:?}");
+    assert!(m.rel_rmse < 0.05, "{m:?}");
+    let points = st["fallback_points"].as_u64().unwrap();
+    let vpls = st["vpls"].as_u64().unwrap();
+    let evals = st["vpl_evaluations"].as_u64().unwrap();
+    assert!(
+        evals * 4 < points * vpls,
+        "{evals} VPL evaluations at {points} points: {st}"
+    );
 }
 
 /// Two parallel quads 1e-6 apart (relative to a unit scene) under a light:

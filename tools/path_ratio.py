@@ -16,13 +16,17 @@ the machine's load falls on both. From the two path frames:
 so the path tracer reaches an lls frame's error e at spp* = 64 (e64 /
 e)^(1/k), in t(spp*) seconds, and the ratio is t(spp*) / (the lls frame's
 time). Times are `seconds` of `render --stats` (opening the cache
-included, for both). Beside it: the bake's time and the break-even frame
+included, for both), after one untimed frame of each kind (so that the
+cache's pages are in memory, as for every frame of a walkthrough but the
+first). Beside it: the bake's time and the break-even frame
 count, bake / (t(spp*) - lls frame), at that resolution.
 
 Scenes: `make accuracy`'s three at its resolutions and references (bakes
 and references shared with it through results/accuracy-cache/), and the
 Cornell box at 256x256 against the independent Mitsuba 3 reference of
-../shared/reference/cornell-555 (20480 spp), where that folder exists.
+../shared/reference/cornell-555 (20480 spp), where that folder exists,
+and Sibenik at 256x192 against a 4096-spp path reference of its own
+(rendered once, about 10 minutes on 2 cores, and cached).
 
 Writes results/path-ratio/summary.md and rows.csv. Python 3 standard
 library only; every command is printed before it runs.
@@ -43,7 +47,9 @@ MITSUBA = "../shared/reference/cornell-555"
 EXTRA = [
     {"name": "cornell-box", "label": "cornell-box vs Mitsuba", "obj": "scenes/cornell-box/cornell.obj",
      "camera": f"{MITSUBA}/camera.json", "size": (256, 256),
-     "ref": f"{MITSUBA}/cornell_ref_d-1_spp20480.exr"},
+     "ref": f"{MITSUBA}/cornell_ref_d-1_spp20480.exr", "key": "cornell-mitsuba"},
+    {"name": "sibenik-lights", "label": "sibenik-lights at 256x192", "obj": "out/sibenik-lights/sibenik-lights.obj",
+     "camera": "scenes/sibenik-lights/camera.json", "size": (256, 192), "ref_spp": 4096, "key": "sibenik-256"},
 ]
 
 
@@ -60,7 +66,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--bin", default="target/release")
     ap.add_argument("--scenes", nargs="*", help="only these (cornell-box, office-floor, sibenik-lights, "
-                                                 "cornell-mitsuba)")
+                                                 "cornell-mitsuba, sibenik-256)")
     ap.add_argument("--seeds", type=int, default=3, help="lls render seeds (default 3)")
     ap.add_argument("--path-spp", type=int, nargs=2, default=[64, 256], metavar=("LOW", "HIGH"))
     ap.add_argument("--cache", action="append", default=[], metavar="SCENE=FILE",
@@ -72,8 +78,8 @@ def main():
     for s in SCENES:
         jobs.append(dict(s, label=s["name"], key=s["name"]))
     for s in EXTRA:
-        if os.path.exists(s["ref"]):
-            jobs.append(dict(s, key="cornell-mitsuba"))
+        if "ref" not in s or os.path.exists(s["ref"]):
+            jobs.append(s)
         else:
             print(f"path-ratio: {s['ref']} missing, {s['label']} left out", file=sys.stderr)
     rows = []
@@ -102,6 +108,12 @@ def main():
         else:
             cache, bstats = run.bake(job, [])
         ref = job.get("ref") or run.reference(cache, job, size, job["ref_spp"])
+        # One untimed frame of each kind first: the measured ones then find
+        # the cache's pages in memory, as every frame of a walkthrough but
+        # the first does (a cold page cache made the first lls frame up to
+        # 1.6x slower).
+        run.render(cache, job, (16, 16), ["--spp", "1"])
+        run.render(cache, job, (16, 16), ["--mode", "path", "--spp", "1"])
         lls, path = [], []
         order = []
         for i in range(a.seeds):

@@ -9,6 +9,7 @@ use crate::budget::{
 };
 use crate::cutsum::CutSoa;
 use crate::shade::{INV_PI2, Shading, add, contribution_of, to_f32, vpl_contribution};
+use crate::vpltree::VplTree;
 use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
@@ -317,7 +318,11 @@ impl Renderer<'_> {
             }
             (Mode::Lls, CellOf::None) => {
                 c.fallback_points += 1;
-                self.gather_all(s, budget, &clamps, rng, c, st)
+                if budget.shadow_rays > 0 {
+                    self.gather_tree(s, budget.shadow_rays, &clamps, rng, c, st)
+                } else {
+                    self.gather_all(s, budget, &clamps, rng, c, st)
+                }
             }
             _ => self.gather_all(s, budget, &clamps, rng, c, st),
         };
@@ -359,6 +364,50 @@ impl Renderer<'_> {
                 }
             });
         self.shadow_test(s, budget.shadow_rays, rng, c, st, &mut acc);
+        to_f32(acc)
+    }
+
+    /// A point no cell serves, with a budget of `m` shadow rays: `m` VPLs
+    /// drawn down the light tree over the VPLs it may gather (at
+    /// stratified numbers from one uniform), each shadow-tested and
+    /// weighted by `1 / (m p)`, unbiased for the shadowed sum over all of
+    /// them at the cost of `m` descents ([`crate::vpltree`]) instead of an
+    /// evaluation of every VPL.
+    fn gather_tree(
+        &self,
+        s: &Shading,
+        m: u32,
+        clamps: &Clamps,
+        rng: &mut Rng,
+        c: &mut Counters,
+        st: &mut GatherState,
+    ) -> [f32; 3] {
+        let first = if self.frame.direct_from_emitters {
+            self.lights as usize
+        } else {
+            0
+        };
+        let tree = self.vpl_tree.get_or_init(|| VplTree::new(self.vpls, first));
+        let u0 = rng.next_f64();
+        let mut acc = [0.0f64; 3];
+        for q in 0..m {
+            let u = (f64::from(q) + u0) / f64::from(m);
+            let Some(d) = tree.draw(self.vpls, s.point.p, s.n, clamps, u, &mut c.vpl_evaluations)
+            else {
+                continue;
+            };
+            let v = &self.vpls[d.vpl as usize];
+            let Some(f) = vpl_contribution(v, s, clamps.sq(d.vpl)) else {
+                continue;
+            };
+            c.shadow_rays += 1;
+            if st.visible(&self.tracer, &s.point, v, d.vpl) {
+                let w = 1.0 / (f64::from(m) * d.p);
+                for (a, fk) in acc.iter_mut().zip(f) {
+                    *a += f64::from(fk) * w;
+                }
+            }
+        }
         to_f32(acc)
     }
 

@@ -25,6 +25,7 @@ mod direct;
 mod gather;
 mod path;
 pub mod shade;
+mod vpltree;
 pub mod walk;
 
 use lls_core::baked::{Baked, BakedFrame};
@@ -436,6 +437,11 @@ pub struct Renderer<'a> {
     /// Every VPL's position, for the tables' bound terms
     /// (`lls_core::light::NearBound`).
     pub(crate) vpl_pos: Vec<[f32; 3]>,
+    /// The light tree over the VPLs a fallback point gathers (those on
+    /// reflectors where direct light comes from the emitters, else all),
+    /// built at the first fallback point: such points draw their budget
+    /// down it ([`vpltree`]).
+    pub(crate) vpl_tree: std::sync::OnceLock<vpltree::VplTree>,
     /// Gatherers' states kept from one frame (and one run of tiles) to the
     /// next, with the options they were made for: a walkthrough's frames
     /// see mostly the same cells, whose sampling tables and decoded cuts
@@ -596,6 +602,7 @@ impl<'a> Renderer<'a> {
             vpl_packs: cutsum::VplPacks::new(baked.vpls),
             vpl_lum: lls_core::light::vpl_luminances(baked.vpls),
             vpl_pos: lls_core::light::vpl_positions(baked.vpls),
+            vpl_tree: std::sync::OnceLock::new(),
             states: StatePool::default(),
         })
     }
