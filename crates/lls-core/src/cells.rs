@@ -62,12 +62,25 @@ impl CellRule {
     }
 }
 
-/// Borrowed view of a kd-tree over SSPs (owned arrays or a mapped cache).
-#[derive(Clone, Copy, Debug)]
+/// Borrowed view of a kd-tree over SSPs (owned arrays or a mapped cache),
+/// with the bounds of its subtrees' normals that [`KdTree::new`] derives.
+#[derive(Clone, Debug)]
 pub struct KdTree<'a> {
     nodes: &'a [KdNode],
     ssps: &'a [Ssp],
+    /// Per node, the box (least and greatest components) of the normals of
+    /// the SSPs in its subtree: a query skips a subtree none of whose
+    /// normals the rule can accept (on the office floor 87 % of the SSPs a
+    /// walk visited had incompatible normals: the other side of a wall, the
+    /// floor under a desk's side).
+    normals: Vec<[Vec3; 2]>,
 }
+
+/// What a subtree's normal box must miss the rule's cosine by to be
+/// skipped: far more than the rounding of the dot products that
+/// [`CellRule::accepts`] compares (a few 1e-7), so that a skipped subtree
+/// holds no SSP the rule would accept.
+const NORMAL_SLACK: f32 = 1e-5;
 
 /// Size of the left subtree of a left-balanced binary tree with `m` nodes.
 fn left_size(m: usize) -> usize {
@@ -138,7 +151,38 @@ impl<'a> KdTree<'a> {
     /// `KdNode::ssp < ssps.len()` and `axis <= 3`); a bad index makes a
     /// query skip that node rather than panic.
     pub fn new(nodes: &'a [KdNode], ssps: &'a [Ssp]) -> Self {
-        KdTree { nodes, ssps }
+        let empty = [Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)];
+        let mut normals = vec![empty; nodes.len()];
+        // Children (2i + 1, 2i + 2) before their parent.
+        for i in (0..nodes.len()).rev() {
+            let mut b = match ssps.get(nodes[i].ssp as usize) {
+                Some(s) => [Vec3::from(s.normal), Vec3::from(s.normal)],
+                None => empty,
+            };
+            for c in [2 * i + 1, 2 * i + 2] {
+                if let Some(cb) = normals.get(c) {
+                    b = [b[0].min(cb[0]), b[1].max(cb[1])];
+                }
+            }
+            normals[i] = b;
+        }
+        KdTree {
+            nodes,
+            ssps,
+            normals,
+        }
+    }
+
+    /// Can no SSP in the subtree of `node` have a normal whose cosine with
+    /// `nq` reaches `cos` (the greatest dot product of `nq` with a vector
+    /// of the subtree's normal box is below it, by [`NORMAL_SLACK`])?
+    #[inline]
+    fn normals_miss(&self, node: usize, nq: Vec3, cos: f32) -> bool {
+        let Some([lo, hi]) = self.normals.get(node) else {
+            return false;
+        };
+        let most = (nq * *lo).max(nq * *hi);
+        most.x + most.y + most.z < cos - NORMAL_SLACK
     }
 
     /// Number of SSPs in the tree.
@@ -226,7 +270,9 @@ impl<'a> KdTree<'a> {
         while sp > 0 {
             sp -= 1;
             let (node, off) = stack[sp];
-            if off.length_squared() > bound2 {
+            if off.length_squared() > bound2
+                || self.normals_miss(node as usize, nq, rule.normal_cos)
+            {
                 continue;
             }
             let Some(kd) = self.nodes.get(node as usize) else {
