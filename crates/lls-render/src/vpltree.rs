@@ -11,8 +11,9 @@
 //! count (stochastic light trees: Estevez and Kulla 2018, Conty Estevez
 //! and Kulla 2018).
 //!
-//! The tree splits the VPLs at the middle of their index range: the bake
-//! stores them in Morton order, so each node's VPLs lie close together. A
+//! The tree splits the VPLs in their index order, which is the bake's
+//! Morton order, so each node's VPLs lie close together (at the widest
+//! step near the middle of a run: [`split`]). A
 //! node's weight at a receiver is its flux luminance times bounds on the
 //! receiver's cosine toward the node's ball and on its VPLs' cosines
 //! toward the receiver (from a cone about their normals), over the
@@ -53,39 +54,35 @@ struct Node {
 }
 
 /// Where to split `vpls` (more than [`LEAF`] of them, in the bake's
-/// Morton order) into two runs: the index in their middle half whose two
-/// runs' boxes have the least summed surface area times count (the
-/// surface area heuristic). A run of Morton order can jump across the
+/// Morton order) into two runs: after the widest step between consecutive
+/// VPLs in their middle half. A run of Morton order jumps across the
 /// scene where a high bit of the code changes (from one wall to the
 /// next); a split at the middle would leave such a jump inside a node,
 /// whose box would then span both places.
 fn split(vpls: &[Vpl]) -> usize {
     let n = vpls.len();
-    let area = |lo: Vec3, hi: Vec3| {
-        let e = (hi - lo).max(Vec3::ZERO);
-        e.x * e.y + e.y * e.z + e.z * e.x
-    };
-    // The boxes of the runs after each index, from the right.
-    let mut suffix = vec![(Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)); n + 1];
-    for i in (0..n).rev() {
-        let p = Vec3::from(vpls[i].pos);
-        suffix[i] = (suffix[i + 1].0.min(p), suffix[i + 1].1.max(p));
-    }
     let (first, last) = ((n / 4).max(1), (n - n / 4).min(n - 1));
-    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
-    let mut best = (f32::INFINITY, n / 2);
-    for k in 1..=last {
-        let p = Vec3::from(vpls[k - 1].pos);
-        (lo, hi) = (lo.min(p), hi.max(p));
-        if k < first {
-            continue;
-        }
-        let cost = area(lo, hi) * k as f32 + area(suffix[k].0, suffix[k].1) * (n - k) as f32;
-        if cost < best.0 {
-            best = (cost, k);
+    let mut best = (-1.0f32, n / 2);
+    for k in first..=last {
+        let step = (Vec3::from(vpls[k].pos) - Vec3::from(vpls[k - 1].pos)).length_squared();
+        if step > best.0 {
+            best = (step, k);
         }
     }
     best.1
+}
+
+/// The cone holding the cones `a` and `b` (axis, half-angle).
+fn merge_cones(a: (Vec3, f32), b: (Vec3, f32)) -> (Vec3, f32) {
+    use std::f32::consts::PI;
+    if a.1 >= PI || b.1 >= PI {
+        return (Vec3::Z, PI);
+    }
+    let Some(axis) = (a.0 + b.0).try_normalize() else {
+        return (Vec3::Z, PI);
+    };
+    let reach = |c: (Vec3, f32)| axis.dot(c.0).clamp(-1.0, 1.0).acos() + c.1;
+    (axis, (reach(a).max(reach(b)) + 1e-4).min(PI))
 }
 
 /// The cone about the normals of `vpls` (their mean direction, and the
@@ -151,8 +148,8 @@ impl VplTree {
             end: end as u32,
             child: 0,
         };
-        (node.axis, node.spread) = normal_cone(&vpls[start..end]);
         if end - start <= LEAF {
+            (node.axis, node.spread) = normal_cone(&vpls[start..end]);
             for v in &vpls[start..end] {
                 let p = Vec3::from(v.pos);
                 node.lo = node.lo.min(p);
@@ -171,6 +168,7 @@ impl VplTree {
             node.lo = a.lo.min(b.lo);
             node.hi = a.hi.max(b.hi);
             node.power = a.power + b.power;
+            (node.axis, node.spread) = merge_cones((a.axis, a.spread), (b.axis, b.spread));
             node.child = c as u32;
         }
         self.nodes[i] = node;
