@@ -118,8 +118,9 @@ oidn: build $(OUT)/sibenik-lights/sibenik-lights.obj
 ## time and the break-even frame count (results/path-ratio/summary.md; reuses
 ## make accuracy's bakes and references; the Cornell box also at 256x256
 ## against ../shared/reference/cornell-555's Mitsuba 3 image, and Sibenik at
-## 256x192 against a 4096-spp reference rendered once: about 25 minutes from
-## make accuracy's cache).
+## 256x192 against a 4096-spp reference rendered once, about 9 minutes of
+## its own: some 15 minutes with make accuracy's bakes and references
+## cached, longer from scratch).
 path-ratio: build $(OUT)/sibenik-lights/sibenik-lights.obj
 	python3 tools/path_ratio.py --bin $(BIN)
 

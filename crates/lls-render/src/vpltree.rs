@@ -25,9 +25,15 @@
 //! uniform number down (rescaled at each choice) and picks a leaf's VPL by
 //! its exact unshadowed contribution; its probability is the product of
 //! the choices (a draw may end in a leaf none of whose VPLs lights the
-//! point: it adds nothing). Every VPL that lights the point has a positive probability,
-//! so `sum_draws f V / (m p)` is unbiased for the shadowed sum over all
-//! VPLs, whatever the weights' quality (which sets only the noise).
+//! point: it adds nothing). Every VPL that lights the point has a
+//! positive probability, so `sum_draws f V / (m p)` is unbiased for the
+//! shadowed sum over all VPLs, whatever the weights' quality (which sets
+//! only the noise), but for one approximation: a node whose box lies
+//! within a millionth of its distance of the receiver's tangent plane is
+//! left out, its VPLs lying on that plane up to rounding (their cosine,
+//! and so their light, is at most a millionth of what they would give
+//! facing the point; a floor's VPLs at a point on the floor would
+//! otherwise take most of its draws).
 
 use glam::Vec3;
 use lls_core::light::{Clamps, Coupling};
