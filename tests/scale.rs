@@ -174,6 +174,10 @@ fn frames_that_cannot_fit_fail_before_rendering() {
         "1G",
     ]);
     fails_with(&o, "lower --width and --height");
+    // The estimate counts what the renderer derives from the cache too
+    // (the VPLs' packs, the kd-tree's normal boxes, the light tree at its
+    // largest).
+    fails_with(&o, "derived from it");
     assert!(!exr.exists());
     let o = render(&[
         s(&cache),

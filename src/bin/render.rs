@@ -343,13 +343,15 @@ impl Ctx<'_> {
             } else {
                 0
             };
-        let need = RENDER_BASE + self.cache_bytes + px * per_px;
+        let derived = self.renderer.derived_bytes();
+        let need = RENDER_BASE + self.cache_bytes + derived + px * per_px;
         lls::check_memory(
             need,
             &format!(
-                "a {width}x{height} frame's buffers {} and the {} cache",
+                "a {width}x{height} frame's buffers {}, the {} cache and {} derived from it",
                 lls::format_bytes(px * per_px),
-                lls::format_bytes(self.cache_bytes)
+                lls::format_bytes(self.cache_bytes),
+                lls::format_bytes(derived)
             ),
             self.memory_limit,
             "--width and --height",

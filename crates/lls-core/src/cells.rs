@@ -173,6 +173,12 @@ impl<'a> KdTree<'a> {
         }
     }
 
+    /// Bytes of what [`KdTree::new`] derives (the subtrees' normal boxes);
+    /// the nodes and SSPs are borrowed.
+    pub fn derived_bytes(&self) -> usize {
+        std::mem::size_of_val(self.normals.as_slice())
+    }
+
     /// Can no SSP in the subtree of `node` have a normal whose cosine with
     /// `nq` reaches `cos` (the greatest dot product of `nq` with a vector
     /// of the subtree's normal box is below it, by [`NORMAL_SLACK`])?

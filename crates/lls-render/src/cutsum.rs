@@ -208,6 +208,11 @@ pub(crate) struct VplPacks {
 }
 
 impl VplPacks {
+    /// Bytes the packs hold.
+    pub(crate) fn bytes(&self) -> usize {
+        std::mem::size_of_val(self.pos.as_slice()) + std::mem::size_of_val(self.normal.as_slice())
+    }
+
     /// The packs of `vpls` (lanes past the last VPL face nothing).
     pub(crate) fn new(vpls: &[Vpl]) -> VplPacks {
         let mut out = VplPacks::default();

@@ -122,6 +122,13 @@ pub(crate) struct Drawn {
 }
 
 impl VplTree {
+    /// The most bytes the tree over `n` VPLs can take: a run of more than
+    /// [`LEAF`] splits into runs of at least a quarter of it, so a leaf
+    /// holds at least two VPLs and the tree has fewer than `n` nodes.
+    pub(crate) fn bytes_for(n: usize) -> usize {
+        n * std::mem::size_of::<Node>()
+    }
+
     /// The tree over `vpls[first..]` (empty where there are none).
     pub(crate) fn new(vpls: &[Vpl], first: usize) -> VplTree {
         let mut t = VplTree { nodes: Vec::new() };
