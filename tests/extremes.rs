@@ -73,6 +73,35 @@ fn render_to(
     (read_image(out), read_json(&st))
 }
 
+/// The same frame in lls mode and in all-vpls mode, both with `flags`
+/// (`dir/NAME-lls.exr`, `dir/NAME-all.exr`): the lls image and stats, and
+/// the all-vpls image.
+fn render_both_modes(
+    cache: &Path,
+    cam: &Path,
+    dir: &Path,
+    name: &str,
+    size: u32,
+    flags: &[&str],
+) -> (Image, serde_json::Value, Image) {
+    let (lls, st) = render_to(
+        cache,
+        cam,
+        &dir.join(format!("{name}-lls.exr")),
+        size,
+        flags,
+    );
+    let all_flags = [flags, &["--mode", "all-vpls"]].concat();
+    let (all, _) = render_to(
+        cache,
+        cam,
+        &dir.join(format!("{name}-all.exr")),
+        size,
+        &all_flags,
+    );
+    (lls, st, all)
+}
+
 /// Writes `src` into `dir` with every `v` line mapped by `f` (f64), and
 /// copies the MTL beside it (`mtl` replaced by `mtl_text` when given).
 fn write_mapped(
@@ -411,14 +440,7 @@ fn a_single_vpl() {
     assert_eq!(read_json(&st)["vpls"].as_f64(), Some(1.0));
     let cache = d.join("c.llsc");
     let cam = path(CORNELL_CAM);
-    let (lls, stats) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &[]);
-    let (all, _) = render_to(
-        &cache,
-        &cam,
-        &d.join("all.exr"),
-        32,
-        &["--mode", "all-vpls"],
-    );
+    let (lls, stats, all) = render_both_modes(&cache, &cam, &d, "one", 32, &[]);
     assert_eq!(stats["vpls"].as_u64(), Some(1));
     let m = compare(&lls, &all).unwrap();
     println!("one VPL lls vs all-vpls: {m:?}");
@@ -494,14 +516,7 @@ fn a_single_cell() {
         ],
     );
     let cam = path(CORNELL_CAM);
-    let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &[]);
-    let (all, _) = render_to(
-        &cache,
-        &cam,
-        &d.join("all.exr"),
-        32,
-        &["--mode", "all-vpls"],
-    );
+    let (lls, st, all) = render_both_modes(&cache, &cam, &d, "one", 32, &[]);
     let cells = st["cells"].as_u64().unwrap();
     assert!((1..=17).contains(&cells), "{st}");
     let m = compare(&lls, &all).unwrap();
@@ -540,14 +555,7 @@ fn cells_without_samples_fall_back_to_all_vpls() {
     // Exact lls (`--shadow-rays 0`, and at the gather hits): the fallback
     // tests every VPL.
     let exact = ["--shadow-rays", "0", "--gather-shadow-rays", "0"];
-    let (lls, st) = render_to(&cache, &cam, &d.join("lls.exr"), 32, &exact);
-    let (all, _) = render_to(
-        &cache,
-        &cam,
-        &d.join("all.exr"),
-        32,
-        &[&exact[..], &["--mode", "all-vpls"]].concat(),
-    );
+    let (lls, st, all) = render_both_modes(&cache, &cam, &d, "exact", 32, &exact);
     assert_eq!(st["cell_points"].as_u64(), Some(0), "{st}");
     assert!(st["fallback_points"].as_u64().unwrap() > 0, "{st}");
     assert!(lls.pixels == all.pixels, "lls differs from all-vpls");
@@ -557,14 +565,7 @@ fn cells_without_samples_fall_back_to_all_vpls() {
     // compensation in either, so that only the draws differ), and a draw
     // weighs the VPLs of one leaf, not every VPL.
     let spp = ["--spp", "64", "--no-compensation"];
-    let (drawn, st) = render_to(&cache, &cam, &d.join("drawn.exr"), 32, &spp);
-    let (exact, _) = render_to(
-        &cache,
-        &cam,
-        &d.join("exact.exr"),
-        32,
-        &[&spp[..], &["--mode", "all-vpls"]].concat(),
-    );
+    let (drawn, st, exact) = render_both_modes(&cache, &cam, &d, "drawn", 32, &spp);
     let m = lls_core::image::compare_blocks(&drawn, &exact, 4, None).unwrap();
     println!("tree draws vs every VPL: {m:?}, stats {st}");
     assert!((m.mean_ratio - 1.0).abs() < 0.01, "{m:?}");

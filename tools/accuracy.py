@@ -134,6 +134,21 @@ class Run:
             return json.load(f)["block_rel_rmse"] / 5 ** 0.5
 
 
+def write_results(tool, out_dir, rows, md, first_field):
+    """Writes `rows` (dicts of one shape) to OUT_DIR/rows.csv and the
+    markdown lines `md` to OUT_DIR/summary.md, prints the summary and where
+    both are; `first_field` heads an empty CSV."""
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "rows.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()) if rows else [first_field])
+        w.writeheader()
+        w.writerows(rows)
+    with open(os.path.join(out_dir, "summary.md"), "w") as f:
+        f.write("\n".join(md) + "\n")
+    print("\n".join(md))
+    print(f"{tool}: {out_dir}/summary.md, {out_dir}/rows.csv")
+
+
 def row(label, bake, st, px):
     return {"setting": label, "vpls": int(bake.get("vpls", 0)), "light_paths": int(bake.get("light_paths", 0)),
             "bake_s": bake.get("time_total_s", float("nan")), "render_s": st["render_seconds"],
@@ -223,14 +238,7 @@ def main():
         md.append("")
     if a.print_ref_names:
         return
-    with open(os.path.join(out_dir, "rows.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()) if rows else ["setting"])
-        w.writeheader()
-        w.writerows(rows)
-    with open(os.path.join(out_dir, "summary.md"), "w") as f:
-        f.write("\n".join(md) + "\n")
-    print("\n".join(md))
-    print(f"accuracy: {out_dir}/summary.md, {out_dir}/rows.csv")
+    write_results("accuracy", out_dir, rows, md, "setting")
 
 
 if __name__ == "__main__":

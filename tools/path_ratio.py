@@ -33,7 +33,6 @@ library only; every command is printed before it runs.
 """
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -41,7 +40,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from accuracy import SCENES, Run  # noqa: E402
+from accuracy import SCENES, Run, write_results  # noqa: E402
 
 MITSUBA = "../shared/reference/cornell-555"
 EXTRA = [
@@ -145,16 +144,7 @@ def main():
         for p in path:
             md.append(f"| {job['label']}: path {p['spp']} spp | {size[0]}x{size[1]} | {p['err']:.4f} / "
                       f"{p['mean']:.4f} | {p['seconds']:.3f} | | | | | | |")
-    out_dir = "results/path-ratio"
-    os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, "rows.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()) if rows else ["scene"])
-        w.writeheader()
-        w.writerows(rows)
-    with open(os.path.join(out_dir, "summary.md"), "w") as f:
-        f.write("\n".join(md) + "\n")
-    print("\n".join(md))
-    print(f"path-ratio: {out_dir}/summary.md, {out_dir}/rows.csv")
+    write_results("path-ratio", "results/path-ratio", rows, md, "scene")
 
 
 if __name__ == "__main__":

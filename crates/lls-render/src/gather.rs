@@ -329,6 +329,17 @@ impl Renderer<'_> {
         (g, clamps, cell)
     }
 
+    /// The first VPL a point gathers without a cell (all-vpls, fallback
+    /// points): where direct light comes from the emitters, the VPLs on
+    /// lights (the first `lights`) are left out.
+    pub(crate) fn first_gathered_vpl(&self) -> usize {
+        if self.frame.direct_from_emitters {
+            self.lights as usize
+        } else {
+            0
+        }
+    }
+
     /// Every VPL, each shadow-tested (classic instant radiosity); with a
     /// `budget`, about that many of them, drawn by contribution. Where
     /// direct light comes from the emitters, the VPLs on lights are left
@@ -344,11 +355,7 @@ impl Renderer<'_> {
     ) -> [f32; 3] {
         let mut acc = [0.0f64; 3];
         st.cands.clear();
-        let first = if self.frame.direct_from_emitters {
-            self.lights as usize
-        } else {
-            0
-        };
+        let first = self.first_gathered_vpl();
         c.vpl_evaluations += self.vpls.len().saturating_sub(first) as u64;
         // The geometry terms four VPLs at a time (bit for bit
         // `vpl_contribution`'s), the contributions of the facing ones.
@@ -382,11 +389,7 @@ impl Renderer<'_> {
         c: &mut Counters,
         st: &mut GatherState,
     ) -> [f32; 3] {
-        let first = if self.frame.direct_from_emitters {
-            self.lights as usize
-        } else {
-            0
-        };
+        let first = self.first_gathered_vpl();
         let tree = self.vpl_tree.get_or_init(|| VplTree::new(self.vpls, first));
         let u0 = rng.next_f64();
         let mut acc = [0.0f64; 3];

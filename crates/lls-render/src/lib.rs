@@ -611,18 +611,13 @@ impl<'a> Renderer<'a> {
     /// [`Renderer::new`] derives from it, and the light tree its fallback
     /// points may build, at its largest): for a frame's memory estimate.
     pub fn derived_bytes(&self) -> u64 {
-        let vpls = self.vpls.len();
-        let first = if self.frame.direct_from_emitters {
-            self.lights as usize
-        } else {
-            0
-        };
+        let gathered = self.vpls.len().saturating_sub(self.first_gathered_vpl());
         (std::mem::size_of_val(self.clamp_factors.as_slice())
             + self.vpl_packs.bytes()
             + std::mem::size_of_val(self.vpl_lum.as_slice())
             + std::mem::size_of_val(self.vpl_pos.as_slice())
             + self.kd.derived_bytes()
-            + vpltree::VplTree::bytes_for(vpls.saturating_sub(first))) as u64
+            + vpltree::VplTree::bytes_for(gathered)) as u64
     }
 
     /// Mean over the cells of the factor [`clamp_factor`] gives their
