@@ -63,17 +63,79 @@ impl CellRule {
 }
 
 /// Borrowed view of a kd-tree over SSPs (owned arrays or a mapped cache),
-/// with the bounds of its subtrees' normals that [`KdTree::new`] derives.
+/// with the bounds of its subtrees that [`KdTree::new`] derives.
 #[derive(Clone, Debug)]
 pub struct KdTree<'a> {
     nodes: &'a [KdNode],
     ssps: &'a [Ssp],
-    /// Per node, the box (least and greatest components) of the normals of
-    /// the SSPs in its subtree: a query skips a subtree none of whose
-    /// normals the rule can accept (on the office floor 87 % of the SSPs a
-    /// walk visited had incompatible normals: the other side of a wall, the
-    /// floor under a desk's side).
-    normals: Vec<[Vec3; 2]>,
+    /// Per node, the boxes of its subtree's SSP positions and normals: a
+    /// query skips a subtree that lies farther than its bound, or none of
+    /// whose normals the rule can accept (on the office floor 87 % of the
+    /// SSPs a walk visited had incompatible normals: the other side of a
+    /// wall, the floor under a desk's side). The position boxes are far
+    /// tighter than the split planes crossed on the way down.
+    bounds: Vec<SubtreeBounds>,
+}
+
+/// The boxes (least and greatest components) of one subtree's SSP
+/// positions and normals.
+#[derive(Clone, Copy, Debug)]
+struct SubtreeBounds {
+    lo: Vec3,
+    hi: Vec3,
+    normal_lo: Vec3,
+    normal_hi: Vec3,
+}
+
+impl SubtreeBounds {
+    /// Bounds that hold nothing (every query skips them).
+    const EMPTY: SubtreeBounds = SubtreeBounds {
+        lo: Vec3::splat(f32::INFINITY),
+        hi: Vec3::splat(f32::NEG_INFINITY),
+        normal_lo: Vec3::splat(f32::INFINITY),
+        normal_hi: Vec3::splat(f32::NEG_INFINITY),
+    };
+
+    /// The bounds of one SSP.
+    fn of(s: &Ssp) -> SubtreeBounds {
+        let (p, n) = (Vec3::from(s.pos), Vec3::from(s.normal));
+        SubtreeBounds {
+            lo: p,
+            hi: p,
+            normal_lo: n,
+            normal_hi: n,
+        }
+    }
+
+    /// The bounds of both.
+    fn union(self, o: SubtreeBounds) -> SubtreeBounds {
+        SubtreeBounds {
+            lo: self.lo.min(o.lo),
+            hi: self.hi.max(o.hi),
+            normal_lo: self.normal_lo.min(o.normal_lo),
+            normal_hi: self.normal_hi.max(o.normal_hi),
+        }
+    }
+
+    /// A lower bound on the squared distance from `q` of every SSP in the
+    /// box that never exceeds the one [`CellRule::accepts`] computes for
+    /// it: per axis `fl(lo - q) <= fl(s - q)` for `s >= lo` (rounding is
+    /// monotone), then the squares and their sum in `Vec3::length_squared`'s
+    /// order. An empty box is infinitely far.
+    #[inline]
+    fn distance2(&self, q: Vec3) -> f32 {
+        let off = (self.lo - q).max(q - self.hi).max(Vec3::ZERO);
+        off.length_squared()
+    }
+
+    /// Can no normal of the box have a cosine with `nq` that reaches `cos`
+    /// (the greatest dot product of `nq` with a vector of the box is below
+    /// it, by [`NORMAL_SLACK`])?
+    #[inline]
+    fn normals_miss(&self, nq: Vec3, cos: f32) -> bool {
+        let most = (nq * self.normal_lo).max(nq * self.normal_hi);
+        most.x + most.y + most.z < cos - NORMAL_SLACK
+    }
 }
 
 /// What a subtree's normal box must miss the rule's cosine by to be
@@ -151,44 +213,30 @@ impl<'a> KdTree<'a> {
     /// `KdNode::ssp < ssps.len()` and `axis <= 3`); a bad index makes a
     /// query skip that node rather than panic.
     pub fn new(nodes: &'a [KdNode], ssps: &'a [Ssp]) -> Self {
-        let empty = [Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)];
-        let mut normals = vec![empty; nodes.len()];
+        let mut bounds = vec![SubtreeBounds::EMPTY; nodes.len()];
         // Children (2i + 1, 2i + 2) before their parent.
         for i in (0..nodes.len()).rev() {
-            let mut b = match ssps.get(nodes[i].ssp as usize) {
-                Some(s) => [Vec3::from(s.normal), Vec3::from(s.normal)],
-                None => empty,
-            };
+            let mut b = ssps
+                .get(nodes[i].ssp as usize)
+                .map_or(SubtreeBounds::EMPTY, SubtreeBounds::of);
             for c in [2 * i + 1, 2 * i + 2] {
-                if let Some(cb) = normals.get(c) {
-                    b = [b[0].min(cb[0]), b[1].max(cb[1])];
+                if let Some(cb) = bounds.get(c) {
+                    b = b.union(*cb);
                 }
             }
-            normals[i] = b;
+            bounds[i] = b;
         }
         KdTree {
             nodes,
             ssps,
-            normals,
+            bounds,
         }
     }
 
-    /// Bytes of what [`KdTree::new`] derives (the subtrees' normal boxes);
-    /// the nodes and SSPs are borrowed.
+    /// Bytes of what [`KdTree::new`] derives (the subtrees' boxes); the
+    /// nodes and SSPs are borrowed.
     pub fn derived_bytes(&self) -> usize {
-        std::mem::size_of_val(self.normals.as_slice())
-    }
-
-    /// Can no SSP in the subtree of `node` have a normal whose cosine with
-    /// `nq` reaches `cos` (the greatest dot product of `nq` with a vector
-    /// of the subtree's normal box is below it, by [`NORMAL_SLACK`])?
-    #[inline]
-    fn normals_miss(&self, node: usize, nq: Vec3, cos: f32) -> bool {
-        let Some([lo, hi]) = self.normals.get(node) else {
-            return false;
-        };
-        let most = (nq * *lo).max(nq * *hi);
-        most.x + most.y + most.z < cos - NORMAL_SLACK
+        std::mem::size_of_val(self.bounds.as_slice())
     }
 
     /// Number of SSPs in the tree.
@@ -265,20 +313,18 @@ impl<'a> KdTree<'a> {
         }
         let max2 = rule.max_dist * rule.max_dist;
         let mut bound2 = bound2.map_or(max2, |b| b.min(max2));
-        // Stack of (node, per-axis offsets from q to the node's region):
-        // the region's squared distance is their squared length, a lower
-        // bound on every distance in the subtree, computed in the order
-        // `Vec3::length_squared` computes a point's (each term and each sum
-        // monotone in the offsets), so pruning never drops an SSP the
-        // bound would keep (Arya and Mount's incremental distance).
-        let mut stack: [(u32, Vec3); 64] = [(0, Vec3::ZERO); 64];
+        // Depth first, the nearer child first; a subtree is skipped when its
+        // box lies farther than the bound (strictly: SSPs at exactly the
+        // bound are still visited, for ties) or its normals miss.
+        let mut stack = [0u32; 64];
         let mut sp = 1usize;
         while sp > 0 {
             sp -= 1;
-            let (node, off) = stack[sp];
-            if off.length_squared() > bound2
-                || self.normals_miss(node as usize, nq, rule.normal_cos)
-            {
+            let node = stack[sp];
+            let Some(b) = self.bounds.get(node as usize) else {
+                continue;
+            };
+            if b.distance2(q) > bound2 || b.normals_miss(nq, rule.normal_cos) {
                 continue;
             }
             let Some(kd) = self.nodes.get(node as usize) else {
@@ -295,22 +341,17 @@ impl<'a> KdTree<'a> {
                 continue;
             }
             let axis = kd.axis as usize;
-            let diff = q[axis] - sp_pos[axis];
-            let (near, far) = if diff < 0.0 {
+            let (near, far) = if q[axis] < sp_pos[axis] {
                 (2 * node + 1, 2 * node + 2)
             } else {
                 (2 * node + 2, 2 * node + 1)
             };
             // Far child first on the stack, so the near one pops next.
-            if (far as usize) < n && sp < stack.len() {
-                let mut far_off = off;
-                far_off[axis] = far_off[axis].max(diff.abs());
-                stack[sp] = (far, far_off);
-                sp += 1;
-            }
-            if (near as usize) < n && sp < stack.len() {
-                stack[sp] = (near, off);
-                sp += 1;
+            for child in [far, near] {
+                if (child as usize) < n && sp < stack.len() {
+                    stack[sp] = child;
+                    sp += 1;
+                }
             }
         }
     }
