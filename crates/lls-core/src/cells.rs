@@ -19,6 +19,7 @@
 
 use crate::records::{KdNode, Ssp};
 use glam::Vec3;
+use std::sync::OnceLock;
 
 /// Leaf marker in [`KdNode::axis`].
 pub const LEAF: u32 = 3;
@@ -75,6 +76,45 @@ pub struct KdTree<'a> {
     /// wall, the floor under a desk's side). The position boxes are far
     /// tighter than the split planes crossed on the way down.
     bounds: Vec<SubtreeBounds>,
+    /// Per SSP, its [`Neighbourhood`], found the first time a query is
+    /// seeded with it.
+    neighbourhoods: Vec<OnceLock<Neighbourhood>>,
+}
+
+/// Other SSPs an SSP's seed certificate tests.
+const CERT_NEIGHBOURS: usize = 8;
+
+/// An SSP's [`CERT_NEIGHBOURS`] nearest other SSPs among those whose
+/// normals a query could accept together with its own, and the squared
+/// distance of the farthest of them (infinite when there are fewer): every
+/// such SSP nearer than that is among them. It certifies a seeded query's
+/// answer without a walk: if the nearest compatible seed `s` lies at
+/// distance `d` from the query with `2 d` clearly below that distance,
+/// every compatible SSP as near to the query as `s` lies within `2 d` of
+/// `s` (the triangle inequality), so among these. ("Could accept
+/// together": both normals within the rule's angle `a` of the query's, so
+/// within `2 a` of each other; the SSPs on the far side of a thin board or
+/// on a perpendicular wall, which crowd an SSP's plain neighbours, are not
+/// among them.)
+#[derive(Clone, Copy, Debug)]
+struct Neighbourhood {
+    ids: [u32; CERT_NEIGHBOURS],
+    len: u8,
+    reach2: f32,
+    /// The least cosine between the SSP's normal and theirs that the
+    /// neighbours were chosen by ([`pair_cos`] of the rule).
+    min_cos: f32,
+}
+
+/// The least cosine between two unit normals that a query may accept both
+/// of under a rule of least cosine `cos` (`cos(2 acos(cos))`, less a
+/// margin for the normals' rounding; any, for rules of 90 degrees or more).
+fn pair_cos(cos: f32) -> f32 {
+    if cos > 0.0 {
+        2.0 * cos * cos - 1.0 - 1e-3
+    } else {
+        -2.0
+    }
 }
 
 /// The boxes (least and greatest components) of one subtree's SSP
@@ -137,6 +177,10 @@ impl SubtreeBounds {
         most.x + most.y + most.z < cos - NORMAL_SLACK
     }
 }
+
+/// Relative room in the seed certificate's comparison, far above the
+/// rounding of the squared distances it compares (a few `f32` ulps).
+const CERT_SLACK: f32 = 1e-4;
 
 /// What a subtree's normal box must miss the rule's cosine by to be
 /// skipped: far more than the rounding of the dot products that
@@ -230,13 +274,113 @@ impl<'a> KdTree<'a> {
             nodes,
             ssps,
             bounds,
+            neighbourhoods: (0..ssps.len()).map(|_| OnceLock::new()).collect(),
         }
     }
 
-    /// Bytes of what [`KdTree::new`] derives (the subtrees' boxes); the
-    /// nodes and SSPs are borrowed.
+    /// Bytes of what [`KdTree::new`] derives (the subtrees' boxes, the
+    /// SSPs' neighbourhoods once all are found); the nodes and SSPs are
+    /// borrowed.
     pub fn derived_bytes(&self) -> usize {
         std::mem::size_of_val(self.bounds.as_slice())
+            + std::mem::size_of_val(self.neighbourhoods.as_slice())
+    }
+
+    /// SSP `s`'s [`Neighbourhood`] for queries by `rule` (found now if it
+    /// is not yet, the same whichever thread finds it; `None` where it was
+    /// found for another rule).
+    fn neighbourhood(&self, s: u32, rule: &CellRule) -> Option<&Neighbourhood> {
+        let cell = self.neighbourhoods.get(s as usize)?;
+        let ssp = self.ssps.get(s as usize)?;
+        let (p, ns) = (Vec3::from(ssp.pos), Vec3::from(ssp.normal));
+        let min_cos = pair_cos(rule.normal_cos);
+        let hood = cell.get_or_init(|| {
+            let mut near = [(f32::INFINITY, u32::MAX); CERT_NEIGHBOURS];
+            let mut len = 0usize;
+            self.walk_any(p, |d2, i| {
+                let other = self.ssps.get(i as usize);
+                if i == s || other.is_none_or(|t| ns.dot(Vec3::from(t.normal)) < min_cos) {
+                    return if len == CERT_NEIGHBOURS {
+                        near[CERT_NEIGHBOURS - 1].0
+                    } else {
+                        f32::INFINITY
+                    };
+                }
+                let at = near[..len].partition_point(|&x| x < (d2, i));
+                if at < CERT_NEIGHBOURS {
+                    near.copy_within(at..CERT_NEIGHBOURS - 1, at + 1);
+                    near[at] = (d2, i);
+                    len = (len + 1).min(CERT_NEIGHBOURS);
+                }
+                if len == CERT_NEIGHBOURS {
+                    near[CERT_NEIGHBOURS - 1].0
+                } else {
+                    f32::INFINITY
+                }
+            });
+            Neighbourhood {
+                ids: near.map(|x| x.1),
+                len: len as u8,
+                reach2: if len == CERT_NEIGHBOURS {
+                    near[CERT_NEIGHBOURS - 1].0
+                } else {
+                    f32::INFINITY
+                },
+                min_cos,
+            }
+        });
+        (hood.min_cos == min_cos).then_some(hood)
+    }
+
+    /// The neighbourhood of the seed `best = (squared distance, index)` if
+    /// it certifies the query's answer (see [`Neighbourhood`]).
+    #[inline]
+    fn certificate(&self, best: (f32, u32), rule: &CellRule) -> Option<&Neighbourhood> {
+        let (d2, i) = best;
+        self.neighbourhood(i, rule)
+            .filter(|near| 4.0 * d2 * (1.0 + CERT_SLACK) < near.reach2 * (1.0 - CERT_SLACK))
+    }
+
+    /// Visits the SSPs (any normal) that may be nearer to `p` than the
+    /// bound `visit` returns, calling `visit(squared distance, index)`.
+    fn walk_any(&self, p: Vec3, mut visit: impl FnMut(f32, u32) -> f32) {
+        let n = self.nodes.len();
+        let mut bound2 = f32::INFINITY;
+        let mut stack = [0u32; 64];
+        let mut sp = usize::from(n > 0);
+        while sp > 0 {
+            sp -= 1;
+            let node = stack[sp];
+            let Some(b) = self.bounds.get(node as usize) else {
+                continue;
+            };
+            if b.distance2(p) > bound2 {
+                continue;
+            }
+            let Some(kd) = self.nodes.get(node as usize) else {
+                continue;
+            };
+            let Some(s) = self.ssps.get(kd.ssp as usize) else {
+                continue;
+            };
+            let pos = Vec3::from(s.pos);
+            bound2 = bound2.min(visit((p - pos).length_squared(), kd.ssp));
+            if kd.axis >= LEAF {
+                continue;
+            }
+            let axis = kd.axis as usize;
+            let (near, far) = if p[axis] < pos[axis] {
+                (2 * node + 1, 2 * node + 2)
+            } else {
+                (2 * node + 2, 2 * node + 1)
+            };
+            for child in [far, near] {
+                if (child as usize) < n && sp < stack.len() {
+                    stack[sp] = child;
+                    sp += 1;
+                }
+            }
+        }
     }
 
     /// Number of SSPs in the tree.
@@ -265,7 +409,9 @@ impl<'a> KdTree<'a> {
     /// one of the SSPs `seeds` (for example the answers for neighbouring
     /// points) is compatible and close: the nearest compatible seed bounds
     /// the search from the start, so only nodes that may hold a nearer SSP
-    /// (or one as near with a lower index) are visited.
+    /// (or one as near with a lower index) are visited; and when that seed
+    /// is much nearer to the query than to its own 8th nearest SSP, its
+    /// neighbours alone are tested (see [`Neighbourhood`]), with no walk.
     pub fn nearest_compatible_from(
         &self,
         q: Vec3,
@@ -283,6 +429,17 @@ impl<'a> KdTree<'a> {
             {
                 best = Some((d2, i));
             }
+        }
+        if let Some(near) = best.and_then(|b| self.certificate(b, rule)) {
+            for &j in &near.ids[..usize::from(near.len)] {
+                if let Some(s) = self.ssps.get(j as usize)
+                    && let Some(dj) = rule.accepts(q, nq, Vec3::from(s.pos), Vec3::from(s.normal))
+                    && best.is_none_or(|b| (dj, j) < b)
+                {
+                    best = Some((dj, j));
+                }
+            }
+            return best.map(|(_, i)| i);
         }
         self.walk(q, nq, rule, best.map(|b| b.0), |d2, i| {
             if best.is_none_or(|b| (d2, i) < b) {
@@ -499,6 +656,87 @@ mod tests {
                         (a, b) => assert_eq!(a, b, "n {n} q {q:?}"),
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn seeded_queries_are_certified_where_the_seed_is_near() {
+        // A floor of SSPs facing up, and 1 cm under it a board's underside
+        // of SSPs facing down (they crowd each SSP's plain neighbours but
+        // no query accepts both).
+        let mut ssps = Vec::new();
+        for i in 0..20 {
+            for j in 0..20 {
+                for (y, ny) in [(0.0, 1.0), (-0.01, -1.0)] {
+                    ssps.push(Ssp {
+                        pos: [i as f32 * 0.1, y, j as f32 * 0.1],
+                        normal: [0.0, ny, 0.0],
+                        ..Ssp::default()
+                    });
+                }
+            }
+        }
+        let nodes = build_kdtree(&ssps);
+        let tree = KdTree::new(&nodes, &ssps);
+        let rule = CellRule {
+            normal_cos: 0.8,
+            plane_slope: 0.5,
+            max_dist: 1.0,
+        };
+        let mut r = Rng::new(5, 0, 0);
+        let mut certified = 0;
+        for _ in 0..2000 {
+            let q = Vec3::new(r.next_f32() * 1.9, 0.0, r.next_f32() * 1.9);
+            let up = Vec3::Y;
+            let truth = nearest_compatible_linear(&ssps, q, up, &rule);
+            let seed = truth.expect("a compatible SSP is near");
+            // The answer itself, or an SSP a little way off, as the seed.
+            let near = (seed as usize + 2 * (r.next_u64() % 3) as usize) % ssps.len();
+            for s in [seed, near as u32] {
+                let d2 = rule.accepts(q, up, Vec3::from(ssps[s as usize].pos), up);
+                if let Some(d2) = d2
+                    && tree.certificate((d2, s), &rule).is_some()
+                {
+                    certified += 1;
+                }
+                assert_eq!(tree.nearest_compatible_from(q, up, &rule, &[s]), truth);
+            }
+            // Queries from below: the board's SSPs, the same way.
+            let below = Vec3::new(q.x, -0.01, q.z);
+            let truth = nearest_compatible_linear(&ssps, below, -up, &rule);
+            let seed = truth.expect("a compatible SSP is near");
+            assert_eq!(
+                tree.nearest_compatible_from(below, -up, &rule, &[seed]),
+                truth
+            );
+        }
+        // Most queries seeded with their answer are certified, despite the
+        // board's SSPs 1 cm away.
+        assert!(certified > 2000, "only {certified} of 4000 certified");
+
+        // Scattered SSPs, each query seeded with one of its few nearest
+        // compatible ones: a seed that is not the answer, near enough to
+        // be certified where the rule were loose, must not be.
+        let mut scattered = Vec::new();
+        for _ in 0..600 {
+            let ny = if r.next_f32() < 0.7 { 1.0 } else { -1.0 };
+            scattered.push(Ssp {
+                pos: [r.next_f32() * 2.0, 0.0, r.next_f32() * 2.0],
+                normal: [0.0, ny, 0.0],
+                ..Ssp::default()
+            });
+        }
+        let nodes = build_kdtree(&scattered);
+        let tree = KdTree::new(&nodes, &scattered);
+        let mut near = Vec::new();
+        for _ in 0..3000 {
+            let q = Vec3::new(r.next_f32() * 2.0, 0.0, r.next_f32() * 2.0);
+            let truth = nearest_compatible_linear(&scattered, q, Vec3::Y, &rule);
+            tree.k_nearest_compatible(q, Vec3::Y, &rule, 5, &mut near);
+            for &(_, seed) in &near {
+                let got = tree.nearest_compatible_from(q, Vec3::Y, &rule, &[seed]);
+                assert_eq!(got, truth, "q {q:?} seed {seed}");
             }
         }
     }
