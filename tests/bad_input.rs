@@ -662,3 +662,54 @@ fn bake_out_of_space_leaves_nothing() {
     );
     Cache::open(&old, &OpenOptions::default()).unwrap();
 }
+
+#[test]
+fn an_emitter_facing_away_from_the_scene_is_warned_of() {
+    // A floor and, above it, a light whose front (counter-clockwise) side
+    // faces up, away from the floor: the bake succeeds, but says so before
+    // its long phases; the same light turned over gets no warning.
+    let d = scratch("facing-away");
+    let scene = |name: &str, light: &str| -> PathBuf {
+        let obj = d.join(format!("{name}.obj"));
+        std::fs::write(
+            d.join(format!("{name}.mtl")),
+            "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl lamp\nKd 0 0 0\nKe 10 10 10\n",
+        )
+        .unwrap();
+        std::fs::write(
+            &obj,
+            format!(
+                "mtllib {name}.mtl\nv -1 0 -1\nv 1 0 -1\nv 1 0 1\nv -1 0 1\n\
+                 v -0.2 1 -0.2\nv 0.2 1 -0.2\nv 0.2 1 0.2\nv -0.2 1 0.2\n\
+                 usemtl floor\nf 1 4 3 2\nusemtl lamp\n{light}\n"
+            ),
+        )
+        .unwrap();
+        obj
+    };
+    let run = |obj: &Path| {
+        let o = bake(&[
+            s(obj),
+            "-o",
+            s(&obj.with_extension("llsc")),
+            "--light-paths",
+            "64",
+            "--cells",
+            "64",
+        ]);
+        ok(&o);
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let away = run(&scene("away", "f 5 8 7 6"));
+    assert!(
+        away.lines().any(|l| l.contains("warning:")
+            && l.contains("away.obj")
+            && l.contains("face the scene")),
+        "no warning about the emitter facing away: {away}"
+    );
+    let toward = run(&scene("toward", "f 5 6 7 8"));
+    assert!(
+        !toward.contains("face the scene"),
+        "a warning for an emitter that faces the floor: {toward}"
+    );
+}

@@ -243,6 +243,9 @@ fn run(args: Args) -> Result<()> {
         .unwrap_or_default();
     let bars = Bars::phases();
     let mut prepared = lls_bake::prepare(&scene, &params, &bars).with_context(in_scene)?;
+    for w in prepared.warnings() {
+        eprintln!("bake: warning: {}: {w}", args.scene.display());
+    }
     let shard_all = shard.unwrap_or(Shard::ALL);
     let first = prepared
         .first_pass(&scene, &params, shard_all, &bars)

@@ -462,6 +462,25 @@ pub fn prepare(
 }
 
 impl Prepared {
+    /// What the user should hear about the scene's light before the long
+    /// phases: a light whose paths all leave the scene without meeting a
+    /// surface (every emitter's front face, the side its vertices wind
+    /// counter-clockwise on, facing away from the geometry, or a scene open
+    /// on the emitters' side) renders nothing but the emitters themselves.
+    pub fn warnings(&self) -> Vec<String> {
+        let figure = |k: &str| self.figures.get(k).copied().unwrap_or(0.0);
+        let mut out = Vec::new();
+        if self.light_paths > 0 && figure("vpls_bounced") == 0.0 {
+            out.push(format!(
+                "none of the {} light paths met a surface after leaving its emitter: an \
+                 emitter lights only the side its vertices wind counter-clockwise on (its \
+                 front); do the emitters face the scene?",
+                self.light_paths
+            ));
+        }
+        out
+    }
+
     /// The light sets' first pass over `shard`'s cells (the expensive part
     /// of the bake, see [`lightsets::first_pass`]).
     pub fn first_pass(
