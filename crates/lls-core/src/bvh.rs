@@ -756,7 +756,7 @@ impl<'a> Tracer<'a> {
         }
         let pre = RayPre::new(o, d)?;
         let r = Ray4::new(o, d, pre);
-        let (h, ti, tri) = self.ordered::<false>(&r, t_max)?;
+        let (h, ti, tri) = self.ordered::<false>(&r, t_max, [BVH_EMPTY; 2])?;
         // The pack's vertices are the triangle's (checked by `Tracer::new`),
         // and already in cache.
         Some(Hit {
@@ -770,7 +770,12 @@ impl<'a> Tracer<'a> {
     /// hit found in `(0, t_max)` instead (the occlusion query: near first
     /// finds a blocker sooner).
     #[inline(always)]
-    fn ordered<const ANY: bool>(&self, r: &Ray4, t_max: f32) -> Option<(TriHit, u32, Triangle)> {
+    fn ordered<const ANY: bool>(
+        &self,
+        r: &Ray4,
+        t_max: f32,
+        skip: [u32; 2],
+    ) -> Option<(TriHit, u32, Triangle)> {
         let mut best: Option<(TriHit, u32, Triangle)> = None;
         let mut t_lim = t_max;
         let mut limit = node_limit(t_max);
@@ -855,7 +860,7 @@ impl<'a> Tracer<'a> {
                         let lane = m.trailing_zeros() as usize & 3;
                         m &= m - 1;
                         let ti = p.tri[lane];
-                        if ti == BVH_EMPTY {
+                        if ti == BVH_EMPTY || ti == skip[0] || ti == skip[1] {
                             continue;
                         }
                         let v = lane_vertices(p, lane);
@@ -904,7 +909,8 @@ impl<'a> Tracer<'a> {
         let Some(pre) = RayPre::new(o, d) else {
             return false;
         };
-        self.ordered::<true>(&Ray4::new(o, d, pre), t_max).is_some()
+        self.ordered::<true>(&Ray4::new(o, d, pre), t_max, [BVH_EMPTY; 2])
+            .is_some()
     }
 
     /// The first triangle found that blocks `seg` (not necessarily the
@@ -914,8 +920,37 @@ impl<'a> Tracer<'a> {
         if !(seg.t_max > 0.0) || self.nodes.is_empty() {
             return None;
         }
-        self.ordered::<true>(&Ray4::new(seg.o, seg.d, seg.pre), seg.t_max)
+        self.occluder_between(seg, [BVH_EMPTY; 2])
+    }
+
+    /// [`Tracer::occluder`] for a segment between two surface points
+    /// ([`Segment::between`], [`shadow_segment`]) that leaves out their own
+    /// triangles `ends`: the same answer, without the tests of the two
+    /// triangles every such segment meets at its ends (a line meets a
+    /// plane once, and the offsets put both crossings outside the segment,
+    /// so the watertight test always rejects them, but only after its
+    /// `f64` step).
+    pub fn occluder_between(&self, seg: &Segment, ends: [u32; 2]) -> Option<u32> {
+        if !(seg.t_max > 0.0) || self.nodes.is_empty() {
+            return None;
+        }
+        self.ordered::<true>(&Ray4::new(seg.o, seg.d, seg.pre), seg.t_max, ends)
             .map(|(_, ti, _)| ti)
+    }
+
+    /// Shadow test between surface points `a` and `b`, both ends offset
+    /// ([`shadow_segment`]), their own triangles left out as in
+    /// [`Tracer::occluder_between`]: true if nothing blocks the segment.
+    pub fn visible_between(&self, a: &SurfacePoint, b: &SurfacePoint) -> bool {
+        let (o, d, t_max) = shadow_segment(a.p, a.p_err, a.ng, b.p, b.p_err, b.ng);
+        if !(t_max > 0.0) || self.nodes.is_empty() {
+            return true;
+        }
+        let Some(pre) = RayPre::new(o, d) else {
+            return true;
+        };
+        self.ordered::<true>(&Ray4::new(o, d, pre), t_max, [a.triangle, b.triangle])
+            .is_none()
     }
 
     /// Shadow test between surface point `a` and the point `b_p` (error
@@ -1920,6 +1955,63 @@ mod tests {
     }
 
     #[test]
+    fn leaving_out_the_ends_triangles_changes_no_verdict() {
+        // Shadow segments between random points of a triangle soup, a
+        // jittered sphere and a room: the same verdict with and without the
+        // tests of the ends' own triangles, and blocked as often as not.
+        let mut rng = Rng::new(7, 0, 0);
+        let mut soup = Vec::new();
+        for _ in 0..2000 {
+            let c = rng.vec(0.0, 1.0);
+            let s = 0.01 + 0.1 * rng.next_f32();
+            soup.push(to_tri(
+                c + rng.vec(-s, s),
+                c + rng.vec(-s, s),
+                c + rng.vec(-s, s),
+            ));
+        }
+        let (verts, faces) = jittered_sphere(3, 5, 0.4, Vec3::splat(0.5));
+        let mesh = mesh_tris(&verts, &faces);
+        let (room_tris, _) = room();
+        for (scale, offset) in [
+            (1.0f32, Vec3::ZERO),
+            (1e-3, Vec3::splat(1e-3)),
+            (1e3, Vec3::splat(-2e4)),
+        ] {
+            for tris in [&soup, &mesh, &room_tris] {
+                let tris = transform(tris, scale, offset);
+                let data = build_bvh(&tris);
+                let tr = tracer(&data, &tris);
+                let (mut blocked, mut clear) = (0, 0);
+                for _ in 0..4000 {
+                    let ia = (rng.next_u64() % tris.len() as u64) as u32;
+                    let ib = (rng.next_u64() % tris.len() as u64) as u32;
+                    let a = sample_on(&mut rng, &tris[ia as usize], ia);
+                    let b = sample_on(&mut rng, &tris[ib as usize], ib);
+                    let full = tr.visible(&a, b.p, b.p_err, b.ng);
+                    assert_eq!(tr.visible_between(&a, &b), full, "{a:?} -> {b:?}");
+                    if let Some(seg) = Segment::between(&a, b.p, b.p_err, b.ng) {
+                        assert_eq!(
+                            tr.occluder_between(&seg, [a.triangle, b.triangle])
+                                .is_some(),
+                            tr.occluder(&seg).is_some()
+                        );
+                    }
+                    if full {
+                        clear += 1;
+                    } else {
+                        blocked += 1;
+                    }
+                }
+                assert!(
+                    blocked > 100 && clear > 100,
+                    "{blocked} blocked, {clear} clear"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn bvh_matches_brute_force() {
         let mut rng = Rng::new(42, 0, 0);
         let mut soup = Vec::new();
@@ -2061,6 +2153,7 @@ mod tests {
                     tr.visible(&a, b.p, b.p_err, b.ng),
                     "scale {scale} offset {offset} pair {i}: {a:?} -> {b:?}"
                 );
+                assert!(tr.visible_between(&a, &b));
                 // The normal need not face the other point.
                 assert!(tr.visible(&b, a.p, a.p_err, -a.ng));
             }

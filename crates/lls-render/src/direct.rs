@@ -149,7 +149,7 @@ impl Renderer<'_> {
             if !(nee.skip_whole && whole) {
                 c.shadow_rays += 1;
                 c.light_shadow_rays += 1;
-                if !self.tracer.visible(&s.point, y.p, y.p_err, y.ng) {
+                if !self.tracer.visible_between(&s.point, &y) {
                     continue;
                 }
             }

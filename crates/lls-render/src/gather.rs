@@ -251,7 +251,7 @@ impl GatherState {
         {
             return false;
         }
-        match tracer.occluder(&seg) {
+        match tracer.occluder_between(&seg, [p.triangle, v.triangle]) {
             Some(t) => {
                 self.slots[slot] = (vi, t);
                 false

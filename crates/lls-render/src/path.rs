@@ -128,7 +128,7 @@ impl Renderer<'_> {
             return [0.0; 3];
         }
         c.shadow_rays += 1;
-        if !self.tracer.visible(&s.point, y.p, y.p_err, y.ng) {
+        if !self.tracer.visible_between(&s.point, &y) {
             return [0.0; 3];
         }
         let (_, ke) = self.material(e.triangle);
