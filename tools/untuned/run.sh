@@ -2,9 +2,10 @@
 # Defaults on scenes they were not tuned on (BENCHMARKS.md, "Scenes the
 # defaults were not tuned on"): seven of ../shared/scenes/CornellBox (their
 # glossy, mirror and glass materials read as diffuse Kd, as the project's
-# and the reference renderer's scene model has them) and the
+# and the reference renderer's scene model has them), the
 # Sponza atrium with lights added (`make scenes`' sponza-lights edit, which
-# OUT_SCENES holds), each baked with the defaults and rendered at its
+# OUT_SCENES holds) and two scenes of other kinds that probes.py writes (an
+# open ground under one lamp; a room whose whole ceiling emits), each baked with the defaults and rendered at its
 # camera's size (Cornell 128x128, Sponza 160x120) and 4 spp with three seeds
 # against a 4096-spp path-traced reference of each (cached in OUT).
 #   tools/untuned/run.sh [BIN] [OUT] [OUT_SCENES]
@@ -18,6 +19,7 @@ src=$here/../../../shared/scenes/CornellBox
 sponza=$scenes/sponza-lights/sponza-lights.obj
 [ -f "$sponza" ] || { echo "untuned: $sponza not found (make scenes writes it)" >&2; exit 1; }
 mkdir -p "$out"
+python3 "$here/probes.py" "$out"
 for n in CornellBox-Original CornellBox-Sphere CornellBox-Empty-Squashed CornellBox-Water CornellBox-Glossy CornellBox-Empty-RG CornellBox-Empty-White; do
   cp -n "$src/$n.obj" "$src/$n.mtl" "$out/"
 done
@@ -32,7 +34,9 @@ for entry in \
     CornellBox-Empty-RG:$out/CornellBox-Empty-RG.obj:open-side \
     CornellBox-Empty-White:$out/CornellBox-Empty-White.obj:open-side \
     sponza-lights:$sponza:sponza-court \
-    sponza-lights:$sponza:sponza-arcade; do
+    sponza-lights:$sponza:sponza-arcade \
+    ground-lamp:$out/ground-lamp.obj:ground-lamp \
+    lit-ceiling:$out/lit-ceiling.obj:lit-ceiling; do
   n=${entry%%:*}; rest=${entry#*:}; obj=${rest%:*}; cam=${rest##*:}
   # Baked anew when missing or older than the bake binary (a new build may
   # write another cache format, which render refuses to read).
