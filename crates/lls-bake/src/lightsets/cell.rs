@@ -30,6 +30,20 @@ use lls_core::ray::{Fan, FanOrigins, FanRay, FanTriangle, Segment};
 use lls_core::records::{CellInfo, Triangle, Vpl};
 use lls_core::scene::luminance;
 
+/// How many times the error bounds of a sample's and a VPL's positions
+/// (along each one's normal) each must lie in front of the other's tangent
+/// plane for the bake to shadow-test the pair. Nearer to coplanar, the
+/// sign of their facing is the positions' rounding: a sample on the top of
+/// a ceiling and a VPL under it, "facing" each other by one ulp, whose rays
+/// run along the ceiling's triangles, which the shortcuts rule out (they
+/// lie on the ends' planes) while the watertight test may hit one by
+/// rounding, so that the verdict could differ from a brute-force bake's
+/// (measured: once in 153 million pairs on the office floor). Their light
+/// is nothing (both cosines at the rounding's size), but such pairs were
+/// 7 % of the Cornell box's fully visible pairs and 90 % of the office
+/// floor's (the outer skin's cells "seeing" the VPLs inside).
+const FACING_ERRORS: f32 = 2.0;
+
 /// Most triangles a shaft may collect before the cell's rays go through the
 /// BVH one by one instead.
 const SHAFT_LIMIT: usize = 48;
@@ -96,12 +110,22 @@ impl<T> Lazy<T> {
     }
 }
 
+/// A sample point as [`CellClassifier::find_facing`] reads it.
+#[derive(Clone, Copy, Debug)]
+struct SampleCol {
+    p: Vec3,
+    n: Vec3,
+    /// The error bound of `p`.
+    err: Vec3,
+}
+
 /// One cell's sample points and the bounds all its shadow rays share.
 struct CellPoints {
     /// The SSP, then the other sample points.
     pts: Vec<SidePoint>,
-    /// The sample points' positions and side normals, for the facing test.
-    cols: Vec<(f32, f32, f32, f32, f32, f32)>,
+    /// The sample points' positions, side normals and error bounds, for
+    /// the facing test.
+    cols: Vec<SampleCol>,
     /// Number of sample points (the divisor of expected contributions).
     n_points: f32,
     /// The SSP's position.
@@ -136,9 +160,10 @@ impl CellPoints {
             .fold(0.0f32, f32::max);
         let cols = pts
             .iter()
-            .map(|x| {
-                let (p, n) = (x.point.p, x.normal);
-                (p.x, p.y, p.z, n.x, n.y, n.z)
+            .map(|x| SampleCol {
+                p: x.point.p,
+                n: x.normal,
+                err: x.point.p_err,
             })
             .collect();
         // Capsule radius: the cell's extent plus what the ray offsets may add.
@@ -470,15 +495,18 @@ impl<'a> CellClassifier<'a> {
     fn classify_vpl(&mut self, index: u32, v: &Vpl) {
         let cell = self.cell;
         let vpl = Target::new(index, v, cell);
-        if !self.brute_force && self.cache.blocks_balls(&cell.ball, &vpl.ball(), vpl.scale) {
-            self.out.occluded += 1;
-            self.out.vpl_blocks += 1;
-            return;
-        }
+        // Facing first: most VPLs a cell's clusters did not cull face none
+        // of its samples, and the facing test (vectorised) is far cheaper
+        // than trying the cached occluders on them.
         self.find_facing(&vpl);
         let n = self.rays.len();
         if n == 0 {
             self.out.culled += 1;
+            return;
+        }
+        if !self.brute_force && self.cache.blocks_balls(&cell.ball, &vpl.ball(), vpl.scale) {
+            self.out.occluded += 1;
+            self.out.vpl_blocks += 1;
             return;
         }
         self.out.rays += n as u64;
@@ -513,16 +541,20 @@ impl<'a> CellClassifier<'a> {
         self.tally(&vpl);
     }
 
-    /// Which samples face the VPL and it them ([`Coupling::facing`]),
-    /// column by column and without branches (so that it vectorises), then
-    /// gathered into the pair's rays.
+    /// Which samples face the VPL and it them, each lying in front of the
+    /// other's tangent plane by more than [`FACING_ERRORS`] times the two
+    /// positions' error bounds along its normal ([`Coupling`]'s cosines
+    /// are those heights), sample by sample and without branches (so that
+    /// it vectorises), then gathered into the pair's rays.
     fn find_facing(&mut self, vpl: &Target) {
-        let (pv, nv) = (vpl.pos, vpl.normal);
+        let (pv, nv, ev) = (vpl.pos, vpl.normal, vpl.err);
+        let nv_abs = nv.abs();
         self.facing.clear();
-        self.facing
-            .extend(self.cell.cols.iter().map(|&(px, py, pz, nx, ny, nz)| {
-                Coupling::new(Vec3::new(px, py, pz), Vec3::new(nx, ny, nz), pv, nv).facing()
-            }));
+        self.facing.extend(self.cell.cols.iter().map(|x| {
+            let c = Coupling::new(x.p, x.n, pv, nv);
+            let e = x.err + ev;
+            c.cos_x > FACING_ERRORS * x.n.abs().dot(e) && c.cos_v > FACING_ERRORS * nv_abs.dot(e)
+        }));
         self.rays.samples.clear();
         self.rays.samples.extend(
             self.facing
