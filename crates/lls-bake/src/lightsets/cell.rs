@@ -878,6 +878,29 @@ mod tests {
     }
 
     #[test]
+    fn pairs_coplanar_within_their_errors_are_not_shadow_tested() {
+        // The floor cell (points with error bounds of 1e-6) and VPLs on the
+        // floor's plane facing down, from under it: "in front" of the
+        // points by less than the errors, or by far more.
+        let tris = scene();
+        let cells = cell_set();
+        let given = [
+            vpl(Vec3::new(3.0, 0.0, 1e-6), -Vec3::Z, 1.0), // within the errors
+            vpl(Vec3::new(3.0, 1.0, -1e-6), Vec3::Z, 2.0), // within them, the other side
+            vpl(Vec3::new(3.0, 0.0, 0.05), -Vec3::Z, 3.0), // clearly above
+        ];
+        let order = spatial_order(&given);
+        let vpls: Vec<Vpl> = order.iter().map(|&i| given[i as usize]).collect();
+        let index = |flux: f32| vpls.iter().position(|v| v.flux[0] == flux).unwrap() as u32;
+        for r in classify_both(&tris, &vpls, &cells) {
+            let seen: Vec<u32> = r.full_set.iter().map(|f| f.0).collect();
+            assert_eq!(seen, vec![index(3.0)], "{:?}", r.full_set);
+            assert!(r.partial_set.is_empty());
+            assert_eq!(r.culled, 2);
+        }
+    }
+
+    #[test]
     fn a_cell_files_each_vpl_by_its_rays() {
         let tris = scene();
         let cells = cell_set();
