@@ -115,8 +115,17 @@ impl<T> Lazy<T> {
 struct SampleCol {
     p: Vec3,
     n: Vec3,
-    /// The error bound of `p`.
-    err: Vec3,
+    /// [`facing_error`] of `p`'s error bound.
+    err: f32,
+}
+
+/// A bound on [`FACING_ERRORS`] times how far the error bound `e` of a
+/// position can move it along a unit normal (`|n| . e <= sqrt 3 max(e)`):
+/// a pair's least height above each other's planes is the sum of its two
+/// ends'.
+#[inline]
+fn facing_error(e: Vec3) -> f32 {
+    FACING_ERRORS * 3f32.sqrt() * e.max_element()
 }
 
 /// One cell's sample points and the bounds all its shadow rays share.
@@ -163,7 +172,7 @@ impl CellPoints {
             .map(|x| SampleCol {
                 p: x.point.p,
                 n: x.normal,
-                err: x.point.p_err,
+                err: facing_error(x.point.p_err),
             })
             .collect();
         // Capsule radius: the cell's extent plus what the ray offsets may add.
@@ -543,17 +552,17 @@ impl<'a> CellClassifier<'a> {
 
     /// Which samples face the VPL and it them, each lying in front of the
     /// other's tangent plane by more than [`FACING_ERRORS`] times the two
-    /// positions' error bounds along its normal ([`Coupling`]'s cosines
+    /// positions' error bounds ([`facing_error`]; [`Coupling`]'s cosines
     /// are those heights), sample by sample and without branches (so that
     /// it vectorises), then gathered into the pair's rays.
     fn find_facing(&mut self, vpl: &Target) {
-        let (pv, nv, ev) = (vpl.pos, vpl.normal, vpl.err);
-        let nv_abs = nv.abs();
+        let (pv, nv) = (vpl.pos, vpl.normal);
+        let ev = facing_error(vpl.err);
         self.facing.clear();
         self.facing.extend(self.cell.cols.iter().map(|x| {
             let c = Coupling::new(x.p, x.n, pv, nv);
-            let e = x.err + ev;
-            c.cos_x > FACING_ERRORS * x.n.abs().dot(e) && c.cos_v > FACING_ERRORS * nv_abs.dot(e)
+            let least = x.err + ev;
+            c.cos_x > least && c.cos_v > least
         }));
         self.rays.samples.clear();
         self.rays.samples.extend(
