@@ -344,8 +344,29 @@ impl<'a> KdTree<'a> {
     /// Visits the SSPs (any normal) that may be nearer to `p` than the
     /// bound `visit` returns, calling `visit(squared distance, index)`.
     fn walk_any(&self, p: Vec3, mut visit: impl FnMut(f32, u32) -> f32) {
+        self.descend(
+            p,
+            f32::INFINITY,
+            |_| false,
+            |i, s, bound2| bound2.min(visit((p - Vec3::from(s.pos)).length_squared(), i)),
+        );
+    }
+
+    /// The traversal of every walk: depth first from the root, the child
+    /// on `q`'s side of each split first; a subtree is skipped when its box
+    /// lies farther from `q` than the bound (strictly: SSPs at exactly the
+    /// bound are still visited, for ties) or `skip` rules it out, and each
+    /// visited SSP `(index, record)` gives the next bound by `visit(index,
+    /// record, bound)`.
+    #[inline(always)]
+    fn descend(
+        &self,
+        q: Vec3,
+        mut bound2: f32,
+        skip: impl Fn(&SubtreeBounds) -> bool,
+        mut visit: impl FnMut(u32, &Ssp, f32) -> f32,
+    ) {
         let n = self.nodes.len();
-        let mut bound2 = f32::INFINITY;
         let mut stack = [0u32; 64];
         let mut sp = usize::from(n > 0);
         while sp > 0 {
@@ -354,7 +375,7 @@ impl<'a> KdTree<'a> {
             let Some(b) = self.bounds.get(node as usize) else {
                 continue;
             };
-            if b.distance2(p) > bound2 {
+            if b.distance2(q) > bound2 || skip(b) {
                 continue;
             }
             let Some(kd) = self.nodes.get(node as usize) else {
@@ -363,17 +384,17 @@ impl<'a> KdTree<'a> {
             let Some(s) = self.ssps.get(kd.ssp as usize) else {
                 continue;
             };
-            let pos = Vec3::from(s.pos);
-            bound2 = bound2.min(visit((p - pos).length_squared(), kd.ssp));
+            bound2 = visit(kd.ssp, s, bound2);
             if kd.axis >= LEAF {
                 continue;
             }
             let axis = kd.axis as usize;
-            let (near, far) = if p[axis] < pos[axis] {
+            let (near, far) = if q[axis] < s.pos[axis] {
                 (2 * node + 1, 2 * node + 2)
             } else {
                 (2 * node + 2, 2 * node + 1)
             };
+            // Far child first on the stack, so the near one pops next.
             for child in [far, near] {
                 if (child as usize) < n && sp < stack.len() {
                     stack[sp] = child;
@@ -464,53 +485,16 @@ impl<'a> KdTree<'a> {
         bound2: Option<f32>,
         mut visit: impl FnMut(f32, u32) -> f32,
     ) {
-        let n = self.nodes.len();
-        if n == 0 {
-            return;
-        }
         let max2 = rule.max_dist * rule.max_dist;
-        let mut bound2 = bound2.map_or(max2, |b| b.min(max2));
-        // Depth first, the nearer child first; a subtree is skipped when its
-        // box lies farther than the bound (strictly: SSPs at exactly the
-        // bound are still visited, for ties) or its normals miss.
-        let mut stack = [0u32; 64];
-        let mut sp = 1usize;
-        while sp > 0 {
-            sp -= 1;
-            let node = stack[sp];
-            let Some(b) = self.bounds.get(node as usize) else {
-                continue;
-            };
-            if b.distance2(q) > bound2 || b.normals_miss(nq, rule.normal_cos) {
-                continue;
-            }
-            let Some(kd) = self.nodes.get(node as usize) else {
-                continue;
-            };
-            let Some(s) = self.ssps.get(kd.ssp as usize) else {
-                continue;
-            };
-            let sp_pos = Vec3::from(s.pos);
-            if let Some(d2) = rule.accepts(q, nq, sp_pos, Vec3::from(s.normal)) {
-                bound2 = bound2.min(visit(d2, kd.ssp));
-            }
-            if kd.axis >= LEAF {
-                continue;
-            }
-            let axis = kd.axis as usize;
-            let (near, far) = if q[axis] < sp_pos[axis] {
-                (2 * node + 1, 2 * node + 2)
-            } else {
-                (2 * node + 2, 2 * node + 1)
-            };
-            // Far child first on the stack, so the near one pops next.
-            for child in [far, near] {
-                if (child as usize) < n && sp < stack.len() {
-                    stack[sp] = child;
-                    sp += 1;
-                }
-            }
-        }
+        self.descend(
+            q,
+            bound2.map_or(max2, |b| b.min(max2)),
+            |b| b.normals_miss(nq, rule.normal_cos),
+            |i, s, bound2| match rule.accepts(q, nq, Vec3::from(s.pos), Vec3::from(s.normal)) {
+                Some(d2) => bound2.min(visit(d2, i)),
+                None => bound2,
+            },
+        );
     }
 
     /// The `k` SSPs nearest to `q` among those `rule` accepts for normal
