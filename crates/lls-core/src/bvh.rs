@@ -903,13 +903,18 @@ impl<'a> Tracer<'a> {
     /// Is there any hit with `t` in `(0, t_max)`? Stops at the first one
     /// found.
     pub fn occluded(&self, o: Vec3, d: Vec3, t_max: f32) -> bool {
+        self.occluded_skipping(o, d, t_max, [BVH_EMPTY; 2])
+    }
+
+    /// [`Tracer::occluded`] with the triangles `skip` left out.
+    fn occluded_skipping(&self, o: Vec3, d: Vec3, t_max: f32, skip: [u32; 2]) -> bool {
         if !(t_max > 0.0) || self.nodes.is_empty() {
             return false;
         }
         let Some(pre) = RayPre::new(o, d) else {
             return false;
         };
-        self.ordered::<true>(&Ray4::new(o, d, pre), t_max, [BVH_EMPTY; 2])
+        self.ordered::<true>(&Ray4::new(o, d, pre), t_max, skip)
             .is_some()
     }
 
@@ -943,14 +948,7 @@ impl<'a> Tracer<'a> {
     /// [`Tracer::occluder_between`]: true if nothing blocks the segment.
     pub fn visible_between(&self, a: &SurfacePoint, b: &SurfacePoint) -> bool {
         let (o, d, t_max) = shadow_segment(a.p, a.p_err, a.ng, b.p, b.p_err, b.ng);
-        if !(t_max > 0.0) || self.nodes.is_empty() {
-            return true;
-        }
-        let Some(pre) = RayPre::new(o, d) else {
-            return true;
-        };
-        self.ordered::<true>(&Ray4::new(o, d, pre), t_max, [a.triangle, b.triangle])
-            .is_none()
+        !self.occluded_skipping(o, d, t_max, [a.triangle, b.triangle])
     }
 
     /// Shadow test between surface point `a` and the point `b_p` (error
@@ -1954,16 +1952,18 @@ mod tests {
         assert!(total >= 100_000);
     }
 
-    #[test]
-    fn leaving_out_the_ends_triangles_changes_no_verdict() {
-        // Shadow segments between random points of a triangle soup, a
-        // jittered sphere and a room: the same verdict with and without the
-        // tests of the ends' own triangles, and blocked as often as not.
-        let mut rng = Rng::new(7, 0, 0);
+    /// Three test scenes: a soup of `n` triangles in the unit cube (each
+    /// within `size(rng)` of a random centre), a jittered sphere and the
+    /// room.
+    fn soup_sphere_room(
+        rng: &mut Rng,
+        n: usize,
+        size: impl Fn(&mut Rng) -> f32,
+    ) -> [Vec<Triangle>; 3] {
         let mut soup = Vec::new();
-        for _ in 0..2000 {
+        for _ in 0..n {
             let c = rng.vec(0.0, 1.0);
-            let s = 0.01 + 0.1 * rng.next_f32();
+            let s = size(rng);
             soup.push(to_tri(
                 c + rng.vec(-s, s),
                 c + rng.vec(-s, s),
@@ -1971,14 +1971,22 @@ mod tests {
             ));
         }
         let (verts, faces) = jittered_sphere(3, 5, 0.4, Vec3::splat(0.5));
-        let mesh = mesh_tris(&verts, &faces);
-        let (room_tris, _) = room();
+        [soup, mesh_tris(&verts, &faces), room().0]
+    }
+
+    #[test]
+    fn leaving_out_the_ends_triangles_changes_no_verdict() {
+        // Shadow segments between random points of a triangle soup, a
+        // jittered sphere and a room: the same verdict with and without the
+        // tests of the ends' own triangles, and blocked as often as not.
+        let mut rng = Rng::new(7, 0, 0);
+        let scenes = soup_sphere_room(&mut rng, 2000, |r| 0.01 + 0.1 * r.next_f32());
         for (scale, offset) in [
             (1.0f32, Vec3::ZERO),
             (1e-3, Vec3::splat(1e-3)),
             (1e3, Vec3::splat(-2e4)),
         ] {
-            for tris in [&soup, &mesh, &room_tris] {
+            for tris in &scenes {
                 let tris = transform(tris, scale, offset);
                 let data = build_bvh(&tris);
                 let tr = tracer(&data, &tris);
@@ -2014,20 +2022,10 @@ mod tests {
     #[test]
     fn bvh_matches_brute_force() {
         let mut rng = Rng::new(42, 0, 0);
-        let mut soup = Vec::new();
-        for _ in 0..3000 {
-            let c = rng.vec(0.0, 1.0);
-            let s = 0.002 + 0.1 * rng.next_f32() * rng.next_f32();
-            soup.push(to_tri(
-                c + rng.vec(-s, s),
-                c + rng.vec(-s, s),
-                c + rng.vec(-s, s),
-            ));
-        }
-        let (verts, faces) = jittered_sphere(3, 5, 0.4, Vec3::splat(0.5));
-        let mesh = mesh_tris(&verts, &faces);
-        let (room_tris, _) = room();
-        for tris in [soup, mesh, room_tris] {
+        let scenes = soup_sphere_room(&mut rng, 3000, |r| {
+            0.002 + 0.1 * r.next_f32() * r.next_f32()
+        });
+        for tris in scenes {
             let data = build_bvh(&tris);
             let tr = tracer(&data, &tris);
             let mut hits = 0;
