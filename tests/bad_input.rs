@@ -255,7 +255,7 @@ fn damaged_caches_fail_cleanly() {
     let out = d.join("o.exr");
     let cache = Cache::open(&good, &OpenOptions::default()).unwrap();
     let sections = cache.sections();
-    assert_eq!(sections.len(), 17);
+    assert_eq!(sections.len(), 18);
     drop(cache);
 
     // Truncation at every section boundary, in each section's middle, and
@@ -622,7 +622,7 @@ fn bake_killed_mid_run_leaves_no_or_the_old_cache() {
     Cache::open(&old, &OpenOptions::default()).unwrap();
 }
 
-/// A disk that fills mid-write (RLIMIT_FSIZE of 256 KiB via `ulimit -f`,
+/// A disk that fills mid-write (RLIMIT_FSIZE of 512 KiB via `ulimit -f`,
 /// SIGXFSZ ignored so the write fails with EFBIG): one clean error, no
 /// cache and no temp file left, and an old cache at the target survives.
 #[test]
@@ -630,12 +630,12 @@ fn bake_out_of_space_leaves_nothing() {
     let d = scratch("bad-full");
     let old = small_cache(&d);
     let old_bytes = std::fs::read(&old).unwrap();
-    assert!(old_bytes.len() < 256 * 1024, "{} bytes", old_bytes.len());
+    assert!(old_bytes.len() < 512 * 1024, "{} bytes", old_bytes.len());
     let fresh = d.join("fresh.llsc");
     for target in [&fresh, &old] {
         let o = Command::new("sh")
             .arg("-c")
-            .arg(r#"trap '' XFSZ; ulimit -f 512 && exec "$0" "$@""#)
+            .arg(r#"trap '' XFSZ; ulimit -f 1024 && exec "$0" "$@""#)
             .arg(env!("CARGO_BIN_EXE_bake"))
             .args([
                 s(&path(CORNELL)),

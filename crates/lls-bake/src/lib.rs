@@ -307,6 +307,8 @@ pub struct BakeOutput {
     pub cell_far: Vec<CellFar>,
     /// Each cell's block CDF over its partly visible entries.
     pub partial_blocks: Vec<u32>,
+    /// Each partly visible entry's weight within its block.
+    pub partial_within: Vec<u8>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// The light paths traced (given, or chosen from the scene).
@@ -342,6 +344,7 @@ impl BakeOutput {
             cell_emitters: &self.cell_emitters,
             cell_far: &self.cell_far,
             partial_blocks: &self.partial_blocks,
+            partial_within: &self.partial_within,
             frame: self.frame,
         }
     }
@@ -555,6 +558,7 @@ impl Prepared {
             cell_emitters: sets.emitters,
             cell_far: sets.cell_far,
             partial_blocks: sets.blocks,
+            partial_within: sets.within,
             figures: stats,
             timings,
             light_paths,

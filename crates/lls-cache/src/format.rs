@@ -143,6 +143,7 @@ array_sections! {
     CellEmitters cell_emitters: CellEmitter,
     CellFar cell_far: CellFar,
     PartialBlocks partial_blocks: u32,
+    PartialWithin partial_within: u8,
 }
 
 const _: () = {

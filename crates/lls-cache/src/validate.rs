@@ -31,8 +31,10 @@ fn geometry_ok(q: u16) -> bool {
 /// inside their arrays (no overflow) and its block CDF strictly increases
 /// to exactly `BLOCK_CDF_ONE`, `cell_cuts[i].node < vpls.len() +
 /// cut_aggregates.len()`, `cell_partials[i].vpl < vpls.len()`,
-/// `cell_emitters[i].emitter < emitters.len()`; and `tri_material`,
-/// `triangles` have one length, `ssps`, `kd_nodes`, `cells` another
+/// `cell_emitters[i].emitter < emitters.len()`, no `partial_within` value
+/// is 0; and `tri_material`, `triangles` have one length, `ssps`,
+/// `kd_nodes`, `cells` another, `partial_within` and `cell_partials` a
+/// third
 /// (cache-format.md, "Validation", lists every rule).
 pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError> {
     let v = Validator { path };
@@ -55,6 +57,12 @@ impl Validator<'_> {
         v.counts(Sec::KdNodes, c.kd_nodes.len(), Sec::Ssps, c.ssps.len())?;
         v.counts(Sec::Cells, c.cells.len(), Sec::Ssps, c.ssps.len())?;
         v.counts(Sec::CellFar, c.cell_far.len(), Sec::Cells, c.cells.len())?;
+        v.counts(
+            Sec::PartialWithin,
+            c.partial_within.len(),
+            Sec::CellPartials,
+            c.cell_partials.len(),
+        )?;
 
         let f = &c.frame;
         let meta_floats = [
@@ -263,6 +271,22 @@ impl Validator<'_> {
         let partials_bad = c.cell_partials.iter().fold(false, |bad, e| {
             bad | (u64::from(e.vpl) >= n_vpls) | !geometry_ok(e.geometry_q)
         });
+        // A within-block weight of 0 would give its entry probability 0
+        // (a branch-free pass first, as above).
+        let within_bad = c
+            .partial_within
+            .iter()
+            .fold(false, |bad, &q| bad | (q == 0));
+        if let Some(i) = within_bad
+            .then(|| c.partial_within.iter().position(|&q| q == 0))
+            .flatten()
+        {
+            return Err(v.bad(
+                Sec::PartialWithin,
+                i,
+                "within-block weight 0 (expected 1..=255)".into(),
+            ));
+        }
         let cuts = if cuts_bad { c.cell_cuts } else { &[] };
         for (i, e) in cuts.iter().enumerate() {
             v.index(

@@ -324,6 +324,7 @@ mod tests {
             cell_emitters: &[],
             cell_far: &a.far,
             partial_blocks: &[],
+            partial_within: &[],
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,

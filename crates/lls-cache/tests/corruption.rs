@@ -524,6 +524,16 @@ fn record_edits_hit_index_validation() {
             "{what}: {err}"
         );
     }
+    // A within-block weight of 0 (cache format 11): its entry could never
+    // be drawn.
+    let pw = section("partial_within");
+    assert_eq!(pw.count as usize, o.cell_partials.len());
+    let at = cell.partial_first as usize + 3;
+    let err = edited(pw.offset as usize + at, &[0]);
+    assert!(
+        bad_record(&err, "partial_within", at, "within-block weight 0"),
+        "{err}"
+    );
     let cells = section("cells");
     let err = edited(
         cells.offset as usize + 64 * ci + 60,

@@ -80,6 +80,10 @@ pub struct Baked<'a> {
     /// Each cell's block CDF over its partly visible entries
     /// ([`CellInfo::block_first`]), cell after cell.
     pub partial_blocks: &'a [u32],
+    /// Each partly visible entry's weight within its block of 16, entry
+    /// for entry beside [`Baked::cell_partials`]
+    /// ([`crate::light::partial_within`]).
+    pub partial_within: &'a [u8],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

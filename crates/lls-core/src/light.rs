@@ -196,9 +196,62 @@ pub fn partial_block_cdf(
     near: Option<&NearBound>,
     out: &mut Vec<u32>,
 ) {
-    out.clear();
     let mut w = Vec::with_capacity(entries.len());
     partial_weights(entries, vpl_lum, near, &mut w);
+    block_cdf_of_weights(&w, out);
+}
+
+/// Largest within-block weight of [`partial_within`]: the heaviest entry
+/// of each block has it.
+pub const WITHIN_MAX: u8 = u8::MAX;
+
+/// The within-block weights of a cell's partly visible entries (cache
+/// format 11's `partial_within`) from their importance weights `w`
+/// ([`partial_weights`]), into `out`: one byte per entry, per block of
+/// [`PARTIAL_BLOCK`] entries `max(1, round(255 w_i / max_block(w)))`, so
+/// that the block's heaviest entry has [`WITHIN_MAX`] and none has 0 (every
+/// entry keeps a probability above 0, however small its weight). All
+/// [`WITHIN_MAX`] in a block whose weights are all 0 or not finite.
+///
+/// Render draws an entry of block `b` with probability `q_i / Σ_b q`: the
+/// bake's weights to within 1/510 of the block's heaviest, without reading
+/// the entries' VPLs.
+pub fn partial_within(w: &[f32], out: &mut Vec<u8>) {
+    out.clear();
+    out.reserve(w.len());
+    for block in w.chunks(PARTIAL_BLOCK) {
+        let max = block.iter().fold(0.0f32, |m, &x| m.max(x));
+        if !(max > 0.0 && max.is_finite()) {
+            out.extend(block.iter().map(|_| WITHIN_MAX));
+            continue;
+        }
+        let scale = f32::from(WITHIN_MAX) / max;
+        out.extend(
+            block
+                .iter()
+                .map(|&x| ((x * scale).round().clamp(1.0, f32::from(WITHIN_MAX))) as u8),
+        );
+    }
+}
+
+/// [`partial_block_cdf`] and [`partial_within`] of `entries` from one pass
+/// of [`partial_weights`]: what the bake stores for a cell.
+pub fn partial_sampling(
+    entries: &[PartialEntry],
+    vpl_lum: &[f32],
+    near: Option<&NearBound>,
+    cdf: &mut Vec<u32>,
+    within: &mut Vec<u8>,
+) {
+    let mut w = Vec::with_capacity(entries.len());
+    partial_weights(entries, vpl_lum, near, &mut w);
+    block_cdf_of_weights(&w, cdf);
+    partial_within(&w, within);
+}
+
+/// The block CDF of [`partial_block_cdf`] from the entries' weights `w`.
+fn block_cdf_of_weights(w: &[f32], out: &mut Vec<u32>) {
+    out.clear();
     let sums: Vec<f64> = w
         .chunks(PARTIAL_BLOCK)
         .map(|b| b.iter().map(|&x| f64::from(x)).sum())
@@ -507,6 +560,51 @@ mod tests {
         let mut cdf = vec![7];
         partial_block_cdf(&[], &[], None, &mut cdf);
         assert!(cdf.is_empty());
+    }
+
+    /// The within-block weights: the heaviest entry of each block 255,
+    /// every other in proportion to it (rounded) but never 0, a block of
+    /// zero or non-finite weights uniform; and `partial_sampling` is the
+    /// two stored arrays of one pass of the weights.
+    #[test]
+    fn within_block_weights_follow_the_weights_and_starve_no_entry() {
+        let mut w: Vec<f32> = (0..40).map(|i| (i % 16) as f32 + 1.0).collect();
+        w[3] = 1e-9;
+        w[16..32].fill(0.0);
+        w[37] = f32::INFINITY;
+        let mut q = Vec::new();
+        partial_within(&w, &mut q);
+        assert_eq!(q.len(), w.len());
+        assert!(q.iter().all(|&x| x >= 1));
+        assert_eq!(q[15], WITHIN_MAX);
+        assert_eq!(q[0], 16, "255 / 16 rounded");
+        assert_eq!(q[3], 1, "tiny weights keep a unit");
+        assert!(q[16..32].iter().all(|&x| x == WITHIN_MAX), "block 1: {q:?}");
+        assert!(q[32..].iter().all(|&x| x == WITHIN_MAX), "block 2: {q:?}");
+        for (b, block) in w[..16].chunks(16).enumerate() {
+            let max = block.iter().fold(0.0f32, |m, &x| m.max(x));
+            for (j, &x) in block.iter().enumerate() {
+                let want = 255.0 * x / max;
+                let got = f32::from(q[16 * b + j]);
+                assert!(
+                    (got - want).abs() <= 0.5 || got == 1.0,
+                    "{j}: {got} vs {want}"
+                );
+            }
+        }
+        let entries: Vec<PartialEntry> = (0..37)
+            .map(|i| PartialEntry::new(i as u32, 0.5, 0.1 + (i % 5) as f32))
+            .collect();
+        let lum: Vec<f32> = (0..37).map(|i| 1.0 + (i % 3) as f32).collect();
+        let (mut cdf, mut within) = (Vec::new(), Vec::new());
+        partial_sampling(&entries, &lum, None, &mut cdf, &mut within);
+        let mut want_cdf = Vec::new();
+        partial_block_cdf(&entries, &lum, None, &mut want_cdf);
+        let mut weights = Vec::new();
+        partial_weights(&entries, &lum, None, &mut weights);
+        let mut want_within = Vec::new();
+        partial_within(&weights, &mut want_within);
+        assert_eq!((cdf, within), (want_cdf, want_within));
     }
 
     #[test]

@@ -15,7 +15,7 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::far::{FarField, PLANE_COS, PLANE_TOL};
 use lls_core::light::{
-    Clamps, Coupling, NearBound, VISIBILITY_SPREAD, light_node, node_terms_clamped, partial_weights,
+    BLOCK_CDF_ONE, Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped,
 };
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, PARTIAL_BLOCK, Vpl, partial_block_count};
@@ -651,8 +651,7 @@ impl Renderer<'_> {
         let stride = f64::from(big) / f64::from(m.max(1));
         let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, big)]);
         c.table_builds += u64::from(table.ensure((ci, big), &mut st.weights, |w| {
-            let near = self.near_bound(ci, cell, clamps);
-            partial_weights(partial, &self.vpl_lum, near.as_ref(), w)
+            self.stored_weights(cell, partial.len(), w)
         }));
         // The draws first, then their entries and VPLs (independent loads
         // from all over the cell's entries and the VPL array, which the
@@ -699,55 +698,70 @@ impl Renderer<'_> {
         };
         let m = budget.shadow_rays.max(1);
         let k = add_control_variate(s, cell, acc);
-        let near = self.near_bound(ci, cell, clamps);
+        let within = self.within(cell, partial.len());
         let mut draws = std::mem::take(&mut st.draws);
         draws.clear();
-        let mut weights = std::mem::take(&mut st.weights);
-        // The block whose weights `weights` holds.
-        let mut held = usize::MAX;
         // Two numbers of the point's stream whatever the number of draws
         // (which follows the point's share of light): the points' streams
         // stay in step where a nearby point draws one more or one fewer.
         let u = rng.next_f64();
-        let mut within = Rng::new(rng.next_u64(), ci as u64, 0);
+        let mut within_rng = Rng::new(rng.next_u64(), ci as u64, 0);
         block_draws(
             cdf,
             m,
             u,
             |b| {
                 let lo = b * PARTIAL_BLOCK;
-                let entries = partial.get(lo..(lo + PARTIAL_BLOCK).min(partial.len()))?;
-                if held != b {
-                    partial_weights(entries, &self.vpl_lum, near.as_ref(), &mut weights);
-                    held = b;
-                }
-                let sum: f64 = weights.iter().map(|&w| f64::from(w)).sum();
-                let mut t = within.next_f64() * sum;
-                let last = weights.len().checked_sub(1)?;
-                for (j, &w) in weights.iter().enumerate() {
-                    t -= f64::from(w);
-                    if t < 0.0 || j == last {
-                        return Some((lo + j, f64::from(w) / sum));
+                let q = within.get(lo..(lo + PARTIAL_BLOCK).min(within.len()))?;
+                let sum: u32 = q.iter().map(|&x| u32::from(x)).sum();
+                // Below `sum` (the draw is below 1, `sum` at most 4080).
+                let mut t = (within_rng.next_f64() * f64::from(sum)) as u32;
+                for (j, &x) in q.iter().enumerate() {
+                    let x = u32::from(x);
+                    if t < x {
+                        return Some((lo + j, f64::from(x) / f64::from(sum)));
                     }
+                    t -= x;
                 }
                 None
             },
             |i, p| draws.extend(self.draw(s, &partial[i], 1.0 / (f64::from(m) * p), clamps, k)),
         );
-        st.weights = weights;
         self.shadow_draws(s, &draws, c, st, acc);
         st.draws = draws;
     }
 
-    /// The bound term's ball for cell `ci`'s table weights: the points that
-    /// use the cell lie within its reach of its SSP (`usable`).
-    fn near_bound(&self, ci: usize, cell: &CellInfo, clamps: &Clamps) -> Option<NearBound<'_>> {
-        self.kd.ssp(ci).map(|x| NearBound {
-            vpl_pos: &self.vpl_pos,
-            center: Vec3::from(x.pos),
-            radius: self.frame.cell_reach * cell.radius,
-            clamps: *clamps,
-        })
+    /// The within-block weights of `cell`'s `n` partly visible entries
+    /// (empty only for a cache whose ranges the reader would refuse).
+    fn within(&self, cell: &CellInfo, n: usize) -> &[u8] {
+        let first = cell.partial_first as usize;
+        self.partial_within.get(first..first + n).unwrap_or(&[])
+    }
+
+    /// The importance weights the bake stored for `cell`'s `n` partly
+    /// visible entries, into `out`: entry `i` of block `b` weighs its
+    /// block's probability by the stored CDF times its share `q_i / Σ_b q`
+    /// of the block's within-block weights (what the bake's
+    /// `partial_weights` gave, to within the stored values' rounding; any
+    /// positive weights keep the draws unbiased).
+    fn stored_weights(&self, cell: &CellInfo, n: usize, out: &mut Vec<f32>) {
+        out.clear();
+        let within = self.within(cell, n);
+        let first = cell.block_first as usize;
+        let cdf = self
+            .partial_blocks
+            .get(first..first + partial_block_count(cell.n_partial) as usize)
+            .unwrap_or(&[]);
+        let mut below = 0u32;
+        for (q, &hi) in within.chunks(PARTIAL_BLOCK).zip(cdf) {
+            let mass = f64::from(hi.wrapping_sub(below)) / f64::from(BLOCK_CDF_ONE);
+            below = hi;
+            let sum: u32 = q.iter().map(|&x| u32::from(x)).sum();
+            let unit = (mass / f64::from(sum.max(1))) as f32;
+            out.extend(q.iter().map(|&x| unit * f32::from(x)));
+        }
+        // Only a cache the reader would refuse leaves entries unweighed.
+        out.resize(n, 0.0);
     }
 
     /// The draw of partly visible entry `e` with weight `weight` (its

@@ -422,6 +422,7 @@ pub struct Renderer<'a> {
     pub(crate) cell_emitters: &'a [CellEmitter],
     pub(crate) cell_far: &'a [CellFar],
     pub(crate) partial_blocks: &'a [u32],
+    pub(crate) partial_within: &'a [u8],
     pub(crate) rule: CellRule,
     pub(crate) frame: BakedFrame,
     /// The VPLs `0..lights` are on lights (the bake stores them first).
@@ -431,12 +432,6 @@ pub struct Renderer<'a> {
     pub(crate) clamp_factors: Vec<f32>,
     /// The VPLs in packs of four, for the points that test every VPL.
     pub(crate) vpl_packs: cutsum::VplPacks,
-    /// Every VPL's flux luminance, for the partly visible VPLs' sampling
-    /// tables (`lls_core::light::partial_weights`).
-    pub(crate) vpl_lum: Vec<f32>,
-    /// Every VPL's position, for the tables' bound terms
-    /// (`lls_core::light::NearBound`).
-    pub(crate) vpl_pos: Vec<[f32; 3]>,
     /// The light tree over the VPLs a fallback point gathers (those on
     /// reflectors where direct light comes from the emitters, else all),
     /// built at the first fallback point: such points draw their budget
@@ -595,13 +590,12 @@ impl<'a> Renderer<'a> {
             cell_emitters: baked.cell_emitters,
             cell_far: baked.cell_far,
             partial_blocks: baked.partial_blocks,
+            partial_within: baked.partial_within,
             rule: baked.frame.rule,
             frame: baked.frame,
             lights: baked.vpls.partition_point(|v| v.kind == VPL_ON_LIGHT) as u32,
             clamp_factors,
             vpl_packs: cutsum::VplPacks::new(baked.vpls),
-            vpl_lum: lls_core::light::vpl_luminances(baked.vpls),
-            vpl_pos: lls_core::light::vpl_positions(baked.vpls),
             vpl_tree: std::sync::OnceLock::new(),
             states: StatePool::default(),
         })
@@ -614,8 +608,6 @@ impl<'a> Renderer<'a> {
         let gathered = self.vpls.len().saturating_sub(self.first_gathered_vpl());
         (std::mem::size_of_val(self.clamp_factors.as_slice())
             + self.vpl_packs.bytes()
-            + std::mem::size_of_val(self.vpl_lum.as_slice())
-            + std::mem::size_of_val(self.vpl_pos.as_slice())
             + self.kd.derived_bytes()
             + vpltree::VplTree::bytes_for(gathered)) as u64
     }

@@ -49,7 +49,7 @@ use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::cells::CELL_REACH;
 use lls_core::light::{
-    Clamps, DEFAULT_CLAMP_SCALE, NearBound, clamp_factor, partial_block_cdf, seen_vpls,
+    Clamps, DEFAULT_CLAMP_SCALE, NearBound, clamp_factor, partial_sampling, seen_vpls,
     vpl_luminances, vpl_positions,
 };
 use lls_core::records::{
@@ -89,6 +89,10 @@ pub struct LightSets {
     /// Every cell's block CDF over its partly visible entries
     /// (`CellInfo::block_first`), cell after cell.
     pub blocks: Vec<u32>,
+    /// Every cell's partly visible entries' within-block weights
+    /// (`lls_core::light::partial_within`), entry for entry beside
+    /// [`LightSets::partials`].
+    pub within: Vec<u8>,
     /// Cut nodes the far fields stand for.
     pub far_nodes: u64,
     /// Fully visible (cell, VPL) pairs the cuts stand for.
@@ -658,7 +662,9 @@ pub fn finish(
                 out
             })
             .collect();
-        for (mut info, cut, aggregates, partial, emitters, covered, far, blocks) in finished {
+        for (mut info, cut, aggregates, partial, emitters, covered, far, (blocks, within)) in
+            finished
+        {
             info.cut_first = sets.cuts.len() as u32;
             let index: Vec<u32> = aggregates
                 .iter()
@@ -683,6 +689,7 @@ pub fn finish(
             info.block_first = sets.blocks.len() as u32;
             sets.partials.extend_from_slice(&partial);
             sets.blocks.extend_from_slice(&blocks);
+            sets.within.extend_from_slice(&within);
             sets.emitters.extend_from_slice(&emitters);
             sets.cells.push(info);
             sets.cut_vpls += covered;
@@ -717,7 +724,7 @@ impl LightSets {
 /// One cell's header, cut (its aggregates numbered from `|vpls|`), the
 /// aggregates, partly visible entries, emitter entries, the number of
 /// fully visible VPLs its cut stands for, its far field and the block CDF
-/// of its partly visible entries.
+/// and within-block weights of its partly visible entries.
 type FinishedCell = (
     CellInfo,
     Vec<CutEntry>,
@@ -726,7 +733,7 @@ type FinishedCell = (
     Vec<CellEmitter>,
     u64,
     CellFar,
-    Vec<u32>,
+    (Vec<u32>, Vec<u8>),
 );
 
 /// Cell `c`'s clamp distance, cut and entries from its final sets; with
@@ -765,7 +772,7 @@ fn finish_cell(
             Vec::new(),
             0,
             CellFar::default(),
-            Vec::new(),
+            (Vec::new(), Vec::new()),
         );
     }
     let lo = cells.offsets[c] as usize;
@@ -857,8 +864,8 @@ fn finish_cell(
             lights: clamps.lights,
         },
     };
-    let mut blocks = Vec::new();
-    partial_block_cdf(&partials, vpl_lum, Some(&near), &mut blocks);
+    let (mut blocks, mut within) = (Vec::new(), Vec::new());
+    partial_sampling(&partials, vpl_lum, Some(&near), &mut blocks, &mut within);
     let covered = (ids.len() - lit_full) as u64;
     (
         info,
@@ -868,6 +875,6 @@ fn finish_cell(
         emitters,
         covered,
         far.record,
-        blocks,
+        (blocks, within),
     )
 }

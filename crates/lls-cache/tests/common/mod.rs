@@ -69,6 +69,7 @@ pub struct Owned {
     pub cell_emitters: Vec<CellEmitter>,
     pub cell_far: Vec<CellFar>,
     pub partial_blocks: Vec<u32>,
+    pub partial_within: Vec<u8>,
 }
 
 impl Owned {
@@ -90,6 +91,7 @@ impl Owned {
             cell_emitters: &self.cell_emitters,
             cell_far: &self.cell_far,
             partial_blocks: &self.partial_blocks,
+            partial_within: &self.partial_within,
             frame: self.frame,
         }
     }
@@ -259,6 +261,9 @@ pub fn synthetic(seed: u64) -> Owned {
             ));
         }
     }
+    let partial_within = (0..cell_partials.len())
+        .map(|_| 1 + r.below(255) as u8)
+        .collect();
     let mut stats = BTreeMap::new();
     stats.insert("bake_seconds".to_string(), 1.25);
     stats.insert("vpls".to_string(), n_vpl as f64);
@@ -311,6 +316,7 @@ pub fn synthetic(seed: u64) -> Owned {
         cell_partials,
         cell_emitters,
         cell_far,
+        partial_within,
         partial_blocks,
     }
 }
