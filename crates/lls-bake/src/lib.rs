@@ -309,6 +309,8 @@ pub struct BakeOutput {
     pub partial_blocks: Vec<u32>,
     /// Each partly visible entry's weight within its block.
     pub partial_within: Vec<u8>,
+    /// How many VPLs each cell's points see by its stored sets.
+    pub cell_seen: Vec<f64>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// The light paths traced (given, or chosen from the scene).
@@ -345,6 +347,7 @@ impl BakeOutput {
             cell_far: &self.cell_far,
             partial_blocks: &self.partial_blocks,
             partial_within: &self.partial_within,
+            cell_seen: &self.cell_seen,
             frame: self.frame,
         }
     }
@@ -559,6 +562,7 @@ impl Prepared {
             cell_far: sets.cell_far,
             partial_blocks: sets.blocks,
             partial_within: sets.within,
+            cell_seen: sets.seen,
             figures: stats,
             timings,
             light_paths,

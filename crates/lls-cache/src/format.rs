@@ -144,6 +144,7 @@ array_sections! {
     CellFar cell_far: CellFar,
     PartialBlocks partial_blocks: u32,
     PartialWithin partial_within: u8,
+    CellSeen cell_seen: f64,
 }
 
 const _: () = {

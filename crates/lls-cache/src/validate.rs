@@ -32,8 +32,9 @@ fn geometry_ok(q: u16) -> bool {
 /// to exactly `BLOCK_CDF_ONE`, `cell_cuts[i].node < vpls.len() +
 /// cut_aggregates.len()`, `cell_partials[i].vpl < vpls.len()`,
 /// `cell_emitters[i].emitter < emitters.len()`, no `partial_within` value
-/// is 0; and `tri_material`, `triangles` have one length, `ssps`,
-/// `kd_nodes`, `cells` another, `partial_within` and `cell_partials` a
+/// is 0, every `cell_seen` value is finite and non-negative; and
+/// `tri_material`, `triangles` have one length, `ssps`, `kd_nodes`,
+/// `cells`, `cell_seen` another, `partial_within` and `cell_partials` a
 /// third
 /// (cache-format.md, "Validation", lists every rule).
 pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError> {
@@ -57,6 +58,7 @@ impl Validator<'_> {
         v.counts(Sec::KdNodes, c.kd_nodes.len(), Sec::Ssps, c.ssps.len())?;
         v.counts(Sec::Cells, c.cells.len(), Sec::Ssps, c.ssps.len())?;
         v.counts(Sec::CellFar, c.cell_far.len(), Sec::Cells, c.cells.len())?;
+        v.counts(Sec::CellSeen, c.cell_seen.len(), Sec::Cells, c.cells.len())?;
         v.counts(
             Sec::PartialWithin,
             c.partial_within.len(),
@@ -358,6 +360,15 @@ impl Validator<'_> {
                 ));
             }
             v.finite(Sec::CellFar, i, f.coef.iter().flatten().copied())?;
+        }
+        for (i, &x) in c.cell_seen.iter().enumerate() {
+            if !(x.is_finite() && x >= 0.0) {
+                return Err(v.bad(
+                    Sec::CellSeen,
+                    i,
+                    format!("seen VPLs {x} (expected finite and >= 0)"),
+                ));
+            }
         }
         // Each cell's block CDF: strictly increasing from above 0 (so no
         // block has probability 0), exactly BLOCK_CDF_ONE at its last value

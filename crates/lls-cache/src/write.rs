@@ -292,6 +292,7 @@ mod tests {
         kd: Vec<KdNode>,
         cells: Vec<CellInfo>,
         far: Vec<lls_core::records::CellFar>,
+        seen: Vec<f64>,
     }
 
     fn arrays(n_tri: usize) -> Arrays {
@@ -303,6 +304,7 @@ mod tests {
             kd: vec![KdNode { ssp: 0, axis: 3 }],
             cells: vec![CellInfo::default()],
             far: vec![lls_core::records::CellFar::default()],
+            seen: vec![0.0],
         }
     }
 
@@ -325,6 +327,7 @@ mod tests {
             cell_far: &a.far,
             partial_blocks: &[],
             partial_within: &[],
+            cell_seen: &a.seen,
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,

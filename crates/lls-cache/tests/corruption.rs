@@ -534,6 +534,13 @@ fn record_edits_hit_index_validation() {
         bad_record(&err, "partial_within", at, "within-block weight 0"),
         "{err}"
     );
+    // A cell's count of seen VPLs that is NaN or negative (cache format 12).
+    let cs = section("cell_seen");
+    assert_eq!(cs.count as usize, o.cells.len());
+    for (x, what) in [(f64::NAN, "seen VPLs NaN"), (-1.0, "seen VPLs -1")] {
+        let err = edited(cs.offset as usize + 8 * ci, &x.to_le_bytes());
+        assert!(bad_record(&err, "cell_seen", ci, what), "{what}: {err}");
+    }
     let cells = section("cells");
     let err = edited(
         cells.offset as usize + 64 * ci + 60,

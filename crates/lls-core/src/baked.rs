@@ -84,6 +84,10 @@ pub struct Baked<'a> {
     /// for entry beside [`Baked::cell_partials`]
     /// ([`crate::light::partial_within`]).
     pub partial_within: &'a [u8],
+    /// How many VPLs each cell's points see by its stored sets
+    /// ([`crate::light::seen_vpls`]), one per cell: what render widens the
+    /// cell's clamp by ([`crate::light::clamp_factor`]).
+    pub cell_seen: &'a [f64],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

@@ -13,7 +13,7 @@
 //! singularity clamp bounds `G` by replacing one `d^2` with
 //! `max(d^2, d_min^2)`; `d_min = 0` switches it off.
 
-use crate::records::{CutAggregate, LightNode, PARTIAL_BLOCK, PartialEntry, Vpl};
+use crate::records::{CutAggregate, CutEntry, LightNode, PARTIAL_BLOCK, PartialEntry, Vpl};
 use crate::scene::luminance;
 use glam::Vec3;
 
@@ -479,6 +479,25 @@ pub const DEFAULT_CLAMP_SCALE: f32 = 2.0;
 pub fn seen_vpls(full: u64, visible_q: impl IntoIterator<Item = u16>) -> f64 {
     let q: u64 = visible_q.into_iter().map(u64::from).sum();
     full as f64 + q as f64 / 65535.0
+}
+
+/// [`seen_vpls`] of a cell from its stored sets: the VPLs its `cut`'s
+/// nodes stand for (each node's count, over `n_vpls` VPLs and the
+/// `aggregates` numbered after them) plus the visible fractions of its
+/// `partial` entries. The bake stores it per cell (cache format 12's
+/// `cell_seen`); this is the check that the stored value is the sets'.
+pub fn cell_seen_vpls(
+    cut: &[CutEntry],
+    partial: &[PartialEntry],
+    n_vpls: usize,
+    aggregates: &[CutAggregate],
+) -> f64 {
+    let full: u64 = cut
+        .iter()
+        .filter_map(|e| node_count(e.node, n_vpls, aggregates))
+        .map(u64::from)
+        .sum();
+    seen_vpls(full, partial.iter().map(|p| p.visible_q))
 }
 
 /// The VPLs a point should see for its clamp to need no widening: below,

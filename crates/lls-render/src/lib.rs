@@ -532,45 +532,14 @@ pub(crate) fn cell_sets<'a>(
     )
 }
 
-/// Expected number of VPLs seen from a point of the cell, from what the
-/// bake stored: its fully visible VPLs (the counts of its cut's nodes: 1
-/// for a VPL, an aggregate's `count`) and its partly visible ones weighted
-/// by their visible fractions (summed as the stored integers, then divided
-/// once: exact, and a pass over every entry of the cache that vectorises).
-fn visible_vpls(
-    c: &CellInfo,
-    cuts: &[CutEntry],
-    n_vpls: usize,
-    aggregates: &[CutAggregate],
-    partials: &[PartialEntry],
-) -> f64 {
-    let (cut, partial) = cell_sets(c, cuts, partials);
-    let full: u64 = cut
-        .iter()
-        .filter_map(|e| lls_core::light::node_count(e.node, n_vpls, aggregates))
-        .map(u64::from)
-        .sum();
-    lls_core::light::seen_vpls(full, partial.iter().map(|p| p.visible_q))
-}
-
 impl<'a> Renderer<'a> {
     /// Borrows everything from `baked` (whose indices a cache checked when
     /// it opened; the BVH's are checked here).
     pub fn new(baked: Baked<'a>) -> Result<Self, RenderError> {
         let tracer = Tracer::new(baked.bvh_nodes, baked.bvh_tris, baked.triangles)?;
-        let visible: Vec<f64> = baked
-            .cells
-            .par_iter()
-            .map(|c| {
-                visible_vpls(
-                    c,
-                    baked.cell_cuts,
-                    baked.vpls.len(),
-                    baked.cut_aggregates,
-                    baked.cell_partials,
-                )
-            })
-            .collect();
+        // How many VPLs each cell's points see, as the bake counted them
+        // for the far field (which holds only at these clamps).
+        let visible = baked.cell_seen;
         let mut clamp_factors: Vec<f32> = visible.iter().map(|&v| clamp_factor(v)).collect();
         // Fallback points: the cells' mean.
         let mean = visible.iter().sum::<f64>() / visible.len().max(1) as f64;
@@ -823,7 +792,8 @@ mod tests {
             n_partial: 2,
             ..CellInfo::default()
         };
-        let v = visible_vpls(&cell, &cuts, vpls.len(), &internal, &partials);
+        let (cut, partial) = cell_sets(&cell, &cuts, &partials);
+        let v = lls_core::light::cell_seen_vpls(cut, partial, vpls.len(), &internal);
         // The fractions as stored: 16384 and 32768 of 65535.
         assert_eq!(v, 1.0 + 4.0 + (16384.0 + 32768.0) / 65535.0);
     }

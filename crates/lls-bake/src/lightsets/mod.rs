@@ -93,6 +93,9 @@ pub struct LightSets {
     /// (`lls_core::light::partial_within`), entry for entry beside
     /// [`LightSets::partials`].
     pub within: Vec<u8>,
+    /// How many VPLs each cell's points see by its stored sets
+    /// (`lls_core::light::seen_vpls`: what render widens its clamp by).
+    pub seen: Vec<f64>,
     /// Cut nodes the far fields stand for.
     pub far_nodes: u64,
     /// Fully visible (cell, VPL) pairs the cuts stand for.
@@ -662,8 +665,16 @@ pub fn finish(
                 out
             })
             .collect();
-        for (mut info, cut, aggregates, partial, emitters, covered, far, (blocks, within)) in
-            finished
+        for (
+            mut info,
+            cut,
+            aggregates,
+            partial,
+            emitters,
+            (covered, seen),
+            far,
+            (blocks, within),
+        ) in finished
         {
             info.cut_first = sets.cuts.len() as u32;
             let index: Vec<u32> = aggregates
@@ -693,6 +704,7 @@ pub fn finish(
             sets.emitters.extend_from_slice(&emitters);
             sets.cells.push(info);
             sets.cut_vpls += covered;
+            sets.seen.push(seen);
             sets.far_nodes += u64::from(far.n_far);
             sets.cell_far.push(far);
         }
@@ -723,15 +735,16 @@ impl LightSets {
 
 /// One cell's header, cut (its aggregates numbered from `|vpls|`), the
 /// aggregates, partly visible entries, emitter entries, the number of
-/// fully visible VPLs its cut stands for, its far field and the block CDF
-/// and within-block weights of its partly visible entries.
+/// fully visible VPLs its cut stands for and how many VPLs its points
+/// see, its far field and the block CDF and within-block weights of its
+/// partly visible entries.
 type FinishedCell = (
     CellInfo,
     Vec<CutEntry>,
     Vec<CutAggregate>,
     Vec<PartialEntry>,
     Vec<CellEmitter>,
-    u64,
+    (u64, f64),
     CellFar,
     (Vec<u32>, Vec<u8>),
 );
@@ -770,7 +783,7 @@ fn finish_cell(
             Vec::new(),
             Vec::new(),
             Vec::new(),
-            0,
+            (0, 0.0),
             CellFar::default(),
             (Vec::new(), Vec::new()),
         );
@@ -873,7 +886,7 @@ fn finish_cell(
         cut.aggregates,
         partials,
         emitters,
-        covered,
+        (covered, visible),
         far.record,
         (blocks, within),
     )

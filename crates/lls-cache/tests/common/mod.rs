@@ -70,6 +70,7 @@ pub struct Owned {
     pub cell_far: Vec<CellFar>,
     pub partial_blocks: Vec<u32>,
     pub partial_within: Vec<u8>,
+    pub cell_seen: Vec<f64>,
 }
 
 impl Owned {
@@ -92,6 +93,7 @@ impl Owned {
             cell_far: &self.cell_far,
             partial_blocks: &self.partial_blocks,
             partial_within: &self.partial_within,
+            cell_seen: &self.cell_seen,
             frame: self.frame,
         }
     }
@@ -317,6 +319,7 @@ pub fn synthetic(seed: u64) -> Owned {
         cell_emitters,
         cell_far,
         partial_within,
+        cell_seen: (0..n_ssp).map(|i| (i * 7 % 50) as f64 + 0.25).collect(),
         partial_blocks,
     }
 }
