@@ -621,7 +621,8 @@ impl Renderer<'_> {
     /// flux_i g_i f_i` (`g_i` the VPL's mean geometry term over the cell,
     /// `f_i` its visible fraction, both from the bake) plus, for each VPL
     /// drawn with inclusion probability `p_i` by the entries' importance
-    /// weights (`partial_weights`, from the stored `g_i` and `f_i`),
+    /// weights (the bake's `partial_weights` of the stored `g_i` and `f_i`,
+    /// stored as the block CDF and within-block bytes: `stored_weights`),
     /// `(flux_i G_i(x) V_i - flux_i g_i f_i) / p_i`. Where
     /// the bake's means describe the point well, the untested VPLs cost no
     /// noise; and the cost is that of the draws, whatever the number of
@@ -669,8 +670,8 @@ impl Renderer<'_> {
     /// [`Renderer::sample_partial`] with the VPLs drawn by the cell's block
     /// CDF (gather hits, and points that draw at most [`BLOCK_DRAWS_MAX`]):
     /// `m` draws, each a block by the stored CDF and then one of its
-    /// entries by the weights [`partial_weights`] gives the block's entries
-    /// at this point's clamps, with replacement; each draw weighs `1 / (m
+    /// entries by its stored within-block weight (cache format 11's
+    /// `partial_within`), with replacement; each draw weighs `1 / (m
     /// p_i)`. Unbiased (`block_draws`), and it reads only the blocks it
     /// draws, where the table reads every entry of the cell once per thread.
     #[allow(
