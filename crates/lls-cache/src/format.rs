@@ -230,6 +230,13 @@ mod tests {
         assert!(doc.contains(&version), "cache-format.md lacks {version:?}");
         let count = format!("(the writer: {N_SECTIONS})");
         assert!(doc.contains(&count), "cache-format.md lacks {count:?}");
+        let required = format!("All {N_SECTIONS} sections above are present");
+        assert!(
+            doc.contains(&required),
+            "cache-format.md lacks {required:?}"
+        );
+        let later = format!("version-{FORMAT_VERSION} writer may add sections");
+        assert!(doc.contains(&later), "cache-format.md lacks {later:?}");
         let heading = format!("### Sections of version {FORMAT_VERSION}");
         let table = doc
             .split(&heading)
