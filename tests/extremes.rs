@@ -886,7 +886,7 @@ fn the_shadow_rays_follow_the_partly_visible_share_without_bias() {
 
 /// The gather-ray hits draw their cut nodes and partly visible VPLs by
 /// the CDFs the cache stores (the cuts' and, cache format 9, each cell's
-/// block CDF), with replacement and no per-cell table: unbiased against
+/// block CDF), with no per-cell table: unbiased against
 /// gather hits that sum every cut node and test every partly visible VPL,
 /// and they build no sampling table (every table of the frame is a camera
 /// point's).

@@ -211,33 +211,51 @@ pub(crate) fn cdf_draws(
 
 /// Draws `m` items by a two-level table: a block by the inclusive,
 /// strictly increasing fixed-point `cdf` over the blocks (in units of
-/// `1 / BLOCK_CDF_ONE`, exactly [`BLOCK_CDF_ONE`] at the last), as
-/// [`cdf_draws`] draws, then an item of that block by `pick(b)`, which
-/// returns the item and its probability within the block (drawn by the
-/// caller, with weights of that block alone). Calls `take(i, p)` for each
-/// draw, `p` the item's probability per draw, `(cdf[b] - cdf[b - 1]) /
-/// BLOCK_CDF_ONE p_within`, so that `sum_draws x_i / (m p_i)` is an
-/// unbiased estimate of `sum_i x_i`. The cost is that of the blocks drawn,
-/// not of the items.
+/// `1 / BLOCK_CDF_ONE`, exactly [`BLOCK_CDF_ONE`] at the last), at the
+/// systematic points `(q + u) / m` as [`cdf_draws`] draws, then an item of
+/// that block by `pick(b, r)`, `r` in `[0, 1)` where the point falls within
+/// the block's step, which returns the item and its probability within the
+/// block (the item whose share of the block's weights holds `r`: the
+/// points stay systematic over the items, so that an item whose
+/// probability is at most `1 / m` is drawn at most once). Calls `take(i,
+/// p)` for each draw, `p` the item's probability per draw, `(cdf[b] -
+/// cdf[b - 1]) / BLOCK_CDF_ONE p_within`, so that `sum_draws x_i / (m p_i)`
+/// is an unbiased estimate of `sum_i x_i`. The cost is that of the blocks
+/// drawn, not of the items.
 pub(crate) fn block_draws(
     cdf: &[u32],
     m: u32,
     u: f64,
-    mut pick: impl FnMut(usize) -> Option<(usize, f64)>,
+    mut pick: impl FnMut(usize, f64) -> Option<(usize, f64)>,
     mut take: impl FnMut(usize, f64),
 ) {
     let one = f64::from(BLOCK_CDF_ONE);
-    cdf_draws(
-        cdf.len(),
-        |b| f64::from(cdf[b]) / one,
-        m,
-        u,
-        |b, pb| {
-            if let Some((i, within)) = pick(b) {
-                take(i, pb * within);
+    let at = |b: usize| f64::from(cdf[b]) / one;
+    let n = cdf.len();
+    let mut b0 = 0usize;
+    for q in 0..m {
+        let t = (f64::from(q) + u) / f64::from(m);
+        // The first block whose CDF passes `t`, from the last one on.
+        let (mut lo, mut hi) = (b0, n);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if at(mid) <= t {
+                lo = mid + 1;
+            } else {
+                hi = mid;
             }
-        },
-    );
+        }
+        let Some(b) = (lo < n).then_some(lo) else {
+            break;
+        };
+        b0 = b;
+        let below = if b == 0 { 0.0 } else { at(b - 1) };
+        let pb = at(b) - below;
+        let r = ((t - below) / pb).clamp(0.0, 1.0 - f64::EPSILON);
+        if let Some((i, within)) = pick(b, r) {
+            take(i, pb * within);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -390,19 +408,20 @@ mod tests {
                 }
             }
             let runs = 40_000;
-            let mut rng = Rng::new(3, n as u64, 0);
             let mut est = 0.0f64;
             for j in 0..runs {
                 let u = (f64::from(j) + 0.5) / f64::from(runs);
                 let mut draws = 0;
+                let mut drawn = vec![0u32; n];
                 block_draws(
                     &cdf,
                     m,
                     u,
-                    |b| {
+                    |b, r| {
+                        assert!((0.0..1.0).contains(&r), "{r}");
                         let block = &w[b * B..(b * B + B).min(n)];
                         let sum: f64 = block.iter().map(|&v| f64::from(v)).sum();
-                        let mut t = rng.next_f64() * sum;
+                        let mut t = r * sum;
                         for (k, &v) in block.iter().enumerate() {
                             t -= f64::from(v);
                             if t < 0.0 || k + 1 == block.len() {
@@ -416,9 +435,17 @@ mod tests {
                         hits[i] += 1.0;
                         est += x[i] / (f64::from(m) * p);
                         draws += 1;
+                        drawn[i] += 1;
                     },
                 );
                 assert_eq!(draws, m, "n {n}");
+                // The points are systematic over the items too: an item of
+                // probability at most 1 / m is drawn at most once.
+                for i in 0..n {
+                    if f64::from(m) * want[i] <= 1.0 - 1e-9 {
+                        assert!(drawn[i] <= 1, "n {n} m {m}: item {i} drawn {}", drawn[i]);
+                    }
+                }
             }
             let mean = est / f64::from(runs);
             assert!(

@@ -5,7 +5,6 @@
 
 use crate::budget::{
     block_draws, cdf_draws, inclusion_probabilities, running_sums, systematic, systematic_in,
-    systematic_in_stride,
 };
 use crate::cutsum::CutSoa;
 use crate::shade::{INV_PI2, Shading, add, contribution_of, to_f32, vpl_contribution};
@@ -14,9 +13,7 @@ use crate::{Counters, Mode, RenderOptions, Renderer};
 use glam::Vec3;
 use lls_core::bvh::Tracer;
 use lls_core::far::{FarField, PLANE_COS, PLANE_TOL};
-use lls_core::light::{
-    BLOCK_CDF_ONE, Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped,
-};
+use lls_core::light::{Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped};
 use lls_core::ray::{Segment, SurfacePoint};
 use lls_core::records::{CellInfo, CutEntry, LightNode, PARTIAL_BLOCK, Vpl, partial_block_count};
 use lls_core::sampling::Rng;
@@ -28,11 +25,6 @@ use lls_core::sampling::Rng;
 pub(crate) struct Budget {
     pub is_samples: u32,
     pub shadow_rays: u32,
-    /// The draws the partly visible VPLs' sampling tables are made for
-    /// (at least `shadow_rays`): a point that draws fewer (the share of
-    /// its light they carry is small) takes them from the same table with
-    /// a wider stride, so that a cell's points share one table.
-    pub table_rays: u32,
     /// Draw by the CDFs the cache stores, with replacement, instead of
     /// building a cell's sampling tables (from all its entries, once per
     /// cell and thread, then shared by every point of the cell that thread
@@ -97,8 +89,6 @@ pub(crate) struct GatherState {
     /// Inclusion probabilities of recently sampled cells' cut nodes,
     /// direct-mapped by cell: neighbouring pixels mostly share a cell.
     tables: Vec<Table>,
-    /// The same for the cells' partly visible VPLs.
-    partial_tables: Vec<Table>,
     /// Recently summed cells' cuts, decoded for the 4-wide sum.
     cuts: Vec<CutSoa>,
     /// Scratch list of a point's draws among its partly visible VPLs.
@@ -183,18 +173,6 @@ const MEMO_SLOTS: usize = 1024;
 /// a light set from (the nearest first).
 const BORROW_CELLS: usize = 4;
 
-/// A point whose share of light from its cell's partly visible VPLs asks
-/// for at most this many draws ([`share_rays`]) takes them by the cell's
-/// block CDF ([`Renderer::sample_partial_blocks`]) rather than from the
-/// cell's table: at one or two draws, drawing with replacement costs no
-/// more noise than the table's inclusion probabilities, and a point pays
-/// for the blocks it draws instead of a table of every entry. Measured
-/// (BENCHMARKS.md, "A fourth stop of 2026-12-23"): the Cornell box's
-/// camera points, whose light comes almost all from the VPLs their cells
-/// see whole, build 323 tables instead of 3160 at 320x240, for 7.5 % fewer
-/// instructions; the same error at 2, 4 and 6 on the three scenes.
-const BLOCK_DRAWS_MAX: u32 = 2;
-
 /// The cell a shading point is shaded through.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum CellOf {
@@ -223,7 +201,6 @@ impl GatherState {
             weights: Vec::new(),
             probs: Vec::new(),
             tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
-            partial_tables: (0..TABLE_SLOTS).map(|_| Table::default()).collect(),
             cuts: (0..CUT_SLOTS).map(|_| CutSoa::default()).collect(),
             recent_ssps: [u32::MAX; RECENT_SSPS],
             draws: Vec::new(),
@@ -608,10 +585,8 @@ impl Renderer<'_> {
                 }
             }
             self.shadow_test(s, 0, rng, c, st, &mut acc);
-        } else if budget.stored_cdfs || budget.shadow_rays <= BLOCK_DRAWS_MAX {
-            self.sample_partial_blocks(s, ci, &cell, partial, budget, clamps, rng, c, st, &mut acc);
         } else {
-            self.sample_partial(s, ci, &cell, partial, budget, clamps, rng, c, st, &mut acc);
+            self.sample_partial(&cell, partial, budget, (s, clamps), rng, c, st, &mut acc);
         }
         to_f32(acc)
     }
@@ -620,72 +595,31 @@ impl Renderer<'_> {
     /// from about `m` shadow rays: the cell's control variate `A = sum_i
     /// flux_i g_i f_i` (`g_i` the VPL's mean geometry term over the cell,
     /// `f_i` its visible fraction, both from the bake) plus, for each VPL
-    /// drawn with inclusion probability `p_i` by the entries' importance
-    /// weights (the bake's `partial_weights` of the stored `g_i` and `f_i`,
-    /// stored as the block CDF and within-block bytes: `stored_weights`),
-    /// `(flux_i G_i(x) V_i - flux_i g_i f_i) / p_i`. Where
-    /// the bake's means describe the point well, the untested VPLs cost no
-    /// noise; and the cost is that of the draws, whatever the number of
-    /// partly visible VPLs (a point in a cathedral sees thousands).
+    /// drawn with probability `p_i` per draw, `(flux_i G_i(x) V_i - flux_i
+    /// g_i f_i) / (m p_i)`. The `m` draws are systematic over the entries
+    /// by the bake's importance weights (the bake's `partial_weights` of
+    /// the stored `g_i` and `f_i`), as the cache stores them: a block of
+    /// 16 by the cell's block CDF, then an entry of the block by its stored
+    /// within-block weight at the point's place in the block's step
+    /// (`block_draws`; cache format 11's `partial_within`), so an entry of
+    /// probability at most `1 / m` is drawn at most once. Where the bake's
+    /// means describe the point well, the untested VPLs cost no noise; the
+    /// cost is that of the draws and of the blocks they read, whatever the
+    /// number of partly visible VPLs (a point in a cathedral sees
+    /// thousands), and nothing is built per cell. Measured against per-cell
+    /// tables of inclusion probabilities (BENCHMARKS.md, "A third stop of
+    /// 2026-12-24"): the same error on the three scenes, 10.5 % fewer
+    /// instructions on Sibenik.
     #[allow(
         clippy::too_many_arguments,
         reason = "the gatherer's state, passed down"
     )]
     fn sample_partial(
         &self,
-        s: &Shading,
-        ci: usize,
         cell: &CellInfo,
         partial: &[lls_core::records::PartialEntry],
         budget: Budget,
-        clamps: &Clamps,
-        rng: &mut Rng,
-        c: &mut Counters,
-        st: &mut GatherState,
-        acc: &mut [f64; 3],
-    ) {
-        let (m, table_rays) = (budget.shadow_rays, budget.table_rays);
-        let k = add_control_variate(s, cell, acc);
-        // The table of the cell's larger budget, drawn at a stride of
-        // `big / m`: each VPL with probability `p_i m / big`, unbiased.
-        let big = m.max(table_rays);
-        let stride = f64::from(big) / f64::from(m.max(1));
-        let mut table = std::mem::take(&mut st.partial_tables[table_slot(ci, big)]);
-        c.table_builds += u64::from(table.ensure((ci, big), &mut st.weights, |w| {
-            self.stored_weights(cell, partial.len(), w)
-        }));
-        // The draws first, then their entries and VPLs (independent loads
-        // from all over the cell's entries and the VPL array, which the
-        // processor overlaps), then their shadow rays, summed in draw order.
-        let mut draws = std::mem::take(&mut st.draws);
-        draws.clear();
-        systematic_in_stride(&table.p, &table.cum, rng.next_f32(), stride, |i, p| {
-            draws.extend(self.draw(s, &partial[i], 1.0 / f64::from(p), clamps, k));
-        });
-        st.partial_tables[table_slot(ci, big)] = table;
-        self.shadow_draws(s, &draws, c, st, acc);
-        st.draws = draws;
-    }
-
-    /// [`Renderer::sample_partial`] with the VPLs drawn by the cell's block
-    /// CDF (gather hits, and points that draw at most [`BLOCK_DRAWS_MAX`]):
-    /// `m` draws, each a block by the stored CDF and then one of its
-    /// entries by its stored within-block weight (cache format 11's
-    /// `partial_within`), with replacement; each draw weighs `1 / (m
-    /// p_i)`. Unbiased (`block_draws`), and it reads only the blocks it
-    /// draws, where the table reads every entry of the cell once per thread.
-    #[allow(
-        clippy::too_many_arguments,
-        reason = "the gatherer's state, passed down"
-    )]
-    fn sample_partial_blocks(
-        &self,
-        s: &Shading,
-        ci: usize,
-        cell: &CellInfo,
-        partial: &[lls_core::records::PartialEntry],
-        budget: Budget,
-        clamps: &Clamps,
+        (s, clamps): (&Shading, &Clamps),
         rng: &mut Rng,
         c: &mut Counters,
         st: &mut GatherState,
@@ -702,21 +636,20 @@ impl Renderer<'_> {
         let within = self.within(cell, partial.len());
         let mut draws = std::mem::take(&mut st.draws);
         draws.clear();
-        // Two numbers of the point's stream whatever the number of draws
+        // One number of the point's stream whatever the number of draws
         // (which follows the point's share of light): the points' streams
         // stay in step where a nearby point draws one more or one fewer.
         let u = rng.next_f64();
-        let mut within_rng = Rng::new(rng.next_u64(), ci as u64, 0);
         block_draws(
             cdf,
             m,
             u,
-            |b| {
+            |b, r| {
                 let lo = b * PARTIAL_BLOCK;
                 let q = within.get(lo..(lo + PARTIAL_BLOCK).min(within.len()))?;
                 let sum: u32 = q.iter().map(|&x| u32::from(x)).sum();
-                // Below `sum` (the draw is below 1, `sum` at most 4080).
-                let mut t = (within_rng.next_f64() * f64::from(sum)) as u32;
+                // Below `sum` (`r` is below 1, `sum` at most 4080).
+                let mut t = (r * f64::from(sum)) as u32;
                 for (j, &x) in q.iter().enumerate() {
                     let x = u32::from(x);
                     if t < x {
@@ -737,32 +670,6 @@ impl Renderer<'_> {
     fn within(&self, cell: &CellInfo, n: usize) -> &[u8] {
         let first = cell.partial_first as usize;
         self.partial_within.get(first..first + n).unwrap_or(&[])
-    }
-
-    /// The importance weights the bake stored for `cell`'s `n` partly
-    /// visible entries, into `out`: entry `i` of block `b` weighs its
-    /// block's probability by the stored CDF times its share `q_i / Σ_b q`
-    /// of the block's within-block weights (what the bake's
-    /// `partial_weights` gave, to within the stored values' rounding; any
-    /// positive weights keep the draws unbiased).
-    fn stored_weights(&self, cell: &CellInfo, n: usize, out: &mut Vec<f32>) {
-        out.clear();
-        let within = self.within(cell, n);
-        let first = cell.block_first as usize;
-        let cdf = self
-            .partial_blocks
-            .get(first..first + partial_block_count(cell.n_partial) as usize)
-            .unwrap_or(&[]);
-        let mut below = 0u32;
-        for (q, &hi) in within.chunks(PARTIAL_BLOCK).zip(cdf) {
-            let mass = f64::from(hi.wrapping_sub(below)) / f64::from(BLOCK_CDF_ONE);
-            below = hi;
-            let sum: u32 = q.iter().map(|&x| u32::from(x)).sum();
-            let unit = (mass / f64::from(sum.max(1))) as f32;
-            out.extend(q.iter().map(|&x| unit * f32::from(x)));
-        }
-        // Only a cache the reader would refuse leaves entries unweighed.
-        out.resize(n, 0.0);
     }
 
     /// The draw of partly visible entry `e` with weight `weight` (its

@@ -150,7 +150,6 @@ impl RenderOptions {
         gather::Budget {
             is_samples: self.is_samples,
             shadow_rays: self.shadow_rays,
-            table_rays: self.shadow_rays,
             stored_cdfs: false,
             follow_share: self.follow_share,
             far_field: self.far_field,
@@ -165,7 +164,6 @@ impl RenderOptions {
         gather::Budget {
             is_samples: self.gather_is_samples,
             shadow_rays: self.gather_shadow_rays,
-            table_rays: self.gather_shadow_rays,
             stored_cdfs: true,
             follow_share: self.follow_share,
             far_field: self.far_field,
