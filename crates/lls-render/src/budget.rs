@@ -122,25 +122,9 @@ fn add_clamped(acc: f64, p: f32) -> f64 {
 /// block's in the same order, so they are bit for bit [`systematic`]'s),
 /// found by a binary search among the blocks, from the last one on, and a
 /// scan of one block instead of adding up every probability.
-pub(crate) fn systematic_in(p: &[f32], cum: &[f64], u: f32, take: impl FnMut(usize, f32)) {
-    systematic_in_stride(p, cum, u, 1.0, take);
-}
-
-/// [`systematic_in`] with the points `stride` apart (`u stride, (u + 1)
-/// stride, ...`, `stride >= 1`): item `i` is taken with probability `p_i /
-/// stride`, which `take` receives, so that a table made for `M` draws
-/// serves `M / stride` of them, unbiased. Stride 1 is [`systematic_in`]
-/// bit for bit.
-pub(crate) fn systematic_in_stride(
-    p: &[f32],
-    cum: &[f64],
-    u: f32,
-    stride: f64,
-    mut take: impl FnMut(usize, f32),
-) {
-    let stride = if stride >= 1.0 { stride } else { 1.0 };
+pub(crate) fn systematic_in(p: &[f32], cum: &[f64], u: f32, mut take: impl FnMut(usize, f32)) {
     let total = cum.last().copied().unwrap_or(0.0);
-    let mut next = f64::from(u) * stride;
+    let mut next = f64::from(u);
     let mut b = 0usize;
     while next < total {
         // The first block whose sum passes `next`; the points increase, so
@@ -164,8 +148,8 @@ pub(crate) fn systematic_in_stride(
         // A block whose sum passes `next` holds the item (the same sums);
         // none found could only be a table not made from `p`.
         let Some(i) = found else { break };
-        take(i, (f64::from(p[i].min(1.0)) / stride) as f32);
-        next += stride;
+        take(i, p[i].min(1.0));
+        next += 1.0;
     }
 }
 
@@ -519,26 +503,6 @@ mod tests {
                 assert_eq!(a, b, "n {n} budget {budget} u {u}");
             }
         }
-        // A stride of 2 takes half as many, each with half its probability.
-        running_sums(&p, &mut cum);
-        let x: Vec<f64> = (0..p.len()).map(|i| (i as f64).cos().abs() + 0.1).collect();
-        let (mut est, mut count) = (0.0f64, 0usize);
-        let runs = 2000;
-        for j in 0..runs {
-            let u = (j as f32 + 0.5) / runs as f32;
-            systematic_in_stride(&p, &cum, u, 2.0, |i, pi| {
-                assert_eq!(pi, p[i] / 2.0);
-                est += x[i] / f64::from(pi);
-                count += 1;
-            });
-        }
-        let exact: f64 = x.iter().sum();
-        assert!(
-            (est / runs as f64 - exact).abs() < 1e-3 * exact,
-            "{est} vs {exact}"
-        );
-        let sum_p: f64 = p.iter().map(|&q| f64::from(q)).sum();
-        assert!((count as f64 / runs as f64 - sum_p / 2.0).abs() < 1e-3 * sum_p);
         // Unbiased: the mean of sum_taken x_i / p_i is sum x_i.
         let x: Vec<f64> = (0..p.len()).map(|i| (i as f64).sin().abs() + 0.1).collect();
         let mut est = 0.0f64;
