@@ -25,13 +25,13 @@ use lls_core::sampling::Rng;
 pub(crate) struct Budget {
     pub is_samples: u32,
     pub shadow_rays: u32,
-    /// Draw by the CDFs the cache stores, with replacement, instead of
-    /// building a cell's sampling tables (from all its entries, once per
-    /// cell and thread, then shared by every point of the cell that thread
-    /// shades): the cut's nodes by their CDF, the partly visible VPLs by
-    /// the cell's block CDF, reading only the blocks drawn
-    /// ([`crate::budget::block_draws`]). For points scattered over many
-    /// cells, a few each (the gather-ray hits).
+    /// Draw the cut's nodes (`is_samples`) by the CDF the cache stores,
+    /// with replacement, instead of building the cell's sampling table
+    /// (from all its nodes, once per cell and thread, then shared by every
+    /// point of the cell that thread shades). For points scattered over
+    /// many cells, a few each (the gather-ray hits). The partly visible
+    /// VPLs are drawn by the stored block CDF at every point
+    /// ([`crate::budget::block_draws`]).
     pub stored_cdfs: bool,
     /// Scale `shadow_rays` at each point by the share of its VPL light
     /// that the partly visible VPLs carry ([`share_rays`]).
