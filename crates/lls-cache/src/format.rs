@@ -235,6 +235,11 @@ mod tests {
             doc.contains(&required),
             "cache-format.md lacks {required:?}"
         );
+        let layout =
+            format!("The version-{FORMAT_VERSION} writer lays out exactly {N_SECTIONS} sections");
+        assert!(doc.contains(&layout), "cache-format.md lacks {layout:?}");
+        let first = format!("64 + {N_SECTIONS}·64 = {}", 64 + 64 * N_SECTIONS);
+        assert!(doc.contains(&first), "cache-format.md lacks {first:?}");
         let later = format!("version-{FORMAT_VERSION} writer may add sections");
         assert!(doc.contains(&later), "cache-format.md lacks {later:?}");
         let heading = format!("### Sections of version {FORMAT_VERSION}");
