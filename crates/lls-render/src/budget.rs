@@ -169,11 +169,27 @@ pub(crate) fn cdf_draws(
     u: f64,
     mut take: impl FnMut(usize, f64),
 ) {
+    systematic_points(n, &cdf, m, u, |i, _| {
+        let below = if i == 0 { 0.0 } else { cdf(i - 1) };
+        take(i, cdf(i) - below);
+    });
+}
+
+/// The search of [`cdf_draws`] and [`block_draws`]: for each systematic
+/// point `t = (q + u) / m`, `q < m`, the first item `i` whose inclusive
+/// `cdf(i)` passes `t` (a binary search from the previous point's item
+/// on: the points increase), passed to `visit(i, t)`; stops at a point no
+/// item's CDF passes (only a CDF that does not end at 1).
+fn systematic_points(
+    n: usize,
+    cdf: impl Fn(usize) -> f64,
+    m: u32,
+    u: f64,
+    mut visit: impl FnMut(usize, f64),
+) {
     let mut i = 0usize;
     for q in 0..m {
         let t = (f64::from(q) + u) / f64::from(m);
-        // The first item whose CDF passes `t`, from the last one on (the
-        // points increase).
         let (mut lo, mut hi) = (i, n);
         while lo < hi {
             let mid = lo + (hi - lo) / 2;
@@ -185,11 +201,9 @@ pub(crate) fn cdf_draws(
         }
         i = lo;
         if i >= n {
-            // Only a CDF that does not end at 1.
             break;
         }
-        let below = if i == 0 { 0.0 } else { cdf(i - 1) };
-        take(i, cdf(i) - below);
+        visit(i, t);
     }
 }
 
@@ -215,31 +229,14 @@ pub(crate) fn block_draws(
 ) {
     let one = f64::from(BLOCK_CDF_ONE);
     let at = |b: usize| f64::from(cdf[b]) / one;
-    let n = cdf.len();
-    let mut b0 = 0usize;
-    for q in 0..m {
-        let t = (f64::from(q) + u) / f64::from(m);
-        // The first block whose CDF passes `t`, from the last one on.
-        let (mut lo, mut hi) = (b0, n);
-        while lo < hi {
-            let mid = lo + (hi - lo) / 2;
-            if at(mid) <= t {
-                lo = mid + 1;
-            } else {
-                hi = mid;
-            }
-        }
-        let Some(b) = (lo < n).then_some(lo) else {
-            break;
-        };
-        b0 = b;
+    systematic_points(cdf.len(), at, m, u, |b, t| {
         let below = if b == 0 { 0.0 } else { at(b - 1) };
         let pb = at(b) - below;
         let r = ((t - below) / pb).clamp(0.0, 1.0 - f64::EPSILON);
         if let Some((i, within)) = pick(b, r) {
             take(i, pb * within);
         }
-    }
+    });
 }
 
 #[cfg(test)]
