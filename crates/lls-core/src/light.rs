@@ -175,32 +175,6 @@ impl NearBound<'_> {
 /// units of `1 / BLOCK_CDF_ONE`, and every cell's ends at exactly it.
 pub const BLOCK_CDF_ONE: u32 = u32::MAX;
 
-/// The block CDF of a cell's partly visible `entries` (cache format 9's
-/// `partial_blocks`), into `out`: per block of [`PARTIAL_BLOCK`] entries
-/// (the last may be shorter), the inclusive cumulative share of the
-/// [`partial_weights`] of `entries` (with `vpl_lum` and `near` as render's
-/// tables at its default clamps take them), accumulated in `f64`, in fixed
-/// point: block `b`'s value is `floor(share_b (ONE - n)) + b + 1` for `n`
-/// blocks and `ONE` = [`BLOCK_CDF_ONE`], so that every block has at least
-/// one unit (probability above 0, however small its share), the values
-/// strictly increase, and the last is exactly `ONE`. Empty for no entries.
-///
-/// Render draws a block by it and then an entry of the block by the
-/// weights of the block's entries alone, so that entry `i` of block `b`
-/// has probability `(cdf[b] - cdf[b - 1]) / ONE * w_i / sum_b(w)`: unbiased
-/// whatever the stored values, and within `n / ONE` of the full table's
-/// `w_i / sum(w)`.
-pub fn partial_block_cdf(
-    entries: &[PartialEntry],
-    vpl_lum: &[f32],
-    near: Option<&NearBound>,
-    out: &mut Vec<u32>,
-) {
-    let mut w = Vec::with_capacity(entries.len());
-    partial_weights(entries, vpl_lum, near, &mut w);
-    block_cdf_of_weights(&w, out);
-}
-
 /// Largest within-block weight of [`partial_within`]: the heaviest entry
 /// of each block has it.
 pub const WITHIN_MAX: u8 = u8::MAX;
@@ -234,8 +208,8 @@ pub fn partial_within(w: &[f32], out: &mut Vec<u8>) {
     }
 }
 
-/// [`partial_block_cdf`] and [`partial_within`] of `entries` from one pass
-/// of [`partial_weights`]: what the bake stores for a cell.
+/// [`partial_block_cdf`] and [`partial_within`] of `entries`' weights
+/// from one pass of [`partial_weights`]: what the bake stores for a cell.
 pub fn partial_sampling(
     entries: &[PartialEntry],
     vpl_lum: &[f32],
@@ -245,12 +219,27 @@ pub fn partial_sampling(
 ) {
     let mut w = Vec::with_capacity(entries.len());
     partial_weights(entries, vpl_lum, near, &mut w);
-    block_cdf_of_weights(&w, cdf);
+    partial_block_cdf(&w, cdf);
     partial_within(&w, within);
 }
 
-/// The block CDF of [`partial_block_cdf`] from the entries' weights `w`.
-fn block_cdf_of_weights(w: &[f32], out: &mut Vec<u32>) {
+/// The block CDF of a cell's partly visible entries (cache format 9's
+/// `partial_blocks`) from their importance weights `w` ([`partial_weights`],
+/// with `vpl_lum` and `near` as render's default clamps take them), into
+/// `out`: per block of [`PARTIAL_BLOCK`] entries (the last may be
+/// shorter), the inclusive cumulative share of the weights, accumulated in
+/// `f64`, in fixed point: block `b`'s value is `floor(share_b (ONE - n)) +
+/// b + 1` for `n` blocks and `ONE` = [`BLOCK_CDF_ONE`], so that every block
+/// has at least one unit (probability above 0, however small its share),
+/// the values strictly increase, and the last is exactly `ONE`. Empty for
+/// no entries.
+///
+/// Render draws a block by it and then an entry of the block by its
+/// [`partial_within`] weight among the block's, so that entry `i` of block
+/// `b` has probability `(cdf[b] - cdf[b - 1]) / ONE * q_i / sum_b(q)`:
+/// unbiased whatever the stored values, and each block's probability
+/// within `n / ONE` of its share of `sum(w)`.
+pub fn partial_block_cdf(w: &[f32], out: &mut Vec<u32>) {
     out.clear();
     let sums: Vec<f64> = w
         .chunks(PARTIAL_BLOCK)
@@ -556,13 +545,13 @@ mod tests {
             if huge {
                 lum[0] = 1e12;
             }
+            let mut w = Vec::new();
+            partial_weights(&entries, &lum, None, &mut w);
             let mut cdf = Vec::new();
-            partial_block_cdf(&entries, &lum, None, &mut cdf);
+            partial_block_cdf(&w, &mut cdf);
             assert_eq!(cdf.len(), n.div_ceil(PARTIAL_BLOCK));
             assert_eq!(*cdf.last().unwrap(), BLOCK_CDF_ONE);
             assert!(cdf[0] > 0 && cdf.windows(2).all(|p| p[0] < p[1]), "n {n}");
-            let mut w = Vec::new();
-            partial_weights(&entries, &lum, None, &mut w);
             let total: f64 = w.iter().map(|&x| f64::from(x)).sum();
             let one = f64::from(BLOCK_CDF_ONE);
             for (b, block) in w.chunks(PARTIAL_BLOCK).enumerate() {
@@ -577,7 +566,7 @@ mod tests {
             }
         }
         let mut cdf = vec![7];
-        partial_block_cdf(&[], &[], None, &mut cdf);
+        partial_block_cdf(&[], &mut cdf);
         assert!(cdf.is_empty());
     }
 
@@ -617,10 +606,10 @@ mod tests {
         let lum: Vec<f32> = (0..37).map(|i| 1.0 + (i % 3) as f32).collect();
         let (mut cdf, mut within) = (Vec::new(), Vec::new());
         partial_sampling(&entries, &lum, None, &mut cdf, &mut within);
-        let mut want_cdf = Vec::new();
-        partial_block_cdf(&entries, &lum, None, &mut want_cdf);
         let mut weights = Vec::new();
         partial_weights(&entries, &lum, None, &mut weights);
+        let mut want_cdf = Vec::new();
+        partial_block_cdf(&weights, &mut want_cdf);
         let mut want_within = Vec::new();
         partial_within(&weights, &mut want_within);
         assert_eq!((cdf, within), (want_cdf, want_within));
