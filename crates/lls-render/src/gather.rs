@@ -137,9 +137,9 @@ impl Table {
 /// Slots of [`GatherState`]'s table cache.
 const TABLE_SLOTS: usize = 1024;
 
-/// The table-cache slot of cell `cell`'s table for `m` draws: camera
-/// points and gather-ray hits draw different numbers in one cell, and
-/// would evict each other's tables from a slot of the cell alone.
+/// The table-cache slot of cell `cell`'s cut table for `m` draws (the
+/// draw count is part of the key, so tables of two budgets in one cell
+/// keep slots of their own).
 fn table_slot(cell: usize, m: u32) -> usize {
     (cell ^ (m as usize).wrapping_mul(0x9e37_79b9)) % TABLE_SLOTS
 }
