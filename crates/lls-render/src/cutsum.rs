@@ -1,7 +1,7 @@
 //! The fully visible sum in structure-of-arrays form: a cell's cut nodes
 //! (VPLs and the cuts' aggregates alike) decoded once into packs of
-//! four lanes, so that the sum at each shading point of the cell is
-//! branch-free 4-wide arithmetic over contiguous memory, with no gather
+//! eight lanes, so that the sum at each shading point of the cell is
+//! branch-free 8-wide arithmetic over contiguous memory, with no gather
 //! from the VPL and node arrays and no leaf/node branch per entry.
 //!
 //! A pack holds, per lane, the node's position, its flux-weighted normal
@@ -9,7 +9,8 @@
 //! [`lls_core::light::node_terms`] evaluates for both) and its kind's
 //! squared clamp distance. Unused lanes have zero flux, so they face
 //! nothing and add zero. The terms are [`node_terms`]'s up to rounding
-//! (one division per lane instead of one per channel); a run whose sum is
+//! (one division per lane instead of one per channel; the same bits with
+//! and without AVX, see `run_sum`); a run whose sum is
 //! not finite is summed again term by term with the scalar code.
 //!
 //! [`node_terms`]: lls_core::light::node_terms
@@ -18,18 +19,25 @@ use glam::{Vec3, Vec4};
 use lls_core::light::{Clamps, light_node, node_terms_clamped};
 use lls_core::records::{CutAggregate, CutEntry, Vpl};
 
-/// Four cut nodes, one per lane.
+/// Lanes of a pack: eight, one AVX register of `f32` (two SSE ones).
+const LANES: usize = 8;
+
+/// One `f32` per lane.
+type Lanes = [f32; LANES];
+
+/// Eight cut nodes, one per lane.
 #[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(32))]
 struct Pack {
-    pos: [Vec4; 3],
+    pos: [Lanes; 3],
     /// `flux_normal[c][axis]`.
-    flux_normal: [[Vec4; 3]; 3],
-    dmin2: Vec4,
+    flux_normal: [[Lanes; 3]; 3],
+    dmin2: Lanes,
 }
 
 /// Packs per run summed in `f32` before the run is added in `f64` (64
 /// nodes, as the scalar sum did).
-const RUN_PACKS: usize = 16;
+const RUN_PACKS: usize = 8;
 
 /// A cell's cut, decoded for one pair of clamp distances.
 #[derive(Debug, Default)]
@@ -114,7 +122,7 @@ impl CutSoa {
     }
 }
 
-/// Appends the packs of `entries` (four a pack, the last one padded with
+/// Appends the packs of `entries` (eight a pack, the last one padded with
 /// lanes of zero flux).
 fn push_packs(
     packs: &mut Vec<Pack>,
@@ -123,9 +131,9 @@ fn push_packs(
     aggregates: &[CutAggregate],
     clamps: &Clamps,
 ) {
-    for quad in entries.chunks(4) {
+    for chunk in entries.chunks(LANES) {
         let mut p = Pack::default();
-        for (l, e) in quad.iter().enumerate() {
+        for (l, e) in chunk.iter().enumerate() {
             let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
             let (pos, flux_normal, first) = (node.pos, node.flux_normal, node.first);
             for (a, &x) in pos.iter().enumerate() {
@@ -142,9 +150,8 @@ fn push_packs(
     }
 }
 
-/// Adds the terms of `packs` (made from `cut`, four entries a pack) at `(x,
-/// n)` to `acc` ([`CutSoa::sum`]).
-#[inline(always)]
+/// Adds the terms of `packs` (made from `cut`, eight entries a pack) at
+/// `(x, n)` to `acc` ([`CutSoa::sum`]).
 fn sum_packs(
     packs: &[Pack],
     x: Vec3,
@@ -153,36 +160,17 @@ fn sum_packs(
     (cut, vpls, aggregates): (&[CutEntry], &[Vpl], &[CutAggregate]),
     acc: &mut [f64; 3],
 ) {
-    let (xx, xy, xz) = (Vec4::splat(x.x), Vec4::splat(x.y), Vec4::splat(x.z));
-    let (nx, ny, nz) = (Vec4::splat(n.x), Vec4::splat(n.y), Vec4::splat(n.z));
+    let (x, n) = (x.to_array(), n.to_array());
     for (r, run) in packs.chunks(RUN_PACKS).enumerate() {
-        let mut lanes = [Vec4::ZERO; 3];
-        for p in run {
-            let wx = p.pos[0] - xx;
-            let wy = p.pos[1] - xy;
-            let wz = p.pos[2] - xz;
-            let d2 = wx * wx + wy * wy + wz * wz;
-            let cos_x = nx * wx + ny * wy + nz * wz;
-            let den = d2 * d2.max(p.dmin2);
-            // Facing needs cos_x > 0 and cos_v > 0 (NaN: no), and a
-            // positive denominator.
-            let ok = cos_x.cmpgt(Vec4::ZERO) & den.cmpgt(Vec4::ZERO);
-            let a = Vec4::select(ok, cos_x / den, Vec4::ZERO);
-            for (c, lane) in lanes.iter_mut().enumerate() {
-                let f = &p.flux_normal[c];
-                let cos_v = -(f[0] * wx + f[1] * wy + f[2] * wz);
-                let t = Vec4::select(cos_v.cmpgt(Vec4::ZERO), a * cos_v, Vec4::ZERO);
-                *lane += t;
-            }
-        }
-        let sum = lanes.map(|l| (l.x + l.y) + (l.z + l.w));
+        let sum = run_sum(run, x, n);
         if sum.iter().all(|s| s.is_finite()) {
             for (a, s) in acc.iter_mut().zip(sum) {
                 *a += f64::from(s);
             }
         } else {
-            let first = r * RUN_PACKS * 4;
-            let last = (first + RUN_PACKS * 4).min(cut.len());
+            let first = r * RUN_PACKS * LANES;
+            let last = (first + RUN_PACKS * LANES).min(cut.len());
+            let (x, n) = (Vec3::from(x), Vec3::from(n));
             for e in cut.get(first..last).unwrap_or(&[]) {
                 let node = light_node(e.node, vpls, aggregates).unwrap_or_default();
                 let t = node_terms_clamped(&node, x, n, clamps);
@@ -194,6 +182,50 @@ fn sum_packs(
             }
         }
     }
+}
+
+/// The terms of one run of packs at `(x, n)`, per channel, in `f32`: one
+/// accumulator per lane over the run, then the lanes added pairwise.
+///
+/// Compiled twice, for the portable baseline (the lanes as two SSE
+/// registers) and with AVX (one register), and chosen at run time. Both
+/// make the same IEEE operations on each lane in the same order (no fused
+/// multiply-add, nothing reassociated), so the sums are the same bits on
+/// every x86-64 machine, as frames must be; `run_sum_lanes` is the body.
+#[multiversion::multiversion(targets("x86_64+avx"))]
+fn run_sum(run: &[Pack], x: [f32; 3], n: [f32; 3]) -> [f32; 3] {
+    run_sum_lanes(run, x, n)
+}
+
+/// [`run_sum`]'s body, written lane by lane for the compiler to vectorise.
+#[inline(always)]
+fn run_sum_lanes(run: &[Pack], x: [f32; 3], n: [f32; 3]) -> [f32; 3] {
+    let mut lanes = [[0.0f32; LANES]; 3];
+    for p in run {
+        for l in 0..LANES {
+            let wx = p.pos[0][l] - x[0];
+            let wy = p.pos[1][l] - x[1];
+            let wz = p.pos[2][l] - x[2];
+            let d2 = wx * wx + wy * wy + wz * wz;
+            let cos_x = n[0] * wx + n[1] * wy + n[2] * wz;
+            // `maxps`'s rule (the second operand unless the first is
+            // greater), which is what `Vec4::max` did.
+            let m = if d2 > p.dmin2[l] { d2 } else { p.dmin2[l] };
+            let den = d2 * m;
+            // Facing needs cos_x > 0 and cos_v > 0 (NaN: no), and a
+            // positive denominator.
+            let ok = (cos_x > 0.0) & (den > 0.0);
+            let q = cos_x / den;
+            let a = if ok { q } else { 0.0 };
+            for (c, lane) in lanes.iter_mut().enumerate() {
+                let f = &p.flux_normal[c];
+                let cos_v = -(f[0][l] * wx + f[1][l] * wy + f[2][l] * wz);
+                let t = a * cos_v;
+                lane[l] += if cos_v > 0.0 { t } else { 0.0 };
+            }
+        }
+    }
+    lanes.map(|v| ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7])))
 }
 
 /// Every VPL's position and normal in packs of four lanes, for the
@@ -384,6 +416,41 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_dispatched_run_sum_is_the_portable_one_bit_for_bit() {
+        // `run_sum` runs the AVX build where the CPU has AVX; this test's
+        // own copy of the body is the portable baseline's. Frames must not
+        // depend on which one a machine runs.
+        let (vpls, internal, cut) = setup();
+        let clamps = Clamps {
+            reflect: 0.3,
+            light: 0.1,
+            lights: 20,
+        };
+        let mut packs = Vec::new();
+        push_packs(&mut packs, &cut, &vpls, &internal, &clamps);
+        assert_eq!(packs.len(), cut.len().div_ceil(LANES));
+        let mut r = Rng::new(7, 1, 0);
+        let mut nonzero = 0;
+        for _ in 0..64 {
+            let x = [
+                r.next_f32() * 2.0 - 1.0,
+                r.next_f32(),
+                r.next_f32() * 2.0 - 1.0,
+            ];
+            let n = Vec3::new(r.next_f32() - 0.5, 1.0, r.next_f32() - 0.5)
+                .normalize()
+                .to_array();
+            let want = run_sum_lanes(&packs, x, n);
+            assert_eq!(
+                run_sum(&packs, x, n).map(f32::to_bits),
+                want.map(f32::to_bits)
+            );
+            nonzero += usize::from(want[0] > 0.0);
+        }
+        assert!(nonzero > 32, "{nonzero}");
     }
 
     #[test]

@@ -89,7 +89,7 @@ pub(crate) struct GatherState {
     /// Inclusion probabilities of recently sampled cells' cut nodes,
     /// direct-mapped by cell: neighbouring pixels mostly share a cell.
     tables: Vec<Table>,
-    /// Recently summed cells' cuts, decoded for the 4-wide sum.
+    /// Recently summed cells' cuts, decoded for the 8-wide sum.
     cuts: Vec<CutSoa>,
     /// Scratch list of a point's draws among its partly visible VPLs.
     draws: Vec<Draw>,

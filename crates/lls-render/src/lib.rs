@@ -282,7 +282,7 @@ pub struct Counters {
     pub light_samples: u64,
     /// Of the shadow rays, those toward emitter samples.
     pub light_shadow_rays: u64,
-    /// Cells' cuts decoded into the 4-wide sum's packs (once per thread
+    /// Cells' cuts decoded into the 8-wide sum's packs (once per thread
     /// and cell while the cell stays in the thread's slots).
     pub cut_decodes: u64,
     /// Points whose cell's far cut nodes were summed through its far field.
