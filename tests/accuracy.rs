@@ -276,16 +276,57 @@ fn compensation_restores_the_corner_and_lls_converges_to_the_path_tracer() {
     );
 }
 
+/// The corner scene with its light split into `n` x `n` squares of two
+/// triangles each (the same light: the same image).
+fn tessellated_scene(d: &Path, n: usize) -> (PathBuf, PathBuf) {
+    let (_, cam) = scene(d);
+    let head = CORNER_OBJ.split("usemtl light").next().unwrap();
+    let mut obj = head.to_string();
+    let base = 11;
+    let (x0, z0, side, y) = (0.6f64, 0.4f64, 0.8f64, 1.6f64);
+    for j in 0..=n {
+        for i in 0..=n {
+            let (x, z) = (
+                x0 + side * i as f64 / n as f64,
+                z0 + side * j as f64 / n as f64,
+            );
+            obj.push_str(&format!("v {x} {y} {z}\n"));
+        }
+    }
+    obj.push_str("usemtl light\n");
+    let at = |i: usize, j: usize| base + 1 + j * (n + 1) + i;
+    for j in 0..n {
+        for i in 0..n {
+            // As the whole light's `f 8 9 10 11`: +x, then +z (facing down).
+            let (a, b, c, e) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+            obj.push_str(&format!("f {a} {b} {c}\nf {a} {c} {e}\n"));
+        }
+    }
+    let path = d.join("corner-fine.obj");
+    std::fs::write(&path, obj).unwrap();
+    (path, cam)
+}
+
 #[test]
 fn emitter_sampling_gives_the_path_tracers_direct_light() {
     let d = scratch("accuracy-direct");
     let (obj, cam) = scene(&d);
+    direct_light_matches_the_path_tracer(&d, &obj, &cam, "");
+    // The same light as 2,048 triangles, most holding no VPL on a light:
+    // the cells' tables are over groups of them (cache format 13).
+    let (fine, cam) = tessellated_scene(&d, 32);
+    direct_light_matches_the_path_tracer(&d, &fine, &cam, "fine-");
+}
+
+/// [`emitter_sampling_gives_the_path_tracers_direct_light`] on `obj`, its
+/// files named with `tag`.
+fn direct_light_matches_the_path_tracer(d: &Path, obj: &Path, cam: &Path, tag: &str) {
     // Only VPLs on lights (no bounce): without compensation, lls shades the
     // direct light alone, from emitter samples through the cells' emitter
     // tables, and all-vpls from the global power distribution.
-    let cache = d.join("direct.llsc");
+    let cache = d.join(format!("{tag}direct.llsc"));
     ok(&common::bake(&[
-        s(&obj),
+        s(obj),
         "-o",
         s(&cache),
         "--light-paths",
@@ -298,9 +339,9 @@ fn emitter_sampling_gives_the_path_tracers_direct_light() {
     let truth: Vec<Image> = (0..2)
         .map(|i| {
             let seed = (21 + i).to_string();
-            let out = d.join(format!("ref_{i}.exr"));
+            let out = d.join(format!("{tag}ref_{i}.exr"));
             let a = ["--mode", "path", "--max-depth", "1", "--spp", "1024"];
-            frame(&cache, &cam, &out, &[&a[..], &["--seed", &seed]].concat())
+            frame(&cache, cam, &out, &[&a[..], &["--seed", &seed]].concat())
         })
         .collect();
     let truth_mean = 0.5 * (mean(&truth[0]) + mean(&truth[1]));
@@ -312,13 +353,15 @@ fn emitter_sampling_gives_the_path_tracers_direct_light() {
         ("lls-tested", vec!["--test-every-emitter"]),
         ("all-vpls", vec!["--mode", "all-vpls"]),
     ] {
-        let out = d.join(format!("{name}.exr"));
+        let out = d.join(format!("{tag}{name}.exr"));
         let mut a = vec!["--no-compensation", "--spp", "256"];
         a.extend(args);
-        let img = frame(&cache, &cam, &out, &a);
+        let img = frame(&cache, cam, &out, &a);
         let m = mean(&img) / truth_mean;
         let e = rel_rmse(&img, &truth[0]);
-        println!("{name}: mean ratio {m:.4}, rel_rmse {e:.4} (reference noise {ref_noise:.4})");
+        println!(
+            "{tag}{name}: mean ratio {m:.4}, rel_rmse {e:.4} (reference noise {ref_noise:.4})"
+        );
         // Unbiased: the means agree within a few times the noise, and the
         // pixels differ by about the two renders' noise (a missed or doubled
         // emitter would show far beyond it).

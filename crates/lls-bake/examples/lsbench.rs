@@ -61,7 +61,21 @@ fn main() {
         sub.offsets.push(sub.samples.len() as u32);
     }
     let t = Instant::now();
-    let sets = lightsets::classify(&tracer, &vpls, &emitters, &sub, radius, &params, &Silent);
+    let groups = lls_core::scene::emitter_groups(
+        &emitters,
+        &scene.triangles,
+        params.light_paths.unwrap_or(0),
+        radius,
+    );
+    let sets = lightsets::classify(
+        &tracer,
+        &vpls,
+        (&emitters, &groups),
+        &sub,
+        radius,
+        &params,
+        &Silent,
+    );
     let secs = t.elapsed().as_secs_f64();
     let mut h = DefaultHasher::new();
     for c in &sets.cells {

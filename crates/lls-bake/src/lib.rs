@@ -311,6 +311,8 @@ pub struct BakeOutput {
     pub partial_within: Vec<u8>,
     /// How many VPLs each cell's points see by its stored sets.
     pub cell_seen: Vec<f64>,
+    /// The emitter groups (the first emitter of each).
+    pub emitter_groups: Vec<u32>,
     /// The cell rule (render must use the same) and the bounding sphere.
     pub frame: BakedFrame,
     /// The light paths traced (given, or chosen from the scene).
@@ -348,6 +350,7 @@ impl BakeOutput {
             partial_blocks: &self.partial_blocks,
             partial_within: &self.partial_within,
             cell_seen: &self.cell_seen,
+            emitter_groups: &self.emitter_groups,
             frame: self.frame,
         }
     }
@@ -387,6 +390,8 @@ pub struct Prepared {
     pub bvh: BvhData,
     /// Emitting triangles with their power CDF.
     pub emitters: Vec<Emitter>,
+    /// Their groups, for the cells' emitter tables.
+    pub emitter_groups: Vec<u32>,
     /// Virtual point lights in Morton order of position.
     pub vpls: Vec<Vpl>,
     /// The cells and their sample points.
@@ -442,6 +447,9 @@ pub fn prepare(
     };
     let vpls = vpl::generate(scene, &emitters, &tracer, params, progress);
     timings.insert("vpls", t.elapsed().as_secs_f64());
+    let emitter_groups =
+        lls_core::scene::emitter_groups(&emitters, &scene.triangles, light_paths, radius);
+    stats.insert("emitter_groups".into(), emitter_groups.len() as f64);
     let on_light = vpls
         .iter()
         .filter(|v| v.kind == lls_core::records::VPL_ON_LIGHT)
@@ -457,6 +465,7 @@ pub fn prepare(
     Ok(Prepared {
         bvh,
         emitters,
+        emitter_groups,
         vpls,
         cells: cellset,
         center,
@@ -523,6 +532,7 @@ impl Prepared {
         let Prepared {
             bvh,
             emitters,
+            emitter_groups,
             vpls,
             cells: cellset,
             center,
@@ -532,8 +542,16 @@ impl Prepared {
             light_paths,
         } = self;
         let t = Instant::now();
-        let sets = lightsets::finish(first, &vpls, &emitters, &cellset, radius, params, progress)
-            .map_err(|e| BakeError::Shards(e.to_string()))?;
+        let sets = lightsets::finish(
+            first,
+            &vpls,
+            (&emitters, &emitter_groups),
+            &cellset,
+            radius,
+            params,
+            progress,
+        )
+        .map_err(|e| BakeError::Shards(e.to_string()))?;
         let finish_s = t.elapsed().as_secs_f64();
         timings.insert("lightsets_finish", finish_s);
         let first_s = timings.get("lightsets_first_pass").copied().unwrap_or(0.0);
@@ -563,6 +581,7 @@ impl Prepared {
             partial_blocks: sets.blocks,
             partial_within: sets.within,
             cell_seen: sets.seen,
+            emitter_groups,
             figures: stats,
             timings,
             light_paths,

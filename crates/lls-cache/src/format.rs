@@ -145,6 +145,7 @@ array_sections! {
     PartialBlocks partial_blocks: u32,
     PartialWithin partial_within: u8,
     CellSeen cell_seen: f64,
+    EmitterGroups emitter_groups: u32,
 }
 
 const _: () = {

@@ -31,7 +31,9 @@ fn geometry_ok(q: u16) -> bool {
 /// inside their arrays (no overflow) and its block CDF strictly increases
 /// to exactly `BLOCK_CDF_ONE`, `cell_cuts[i].node < vpls.len() +
 /// cut_aggregates.len()`, `cell_partials[i].vpl < vpls.len()`,
-/// `cell_emitters[i].emitter < emitters.len()`, no `partial_within` value
+/// `emitter_groups` starts at 0 and strictly increases below
+/// `emitters.len()` (empty exactly when `emitters` is),
+/// `cell_emitters[i].group < emitter_groups.len()`, no `partial_within` value
 /// is 0, every `cell_seen` value is finite and non-negative; and
 /// `tri_material`, `triangles` have one length, `ssps`, `kd_nodes`,
 /// `cells`, `cell_seen` another, `partial_within` and `cell_partials` a
@@ -162,6 +164,42 @@ impl Validator<'_> {
                 lights + i,
                 "a VPL on a light after the VPLs on reflectors".into(),
             ));
+        }
+        // The emitter groups: runs of consecutive emitters that cover them
+        // all, each at least one.
+        if c.emitter_groups.is_empty() != c.emitters.is_empty() {
+            return Err(v.bad(
+                Sec::EmitterGroups,
+                0,
+                format!(
+                    "{} groups for {} emitters (expected none exactly when there is no emitter)",
+                    c.emitter_groups.len(),
+                    c.emitters.len()
+                ),
+            ));
+        }
+        let mut prev: Option<u32> = None;
+        for (i, &first) in c.emitter_groups.iter().enumerate() {
+            let ok = match prev {
+                None => first == 0,
+                Some(p) => first > p && (first as usize) < c.emitters.len(),
+            };
+            if !ok {
+                return Err(v.bad(
+                    Sec::EmitterGroups,
+                    i,
+                    format!(
+                        "first emitter {first} (expected {}, increasing, below the {} emitters)",
+                        if i == 0 {
+                            "0"
+                        } else {
+                            "above the previous group's"
+                        },
+                        c.emitters.len()
+                    ),
+                ));
+            }
+            prev = Some(first);
         }
         let n_vpls = c.vpls.len() as u64;
         for (i, node) in c.cut_aggregates.iter().enumerate() {
@@ -323,10 +361,10 @@ impl Validator<'_> {
             v.index(
                 Sec::CellEmitters,
                 i,
-                "emitter index",
-                e.emitter,
-                Sec::Emitters,
-                c.emitters.len(),
+                "emitter group index",
+                e.group,
+                Sec::EmitterGroups,
+                c.emitter_groups.len(),
             )?;
             if e.whole > 1 {
                 return Err(v.bad(

@@ -328,6 +328,7 @@ mod tests {
             partial_blocks: &[],
             partial_within: &[],
             cell_seen: &a.seen,
+            emitter_groups: &[],
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,

@@ -541,6 +541,18 @@ fn record_edits_hit_index_validation() {
         let err = edited(cs.offset as usize + 8 * ci, &x.to_le_bytes());
         assert!(bad_record(&err, "cell_seen", ci, what), "{what}: {err}");
     }
+    // Emitter groups (cache format 13) that do not start at emitter 0, or
+    // a cell's emitter entry naming a group past them.
+    let eg = section("emitter_groups");
+    assert_eq!(eg.count as usize, o.emitter_groups.len());
+    let err = edited(eg.offset as usize, &1u32.to_le_bytes());
+    assert!(
+        bad_record(&err, "emitter_groups", 0, "first emitter 1 (expected 0"),
+        "{err}"
+    );
+    let ce = section("cell_emitters");
+    let err = edited(ce.offset as usize, &(eg.count as u32).to_le_bytes());
+    assert!(err.to_string().contains("emitter group index"), "{err}");
     let cells = section("cells");
     let err = edited(
         cells.offset as usize + 64 * ci + 60,

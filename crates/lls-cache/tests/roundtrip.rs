@@ -126,7 +126,7 @@ fn documented_layout_holds() {
     assert_eq!(&b[12..16], &[4, 3, 2, 1]);
     assert_eq!(common::rd_u32(&b, 16), 64);
     assert_eq!(common::rd_u32(&b, 20), 64);
-    assert_eq!(common::section_count(&b), 19);
+    assert_eq!(common::section_count(&b), 20);
     assert_eq!(common::rd_u64(&b, 32), b.len() as u64);
     assert_eq!(common::rd_u64(&b, 40), 64);
     let names: Vec<_> = common::entries(&b).into_iter().map(|e| e.name).collect();
@@ -151,11 +151,12 @@ fn documented_layout_holds() {
             "cell_far",
             "partial_blocks",
             "partial_within",
-            "cell_seen"
+            "cell_seen",
+            "emitter_groups"
         ]
     );
     let c = Cache::open(&path, &OpenOptions::default()).unwrap();
-    let mut prev_end: u64 = 64 + 19 * 64;
+    let mut prev_end: u64 = 64 + 20 * 64;
     for (e, s) in common::entries(&b).iter().zip(c.sections()) {
         assert_eq!(
             (e.offset, e.length, e.count, e.elem),
@@ -272,6 +273,7 @@ fn empty_arrays_are_legal() {
         partial_blocks: &[],
         partial_within: &[],
         cell_seen: &[],
+        emitter_groups: &[],
         frame: o.frame,
     };
     let dir = scratch("empty");

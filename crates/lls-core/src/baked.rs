@@ -88,6 +88,10 @@ pub struct Baked<'a> {
     /// ([`crate::light::seen_vpls`]), one per cell: what render widens the
     /// cell's clamp by ([`crate::light::clamp_factor`]).
     pub cell_seen: &'a [f64],
+    /// The emitter groups: the first emitter of each, increasing from 0
+    /// ([`crate::scene::emitter_groups`]); what [`Baked::cell_emitters`]
+    /// index.
+    pub emitter_groups: &'a [u32],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
 }

@@ -261,20 +261,21 @@ pub fn partial_block_count(n_partial: u32) -> u32 {
     n_partial.div_ceil(PARTIAL_BLOCK as u32)
 }
 
-/// One emitter a cell sees, for render's emitter sampling (next-event
-/// estimation) where the bake leaves direct light out of the VPLs
-/// (`BakedFrame::direct_from_emitters`). A cell's entries are sorted by
-/// emitter.
+/// One emitter group a cell sees, for render's emitter sampling
+/// (next-event estimation) where the bake leaves direct light out of the
+/// VPLs (`BakedFrame::direct_from_emitters`). A group is a run of
+/// consecutive emitters ([`crate::scene::emitter_groups`]); render draws
+/// an emitter of the group by power. A cell's entries are sorted by group.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 #[repr(C)]
 pub struct CellEmitter {
-    /// Index into the emitter array.
-    pub emitter: u32,
-    /// 1 where every VPL on the emitter is fully visible from the cell
-    /// (render may then skip the shadow rays toward it), else 0.
+    /// Index into the emitter groups.
+    pub group: u32,
+    /// 1 where every VPL on the group's emitters is fully visible from the
+    /// cell (render may then skip the shadow rays toward it), else 0.
     pub whole: u32,
-    /// The selection table: the inclusive CDF over the emitters' expected
-    /// contributions to the cell (the sum over the emitter's VPLs the cell
+    /// The selection table: the inclusive CDF over the groups' expected
+    /// contributions to the cell (the sum over the group's VPLs the cell
     /// sees of `lum(flux) geometry visible`, averaged over its sample
     /// points) plus a uniform share of 0.01 of their mean, exactly 1 at the
     /// cell's last entry.

@@ -122,6 +122,86 @@ impl Scene {
     }
 }
 
+/// Expected VPLs on lights that close an emitter group ([`emitter_groups`]).
+pub const GROUP_VPLS: f64 = 16.0;
+
+/// Largest extent of an emitter group (the diagonal of its triangles' box),
+/// relative to the scene's bounding radius ([`emitter_groups`]).
+pub const GROUP_EXTENT: f32 = 0.05;
+
+/// The emitter groups of `emitters` (sorted by triangle, as
+/// [`Scene::emitters`] makes them) for a bake of `light_paths` light paths
+/// in a scene of bounding radius `radius`: the first emitter of each
+/// group, groups being runs of consecutive emitters.
+///
+/// A cell's emitter table weighs what it learned from the VPLs on lights
+/// (one per light path, drawn by power), so a table entry must cover
+/// enough emitter power to hold some: where an emitter is a finely
+/// tessellated mesh, most of its triangles hold no VPL, and a table per
+/// triangle would leave them to the defensive share of the draws. A group
+/// therefore gathers consecutive emitters (a mesh's triangles are mostly
+/// stored next to their neighbours) until it holds [`GROUP_VPLS`] expected
+/// VPLs (`light_paths` times its share of the power), but never spans more
+/// than [`GROUP_EXTENT`] of `radius`, so that its triangles lie together.
+/// An emitter that alone holds that many is a group of its own, which is
+/// every emitter of a scene lit by a few large triangles.
+pub fn emitter_groups(
+    emitters: &[Emitter],
+    triangles: &[crate::records::Triangle],
+    light_paths: u64,
+    radius: f32,
+) -> Vec<u32> {
+    let mut firsts = Vec::new();
+    let max_extent2 = f64::from(GROUP_EXTENT * radius).powi(2);
+    let paths = light_paths as f64;
+    // The open group's expected VPLs and box.
+    let mut expected = 0.0f64;
+    let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+    for (i, e) in emitters.iter().enumerate() {
+        let share = f64::from(cdf_step(emitters, i, |e| e.cdf));
+        let (tlo, thi) = match triangles.get(e.triangle as usize) {
+            Some(t) => t.v.iter().fold(
+                (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+                |(l, h), v| {
+                    let v = Vec3::from(*v).as_dvec3();
+                    (l.min(v), h.max(v))
+                },
+            ),
+            None => (DVec3::ZERO, DVec3::ZERO),
+        };
+        let (nlo, nhi) = (lo.min(tlo), hi.max(thi));
+        let open = !firsts.is_empty()
+            && expected < GROUP_VPLS
+            && (nhi - nlo).length_squared() <= max_extent2;
+        if open {
+            expected += paths * share;
+            (lo, hi) = (nlo, nhi);
+        } else {
+            firsts.push(i as u32);
+            expected = paths * share;
+            (lo, hi) = (tlo, thi);
+        }
+    }
+    firsts
+}
+
+/// The group (index into `groups`, [`emitter_groups`]'s firsts) that holds
+/// emitter `i`.
+#[inline]
+pub fn group_of(groups: &[u32], i: usize) -> usize {
+    groups
+        .partition_point(|&f| f as usize <= i)
+        .saturating_sub(1)
+}
+
+/// The emitters of group `g` of `groups` (firsts) among `n` emitters.
+#[inline]
+pub fn group_range(groups: &[u32], g: usize, n: usize) -> std::ops::Range<usize> {
+    let first = groups.get(g).map_or(n, |&f| f as usize).min(n);
+    let end = groups.get(g + 1).map_or(n, |&f| f as usize).clamp(first, n);
+    first..end
+}
+
 /// Picks an emitter in proportion to its power: the index of the first
 /// emitter whose `cdf > u` (binary search), for `u` in `[0, 1)`.
 ///
@@ -169,6 +249,70 @@ mod tests {
 
     fn tri(a: [f32; 3], b: [f32; 3], c: [f32; 3]) -> Triangle {
         Triangle { v: [a, b, c] }
+    }
+
+    /// Emitters of equal power on `tris` (sorted by triangle, as
+    /// `Scene::emitters` makes them).
+    fn equal_emitters(n: usize) -> Vec<Emitter> {
+        (0..n)
+            .map(|i| Emitter {
+                triangle: i as u32,
+                area: 1.0,
+                power: 1.0,
+                cdf: if i + 1 == n {
+                    1.0
+                } else {
+                    (i + 1) as f32 / n as f32
+                },
+            })
+            .collect()
+    }
+
+    #[test]
+    fn emitter_groups_gather_small_neighbours_and_keep_large_ones_apart() {
+        // A strip of 1000 small triangles side by side (0.01 wide), then
+        // one far away.
+        let mut tris: Vec<Triangle> = (0..1000)
+            .map(|i| {
+                let x = i as f32 * 0.01;
+                tri([x, 0.0, 0.0], [x + 0.01, 0.0, 0.0], [x, 0.01, 0.0])
+            })
+            .collect();
+        tris.push(tri([50.0, 0.0, 0.0], [50.01, 0.0, 0.0], [50.0, 0.01, 0.0]));
+        let emitters = equal_emitters(tris.len());
+        let radius = 100.0;
+        // Many light paths: every emitter expects 17, a group each.
+        let lone = emitter_groups(&emitters, &tris, 17 * 1001, radius);
+        assert_eq!(lone, (0..1001).collect::<Vec<u32>>());
+        // 8.5 expected a triangle: pairs, each with 17.
+        let pairs = emitter_groups(&emitters, &tris, 8508, radius);
+        assert_eq!(pairs.len(), 501);
+        assert!(pairs.iter().enumerate().all(|(g, &f)| f == 2 * g as u32));
+        // Few paths: groups grow until the extent limit (0.05 of the
+        // radius, 5.0 here: about 500 triangles of the strip), and the far
+        // triangle is never joined to the strip.
+        let few = emitter_groups(&emitters, &tris, 10, radius);
+        assert_eq!(few[0], 0);
+        assert!(few.windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(*few.last().unwrap(), 1000, "{few:?}");
+        assert!(few.len() >= 3, "{few:?}");
+        for w in few.windows(2) {
+            let (lo, hi) = (w[0] as usize, w[1] as usize - 1);
+            let span = tris[hi].v[1][0] - tris[lo].v[0][0];
+            assert!(span <= 0.05 * radius + 1e-3, "{lo}..={hi}: {span}");
+        }
+        // Every emitter in exactly the group whose range holds it.
+        for groups in [&lone, &pairs, &few] {
+            for i in 0..emitters.len() {
+                let g = group_of(groups, i);
+                assert!(group_range(groups, g, emitters.len()).contains(&i));
+            }
+            let total: usize = (0..groups.len())
+                .map(|g| group_range(groups, g, emitters.len()).len())
+                .sum();
+            assert_eq!(total, emitters.len());
+        }
+        assert!(emitter_groups(&[], &tris, 100, radius).is_empty());
     }
 
     #[test]

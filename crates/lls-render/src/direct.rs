@@ -3,11 +3,12 @@
 //! emitters`, the default).
 //!
 //! At a shading point `x`, `n` points are drawn on the emitters: the
-//! emitter from a mixture of the point's cell's emitter table (the emitters
-//! whose VPLs the cell sees, by their expected contribution there) and,
-//! with weight [`DEFENSIVE`], the global power distribution (so that an
-//! emitter the cell's samples missed is still drawn: the estimate stays
-//! unbiased), the point uniformly on its triangle. Each adds
+//! emitter from a mixture of the point's cell's emitter table (the emitter
+//! groups whose VPLs the cell sees, by their expected contribution there,
+//! then an emitter of the group by power) and, with weight [`DEFENSIVE`],
+//! the global power distribution (so that an emitter the cell's samples
+//! missed is still drawn: the estimate stays unbiased), the point
+//! uniformly on its triangle. Each adds
 //!
 //! ```text
 //! Kd / pi * Le(y) cos_x cos_y / d^2 * V(x, y) / (n p_A(y)) * w_l(y)
@@ -37,7 +38,9 @@ use crate::{Counters, Mode, RenderOptions, Renderer};
 use lls_core::ray::SurfacePoint;
 use lls_core::records::CellEmitter;
 use lls_core::sampling::{Rng, uniform_triangle};
-use lls_core::scene::{cdf_step, emitter_of_triangle, sample_cdf, sample_emitter};
+use lls_core::scene::{
+    cdf_step, emitter_of_triangle, group_of, group_range, sample_cdf, sample_emitter,
+};
 use std::f32::consts::PI;
 
 /// Share of the global power distribution in the emitter draws of a point
@@ -80,14 +83,47 @@ impl Renderer<'_> {
         if nee.table.is_empty() {
             return (global, false);
         }
-        let j = nee.table.partition_point(|e| (e.emitter as usize) < ei);
+        let g = group_of(self.emitter_groups, ei);
+        let j = nee.table.partition_point(|e| (e.group as usize) < g);
         let (local, whole) = match nee.table.get(j) {
-            Some(e) if e.emitter as usize == ei => {
-                (cdf_step(nee.table, j, |e| e.cdf), e.whole == 1)
+            Some(e) if e.group as usize == g => {
+                let step = cdf_step(nee.table, j, |e| e.cdf);
+                (step * self.within_group(g, ei), e.whole == 1)
             }
             _ => (0.0, false),
         };
         ((1.0 - DEFENSIVE) * local + DEFENSIVE * global, whole)
+    }
+
+    /// Probability that [`Renderer::draw_in_group`] picks emitter `ei` of
+    /// group `g`: its share of the group's power (exactly 1 for a group of
+    /// one).
+    fn within_group(&self, g: usize, ei: usize) -> f32 {
+        let r = group_range(self.emitter_groups, g, self.emitters.len());
+        if r.len() == 1 {
+            return if r.start == ei { 1.0 } else { 0.0 };
+        }
+        let lo = r.start.checked_sub(1).map_or(0.0, |k| self.emitters[k].cdf);
+        let hi = r.end.checked_sub(1).map_or(0.0, |k| self.emitters[k].cdf);
+        let share = hi - lo;
+        if share > 0.0 && r.contains(&ei) {
+            self.emitter_prob(ei) / share
+        } else {
+            0.0
+        }
+    }
+
+    /// An emitter of group `g` drawn by power with `w` in `[0, 1)`: the
+    /// global power CDF's search within the group's range of it.
+    fn draw_in_group(&self, g: usize, w: f32) -> usize {
+        let r = group_range(self.emitter_groups, g, self.emitters.len());
+        if r.len() <= 1 {
+            return r.start;
+        }
+        let lo = r.start.checked_sub(1).map_or(0.0, |k| self.emitters[k].cdf);
+        let hi = self.emitters[r.end - 1].cdf;
+        let target = lo + w * (hi - lo);
+        r.start + sample_cdf(&self.emitters[r.clone()], target, |e| e.cdf)
     }
 
     /// Direct light at `s` (reflected toward its side, `Kd` included) from
@@ -128,7 +164,14 @@ impl Renderer<'_> {
                 sample_emitter(self.emitters, u / DEFENSIVE)
             } else {
                 let v = (u - DEFENSIVE) / (1.0 - DEFENSIVE);
-                nee.table[sample_cdf(nee.table, v, |e| e.cdf)].emitter as usize
+                let j = sample_cdf(nee.table, v, |e| e.cdf);
+                // Where `v` fell within the entry's step picks the group's
+                // emitter (the draws stay stratified).
+                let lo = j.checked_sub(1).map_or(0.0, |k| nee.table[k].cdf);
+                let step = nee.table[j].cdf - lo;
+                let w = if step > 0.0 { (v - lo) / step } else { 0.0 };
+                let w = w.clamp(0.0, lls_core::sampling::ONE_MINUS_EPSILON_F32);
+                self.draw_in_group(nee.table[j].group as usize, w)
             };
             let Some(e) = self.emitters.get(ei) else {
                 continue;

@@ -410,6 +410,9 @@ pub struct Renderer<'a> {
     pub(crate) tri_material: &'a [u32],
     pub(crate) materials: &'a [Material],
     pub(crate) emitters: &'a [Emitter],
+    /// The emitters' groups (the first emitter of each), what the cells'
+    /// emitter tables index.
+    pub(crate) emitter_groups: &'a [u32],
     pub(crate) emitter_power: f32,
     pub(crate) vpls: &'a [Vpl],
     pub(crate) kd: KdTree<'a>,
@@ -547,6 +550,7 @@ impl<'a> Renderer<'a> {
             tri_material: baked.tri_material,
             materials: baked.materials,
             emitters: baked.emitters,
+            emitter_groups: baked.emitter_groups,
             emitter_power: baked.emitters.iter().map(|e| e.power).sum(),
             vpls: baked.vpls,
             kd: KdTree::new(baked.kd_nodes, baked.ssps),

@@ -8,7 +8,7 @@ use super::{Partial, UNIFORM_SHARE};
 use lls_core::records::{
     CellEmitter, CellInfo, CutEntry, Emitter, PartialEntry, VPL_ON_LIGHT, Vpl,
 };
-use lls_core::scene::{emitter_of_triangle, luminance};
+use lls_core::scene::{emitter_of_triangle, group_of, luminance};
 use std::collections::BTreeMap;
 
 /// Builds a cell's entries from its cut `(node, E)` (in tree order) and its
@@ -57,12 +57,13 @@ pub(super) fn cell_entries(
 }
 
 /// Where the VPLs on lights sit: for direct light by emitter sampling, the
-/// emitter of each of them and how many each emitter has.
+/// emitter group of each of them and how many each group has.
 pub(super) struct EmitterMap {
-    /// Per VPL on a light (they come first), the index of its emitter, or
-    /// `u32::MAX` where its triangle is not an emitter (never, in a bake).
-    emitter_of: Vec<u32>,
-    /// Per emitter, its number of VPLs.
+    /// Per VPL on a light (they come first), the index of its emitter's
+    /// group, or `u32::MAX` where its triangle is not an emitter (never, in
+    /// a bake).
+    group_of: Vec<u32>,
+    /// Per group, its number of VPLs.
     count: Vec<u32>,
 }
 
@@ -74,30 +75,32 @@ const DILATED_VISIBILITY: f32 = 0.1;
 
 impl EmitterMap {
     /// The map of `vpls` over `emitters` (sorted by triangle, as
-    /// `Scene::emitters` makes them).
-    pub(super) fn new(vpls: &[Vpl], emitters: &[Emitter]) -> EmitterMap {
-        let mut count = vec![0u32; emitters.len()];
-        let emitter_of = vpls
+    /// `Scene::emitters` makes them) and their `groups` (the first emitter
+    /// of each, `lls_core::scene::emitter_groups`).
+    pub(super) fn new(vpls: &[Vpl], emitters: &[Emitter], groups: &[u32]) -> EmitterMap {
+        let mut count = vec![0u32; groups.len()];
+        let group_of = vpls
             .iter()
             .take_while(|v| v.kind == VPL_ON_LIGHT)
             .map(|v| match emitter_of_triangle(emitters, v.triangle) {
                 Some(i) => {
-                    count[i] += 1;
-                    i as u32
+                    let g = group_of(groups, i);
+                    count[g] += 1;
+                    g as u32
                 }
                 None => u32::MAX,
             })
             .collect();
-        EmitterMap { emitter_of, count }
+        EmitterMap { group_of, count }
     }
 
     /// A cell's emitter entries from its fully visible VPLs on lights `full`
     /// `(vpl, E)` and its partly visible ones `partial` with their mean
-    /// geometry terms `g`: per emitter one entry, weighted by the sum of its
+    /// geometry terms `g`: per emitter group one entry, weighted by the sum of its
     /// VPLs' expected contributions (`E`, or `lum(flux) g f` with `f` the
     /// visible fraction, at least [`DILATED_VISIBILITY`]), `whole` where
     /// every VPL on it is fully visible, with the inclusive CDF of
-    /// [`cdf`]; sorted by emitter.
+    /// [`cdf`]; sorted by group.
     pub(super) fn cell_emitters(
         &self,
         full: &[(u32, f32)],
@@ -105,9 +108,9 @@ impl EmitterMap {
         geometry: &[f32],
         vpls: &[Vpl],
     ) -> Vec<CellEmitter> {
-        // emitter -> (weight, fully visible VPLs, any partly visible)
+        // group -> (weight, fully visible VPLs, any partly visible)
         let mut seen: BTreeMap<u32, (f64, u32, bool)> = BTreeMap::new();
-        let of = |vpl: u32| self.emitter_of.get(vpl as usize).copied();
+        let of = |vpl: u32| self.group_of.get(vpl as usize).copied();
         for &(vpl, e) in full {
             if let Some(k) = of(vpl).filter(|&k| k != u32::MAX) {
                 let s = seen.entry(k).or_default();
@@ -128,7 +131,7 @@ impl EmitterMap {
         seen.iter()
             .zip(table)
             .map(|((&k, s), cdf)| CellEmitter {
-                emitter: k,
+                group: k,
                 whole: u32::from(!s.2 && s.1 == self.count[k as usize]),
                 cdf,
             })
@@ -358,14 +361,14 @@ mod tests {
             triangle: 3,
             ..Vpl::default()
         }));
-        let map = EmitterMap::new(&vpls, &emitters);
+        let map = EmitterMap::new(&vpls, &emitters, &[0, 1, 2]);
         assert_eq!(map.count, [3, 1, 2]);
         // Emitter 0 (triangle 3) seen whole, emitter 2 (triangle 9) in part,
         // emitter 1 not at all.
         let full = [(0, 1.0), (1, 2.0), (2, 3.0), (3, 4.0)];
         let part = [partial(4, 0.5), partial(5, 0.0)];
         let e = map.cell_emitters(&full, &part[..1], &[2.0], &vpls);
-        assert_eq!(e.iter().map(|e| e.emitter).collect::<Vec<_>>(), [0, 2]);
+        assert_eq!(e.iter().map(|e| e.group).collect::<Vec<_>>(), [0, 2]);
         assert_eq!(e.iter().map(|e| e.whole).collect::<Vec<_>>(), [1, 0]);
         // Weights 6 and 4 + 1 * 2 * 0.5 = 5, plus 1 % of their mean.
         let floor = 0.01 * 5.5;
@@ -375,8 +378,23 @@ mod tests {
         // A VPL added by dilation (visible 0) still gives its emitter weight.
         let e = map.cell_emitters(&[], &part[1..], &[1.0], &vpls);
         assert_eq!(e.len(), 1);
-        assert_eq!((e[0].emitter, e[0].whole, e[0].cdf), (1, 0, 1.0));
+        assert_eq!((e[0].group, e[0].whole, e[0].cdf), (1, 0, 1.0));
         // Nothing seen, no entries.
         assert!(map.cell_emitters(&[], &[], &[], &vpls).is_empty());
+        // Emitters 1 and 2 in one group: its VPLs counted together, and
+        // whole only where all three of them are fully visible.
+        let map = EmitterMap::new(&vpls, &emitters, &[0, 1]);
+        assert_eq!(map.count, [3, 3]);
+        let e = map.cell_emitters(&full, &part[..1], &[2.0], &vpls);
+        assert_eq!(
+            e.iter().map(|e| (e.group, e.whole)).collect::<Vec<_>>(),
+            [(0, 1), (1, 0)]
+        );
+        let all = [(0, 1.0), (1, 1.0), (2, 1.0), (3, 1.0), (4, 1.0), (5, 1.0)];
+        let e = map.cell_emitters(&all, &[], &[], &vpls);
+        assert_eq!(
+            e.iter().map(|e| (e.group, e.whole)).collect::<Vec<_>>(),
+            [(0, 1), (1, 1)]
+        );
     }
 }

@@ -521,7 +521,7 @@ impl FirstPass {
 pub fn classify(
     tracer: &Tracer,
     vpls: &[Vpl],
-    emitters: &[Emitter],
+    emitters: (&[Emitter], &[u32]),
     cells: &CellSet,
     scene_radius: f32,
     params: &BakeParams,
@@ -595,7 +595,7 @@ pub fn first_pass(
 pub fn finish(
     first: FirstPass,
     vpls: &[Vpl],
-    emitters: &[Emitter],
+    (emitters, groups): (&[Emitter], &[u32]),
     cells: &CellSet,
     scene_radius: f32,
     params: &BakeParams,
@@ -618,7 +618,7 @@ pub fn finish(
     let tree = LightTree::build(vpls, params.seed);
     let direct = params
         .direct_from_emitters
-        .then(|| entries::EmitterMap::new(vpls, emitters));
+        .then(|| entries::EmitterMap::new(vpls, emitters, groups));
     let vpl_lum = vpl_luminances(vpls);
     let vpl_pos = vpl_positions(vpls);
     let mut sets = LightSets::default();

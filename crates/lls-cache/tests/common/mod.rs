@@ -71,6 +71,7 @@ pub struct Owned {
     pub partial_blocks: Vec<u32>,
     pub partial_within: Vec<u8>,
     pub cell_seen: Vec<f64>,
+    pub emitter_groups: Vec<u32>,
 }
 
 impl Owned {
@@ -94,6 +95,7 @@ impl Owned {
             partial_blocks: &self.partial_blocks,
             partial_within: &self.partial_within,
             cell_seen: &self.cell_seen,
+            emitter_groups: &self.emitter_groups,
             frame: self.frame,
         }
     }
@@ -167,6 +169,8 @@ pub fn synthetic(seed: u64) -> Owned {
             cdf: (i + 1) as f32 / n_em as f32,
         })
         .collect();
+    // Groups of two consecutive emitters (the last one maybe alone).
+    let emitter_groups: Vec<u32> = (0..n_em as u32).step_by(2).collect();
     let vpls = (0..n_vpl)
         .map(|i| Vpl {
             pos: r.v3(),
@@ -245,7 +249,7 @@ pub fn synthetic(seed: u64) -> Owned {
                 .map(|b| (u64::from(u32::MAX) * u64::from(b) / u64::from(n_blocks)) as u32),
         );
         cell_emitters.push(CellEmitter {
-            emitter: r.below(emitters.len() as u64) as u32,
+            group: r.below(emitter_groups.len() as u64) as u32,
             whole: r.below(2) as u32,
             cdf: 1.0,
         });
@@ -321,6 +325,7 @@ pub fn synthetic(seed: u64) -> Owned {
         partial_within,
         cell_seen: (0..n_ssp).map(|i| (i * 7 % 50) as f64 + 0.25).collect(),
         partial_blocks,
+        emitter_groups,
     }
 }
 
