@@ -7,9 +7,14 @@ untuned` (tools/untuned/run.sh): written into OUT (default out/untuned).
                 most light leaves the scene for good;
   lit-ceiling   a closed 4 x 3 x 5 m room whose whole ceiling emits
                 (Ke 1.5, Kd 0.7), with a table on four legs: an emitter
-                as large as a wall, close to every corner.
+                as large as a wall, close to every corner;
+  fine-lamps    a closed 6 x 3 x 4 m room lit by finely tessellated
+                emitters: a 1 m ceiling panel as 32 x 32 squares (2,048
+                triangles) and a glass-less globe lamp on a table, a
+                sphere of 1,280 triangles: far more emitter triangles
+                than the bake leaves VPLs on lights.
 
-Both are this project's own (public domain, like the code). Python 3
+All three are this project's own (public domain, like the code). Python 3
 standard library only.
 
   tools/untuned/probes.py [OUT]
@@ -88,11 +93,71 @@ def lit_ceiling(out):
     write(out, "lit-ceiling", mtl, r.faces, r.verts)
 
 
+def sphere(m, centre, radius, level, mat):
+    """An icosphere (20 * 4**level triangles), its front sides outward."""
+    t = (1 + 5 ** 0.5) / 2
+    v = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t),
+         (0, -1, -t), (0, 1, -t), (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
+    f = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9),
+         (5, 11, 4), (11, 10, 2), (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2),
+         (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
+         (8, 6, 7), (9, 8, 1)]
+    norm = lambda p: tuple(x / sum(y * y for y in p) ** 0.5 for x in p)
+    v = [norm(p) for p in v]
+    for _ in range(level):
+        mid, nf = {}, []
+        def half(a, b):
+            k = (min(a, b), max(a, b))
+            if k not in mid:
+                v.append(norm(tuple((x + y) / 2 for x, y in zip(v[a], v[b]))))
+                mid[k] = len(v) - 1
+            return mid[k]
+        for a, b, c in f:
+            ab, bc, ca = half(a, b), half(b, c), half(c, a)
+            nf += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        f = nf
+    base = len(m.verts) + 1
+    m.verts.extend(tuple(c + radius * x for c, x in zip(centre, p)) for p in v)
+    for a, b, c in f:
+        m.faces.append((mat, (base + a, base + b, base + c)))
+
+
+def fine_lamps(out):
+    w, h, d = 6.0, 3.0, 4.0
+    r = Mesh()
+    r.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), "floor")
+    r.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), "white")
+    r.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
+    r.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), "red")
+    r.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), "white")
+    r.quad((0, 0, d), (w, 0, d), (w, h, d), (0, h, d), "white")
+    # The panel just below the ceiling, front side down, as n x n squares.
+    n, x0, z0, side, y = 32, 1.0, 1.5, 1.0, h - 0.01
+    for j in range(n):
+        for i in range(n):
+            xa, xb = x0 + side * i / n, x0 + side * (i + 1) / n
+            za, zb = z0 + side * j / n, z0 + side * (j + 1) / n
+            r.quad((xa, y, za), (xb, y, za), (xb, y, zb), (xa, y, zb), "panel")
+    # A table with a globe lamp on it.
+    r.box(4.0, 0.7, 0.6, 5.2, 0.75, 1.6, "white")
+    for xa, za in [(4.05, 0.65), (5.05, 0.65), (4.05, 1.45), (5.05, 1.45)]:
+        r.box(xa, 0, za, xa + 0.1, 0.7, za + 0.1, "white")
+    sphere(r, (4.6, 1.0, 1.1), 0.2, 3, "globe")
+    mtl = (
+        "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
+        "newmtl red\nKd 0.7 0.15 0.1\n"
+        "newmtl panel\nKd 0.7 0.7 0.7\nKe 6 6 6\n"
+        "newmtl globe\nKd 0.7 0.7 0.7\nKe 8 6 3\n"
+    )
+    write(out, "fine-lamps", mtl, r.faces, r.verts)
+
+
 def main():
     out = sys.argv[1] if len(sys.argv) > 1 else "out/untuned"
     os.makedirs(out, exist_ok=True)
     ground_lamp(out)
     lit_ceiling(out)
+    fine_lamps(out)
 
 
 if __name__ == "__main__":
