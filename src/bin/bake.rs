@@ -556,6 +556,11 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
         }
     );
     println!(
+        "emitters   {} triangles in {} groups (what the cells' emitter tables weigh)",
+        g("emitters"),
+        g("emitter_groups"),
+    );
+    println!(
         "cells      {} ({} added to cover missed surfaces, {} without a light set), samples per cell mean {:.1} min {} max {}, {} unassigned",
         g("cells"),
         g("cells_for_coverage"),

@@ -449,6 +449,7 @@ pub fn prepare(
     timings.insert("vpls", t.elapsed().as_secs_f64());
     let emitter_groups =
         lls_core::scene::emitter_groups(&emitters, &scene.triangles, light_paths, radius);
+    stats.insert("emitters".into(), emitters.len() as f64);
     stats.insert("emitter_groups".into(), emitter_groups.len() as f64);
     let on_light = vpls
         .iter()
