@@ -49,7 +49,7 @@ pub use memory::{MemoryEstimate, memory_estimate};
 /// so that changing one phase's sample count never shifts another's numbers.
 pub mod streams {
     /// Light paths (the emitter plan's offset, and bounces past
-    /// [`vpl::SOBOL_BOUNCES`]).
+    /// `vpl::SOBOL_BOUNCES`).
     pub const LIGHT_PATH: u64 = 1;
     /// Global lines that seed the cells (SSPs).
     pub const SSP_LINES: u64 = 2;

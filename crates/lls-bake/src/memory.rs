@@ -22,7 +22,7 @@
 //!   is seen from the SSP or from one of its [`PROBE_NEIGHBOURS`] nearest
 //!   compatible SSPs (as a cell keeps what its samples see partly and what
 //!   dilation adds from its neighbours' sets). The estimate keeps 1.5 times
-//!   that share plus 1.5 % of all pairs (see [`SHARE_FACTOR`]).
+//!   that share plus 1.5 % of all pairs (see `SHARE_FACTOR`).
 
 use crate::cells::{SidePoint, line_hits};
 use crate::lightsets::Shard;

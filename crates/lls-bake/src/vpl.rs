@@ -43,7 +43,7 @@ use rayon::prelude::*;
 use std::f32::consts::PI;
 
 /// Share of its light's flux below which a light path's VPLs meet Russian
-/// roulette (see [`trace_path`]).
+/// roulette (see `trace_path`).
 pub const ROULETTE_THROUGHPUT: f32 = 0.25;
 
 /// Bounces after which a light path goes on with probability at most

@@ -20,7 +20,7 @@
 //! # Tests on four lanes
 //!
 //! Both the box test (two halves of four slots) and the edge test run on
-//! four `f32` lanes ([`F4`], glam's `Vec4`: one SSE instruction per
+//! four `f32` lanes (`F4`, glam's `Vec4`: one SSE instruction per
 //! operation on x86_64, the baseline, so no `target-cpu` flag and no
 //! `unsafe` here; plain lane loops on other targets) that compute exactly
 //! what the scalar code says: the same IEEE operations in the same order,
@@ -30,7 +30,7 @@
 //! hit's `t` and triangle do not depend on the layout.
 //!
 //! The box test is the slab test in world space with a relative margin
-//! that bounds its rounding (see [`NodeRay`]): scale invariant, no absolute
+//! that bounds its rounding (see `NodeRay`): scale invariant, no absolute
 //! epsilon (but for the underflow of distances below `2^-126`), and a
 //! direction component of zero is handled without special cases (the NaN
 //! of `0 * inf` is ignored by the min/max order).

@@ -432,7 +432,7 @@ impl<'a> KdTree<'a> {
     /// the search from the start, so only nodes that may hold a nearer SSP
     /// (or one as near with a lower index) are visited; and when that seed
     /// is much nearer to the query than to its own 8th nearest SSP, its
-    /// neighbours alone are tested (see [`Neighbourhood`]), with no walk.
+    /// neighbours alone are tested (see `Neighbourhood`), with no walk.
     pub fn nearest_compatible_from(
         &self,
         q: Vec3,

@@ -182,8 +182,8 @@ pub fn owen_scramble(x: u32, seed: u32) -> u32 {
 ///
 /// The second dimension is the XOR of the generator columns of the index's
 /// set bits (column `k + 1` is column `k` XOR itself shifted right once);
-/// it is taken a byte of the index at a time from [`SOBOL2_BYTES`], the
-/// same bits as the bit-by-bit loop ([`sobol2_bits_loop`], the tests'
+/// it is taken a byte of the index at a time from `SOBOL2_BYTES`, the
+/// same bits as the bit-by-bit loop (`sobol2_bits_loop`, the tests'
 /// reference) in a fraction of the time.
 #[inline]
 pub fn sobol2_bits(index: u32) -> (u32, u32) {

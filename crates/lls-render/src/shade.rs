@@ -13,10 +13,10 @@
 //! at a point at distance `d`, where `d_min` is the singularity clamp: the
 //! point's cell's clamp distance (which follows the density of the VPLs the
 //! cell sees), or `--clamp` times the scene radius. What the clamp drops
-//! is put back by the compensation gather rays ([`Renderer::compensation`]).
+//! is put back by the compensation gather rays (`Renderer::compensation`).
 //!
-//! The gathering itself is in [`crate::gather`], the path tracer in
-//! [`crate::path`].
+//! The gathering itself is in `crate::gather`, the path tracer in
+//! `crate::path`.
 
 use crate::direct::Nee;
 use crate::gather::GatherState;

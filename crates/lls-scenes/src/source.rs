@@ -1,7 +1,7 @@
 //! The original scenes an edit starts from: an OBJ file read as text
 //! (so the edit can copy it unchanged) and parsed just enough to check
 //! placements against its triangles; and what the edits share besides:
-//! those checks ([`Source::check_edit`]) and their output ([`Output`],
+//! those checks ([`Source::check_edit`]) and their output (`Output`,
 //! [`Report`]).
 
 use std::path::{Path, PathBuf};

@@ -4,7 +4,7 @@
 //! `{"eye":[x,y,z],"target":[x,y,z],"up":[0,1,0],"fov_y_deg":f,"width":w,"height":h}`
 //! and a path is `{"frames":n,"width":w,"height":h,"keyframes":[{"t":..,"eye":..,
 //! "target":..,"up":..,"fov_y_deg":..},..]}`, interpolated by a uniform
-//! Catmull-Rom spline per segment (ends clamped), which [`Path::eye_at`]
+//! Catmull-Rom spline per segment (ends clamped), which `Path::eye_at`
 //! reproduces so that generators can check every point a walk passes.
 
 use std::fmt::Write as _;
