@@ -159,16 +159,13 @@ pub fn emitter_groups(
     let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
     for (i, e) in emitters.iter().enumerate() {
         let share = f64::from(cdf_step(emitters, i, |e| e.cdf));
-        let (tlo, thi) = match triangles.get(e.triangle as usize) {
-            Some(t) => t.v.iter().fold(
-                (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
-                |(l, h), v| {
-                    let v = Vec3::from(*v).as_dvec3();
-                    (l.min(v), h.max(v))
-                },
-            ),
-            None => (DVec3::ZERO, DVec3::ZERO),
-        };
+        let (tlo, thi) =
+            triangles
+                .get(e.triangle as usize)
+                .map_or((DVec3::ZERO, DVec3::ZERO), |t| {
+                    let [a, b, c] = t.v.map(|v| Vec3::from(v).as_dvec3());
+                    (a.min(b).min(c), a.max(b).max(c))
+                });
         let (nlo, nhi) = (lo.min(tlo), hi.max(thi));
         let open = !firsts.is_empty()
             && expected < GROUP_VPLS

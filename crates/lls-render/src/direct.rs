@@ -99,12 +99,10 @@ impl Renderer<'_> {
     /// group `g`: its share of the group's power (exactly 1 for a group of
     /// one).
     fn within_group(&self, g: usize, ei: usize) -> f32 {
-        let r = group_range(self.emitter_groups, g, self.emitters.len());
+        let (r, lo, hi) = self.group_span(g);
         if r.len() == 1 {
             return if r.start == ei { 1.0 } else { 0.0 };
         }
-        let lo = r.start.checked_sub(1).map_or(0.0, |k| self.emitters[k].cdf);
-        let hi = r.end.checked_sub(1).map_or(0.0, |k| self.emitters[k].cdf);
         let share = hi - lo;
         if share > 0.0 && r.contains(&ei) {
             self.emitter_prob(ei) / share
@@ -116,14 +114,21 @@ impl Renderer<'_> {
     /// An emitter of group `g` drawn by power with `w` in `[0, 1)`: the
     /// global power CDF's search within the group's range of it.
     fn draw_in_group(&self, g: usize, w: f32) -> usize {
-        let r = group_range(self.emitter_groups, g, self.emitters.len());
+        let (r, lo, hi) = self.group_span(g);
         if r.len() <= 1 {
             return r.start;
         }
-        let lo = r.start.checked_sub(1).map_or(0.0, |k| self.emitters[k].cdf);
-        let hi = self.emitters[r.end - 1].cdf;
         let target = lo + w * (hi - lo);
         r.start + sample_cdf(&self.emitters[r.clone()], target, |e| e.cdf)
+    }
+
+    /// Group `g`'s emitters and the global power CDF just before and at
+    /// its last one (0 for an empty group or at the start).
+    fn group_span(&self, g: usize) -> (std::ops::Range<usize>, f32, f32) {
+        let r = group_range(self.emitter_groups, g, self.emitters.len());
+        let cdf_at = |k: Option<usize>| k.map_or(0.0, |k| self.emitters[k].cdf);
+        let (lo, hi) = (cdf_at(r.start.checked_sub(1)), cdf_at(r.end.checked_sub(1)));
+        (r, lo, hi)
     }
 
     /// Direct light at `s` (reflected toward its side, `Kd` included) from
