@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Two small scenes of kinds the defaults were not tuned on, for `make
+"""Small scenes of kinds the defaults were not tuned on, for `make
 untuned` (tools/untuned/run.sh): written into OUT (default out/untuned).
 
   ground-lamp   an open scene: a 20 m ground, two blocks and a back wall
@@ -12,9 +12,17 @@ untuned` (tools/untuned/run.sh): written into OUT (default out/untuned).
                 emitters: a 1 m ceiling panel as 32 x 32 squares (2,048
                 triangles) and a glass-less globe lamp on a table, a
                 sphere of 1,280 triangles: far more emitter triangles
-                than the bake leaves VPLs on lights.
+                than the bake leaves VPLs on lights;
+  window        a 5 x 3 x 4 m room lit only through a 2 x 1.2 m window
+                in a 0.2 m thick wall, by a 7 x 4 m sky panel 3 m
+                outside over a ground: most light paths never enter, and
+                what a room receives depends on where a path leaves the
+                light and in which direction at once;
+  cove          a 6 x 3 x 4 m room lit by a strip on a ledge that faces
+                the ceiling, hidden behind a lip: no surface the camera
+                sees but the ceiling band is lit directly.
 
-All three are this project's own (public domain, like the code). Python 3
+All five are this project's own (public domain, like the code). Python 3
 standard library only.
 
   tools/untuned/probes.py [OUT]
@@ -152,12 +160,59 @@ def fine_lamps(out):
     write(out, "fine-lamps", mtl, r.faces, r.verts)
 
 
+def window(out):
+    w, h, d = 5.0, 3.0, 4.0
+    r = Mesh()
+    r.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), "floor")
+    r.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), "white")
+    r.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
+    r.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), "red")
+    r.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), "white")
+    # wall z=d with a window x 1.5..3.5, y 1.0..2.2, facing -z (into the room); as 4 quads
+    def wq(x0, y0, x1, y1):
+        r.quad((x0, y0, d), (x1, y0, d), (x1, y1, d), (x0, y1, d), "white")
+        r.quad((x0, y0, d + 0.2), (x0, y1, d + 0.2), (x1, y1, d + 0.2), (x1, y0, d + 0.2), "white")
+    wq(0, 0, w, 1.0); wq(0, 2.2, w, h); wq(0, 1.0, 1.5, 2.2); wq(3.5, 1.0, w, 2.2)
+    # window reveals
+    r.quad((1.5, 1.0, d), (1.5, 1.0, d + 0.2), (3.5, 1.0, d + 0.2), (3.5, 1.0, d), "white")
+    r.quad((1.5, 2.2, d), (3.5, 2.2, d), (3.5, 2.2, d + 0.2), (1.5, 2.2, d + 0.2), "white")
+    r.quad((1.5, 1.0, d), (1.5, 2.2, d), (1.5, 2.2, d + 0.2), (1.5, 1.0, d + 0.2), "white")
+    r.quad((3.5, 1.0, d), (3.5, 1.0, d + 0.2), (3.5, 2.2, d + 0.2), (3.5, 2.2, d), "white")
+    # outside ground and a sky panel facing -z toward the window
+    r.quad((-3, 0, d + 0.2), (w + 3, 0, d + 0.2), (w + 3, 0, d + 6), (-3, 0, d + 6), "ground")
+    r.quad((-1, 0.5, d + 3), (-1, 4.5, d + 3), (w + 1, 4.5, d + 3), (w + 1, 0.5, d + 3), "sky")
+    mtl = ("newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
+           "newmtl red\nKd 0.7 0.15 0.1\nnewmtl ground\nKd 0.4 0.4 0.3\n"
+           "newmtl sky\nKd 0 0 0\nKe 8 8 9\n")
+    write(out, "window", mtl, r.faces, r.verts)
+
+def cove(out):
+    w, h, d = 6.0, 3.0, 4.0
+    r = Mesh()
+    r.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), "floor")
+    r.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), "white")
+    r.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
+    r.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), "red")
+    r.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), "white")
+    r.quad((0, 0, d), (w, 0, d), (w, h, d), (0, h, d), "white")
+    # a ledge along the back wall z=0, 0.3 deep at y=2.4, with a lip
+    r.box(0.0, 2.35, 0.0, w, 2.4, 0.35, "white")
+    r.box(0.0, 2.4, 0.3, w, 2.55, 0.35, "white")
+    # an upward strip on the ledge
+    r.quad((0.2, 2.41, 0.05), (0.2, 2.41, 0.25), (w - 0.2, 2.41, 0.25), (w - 0.2, 2.41, 0.05), "strip")
+    r.box(2.0, 0, 1.5, 3.0, 0.8, 2.5, "white")
+    mtl = ("newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
+           "newmtl red\nKd 0.7 0.15 0.1\nnewmtl strip\nKd 0 0 0\nKe 20 18 15\n")
+    write(out, "cove", mtl, r.faces, r.verts)
+
 def main():
     out = sys.argv[1] if len(sys.argv) > 1 else "out/untuned"
     os.makedirs(out, exist_ok=True)
     ground_lamp(out)
     lit_ceiling(out)
     fine_lamps(out)
+    window(out)
+    cove(out)
 
 
 if __name__ == "__main__":

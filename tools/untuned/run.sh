@@ -4,9 +4,10 @@
 # glossy, mirror and glass materials read as diffuse Kd, as the project's
 # and the reference renderer's scene model has them), the
 # Sponza atrium with lights added (`make scenes`' sponza-lights edit, which
-# OUT_SCENES holds) and three scenes of other kinds that probes.py writes (an
+# OUT_SCENES holds) and five scenes of other kinds that probes.py writes (an
 # open ground under one lamp; a room whose whole ceiling emits; a room lit
-# by finely tessellated lamps), each baked with the defaults and rendered at its
+# by finely tessellated lamps; a room lit through a window; a room lit by a
+# cove light), each baked with the defaults and rendered at its
 # camera's size (Cornell 128x128, Sponza 160x120) and 4 spp with three seeds
 # against a 4096-spp path-traced reference of each (cached in OUT).
 #   tools/untuned/run.sh [BIN] [OUT] [OUT_SCENES]
@@ -38,7 +39,9 @@ for entry in \
     sponza-lights:$sponza:sponza-arcade \
     ground-lamp:$out/ground-lamp.obj:ground-lamp \
     lit-ceiling:$out/lit-ceiling.obj:lit-ceiling \
-    fine-lamps:$out/fine-lamps.obj:fine-lamps; do
+    fine-lamps:$out/fine-lamps.obj:fine-lamps \
+    window:$out/window.obj:window \
+    cove:$out/cove.obj:cove; do
   n=${entry%%:*}; rest=${entry#*:}; obj=${rest%:*}; cam=${rest##*:}
   # Baked anew when missing or older than the bake binary (a new build may
   # write another cache format, which render refuses to read).

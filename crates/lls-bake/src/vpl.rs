@@ -17,10 +17,12 @@
 //!
 //! The point, the directions and the roulette draws of an emitter's paths
 //! are Owen-scrambled Sobol points ([`OwenSobol`], one dimension pair per
-//! decision) indexed by the path's rank among that emitter's paths: each
+//! decision, but the point and the leaving direction as one 4D point)
+//! indexed by the path's rank among that emitter's paths: each
 //! light's paths, however few (a room's lamp on a floor of a hundred
 //! rooms gets a few dozen), leave it stratified over its area and its
-//! directions, so the light a room receives varies little between VPL
+//! directions jointly, so the light a room receives (through a window,
+//! say, where a path's fate depends on both) varies little between VPL
 //! sets. Past [`SOBOL_BOUNCES`] bounces they draw from a counter-based
 //! generator.
 //!
@@ -117,14 +119,14 @@ impl PathSampler {
         }
     }
 
-    /// The point on the emitter.
-    fn point(&self) -> (f32, f32) {
-        self.sobol.pair(0)
-    }
-
-    /// The direction leaving the emitter.
-    fn leave(&self) -> (f32, f32) {
-        self.sobol.pair(1)
+    /// The point on the emitter and the direction leaving it, stratified
+    /// together: which of a light's paths get through an opening (a
+    /// window, a door) depends on both at once, and with the two pairs
+    /// stratified only one by one the share that does varied by several
+    /// percent between VPL sets.
+    fn point_and_leave(&self) -> ((f32, f32), (f32, f32)) {
+        let [a, b, c, d] = self.sobol.quad(0);
+        ((a, b), (c, d))
     }
 
     /// Bounce `b`'s roulette draw and direction.
@@ -205,7 +207,7 @@ pub(crate) fn trace_path(
     }
     let tri_index = em.triangle;
     let tri = &scene.triangles[tri_index as usize];
-    let (u1, u2) = s.point();
+    let ((u1, u2), leave) = s.point_and_leave();
     let (b0, b1, b2) = uniform_triangle(u1, u2);
     let sp = SurfacePoint::from_barycentric(tri, tri_index, b0, b1, b2);
     let ke = scene.material_of(tri_index).ke;
@@ -227,8 +229,7 @@ pub(crate) fn trace_path(
     let mut beta = flux;
     let light_lum = luminance(flux);
     let mut n = sp.ng;
-    let (u1, u2) = s.leave();
-    let mut dir = local_to_world(n, cosine_hemisphere(u1, u2));
+    let mut dir = local_to_world(n, cosine_hemisphere(leave.0, leave.1));
     let mut origin = offset_ray_origin(sp.p, sp.p_err, n, dir);
     for bounce in 0..params.max_bounces {
         let Some(hit) = tracer.closest_hit(origin, dir, f32::INFINITY) else {
@@ -420,5 +421,103 @@ pub(crate) mod tests {
         let p2 = BakeParams { seed: 2, ..p1 };
         let c = generate(&scene, &emitters, &tracer, &p2, &crate::progress::Silent);
         assert_ne!(a, c);
+    }
+
+    /// How many of `paths` light paths from a 4 m square light 3 m from a
+    /// wall go through a 2 m square window in it (the VPLs they leave on a
+    /// reflector behind it; the wall absorbs): one count per seed.
+    fn through_window(paths: u64, seeds: std::ops::Range<u64>) -> Vec<f64> {
+        use lls_core::records::{Material, Triangle};
+        let quad = |a: [f32; 3], b: [f32; 3], c: [f32; 3], d: [f32; 3]| {
+            [Triangle { v: [a, b, c] }, Triangle { v: [a, c, d] }]
+        };
+        let mut triangles = Vec::new();
+        let mut tri_material = Vec::new();
+        let mut add = |q: [Triangle; 2], m: u32| {
+            triangles.extend(q);
+            tri_material.extend([m, m]);
+        };
+        // The light at z = 0, its front side toward +z.
+        add(
+            quad([-2., -2., 0.], [2., -2., 0.], [2., 2., 0.], [-2., 2., 0.]),
+            0,
+        );
+        // The wall at z = 3 around the window |x|, |y| < 0.25, black.
+        let (w, h) = (1.0f32, 20f32);
+        add(
+            quad([-h, -h, 3.], [h, -h, 3.], [h, -w, 3.], [-h, -w, 3.]),
+            1,
+        );
+        add(quad([-h, w, 3.], [h, w, 3.], [h, h, 3.], [-h, h, 3.]), 1);
+        add(
+            quad([-h, -w, 3.], [-w, -w, 3.], [-w, w, 3.], [-h, w, 3.]),
+            1,
+        );
+        add(quad([w, -w, 3.], [h, -w, 3.], [h, w, 3.], [w, w, 3.]), 1);
+        // What the window's paths reach, at z = 4.
+        add(quad([-h, -h, 4.], [h, -h, 4.], [h, h, 4.], [-h, h, 4.]), 2);
+        let scene = Scene {
+            triangles,
+            tri_material,
+            materials: vec![
+                Material {
+                    kd: [0.0; 3],
+                    ke: [1.0; 3],
+                },
+                Material {
+                    kd: [0.0; 3],
+                    ke: [0.0; 3],
+                },
+                Material {
+                    kd: [1.0; 3],
+                    ke: [0.0; 3],
+                },
+            ],
+            material_names: vec!["light".into(), "wall".into(), "back".into()],
+        };
+        let emitters = scene.emitters();
+        let bvh = build_bvh(&scene.triangles);
+        let tracer = Tracer::new(&bvh.nodes, &bvh.packs, &scene.triangles).unwrap();
+        seeds
+            .map(|seed| {
+                let params = BakeParams {
+                    light_paths: Some(paths),
+                    max_bounces: 1,
+                    seed,
+                    ..BakeParams::default()
+                };
+                let vpls = generate(
+                    &scene,
+                    &emitters,
+                    &tracer,
+                    &params,
+                    &crate::progress::Silent,
+                );
+                vpls.iter().filter(|v| v.kind == VPL_ON_REFLECTOR).count() as f64
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_paths_through_a_window_vary_little_between_vpl_sets() {
+        // Whether a path gets through depends on where it leaves the light
+        // and in which direction at once. With the two stratified jointly
+        // (one 4D point), the count varies far less between seeds than
+        // with independent samples: binomial, sqrt(n p (1 - p)). Measured
+        // over 24 seeds: sd 7.4 against the binomial 17.8 (the point and
+        // the direction as two pairs, each stratified alone: 17.6).
+        let n = 4096u64;
+        let counts = through_window(n, 0..24);
+        let mean = counts.iter().sum::<f64>() / counts.len() as f64;
+        let var =
+            counts.iter().map(|c| (c - mean).powi(2)).sum::<f64>() / (counts.len() - 1) as f64;
+        let p = mean / n as f64;
+        let binomial = (n as f64 * p * (1.0 - p)).sqrt();
+        assert!(p > 0.002 && p < 0.2, "{p}");
+        assert!(
+            var.sqrt() < 0.5 * binomial,
+            "sd {} against binomial {binomial} (mean {mean})",
+            var.sqrt()
+        );
     }
 }

@@ -187,25 +187,49 @@ pub fn owen_scramble(x: u32, seed: u32) -> u32 {
 /// reference) in a fraction of the time.
 #[inline]
 pub fn sobol2_bits(index: u32) -> (u32, u32) {
-    let x = index.reverse_bits();
-    let t = &SOBOL2_BYTES;
-    let b = index.to_le_bytes();
-    let y = t[0][b[0] as usize] ^ t[1][b[1] as usize] ^ t[2][b[2] as usize] ^ t[3][b[3] as usize];
-    (x, y)
+    (index.reverse_bits(), by_bytes(&SOBOL2_BYTES, index))
 }
 
 /// Per byte `k` of an index and value `b` of that byte, the XOR of the
 /// second Sobol dimension's generator columns `8k .. 8k + 8` that `b`
 /// selects ([`sobol2_bits`]).
-const SOBOL2_BYTES: [[u32; 256]; 4] = {
-    let mut cols = [0u32; 32];
-    let mut v = 1u32 << 31;
+const SOBOL2_BYTES: [[u32; 256]; 4] = byte_tables(&sobol_columns(1, 0, &[1]));
+
+/// Byte tables of Sobol dimension 3 ([`sobol4_bits`]).
+const SOBOL3_BYTES: [[u32; 256]; 4] = byte_tables(&sobol_columns(2, 1, &[1, 3]));
+/// Byte tables of Sobol dimension 4 ([`sobol4_bits`]).
+const SOBOL4_BYTES: [[u32; 256]; 4] = byte_tables(&sobol_columns(3, 1, &[1, 3, 1]));
+
+/// The 32 generator columns of a Sobol dimension from its primitive
+/// polynomial (degree `s`, inner coefficients `a`, most significant first)
+/// and initial direction numbers `m` (Joe and Kuo 2008, the table
+/// `new-joe-kuo-6.21201`): `v_k = m_k 2^(32-k)` for `k <= s`, then
+/// `v_k = v_(k-s) ^ (v_(k-s) >> s) ^ XOR_j a_j v_(k-j)`.
+const fn sobol_columns(s: usize, a: u32, m: &[u32]) -> [u32; 32] {
+    let mut v = [0u32; 32];
     let mut k = 0;
     while k < 32 {
-        cols[k] = v;
-        v ^= v >> 1;
+        if k < s {
+            v[k] = m[k] << (31 - k);
+        } else {
+            let mut x = v[k - s] ^ (v[k - s] >> s);
+            let mut j = 1;
+            while j < s {
+                if (a >> (s - 1 - j)) & 1 == 1 {
+                    x ^= v[k - j];
+                }
+                j += 1;
+            }
+            v[k] = x;
+        }
         k += 1;
     }
+    v
+}
+
+/// Per byte `k` of an index and value `b` of that byte, the XOR of the
+/// columns `8k .. 8k + 8` that `b` selects.
+const fn byte_tables(cols: &[u32; 32]) -> [[u32; 256]; 4] {
     let mut t = [[0u32; 256]; 4];
     let mut byte = 0;
     while byte < 4 {
@@ -225,7 +249,29 @@ const SOBOL2_BYTES: [[u32; 256]; 4] = {
         byte += 1;
     }
     t
-};
+}
+
+#[inline]
+fn by_bytes(t: &[[u32; 256]; 4], index: u32) -> u32 {
+    let b = index.to_le_bytes();
+    t[0][b[0] as usize] ^ t[1][b[1] as usize] ^ t[2][b[2] as usize] ^ t[3][b[3] as usize]
+}
+
+/// The first four dimensions of the Sobol sequence at `index`, as 32-bit
+/// fractions: every aligned block of `2^k` consecutive indices is a
+/// (3, k, 4)-net, so a decision that depends on all four at once (where a
+/// light path leaves its emitter *and* in which direction: whether it
+/// goes through a window) is stratified jointly, not only in each pair.
+#[inline]
+pub fn sobol4_bits(index: u32) -> [u32; 4] {
+    let (x, y) = sobol2_bits(index);
+    [
+        x,
+        y,
+        by_bytes(&SOBOL3_BYTES, index),
+        by_bytes(&SOBOL4_BYTES, index),
+    ]
+}
 
 /// [`sobol2_bits`]'s second dimension bit by bit: the reference its byte
 /// tables are checked against.
@@ -296,7 +342,28 @@ impl OwenSobol {
         const SCALE: f32 = 1.0 / (1u32 << 24) as f32;
         ((x >> 8) as f32 * SCALE, (y >> 8) as f32 * SCALE)
     }
+
+    /// The point of 4D sequence `quad` (a sequence of its own, apart from
+    /// every [`pair`](Self::pair)'s), in `[0, 1)^4`: one shuffle of the
+    /// index for all four coordinates, so they are stratified jointly
+    /// ([`sobol4_bits`]), not as two independent pairs. Each coordinate is
+    /// uniform by itself.
+    #[inline]
+    pub fn quad(&self, quad: u32) -> [f32; 4] {
+        let h = mix64(self.key ^ u64::from(quad).wrapping_mul(GOLDEN) ^ QUAD_KEY);
+        let shuffled = owen_scramble(self.index, h as u32);
+        let bits = sobol4_bits(shuffled);
+        let mut k = h;
+        const SCALE: f32 = 1.0 / (1u32 << 24) as f32;
+        bits.map(|b| {
+            k = mix64(k);
+            (owen_scramble(b, k as u32) >> 8) as f32 * SCALE
+        })
+    }
 }
+
+/// Keeps [`OwenSobol::quad`]'s scrambles apart from [`OwenSobol::pair`]'s.
+const QUAD_KEY: u64 = 0x0A4D_5EED_0000_0004;
 
 /// Interleaves the bits of `x` and `y` (`x` in the even bits): the Morton
 /// (Z-order) index of a pixel, under which every aligned `2^k x 2^k` block
@@ -589,6 +656,67 @@ mod tests {
             pts,
             vec![(0.0, 0.0), (0.5, 0.5), (0.25, 0.75), (0.75, 0.25)]
         );
+    }
+
+    #[test]
+    fn sobol4_starts_as_joe_and_kuos_sequence() {
+        // Dimensions 1-4 of the Joe-Kuo table in binary (not Gray-code)
+        // order: v = 1/2, 1/4, 1/8 / 1/2, 3/4, 5/8 / 1/2, 3/4, 3/8 / 1/2,
+        // 3/4, 1/8.
+        let f = |b: u32| f64::from(b) / 4294967296.0;
+        let pts: Vec<[f64; 4]> = (0..8).map(|i| sobol4_bits(i).map(f)).collect();
+        assert_eq!(pts[1], [0.5, 0.5, 0.5, 0.5]);
+        assert_eq!(pts[2], [0.25, 0.75, 0.75, 0.75]);
+        assert_eq!(pts[3], [0.75, 0.25, 0.25, 0.25]);
+        assert_eq!(pts[4], [0.125, 0.625, 0.375, 0.125]);
+        assert_eq!(pts[6], [0.375, 0.375, 0.625, 0.875]);
+        for i in 0..1000 {
+            assert_eq!(sobol4_bits(i)[1], sobol2_bits_loop(i));
+        }
+    }
+
+    /// Every aligned block of `2^m` quad points is a (3, m, 4)-net: each
+    /// elementary box of volume `2^(3-m)` holds 8 points, in every shape;
+    /// and its first two coordinates are a (0, m, 2)-net.
+    #[test]
+    fn quad_blocks_are_nets() {
+        let m = 7u32;
+        let n = 1u32 << m;
+        for block in 0..2u32 {
+            let pts: Vec<[f32; 4]> = (0..n)
+                .map(|i| OwenSobol::new(11, u64::from(block * n + i)).quad(0))
+                .collect();
+            let k = m - 3;
+            for a in 0..=k {
+                for b in 0..=k - a {
+                    for c in 0..=k - a - b {
+                        let d = k - a - b - c;
+                        let mut boxes = std::collections::BTreeMap::new();
+                        for q in &pts {
+                            let key = [a, b, c, d]
+                                .iter()
+                                .zip(q)
+                                .map(|(&e, &x)| (x * (1u32 << e) as f32) as u32)
+                                .collect::<Vec<_>>();
+                            *boxes.entry(key).or_insert(0u32) += 1;
+                        }
+                        assert!(
+                            boxes.len() == 1 << k && boxes.values().all(|&c| c == 8),
+                            "block {block} shape {a} {b} {c} {d}"
+                        );
+                    }
+                }
+            }
+            for shape in 0..=m {
+                let mut cells = vec![0u32; n as usize];
+                for q in &pts {
+                    let cx = (q[0] * (1u32 << shape) as f32) as u32;
+                    let cy = (q[1] * (1u32 << (m - shape)) as f32) as u32;
+                    cells[(cx * (1 << (m - shape)) + cy) as usize] += 1;
+                }
+                assert!(cells.iter().all(|&c| c == 1), "block {block} shape {shape}");
+            }
+        }
     }
 
     /// Every aligned block of `2^m` points, scrambled or not, is a
