@@ -56,6 +56,18 @@ class Mesh:
         self.verts.extend([a, b, c, d])
         self.faces.append((m, (i, i + 1, i + 2, i + 3)))
 
+    def room(self, w, h, d, floor="floor", ceiling="white", left="red", right="white", front="white"):
+        """The inner faces of a w x h x d room on the origin: floor, ceiling,
+        the back wall (z = 0), the left (x = 0), the right (x = w) and, unless
+        `front` is None, the front (z = d)."""
+        self.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), floor)
+        self.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), ceiling)
+        self.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
+        self.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), left)
+        self.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), right)
+        if front is not None:
+            self.quad((0, 0, d), (w, 0, d), (w, h, d), (0, h, d), front)
+
     def box(self, x0, y0, z0, x1, y1, z1, m):
         self.quad((x0, y1, z0), (x0, y1, z1), (x1, y1, z1), (x1, y1, z0), m)
         self.quad((x0, y0, z0), (x1, y0, z0), (x1, y0, z1), (x0, y0, z1), m)
@@ -83,13 +95,8 @@ def ground_lamp(out):
 def lit_ceiling(out):
     w, h, d = 4.0, 3.0, 5.0
     r = Mesh()
-    r.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), "floor")
-    # The ceiling, its front side down into the room.
-    r.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), "light")
-    r.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
-    r.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), "red")
-    r.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), "green")
-    r.quad((0, 0, d), (w, 0, d), (w, h, d), (0, h, d), "white")
+    # The ceiling emits, its front side down into the room.
+    r.room(w, h, d, ceiling="light", right="green")
     r.box(1.0, 0.7, 1.5, 3.0, 0.75, 3.0, "white")
     for x0, z0 in [(1.1, 1.6), (2.8, 1.6), (1.1, 2.8), (2.8, 2.8)]:
         r.box(x0, 0, z0, x0 + 0.1, 0.7, z0 + 0.1, "white")
@@ -133,12 +140,7 @@ def sphere(m, centre, radius, level, mat):
 def fine_lamps(out):
     w, h, d = 6.0, 3.0, 4.0
     r = Mesh()
-    r.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), "floor")
-    r.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), "white")
-    r.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
-    r.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), "red")
-    r.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), "white")
-    r.quad((0, 0, d), (w, 0, d), (w, h, d), (0, h, d), "white")
+    r.room(w, h, d)
     # The panel just below the ceiling, front side down, as n x n squares.
     n, x0, z0, side, y = 32, 1.0, 1.5, 1.0, h - 0.01
     for j in range(n):
@@ -163,47 +165,44 @@ def fine_lamps(out):
 def window(out):
     w, h, d = 5.0, 3.0, 4.0
     r = Mesh()
-    r.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), "floor")
-    r.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), "white")
-    r.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
-    r.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), "red")
-    r.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), "white")
-    # wall z=d with a window x 1.5..3.5, y 1.0..2.2, facing -z (into the room); as 4 quads
-    def wq(x0, y0, x1, y1):
+    r.room(w, h, d, front=None)
+    # The wall at z = d, 0.2 thick, around a window x 1.5..3.5, y 1.0..2.2:
+    # four pieces, each an inner and an outer face.
+    for x0, y0, x1, y1 in [(0, 0, w, 1.0), (0, 2.2, w, h), (0, 1.0, 1.5, 2.2), (3.5, 1.0, w, 2.2)]:
         r.quad((x0, y0, d), (x1, y0, d), (x1, y1, d), (x0, y1, d), "white")
         r.quad((x0, y0, d + 0.2), (x0, y1, d + 0.2), (x1, y1, d + 0.2), (x1, y0, d + 0.2), "white")
-    wq(0, 0, w, 1.0); wq(0, 2.2, w, h); wq(0, 1.0, 1.5, 2.2); wq(3.5, 1.0, w, 2.2)
-    # window reveals
+    # The window's reveals.
     r.quad((1.5, 1.0, d), (1.5, 1.0, d + 0.2), (3.5, 1.0, d + 0.2), (3.5, 1.0, d), "white")
     r.quad((1.5, 2.2, d), (3.5, 2.2, d), (3.5, 2.2, d + 0.2), (1.5, 2.2, d + 0.2), "white")
     r.quad((1.5, 1.0, d), (1.5, 2.2, d), (1.5, 2.2, d + 0.2), (1.5, 1.0, d + 0.2), "white")
     r.quad((3.5, 1.0, d), (3.5, 1.0, d + 0.2), (3.5, 2.2, d + 0.2), (3.5, 2.2, d), "white")
-    # outside ground and a sky panel facing -z toward the window
+    # The ground outside, and the sky panel facing -z, toward the window.
     r.quad((-3, 0, d + 0.2), (w + 3, 0, d + 0.2), (w + 3, 0, d + 6), (-3, 0, d + 6), "ground")
     r.quad((-1, 0.5, d + 3), (-1, 4.5, d + 3), (w + 1, 4.5, d + 3), (w + 1, 0.5, d + 3), "sky")
-    mtl = ("newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
-           "newmtl red\nKd 0.7 0.15 0.1\nnewmtl ground\nKd 0.4 0.4 0.3\n"
-           "newmtl sky\nKd 0 0 0\nKe 8 8 9\n")
+    mtl = (
+        "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
+        "newmtl red\nKd 0.7 0.15 0.1\nnewmtl ground\nKd 0.4 0.4 0.3\n"
+        "newmtl sky\nKd 0 0 0\nKe 8 8 9\n"
+    )
     write(out, "window", mtl, r.faces, r.verts)
+
 
 def cove(out):
     w, h, d = 6.0, 3.0, 4.0
     r = Mesh()
-    r.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), "floor")
-    r.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), "white")
-    r.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
-    r.quad((0, 0, 0), (0, 0, d), (0, h, d), (0, h, 0), "red")
-    r.quad((w, 0, 0), (w, h, 0), (w, h, d), (w, 0, d), "white")
-    r.quad((0, 0, d), (w, 0, d), (w, h, d), (0, h, d), "white")
-    # a ledge along the back wall z=0, 0.3 deep at y=2.4, with a lip
+    r.room(w, h, d)
+    # A ledge along the back wall (z = 0), 0.35 deep at y = 2.4, with a lip.
     r.box(0.0, 2.35, 0.0, w, 2.4, 0.35, "white")
     r.box(0.0, 2.4, 0.3, w, 2.55, 0.35, "white")
-    # an upward strip on the ledge
+    # The strip on the ledge, its front side up.
     r.quad((0.2, 2.41, 0.05), (0.2, 2.41, 0.25), (w - 0.2, 2.41, 0.25), (w - 0.2, 2.41, 0.05), "strip")
     r.box(2.0, 0, 1.5, 3.0, 0.8, 2.5, "white")
-    mtl = ("newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
-           "newmtl red\nKd 0.7 0.15 0.1\nnewmtl strip\nKd 0 0 0\nKe 20 18 15\n")
+    mtl = (
+        "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
+        "newmtl red\nKd 0.7 0.15 0.1\nnewmtl strip\nKd 0 0 0\nKe 20 18 15\n"
+    )
     write(out, "cove", mtl, r.faces, r.verts)
+
 
 def main():
     out = sys.argv[1] if len(sys.argv) > 1 else "out/untuned"

@@ -285,22 +285,24 @@ pub(crate) mod tests {
     use lls_core::bvh::build_bvh;
     use lls_core::records::{Material, Triangle};
 
+    /// The quad `a b c d` as two triangles, `a b c` and `a c d`.
+    fn quad(a: [f32; 3], b: [f32; 3], c: [f32; 3], d: [f32; 3]) -> [Triangle; 2] {
+        [Triangle { v: [a, b, c] }, Triangle { v: [a, c, d] }]
+    }
+
     /// A closed unit cube room, faces inward, with a given albedo, and an
     /// emitter quad on the ceiling.
     pub(crate) fn furnace_box(kd: f32, ke: f32) -> Scene {
         let mut tris = Vec::new();
         let mut mats = Vec::new();
-        let q = |a: [f32; 3], b: [f32; 3], c: [f32; 3], d: [f32; 3]| {
-            [Triangle { v: [a, b, c] }, Triangle { v: [a, c, d] }]
-        };
         // Inward-facing faces of [0,1]^3.
         let faces = [
-            q([0., 0., 0.], [1., 0., 0.], [1., 0., 1.], [0., 0., 1.]), // floor, +y? check below
-            q([0., 1., 0.], [0., 1., 1.], [1., 1., 1.], [1., 1., 0.]),
-            q([0., 0., 0.], [0., 0., 1.], [0., 1., 1.], [0., 1., 0.]),
-            q([1., 0., 0.], [1., 1., 0.], [1., 1., 1.], [1., 0., 1.]),
-            q([0., 0., 0.], [0., 1., 0.], [1., 1., 0.], [1., 0., 0.]),
-            q([0., 0., 1.], [1., 0., 1.], [1., 1., 1.], [0., 1., 1.]),
+            quad([0., 0., 0.], [1., 0., 0.], [1., 0., 1.], [0., 0., 1.]), // floor, +y? check below
+            quad([0., 1., 0.], [0., 1., 1.], [1., 1., 1.], [1., 1., 0.]),
+            quad([0., 0., 0.], [0., 0., 1.], [0., 1., 1.], [0., 1., 0.]),
+            quad([1., 0., 0.], [1., 1., 0.], [1., 1., 1.], [1., 0., 1.]),
+            quad([0., 0., 0.], [0., 1., 0.], [1., 1., 0.], [1., 0., 0.]),
+            quad([0., 0., 1.], [1., 0., 1.], [1., 1., 1.], [0., 1., 1.]),
         ];
         for f in faces {
             for t in f {
@@ -427,10 +429,6 @@ pub(crate) mod tests {
     /// wall go through a 2 m square window in it (the VPLs they leave on a
     /// reflector behind it; the wall absorbs): one count per seed.
     fn through_window(paths: u64, seeds: std::ops::Range<u64>) -> Vec<f64> {
-        use lls_core::records::{Material, Triangle};
-        let quad = |a: [f32; 3], b: [f32; 3], c: [f32; 3], d: [f32; 3]| {
-            [Triangle { v: [a, b, c] }, Triangle { v: [a, c, d] }]
-        };
         let mut triangles = Vec::new();
         let mut tri_material = Vec::new();
         let mut add = |q: [Triangle; 2], m: u32| {
@@ -442,7 +440,7 @@ pub(crate) mod tests {
             quad([-2., -2., 0.], [2., -2., 0.], [2., 2., 0.], [-2., 2., 0.]),
             0,
         );
-        // The wall at z = 3 around the window |x|, |y| < 0.25, black.
+        // The wall at z = 3 around the window |x|, |y| < 1, black.
         let (w, h) = (1.0f32, 20f32);
         add(
             quad([-h, -h, 3.], [h, -h, 3.], [h, -w, 3.], [-h, -w, 3.]),
