@@ -22,6 +22,7 @@ use super::CellResult;
 use super::Partial;
 use super::occluders::{Ball, OccluderCache, Plane, behind_or_on};
 use super::order::Cluster;
+use super::patches::Patches;
 use crate::cells::{CellSet, SidePoint};
 use glam::{DVec3, Vec3};
 use lls_core::bvh::Tracer;
@@ -62,6 +63,8 @@ pub(super) struct Inputs<'a> {
     pub groups: &'a [Vec<Cluster>],
     /// The cells and their sample points.
     pub cells: &'a CellSet,
+    /// The scene's planar patches (the occluder cache's blockers).
+    pub patches: &'a Patches,
     /// The squared distance at which the geometry term is clamped.
     pub dmin2: f32,
     /// Fewest sample points a cell needs for a light set.
@@ -304,7 +307,8 @@ struct CellClassifier<'a> {
     tris: &'a [Triangle],
     /// Trace every ray through the BVH (no shaft, cache or culling).
     brute_force: bool,
-    cache: OccluderCache,
+    cache: OccluderCache<'a>,
+
     /// Per sample point: does it face the current VPL (and the VPL it)?
     facing: Vec<bool>,
     rays: PairRays,
@@ -327,6 +331,7 @@ impl<'a> CellClassifier<'a> {
             tris: inputs.tracer.triangles(),
             brute_force: inputs.brute_force,
             cache: OccluderCache::default(),
+
             facing: Vec::with_capacity(n),
             rays: PairRays {
                 samples: Vec::with_capacity(n),
@@ -477,6 +482,7 @@ impl<'a> CellClassifier<'a> {
             .pts
             .iter()
             .all(|x| x.normal.dot(center - x.point.p) + cl.radius <= 0.0)
+            || self.faces_none(cl)
         {
             self.out.culled += n;
             self.out.cluster_culls += 1;
@@ -498,6 +504,40 @@ impl<'a> CellClassifier<'a> {
             return true;
         }
         false
+    }
+
+    /// Does no sample face any VPL of the cluster, by
+    /// [`CellClassifier::find_facing`]'s test? Its bounds over the
+    /// cluster's boxes: at each sample, the largest `cos_x = n_x . (v - x)`
+    /// over the position box, or the largest `cos_v = n_v . (x - v)` over
+    /// the position and normal boxes, plus a bound on the `f32` rounding
+    /// of those products (`1e-6 sum |n_i| (|v_i| + |x_i|)`, four times
+    /// `gamma_4`), is at most the sample's own facing error, the least of
+    /// the test's thresholds. A ball behind every sample is the common
+    /// case; this one also takes the VPLs on the cell's own plane (other
+    /// rooms' floors, seen from a floor), and those that face away.
+    fn faces_none(&self, cl: &Cluster) -> bool {
+        let d = |a: [f32; 3]| Vec3::from(a).as_dvec3();
+        let (lo, hi, n_lo, n_hi) = (d(cl.lo), d(cl.hi), d(cl.n_lo), d(cl.n_hi));
+        let v_abs = lo.abs().max(hi.abs());
+        let n_abs = n_lo.abs().max(n_hi.abs());
+        self.cell.cols.iter().all(|x| {
+            let (p, n) = (x.p.as_dvec3(), x.n.as_dvec3());
+            let err = f64::from(x.err);
+            let reach = v_abs + p.abs();
+            let (a, b) = (lo - p, hi - p);
+            let cos_x = (n * a).max(n * b).element_sum();
+            if cos_x + 1e-6 * n.abs().dot(reach) <= err {
+                return true;
+            }
+            let (a, b) = (p - hi, p - lo);
+            let cos_v = (n_lo * a)
+                .max(n_lo * b)
+                .max(n_hi * a)
+                .max(n_hi * b)
+                .element_sum();
+            cos_v + 1e-6 * n_abs.dot(reach) <= err
+        })
     }
 
     /// Classifies VPL `index` (`v`) for the cell.
@@ -666,8 +706,9 @@ impl<'a> CellClassifier<'a> {
                 self.blocked[r] = true;
                 if !self.brute_force {
                     let cell = self.cell;
+                    let patch = self.inputs.patches.of(t);
                     self.cache
-                        .insert(t, &self.tris[t as usize], &cell.ball, &cell.origins);
+                        .insert(t, &self.tris[t as usize], patch, &cell.ball, &cell.origins);
                 }
             }
         }
@@ -872,6 +913,7 @@ mod tests {
         let bvh = build_bvh(tris);
         let tracer = Tracer::new(&bvh.nodes, &bvh.packs, tris).unwrap();
         let groups = crate::lightsets::order::cluster_levels(&clusters(vpls));
+        let patches = Patches::build(tris);
         [false, true].map(|brute_force| {
             let inputs = Inputs {
                 tracer: &tracer,
@@ -879,6 +921,7 @@ mod tests {
                 vpls,
                 groups: &groups,
                 cells,
+                patches: &patches,
                 dmin2: 0.01,
                 min_samples: 4,
             };
@@ -907,6 +950,40 @@ mod tests {
             assert!(r.partial_set.is_empty());
             assert_eq!(r.culled, 2);
         }
+    }
+
+    #[test]
+    fn clusters_on_the_cells_plane_or_facing_away_are_culled_whole() {
+        // VPLs on the floor's own plane facing up (other rooms' floors, seen
+        // from a floor), and VPLs over the floor facing up, away from it:
+        // no sample faces any of them, and the clusters' boxes show it
+        // without a VPL's own facing test.
+        let mut r = rng(21);
+        let tris = scene();
+        let cells = cell_set();
+        let given: Vec<Vpl> = (0..128)
+            .map(|i| {
+                let z = if i % 2 == 0 {
+                    0.0
+                } else {
+                    uniform(&mut r, 0.5, 1.5)
+                };
+                let p = Vec3::new(uniform(&mut r, -4.0, 4.0), uniform(&mut r, -4.0, 4.0), z);
+                vpl(p, Vec3::Z, 1.0)
+            })
+            .collect();
+        let order = spatial_order(&given);
+        let vpls: Vec<Vpl> = order.iter().map(|&i| given[i as usize]).collect();
+        let [fast, brute] = classify_both(&tris, &vpls, &cells);
+        assert_eq!((fast.culled, brute.culled), (128, 128));
+        assert!(fast.full_set.is_empty() && fast.partial_set.is_empty());
+        assert_eq!(fast.rays, 0);
+        // Whole clusters (eight of sixteen, or groups of them), not VPLs.
+        assert!(
+            fast.cluster_culls >= 1 && fast.cluster_culls <= 8,
+            "{}",
+            fast.cluster_culls
+        );
     }
 
     #[test]

@@ -35,6 +35,7 @@ mod entries;
 mod far;
 mod occluders;
 mod order;
+mod patches;
 #[cfg(test)]
 mod testing;
 
@@ -559,12 +560,14 @@ pub fn first_pass(
     progress.phase("light sets", ids.len() as u64);
     let dmin = IMPORTANCE_CLAMP * scene_radius;
     let groups = order::cluster_levels(&clusters(vpls));
+    let patches = patches::Patches::build(tracer.triangles());
     let inputs = cell::Inputs {
         tracer,
         brute_force: params.brute_force,
         vpls,
         groups: &groups,
         cells,
+        patches: &patches,
         dmin2: dmin * dmin,
         min_samples: params.min_cell_samples,
     };

@@ -8,6 +8,7 @@
 //! where that one provably agrees), and the side and ball tests are
 //! conservative with margins far above the rounding of the ray tests.
 
+use super::patches::Patch;
 use glam::{DVec3, Vec3};
 use lls_core::ray::{Fan, FanBase, FanOrigins, FanRay, FanTriangle, SHADOW_EPSILON, Segment};
 use lls_core::records::Triangle;
@@ -99,9 +100,10 @@ pub(super) struct Ball {
     pub radius: f64,
 }
 
-/// A cached occluder with its plane and edges, for the ball-to-ball test.
+/// A cached occluder with its plane and edges, for the ball-to-ball test,
+/// and the planar patch it is part of, if any.
 #[derive(Clone, Copy, Debug)]
-pub(super) struct Blocker {
+pub(super) struct Blocker<'a> {
     /// The triangle's index.
     tri: u32,
     /// Unit normal of the plane.
@@ -124,12 +126,21 @@ pub(super) struct Blocker {
     /// The triangle prepared for the rays of pair `fan_pair` (0: none yet).
     fan_tri: Option<FanTriangle>,
     fan_pair: u64,
+    /// The triangle's planar patch, and the centre of the cell's ball's
+    /// signed distance to its plane.
+    patch: Option<(&'a Patch, f64)>,
 }
 
-impl Blocker {
-    /// The occluder `tri` (triangle `t`) of the cell whose shadow rays
-    /// start in `cell_ball`, from `origins`.
-    pub fn new(tri: u32, t: &Triangle, cell_ball: &Ball, origins: &FanOrigins) -> Blocker {
+impl<'a> Blocker<'a> {
+    /// The occluder `tri` (triangle `t`, in `patch`) of the cell whose
+    /// shadow rays start in `cell_ball`, from `origins`.
+    pub fn new(
+        tri: u32,
+        t: &Triangle,
+        patch: Option<&'a Patch>,
+        cell_ball: &Ball,
+        origins: &FanOrigins,
+    ) -> Blocker<'a> {
         let v = vertices(t);
         let n = (v[1] - v[0]).cross(v[2] - v[0]);
         let len = n.length();
@@ -158,6 +169,7 @@ impl Blocker {
             fan_base: origins.triangle(t),
             fan_tri: None,
             fan_pair: 0,
+            patch: patch.map(|p| (p, p.dist(cell_ball.center))),
         }
     }
 
@@ -169,17 +181,25 @@ impl Blocker {
     /// crossing at ratio `l` does so within `(1-l)|u| + l|w|` of the centre
     /// line's point at `l`, and `l` is bounded by the balls' distances to
     /// the plane. Every margin is 1e-5 of the coordinates' magnitude (far
-    /// above the rounding of the ray tests). `a` must be the cell's ball the
-    /// occluder was made for.
+    /// above the rounding of the ray tests). Where the triangle is part of
+    /// a planar patch, the whole patch's test
+    /// ([`super::patches::Patch::blocks_balls`]) stands in for it. `a` must
+    /// be the cell's ball the occluder was made for.
     #[inline]
     pub fn blocks_balls(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
-        self.blocks_balls_at(self.cell_dist, a, b, scale)
+        match self.patch {
+            Some((p, fa)) => p.blocks_balls(fa, a, b, scale),
+            None => self.blocks_balls_at(self.cell_dist, a, b, scale),
+        }
     }
 
     /// [`Blocker::blocks_balls`] for any ball `a` (not only the cell's).
     #[inline]
     pub fn blocks_from(&self, a: &Ball, b: &Ball, scale: f64) -> bool {
-        self.blocks_balls_at(self.normal.dot(a.center) - self.offset, a, b, scale)
+        match self.patch {
+            Some((p, _)) => p.blocks_balls(p.dist(a.center), a, b, scale),
+            None => self.blocks_balls_at(self.normal.dot(a.center) - self.offset, a, b, scale),
+        }
     }
 
     /// [`Blocker::blocks_balls`] with `a`'s signed distance to the plane.
@@ -238,14 +258,14 @@ impl Blocker {
 /// first. Which triangles it holds changes only how fast a verdict is found,
 /// never the verdict: a triangle that crosses a ray blocks it.
 #[derive(Default)]
-pub(super) struct OccluderCache {
+pub(super) struct OccluderCache<'a> {
     /// The occluders, in no particular order (they stay in place).
-    slots: Vec<Blocker>,
+    slots: Vec<Blocker<'a>>,
     /// Indices into `slots`, most recent first.
     order: Vec<u8>,
 }
 
-impl OccluderCache {
+impl<'a> OccluderCache<'a> {
     /// Is the cache empty?
     pub fn is_empty(&self) -> bool {
         self.order.is_empty()
@@ -258,7 +278,7 @@ impl OccluderCache {
 
     /// The `i`-th most recent occluder.
     #[inline]
-    fn item(&mut self, i: usize) -> &mut Blocker {
+    fn item(&mut self, i: usize) -> &mut Blocker<'a> {
         &mut self.slots[usize::from(self.order[i])]
     }
 
@@ -342,16 +362,23 @@ impl OccluderCache {
             })
     }
 
-    /// Makes `t` (triangle `tri`) the most recent occluder of the cell
-    /// whose rays start in `cell_ball`, from `origins`.
-    pub fn insert(&mut self, t: u32, tri: &Triangle, cell_ball: &Ball, origins: &FanOrigins) {
+    /// Makes `t` (triangle `tri`, in `patch`) the most recent occluder of
+    /// the cell whose rays start in `cell_ball`, from `origins`.
+    pub fn insert(
+        &mut self,
+        t: u32,
+        tri: &Triangle,
+        patch: Option<&'a Patch>,
+        cell_ball: &Ball,
+        origins: &FanOrigins,
+    ) {
         if let Some(i) =
             (0..self.order.len()).position(|i| self.slots[usize::from(self.order[i])].tri == t)
         {
             self.bump(i);
             return;
         }
-        let b = Blocker::new(t, tri, cell_ball, origins);
+        let b = Blocker::new(t, tri, patch, cell_ball, origins);
         // When full, the least recent one makes room.
         let slot = match self.order.pop_if(|_| self.slots.len() == OCCLUDER_CACHE) {
             Some(slot) => {
@@ -416,7 +443,7 @@ mod tests {
 
     fn blocks(t: &Triangle, a: &Ball, b: &Ball) -> bool {
         let origins = FanOrigins::new(&[]);
-        Blocker::new(0, t, a, &origins).blocks_balls(a, b, scale(a, b))
+        Blocker::new(0, t, None, a, &origins).blocks_balls(a, b, scale(a, b))
     }
 
     #[test]
@@ -605,15 +632,15 @@ mod tests {
         let mut cache = OccluderCache::default();
         assert!(cache.is_empty());
         for t in 0..8 {
-            cache.insert(t, &tris[t as usize], &cell, &origins);
+            cache.insert(t, &tris[t as usize], None, &cell, &origins);
         }
         assert_eq!(cache.recent(), [7, 6, 5, 4, 3, 2, 1, 0]);
         assert_eq!(cache.len(), RAY_CACHE);
         // Full: the least recent makes room.
-        cache.insert(8, &tris[8], &cell, &origins);
+        cache.insert(8, &tris[8], None, &cell, &origins);
         assert_eq!(cache.recent(), [8, 7, 6, 5, 4, 3, 2, 1]);
         // Known: moved to the front, not added twice.
-        cache.insert(3, &tris[3], &cell, &origins);
+        cache.insert(3, &tris[3], None, &cell, &origins);
         assert_eq!(cache.recent(), [3, 8, 7, 6, 5, 4, 2, 1]);
         // A ray blocked by one of the first RAY_CACHE: found, and moved.
         assert!(cache.blocks(&segment(7), &tris));
@@ -631,7 +658,7 @@ mod tests {
         assert!(cache.blocks_balls(&cell, &b, 10.0));
         assert_eq!(cache.recent(), [1, 7, 3, 8, 6, 5, 4, 2]);
         // The next eviction takes the least recent, 2, not the oldest.
-        cache.insert(9, &tris[9], &cell, &origins);
+        cache.insert(9, &tris[9], None, &cell, &origins);
         assert_eq!(cache.recent(), [9, 1, 7, 3, 8, 6, 5, 4]);
         assert_eq!(cache.slots.len(), OCCLUDER_CACHE);
     }
@@ -663,8 +690,8 @@ mod tests {
         let mut hits = 0;
         for pair in 1..200u64 {
             let t = (r.next_u64() % 40) as u32;
-            by_seg.insert(t, &tris[t as usize], &cell, &origins);
-            by_fan.insert(t, &tris[t as usize], &cell, &origins);
+            by_seg.insert(t, &tris[t as usize], None, &cell, &origins);
+            by_fan.insert(t, &tris[t as usize], None, &cell, &origins);
             let apex = point(&mut r, 1.0) + Vec3::new(0.0, 0.0, 4.0);
             let fan = Fan::new(&origins, apex, Vec3::ZERO, -Vec3::Z);
             for (i, p) in pts.iter().enumerate() {

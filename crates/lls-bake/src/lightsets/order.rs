@@ -22,6 +22,15 @@ pub struct Cluster {
     pub center: [f32; 3],
     /// Radius of that ball.
     pub radius: f32,
+    /// Lowest coordinates of the VPLs' positions (the positions alone, as
+    /// the facing test reads them).
+    pub lo: [f32; 3],
+    /// Highest coordinates of their positions.
+    pub hi: [f32; 3],
+    /// Lowest components of their unit normals.
+    pub n_lo: [f32; 3],
+    /// Highest components of their unit normals.
+    pub n_hi: [f32; 3],
 }
 
 /// VPLs per cluster.
@@ -35,9 +44,13 @@ pub fn clusters(vpls: &[Vpl]) -> Vec<Cluster> {
         .map(|(i, ch)| {
             let mut lo = Vec3::splat(f32::INFINITY);
             let mut hi = Vec3::splat(f32::NEG_INFINITY);
+            let mut n_lo = Vec3::splat(f32::INFINITY);
+            let mut n_hi = Vec3::splat(f32::NEG_INFINITY);
             for v in ch {
                 lo = lo.min(Vec3::from(v.pos));
                 hi = hi.max(Vec3::from(v.pos));
+                n_lo = n_lo.min(Vec3::from(v.normal));
+                n_hi = n_hi.max(Vec3::from(v.normal));
             }
             let c = (lo + hi) * 0.5;
             let r = ch
@@ -54,6 +67,10 @@ pub fn clusters(vpls: &[Vpl]) -> Vec<Cluster> {
                 end: start + ch.len() as u32,
                 center: c.to_array(),
                 radius: r,
+                lo: lo.to_array(),
+                hi: hi.to_array(),
+                n_lo: n_lo.to_array(),
+                n_hi: n_hi.to_array(),
             }
         })
         .collect()
@@ -99,11 +116,17 @@ fn enclose(a: &Cluster, b: &Cluster) -> Cluster {
     };
     // Round the radius up a little for the f32 arithmetic.
     let radius = radius * (1.0 + 1e-5) + center.abs().max_element() * 1e-6;
+    let min = |x: [f32; 3], y: [f32; 3]| Vec3::from(x).min(Vec3::from(y)).to_array();
+    let max = |x: [f32; 3], y: [f32; 3]| Vec3::from(x).max(Vec3::from(y)).to_array();
     Cluster {
         start: a.start,
         end: b.end,
         center: center.to_array(),
         radius,
+        lo: min(a.lo, b.lo),
+        hi: max(a.hi, b.hi),
+        n_lo: min(a.n_lo, b.n_lo),
+        n_hi: max(a.n_hi, b.n_hi),
     }
 }
 
@@ -172,6 +195,10 @@ mod tests {
                 for h in levels[k - 1][2 * i..(2 * i + 2).min(levels[k - 1].len())].iter() {
                     let d = (Vec3::from(g.center) - Vec3::from(h.center)).length();
                     assert!(d + h.radius <= g.radius, "level {k} group {i}");
+                    assert!(Vec3::from(h.lo).cmpge(Vec3::from(g.lo)).all());
+                    assert!(Vec3::from(h.hi).cmple(Vec3::from(g.hi)).all());
+                    assert!(Vec3::from(h.n_lo).cmpge(Vec3::from(g.n_lo)).all());
+                    assert!(Vec3::from(h.n_hi).cmple(Vec3::from(g.n_hi)).all());
                 }
             }
         }
@@ -278,6 +305,10 @@ mod tests {
                 next = c.end;
                 let center = Vec3::from(c.center).as_dvec3();
                 for v in &vpls[c.start as usize..c.end as usize] {
+                    // The boxes hold the positions and normals themselves.
+                    let (p, n) = (Vec3::from(v.pos), Vec3::from(v.normal));
+                    assert!(p.cmpge(Vec3::from(c.lo)).all() && p.cmple(Vec3::from(c.hi)).all());
+                    assert!(n.cmpge(Vec3::from(c.n_lo)).all() && n.cmple(Vec3::from(c.n_hi)).all());
                     // The VPL and its error box, in exact arithmetic.
                     let err = Vec3::from(v.pos_err).as_dvec3().length();
                     let d = (Vec3::from(v.pos).as_dvec3() - center).length() + err;
