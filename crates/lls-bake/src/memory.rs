@@ -48,6 +48,12 @@ const SCENE_PER_TRIANGLE: u64 = 160;
 /// BVH bytes per triangle, at the build's peak (the builder's references,
 /// bins and the nodes and packs it lays out).
 const BVH_PER_TRIANGLE: u64 = 400;
+/// Planar-patch bytes per triangle kept through the light sets' first pass
+/// (`lightsets::patches`: a patch's triangles and boundary edges in its
+/// plane's coordinates, at most 72 + 3 x 72 bytes a triangle of a patch,
+/// and the triangle's patch index); the build's own arrays come and go
+/// before the sets grow.
+const PATCHES_PER_TRIANGLE: u64 = 300;
 /// VPL-phase bytes per VPL at its peak: the per-chunk vectors (grown by
 /// doubling), their concatenation, the Morton keys and the reordered copy.
 const VPL_PHASE: u64 = 4 * size_of::<Vpl>() as u64 + 16;
@@ -367,7 +373,7 @@ pub fn memory_estimate(scene: &Scene, params: &BakeParams) -> MemoryEstimate {
 /// allocates nothing that grows with the parameters.
 pub fn memory_estimate_for(scene: &Scene, params: &BakeParams, job: Job) -> MemoryEstimate {
     let tris = scene.triangles.len() as u64;
-    let scene_bytes = tris * (SCENE_PER_TRIANGLE + BVH_PER_TRIANGLE)
+    let scene_bytes = tris * (SCENE_PER_TRIANGLE + BVH_PER_TRIANGLE + PATCHES_PER_TRIANGLE)
         + (scene.materials.len() * 24) as u64
         + tris * size_of::<Triangle>() as u64;
     let cell_bound = u64::from(params.cells) + u64::from(params.cells) / 8 + 16;
