@@ -406,9 +406,8 @@ impl<'a> OccluderCache<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lightsets::testing::{direction, point, rng, uniform};
+    use crate::lightsets::testing::{in_ball, point, rng, uniform};
     use lls_core::ray::{SurfacePoint, intersect_triangle};
-    use lls_core::sampling::Rng;
 
     fn tri(v: [Vec3; 3]) -> Triangle {
         Triangle {
@@ -423,17 +422,6 @@ mod tests {
             ng: n,
             triangle: 0,
         }
-    }
-
-    /// A point of the ball: mostly on its surface, where the extreme
-    /// segments start.
-    fn in_ball(r: &mut Rng, b: &Ball) -> Vec3 {
-        let s = if r.next_f32() < 0.75 {
-            1.0
-        } else {
-            r.next_f64().cbrt()
-        };
-        (b.center + direction(r).as_dvec3() * (b.radius * s)).as_vec3()
     }
 
     /// Largest coordinate magnitude of the balls' points.

@@ -394,10 +394,9 @@ impl Patches {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lightsets::testing::{direction, rng, uniform};
+    use crate::lightsets::testing::{in_ball, rng, uniform};
     use glam::Vec3;
     use lls_core::ray::intersect_triangle;
-    use lls_core::sampling::Rng;
 
     /// A 4 x 3 wall in the plane `z = z0` facing `+z` with a 1 x 2.1
     /// door: the grid of rectangles between x = 0, 1.5, 2.5, 4 and y = 0,
@@ -512,17 +511,6 @@ mod tests {
             &ball(Vec3::new(0.7, 1.0, 2.0), 0.2),
             &ball(Vec3::new(0.7, 1.0, -0.5), 0.2)
         ));
-    }
-
-    /// A point of the ball: mostly on its surface, where the extreme
-    /// segments start.
-    fn in_ball(r: &mut Rng, b: &Ball) -> Vec3 {
-        let s = if r.next_f32() < 0.75 {
-            1.0
-        } else {
-            r.next_f64().cbrt()
-        };
-        (b.center + direction(r).as_dvec3() * (b.radius * s)).as_vec3()
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Random inputs for the light-set modules' tests, from the project's
 //! counter-based generator.
 
+use super::occluders::Ball;
 use crate::cells::SidePoint;
 use glam::Vec3;
 use lls_core::ray::SurfacePoint;
@@ -29,6 +30,17 @@ pub fn point(r: &mut Rng, scale: f32) -> Vec3 {
 /// A uniform unit vector.
 pub fn direction(r: &mut Rng) -> Vec3 {
     uniform_sphere(r.next_f32(), r.next_f32())
+}
+
+/// A point of the ball `b`: mostly on its surface, where the extreme
+/// segments between two balls start.
+pub fn in_ball(r: &mut Rng, b: &Ball) -> Vec3 {
+    let s = if r.next_f32() < 0.75 {
+        1.0
+    } else {
+        r.next_f64().cbrt()
+    };
+    (b.center + direction(r).as_dvec3() * (b.radius * s)).as_vec3()
 }
 
 /// A VPL at a uniform point of the cube `[-scale, scale)^3`, with a uniform
