@@ -47,6 +47,13 @@ def write(out, name, mtl, faces, verts):
             f.write("f %s\n" % " ".join(str(i) for i in idx))
 
 
+# The materials Mesh.room's faces take by default.
+ROOM_MTL = (
+    "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
+    "newmtl red\nKd 0.7 0.15 0.1\n"
+)
+
+
 class Mesh:
     def __init__(self):
         self.verts, self.faces = [], []
@@ -59,7 +66,8 @@ class Mesh:
     def room(self, w, h, d, floor="floor", ceiling="white", left="red", right="white", front="white"):
         """The inner faces of a w x h x d room on the origin: floor, ceiling,
         the back wall (z = 0), the left (x = 0), the right (x = w) and, unless
-        `front` is None, the front (z = d)."""
+        `front` is None, the front (z = d). ROOM_MTL defines the default
+        materials."""
         self.quad((0, 0, 0), (w, 0, 0), (w, 0, d), (0, 0, d), floor)
         self.quad((w, h, 0), (w, h, d), (0, h, d), (0, h, 0), ceiling)
         self.quad((0, 0, 0), (0, h, 0), (w, h, 0), (w, 0, 0), "white")
@@ -100,9 +108,8 @@ def lit_ceiling(out):
     r.box(1.0, 0.7, 1.5, 3.0, 0.75, 3.0, "white")
     for x0, z0 in [(1.1, 1.6), (2.8, 1.6), (1.1, 2.8), (2.8, 2.8)]:
         r.box(x0, 0, z0, x0 + 0.1, 0.7, z0 + 0.1, "white")
-    mtl = (
-        "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
-        "newmtl red\nKd 0.7 0.15 0.1\nnewmtl green\nKd 0.15 0.6 0.15\n"
+    mtl = ROOM_MTL + (
+        "newmtl green\nKd 0.15 0.6 0.15\n"
         "newmtl light\nKd 0.7 0.7 0.7\nKe 1.5 1.5 1.5\n"
     )
     write(out, "lit-ceiling", mtl, r.faces, r.verts)
@@ -153,9 +160,7 @@ def fine_lamps(out):
     for xa, za in [(4.05, 0.65), (5.05, 0.65), (4.05, 1.45), (5.05, 1.45)]:
         r.box(xa, 0, za, xa + 0.1, 0.7, za + 0.1, "white")
     sphere(r, (4.6, 1.0, 1.1), 0.2, 3, "globe")
-    mtl = (
-        "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
-        "newmtl red\nKd 0.7 0.15 0.1\n"
+    mtl = ROOM_MTL + (
         "newmtl panel\nKd 0.7 0.7 0.7\nKe 6 6 6\n"
         "newmtl globe\nKd 0.7 0.7 0.7\nKe 8 6 3\n"
     )
@@ -179,9 +184,8 @@ def window(out):
     # The ground outside, and the sky panel facing -z, toward the window.
     r.quad((-3, 0, d + 0.2), (w + 3, 0, d + 0.2), (w + 3, 0, d + 6), (-3, 0, d + 6), "ground")
     r.quad((-1, 0.5, d + 3), (-1, 4.5, d + 3), (w + 1, 4.5, d + 3), (w + 1, 0.5, d + 3), "sky")
-    mtl = (
-        "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
-        "newmtl red\nKd 0.7 0.15 0.1\nnewmtl ground\nKd 0.4 0.4 0.3\n"
+    mtl = ROOM_MTL + (
+        "newmtl ground\nKd 0.4 0.4 0.3\n"
         "newmtl sky\nKd 0 0 0\nKe 8 8 9\n"
     )
     write(out, "window", mtl, r.faces, r.verts)
@@ -197,9 +201,8 @@ def cove(out):
     # The strip on the ledge, its front side up.
     r.quad((0.2, 2.41, 0.05), (0.2, 2.41, 0.25), (w - 0.2, 2.41, 0.25), (w - 0.2, 2.41, 0.05), "strip")
     r.box(2.0, 0, 1.5, 3.0, 0.8, 2.5, "white")
-    mtl = (
-        "newmtl floor\nKd 0.5 0.5 0.5\nnewmtl white\nKd 0.75 0.75 0.75\n"
-        "newmtl red\nKd 0.7 0.15 0.1\nnewmtl strip\nKd 0 0 0\nKe 20 18 15\n"
+    mtl = ROOM_MTL + (
+        "newmtl strip\nKd 0 0 0\nKe 20 18 15\n"
     )
     write(out, "cove", mtl, r.faces, r.verts)
 

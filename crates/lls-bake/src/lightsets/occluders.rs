@@ -406,7 +406,7 @@ impl<'a> OccluderCache<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lightsets::testing::{in_ball, point, rng, uniform};
+    use crate::lightsets::testing::{in_ball, point, rng, scale, uniform};
     use lls_core::ray::{SurfacePoint, intersect_triangle};
 
     fn tri(v: [Vec3; 3]) -> Triangle {
@@ -422,11 +422,6 @@ mod tests {
             ng: n,
             triangle: 0,
         }
-    }
-
-    /// Largest coordinate magnitude of the balls' points.
-    fn scale(a: &Ball, b: &Ball) -> f64 {
-        (a.center.abs().max_element() + a.radius).max(b.center.abs().max_element() + b.radius)
     }
 
     fn blocks(t: &Triangle, a: &Ball, b: &Ball) -> bool {

@@ -302,10 +302,11 @@ impl Patches {
             let v = vertices(&tris[t as usize]);
             (v[1] - v[0]).cross(v[2] - v[0]).length()
         };
-        let mut big = group[0];
-        for &t in group {
-            if area(t) > area(big) {
-                big = t;
+        let (mut big, mut big_area) = (group[0], area(group[0]));
+        for &t in &group[1..] {
+            let a = area(t);
+            if a > big_area {
+                (big, big_area) = (t, a);
             }
         }
         let normal = normals[big as usize]?;
@@ -394,7 +395,7 @@ impl Patches {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lightsets::testing::{in_ball, rng, uniform};
+    use crate::lightsets::testing::{in_ball, rng, scale, uniform};
     use glam::Vec3;
     use lls_core::ray::intersect_triangle;
 
@@ -432,9 +433,7 @@ mod tests {
 
     /// Does patch `p` block every segment between `a` and `b`?
     fn blocks(p: &Patch, a: &Ball, b: &Ball) -> bool {
-        let scale =
-            (a.center.abs().max_element() + a.radius).max(b.center.abs().max_element() + b.radius);
-        p.blocks_balls(p.dist(a.center), a, b, scale)
+        p.blocks_balls(p.dist(a.center), a, b, scale(a, b))
     }
 
     #[test]

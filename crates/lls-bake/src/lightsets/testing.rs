@@ -43,6 +43,12 @@ pub fn in_ball(r: &mut Rng, b: &Ball) -> Vec3 {
     (b.center + direction(r).as_dvec3() * (b.radius * s)).as_vec3()
 }
 
+/// Largest coordinate magnitude of the points of the balls `a` and `b`
+/// (the `scale` the ball-to-ball tests take).
+pub fn scale(a: &Ball, b: &Ball) -> f64 {
+    (a.center.abs().max_element() + a.radius).max(b.center.abs().max_element() + b.radius)
+}
+
 /// A VPL at a uniform point of the cube `[-scale, scale)^3`, with a uniform
 /// normal and an error bound of the size of a few ulps of `scale`.
 pub fn random_vpl(r: &mut Rng, scale: f32) -> Vpl {
