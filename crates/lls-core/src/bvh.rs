@@ -24,7 +24,9 @@
 //! operation on x86_64, the baseline, so no `target-cpu` flag and no
 //! `unsafe` here; plain lane loops on other targets) that compute exactly
 //! what the scalar code says: the same IEEE operations in the same order,
-//! no fused multiply-add. So the
+//! no fused multiply-add. The traversal is compiled twice, for the
+//! baseline and for AVX2 (the same operations in VEX form, picked at run
+//! time; `traverse`), and both give the same bits. So the
 //! edge test of a lane is bit for bit [`crate::ray`]'s, and the `f64`
 //! distance computation of its candidates is the very same function: a
 //! hit's `t` and triangle do not depend on the layout.
@@ -624,6 +626,25 @@ impl Ray4 {
     }
 }
 
+/// [`Tracer::ordered`] for the ray `o + t d` (`pre` its watertight setup),
+/// compiled twice: for the x86-64 baseline (SSE2) and for CPUs with AVX2,
+/// picked at run time (the `multiversion` crate). The AVX2 clone encodes
+/// the same four-lane IEEE operations in VEX form (three operands, fewer
+/// register copies) and nothing else: no fused multiply-add is formed
+/// (Rust never contracts `a * b + c`), so both clones give the same bits
+/// and a cache baked on one machine is byte-identical to another's.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn traverse<const ANY: bool>(
+    tracer: &Tracer<'_>,
+    o: Vec3,
+    d: Vec3,
+    pre: RayPre,
+    t_max: f32,
+    skip: [u32; 2],
+) -> Option<(TriHit, u32, Triangle)> {
+    tracer.ordered::<ANY>(&Ray4::new(o, d, pre), t_max, skip)
+}
+
 impl<'a> Tracer<'a> {
     /// Checks every index (node children, leaf pack ranges, pack triangle
     /// indices against `tris.len()`, the tree shape and depth) and that the
@@ -755,8 +776,7 @@ impl<'a> Tracer<'a> {
             return None;
         }
         let pre = RayPre::new(o, d)?;
-        let r = Ray4::new(o, d, pre);
-        let (h, ti, tri) = self.ordered::<false>(&r, t_max, [BVH_EMPTY; 2])?;
+        let (h, ti, tri) = traverse::<false>(self, o, d, pre, t_max, [BVH_EMPTY; 2])?;
         // The pack's vertices are the triangle's (checked by `Tracer::new`),
         // and already in cache.
         Some(Hit {
@@ -914,8 +934,7 @@ impl<'a> Tracer<'a> {
         let Some(pre) = RayPre::new(o, d) else {
             return false;
         };
-        self.ordered::<true>(&Ray4::new(o, d, pre), t_max, skip)
-            .is_some()
+        traverse::<true>(self, o, d, pre, t_max, skip).is_some()
     }
 
     /// The first triangle found that blocks `seg` (not necessarily the
@@ -939,8 +958,7 @@ impl<'a> Tracer<'a> {
         if !(seg.t_max > 0.0) || self.nodes.is_empty() {
             return None;
         }
-        self.ordered::<true>(&Ray4::new(seg.o, seg.d, seg.pre), seg.t_max, ends)
-            .map(|(_, ti, _)| ti)
+        traverse::<true>(self, seg.o, seg.d, seg.pre, seg.t_max, ends).map(|(_, ti, _)| ti)
     }
 
     /// Shadow test between surface points `a` and `b`, both ends offset
@@ -2066,6 +2084,49 @@ mod tests {
             }
             assert!(
                 hits > 2000,
+                "too few hits ({hits}) for the test to mean much"
+            );
+        }
+    }
+
+    /// The traversal that queries dispatch to (the AVX2 clone on a CPU
+    /// that has it) gives the baseline build's answers bit for bit: the
+    /// same hit, distance and barycentrics, the same occlusion verdicts.
+    #[test]
+    fn every_clone_of_the_traversal_gives_the_same_bits() {
+        let mut rng = Rng::new(43, 0, 0);
+        let scenes = soup_sphere_room(&mut rng, 2000, |r| {
+            0.002 + 0.1 * r.next_f32() * r.next_f32()
+        });
+        for tris in scenes {
+            let data = build_bvh(&tris);
+            let tr = tracer(&data, &tris);
+            let mut hits = 0;
+            for i in 0..20_000 {
+                let o = rng.vec(-0.5, 1.5);
+                let d = rng.dir() * rng.range(0.1, 10.0);
+                let t_max = if i % 2 == 0 {
+                    f32::INFINITY
+                } else {
+                    rng.range(0.0, 1.5)
+                };
+                let Some(pre) = RayPre::new(o, d) else {
+                    continue;
+                };
+                let skip = [i % 7, BVH_EMPTY];
+                let key = |h: Option<(TriHit, u32, Triangle)>| {
+                    h.map(|(h, ti, tri)| ([h.t, h.b0, h.b1, h.b2].map(f32::to_bits), ti, tri.v))
+                };
+                let baseline = key(tr.ordered::<false>(&Ray4::new(o, d, pre), t_max, skip));
+                let dispatched = key(traverse::<false>(&tr, o, d, pre, t_max, skip));
+                assert_eq!(baseline, dispatched, "ray {i}: closest");
+                hits += usize::from(baseline.is_some());
+                let baseline = key(tr.ordered::<true>(&Ray4::new(o, d, pre), t_max, skip));
+                let dispatched = key(traverse::<true>(&tr, o, d, pre, t_max, skip));
+                assert_eq!(baseline, dispatched, "ray {i}: any hit");
+            }
+            assert!(
+                hits > 1000,
                 "too few hits ({hits}) for the test to mean much"
             );
         }
