@@ -2037,28 +2037,39 @@ mod tests {
         }
     }
 
+    /// The sphere-in-a-room soups of [`soup_sphere_room`] with `n`
+    /// triangles of random sizes, for the traversal tests.
+    fn soup_scenes(rng: &mut Rng, n: usize) -> [Vec<Triangle>; 3] {
+        soup_sphere_room(rng, n, |r| 0.002 + 0.1 * r.next_f32() * r.next_f32())
+    }
+
+    /// Ray `i` of the traversal tests: from a random point, toward a point
+    /// of the unit cube (every third) or in a random direction, of random
+    /// length; every other one with an infinite `t_max`.
+    fn test_ray(rng: &mut Rng, i: u32) -> (Vec3, Vec3, f32) {
+        let o = rng.vec(-0.5, 1.5);
+        let d = if i.is_multiple_of(3) {
+            rng.vec(0.0, 1.0) - o
+        } else {
+            rng.dir() * rng.range(0.1, 10.0)
+        };
+        let t_max = if i.is_multiple_of(2) {
+            f32::INFINITY
+        } else {
+            rng.range(0.0, 1.5)
+        };
+        (o, d, t_max)
+    }
+
     #[test]
     fn bvh_matches_brute_force() {
         let mut rng = Rng::new(42, 0, 0);
-        let scenes = soup_sphere_room(&mut rng, 3000, |r| {
-            0.002 + 0.1 * r.next_f32() * r.next_f32()
-        });
-        for tris in scenes {
+        for tris in soup_scenes(&mut rng, 3000) {
             let data = build_bvh(&tris);
             let tr = tracer(&data, &tris);
             let mut hits = 0;
             for i in 0..20_000 {
-                let o = rng.vec(-0.5, 1.5);
-                let d = if i % 3 == 0 {
-                    rng.vec(0.0, 1.0) - o
-                } else {
-                    rng.dir() * rng.range(0.1, 10.0)
-                };
-                let t_max = if i % 2 == 0 {
-                    f32::INFINITY
-                } else {
-                    rng.range(0.0, 1.5)
-                };
+                let (o, d, t_max) = test_ray(&mut rng, i);
                 let b = brute_closest(&tris, o, d, t_max);
                 let h = tr.closest_hit(o, d, t_max);
                 match (b, h) {
@@ -2095,21 +2106,12 @@ mod tests {
     #[test]
     fn every_clone_of_the_traversal_gives_the_same_bits() {
         let mut rng = Rng::new(43, 0, 0);
-        let scenes = soup_sphere_room(&mut rng, 2000, |r| {
-            0.002 + 0.1 * r.next_f32() * r.next_f32()
-        });
-        for tris in scenes {
+        for tris in soup_scenes(&mut rng, 2000) {
             let data = build_bvh(&tris);
             let tr = tracer(&data, &tris);
             let mut hits = 0;
             for i in 0..20_000 {
-                let o = rng.vec(-0.5, 1.5);
-                let d = rng.dir() * rng.range(0.1, 10.0);
-                let t_max = if i % 2 == 0 {
-                    f32::INFINITY
-                } else {
-                    rng.range(0.0, 1.5)
-                };
+                let (o, d, t_max) = test_ray(&mut rng, i);
                 let Some(pre) = RayPre::new(o, d) else {
                     continue;
                 };
