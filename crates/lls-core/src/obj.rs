@@ -11,14 +11,15 @@
 //! MTL files are read the same way: only `newmtl`, `Kd` and `Ke` are modelled
 //! (Kd clamped to `[0, 1]` with a warning, Ke must be `>= 0`); every other key
 //! is reported once per material as ignored. A missing MTL file is a warning,
-//! and faces without a known material get the default grey (Kd 0.5).
+//! and faces without a known material get the default grey (Kd 0.8, the
+//! reference renderer's default: [`crate::scene::DEFAULT_KD`]).
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::records::{Material, Triangle};
-use crate::scene::{DEFAULT_MATERIAL, Scene, triangle_area};
+use crate::scene::{DEFAULT_KD, DEFAULT_MATERIAL, Scene, triangle_area};
 
 /// Why a scene could not be loaded. The message is one line naming the file
 /// and, where there is one, the line or material at fault.
@@ -157,7 +158,7 @@ pub struct LoadReport {
 pub const DEFAULT_MATERIAL_NAME: &str = "(default grey)";
 
 /// Kd of a material that defines none (the reference renderer's default).
-const MISSING_KD: [f32; 3] = [0.8, 0.8, 0.8];
+const MISSING_KD: [f32; 3] = DEFAULT_KD;
 
 /// Reads a text file: not a directory, readable, UTF-8.
 fn read_text(path: &Path) -> Result<String, SceneError> {
@@ -731,7 +732,7 @@ fn load_mtllibs(
             }
             if !p.exists() {
                 report.warnings.push(format!(
-                    "{}:{line}: MTL file {} not found; its materials fall back to the default grey (Kd 0.5)",
+                    "{}:{line}: MTL file {} not found; its materials fall back to the default grey (Kd 0.8)",
                     obj_path.display(),
                     p.display()
                 ));
@@ -937,7 +938,7 @@ fn warn_material_names(path: &Path, scan: &ObjScan, mtls: &[MtlFile], report: &m
     for (name, line) in scan.used_names.iter().zip(&scan.used_lines) {
         if !known.contains_key(name.as_str()) {
             report.warnings.push(format!(
-                "{}:{line}: usemtl `{name}` names no loaded material; the default grey (Kd 0.5) is used",
+                "{}:{line}: usemtl `{name}` names no loaded material; the default grey (Kd 0.8) is used",
                 path.display()
             ));
         }
@@ -1054,7 +1055,7 @@ fn finish_scene(
     let no_usemtl = scan.faces.iter().filter(|f| f.3 == u32::MAX).count();
     if no_usemtl > 0 {
         report.warnings.push(format!(
-            "{}: {no_usemtl} face(s) without a usemtl get the default grey (Kd 0.5)",
+            "{}: {no_usemtl} face(s) without a usemtl get the default grey (Kd 0.8)",
             path.display()
         ));
     }

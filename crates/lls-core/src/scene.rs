@@ -36,9 +36,16 @@ pub fn triangle_normal(t: &Triangle) -> Vec3 {
     }
 }
 
+/// The reflectance of a material that names none: a face without a
+/// (known) material, a material without `Kd`. 0.8 grey, the default of the
+/// reference renderer (`../shared/reference/mitsuba/ref_render.py`, its
+/// `--default-kd`; Blender's too), so that a scene with a missing MTL file
+/// or a misspelt `usemtl` renders as it does there.
+pub const DEFAULT_KD: [f32; 3] = [0.8, 0.8, 0.8];
+
 /// The grey material used where a face names no (known) material.
 pub const DEFAULT_MATERIAL: Material = Material {
-    kd: [0.5, 0.5, 0.5],
+    kd: DEFAULT_KD,
     ke: [0.0, 0.0, 0.0],
 };
 

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use lls_core::Vec3;
 use lls_core::obj::{LoadReport, SceneError, load_obj};
-use lls_core::scene::{Scene, luminance, triangle_area, triangle_normal};
+use lls_core::scene::{DEFAULT_KD, Scene, luminance, triangle_area, triangle_normal};
 
 fn data(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -226,7 +226,7 @@ fn cornell_set_loads_with_published_counts() {
         scene
             .materials
             .iter()
-            .all(|m| m.kd == [0.5; 3] && m.ke == [0.0; 3])
+            .all(|m| m.kd == DEFAULT_KD && m.ke == [0.0; 3])
     );
 }
 
@@ -275,7 +275,7 @@ fn sponza_and_bunny_load() {
     assert_eq!(report.degenerate_dropped, 1);
     // No MTL: one default grey material.
     assert_eq!(scene.materials.len(), 1);
-    assert_eq!(scene.materials[0].kd, [0.5; 3]);
+    assert_eq!(scene.materials[0].kd, DEFAULT_KD);
     let (scene, report) = load_ok(&shared("scenes/stanford-bunny/stanford-bunny.obj"));
     assert_eq!(scene.triangles.len() + report.degenerate_dropped, 69_451);
 }
@@ -352,8 +352,8 @@ fn quirks_load() {
     assert_eq!(scene.triangles[3].v, [p[0], p[3], p[4]]);
     assert_eq!(*scene.material_of(1), scene.materials[grey]);
     // The first face (no usemtl) and `nowhere` get the default grey.
-    assert_eq!(scene.material_of(0).kd, [0.5; 3]);
-    assert_eq!(scene.material_of(5).kd, [0.5; 3]);
+    assert_eq!(scene.material_of(0).kd, DEFAULT_KD);
+    assert_eq!(scene.material_of(5).kd, DEFAULT_KD);
     // The lamp emits.
     let e = scene.emitters();
     assert_eq!(e.len(), 1);
@@ -688,7 +688,7 @@ fn missing_mtl_is_a_warning_with_default_grey() {
         report.warnings
     );
     assert_eq!(scene.materials.len(), 1);
-    assert_eq!(scene.materials[0].kd, [0.5; 3]);
+    assert_eq!(scene.materials[0].kd, DEFAULT_KD);
     assert_eq!(scene.materials[0].ke, [0.0; 3]);
     assert!(scene.emitters().is_empty());
 }
@@ -781,4 +781,51 @@ fn mutated_files_never_panic() {
     // Both outcomes occur, so the mutations are neither all fatal nor all harmless.
     assert!(outcomes[0] > 20 && outcomes[1] > 20, "{outcomes:?}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The default grey is the reference renderer's: `ref_render.py` gives a
+/// face without a known material `--default-kd` (and a `newmtl` without
+/// `Kd` 0.8), so a scene with a missing MTL or a misspelt `usemtl` must
+/// render the same in both.
+#[test]
+fn the_default_grey_is_the_reference_renderers() {
+    let script = std::fs::read_to_string(shared("reference/mitsuba/ref_render.py")).unwrap();
+    let line = script
+        .lines()
+        .find(|l| l.contains("\"--default-kd\""))
+        .expect("ref_render.py has a --default-kd option");
+    let list = line
+        .split("default=[")
+        .nth(1)
+        .and_then(|r| r.split(']').next())
+        .expect("--default-kd has a default list");
+    let kd: Vec<f32> = list.split(',').map(|x| x.trim().parse().unwrap()).collect();
+    assert_eq!(kd, DEFAULT_KD.to_vec(), "{line}");
+    assert!(
+        script.contains("{\"Kd\": [0.8, 0.8, 0.8]"),
+        "a newmtl without Kd is 0.8 there"
+    );
+
+    // Here: a missing MTL file, an unknown `usemtl`, faces before any
+    // `usemtl` and a material without `Kd` all get DEFAULT_KD.
+    let dir = scratch("default_grey");
+    std::fs::write(dir.join("m.mtl"), "newmtl bare\nKe 1 1 1\n").unwrap();
+    let obj = dir.join("s.obj");
+    std::fs::write(
+        &obj,
+        "mtllib m.mtl\nmtllib gone.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n\
+         f 1 2 3\nusemtl nosuch\nf 1 3 4\nusemtl bare\nf 1 2 4\n",
+    )
+    .unwrap();
+    let (scene, report) = load_ok(&obj);
+    assert_eq!(scene.triangles.len(), 3, "{:#?}", report.warnings);
+    for t in 0..3 {
+        assert_eq!(scene.material_of(t).kd, DEFAULT_KD, "triangle {t}");
+    }
+    assert_eq!(scene.material_of(2).ke, [1.0; 3]);
+    assert!(
+        report.warnings.iter().any(|w| w.contains("gone.mtl")),
+        "{:#?}",
+        report.warnings
+    );
 }
