@@ -367,8 +367,12 @@ fn bad_cameras_fail_naming_the_key() {
             "`target` is missing",
         ),
         (
-            r#"{"eye":[0,0,0],"target":[0,0,1],"fov_y_deg":40}"#,
-            "`up` is missing",
+            r#"{"eye":[0,0,0],"target":[0,-1,0],"fov_y_deg":40}"#,
+            "`up`: is missing, and the default [0.0, 1.0, 0.0] is parallel",
+        ),
+        (
+            r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0],"fov":40,"fov_y_deg":50}"#,
+            "`fov`: 40 differs from fov_y_deg 50",
         ),
         (
             r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0]}"#,

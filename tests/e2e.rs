@@ -558,3 +558,37 @@ fn bake_help_states_the_budget_the_bake_uses() {
     );
     assert!(help.contains(&rule), "bake --help lacks {rule:?}:\n{help}");
 }
+
+/// A camera file as the reference renderer (`ref_render.py --camera-json`)
+/// reads it: no `up` (it defaults to `[0, 1, 0]`), `fov` for `fov_y_deg`,
+/// no size (256 x 256 there): the same frame, byte for byte, as the file
+/// that spells everything out.
+#[test]
+fn the_reference_renderers_camera_files_render_the_same_frame() {
+    let d = scratch("reference-camera");
+    let cache = bake_cornell(&d, "c.llsc", &["--light-paths", "64", "--cells", "256"]);
+    let full = d.join("full.json");
+    let short = d.join("short.json");
+    std::fs::write(
+        &full,
+        r#"{"eye":[278,273,-800],"target":[278,273,-799],"up":[0,1,0],"fov_y_deg":39.3077,"width":256,"height":256}"#,
+    )
+    .unwrap();
+    std::fs::write(
+        &short,
+        r#"{"eye":[278,273,-800],"target":[278,273,-799],"fov":39.3077}"#,
+    )
+    .unwrap();
+    let mut frames = Vec::new();
+    for (cam, name) in [(&full, "full.exr"), (&short, "short.exr")] {
+        let out = d.join(name);
+        ok(&render(&[s(&cache), "--camera", s(cam), "-o", s(&out)]));
+        let img = read_image(&out);
+        assert_eq!((img.width, img.height), (256, 256), "{name}");
+        frames.push(std::fs::read(&out).unwrap());
+    }
+    assert!(
+        frames[0] == frames[1],
+        "the two camera files give different frames"
+    );
+}

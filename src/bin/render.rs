@@ -5,7 +5,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, ValueEnum};
 use lls::progress::Bars;
 use lls_cache::{Cache, OpenOptions, hash_files};
-use lls_core::camera::{Camera, CameraDesc};
+use lls_core::camera::{Camera, CameraDesc, DEFAULT_IMAGE_SIDE};
 use lls_core::image::{Image, compare, compare_blocks, dark_pixels};
 use lls_render::walk::CameraPath;
 use lls_render::{
@@ -61,10 +61,10 @@ struct Args {
     /// Sub-range of the walkthrough's frames, `A..B` (B excluded).
     #[arg(long, requires = "path")]
     frames: Option<String>,
-    /// Image width (wins over the camera file's).
+    /// Image width (wins over the camera file's; 256 where neither gives one).
     #[arg(long)]
     width: Option<u32>,
-    /// Image height (wins over the camera file's).
+    /// Image height (wins over the camera file's; 256 where neither gives one).
     #[arg(long)]
     height: Option<u32>,
     /// Samples per pixel.
@@ -333,8 +333,12 @@ impl Ctx<'_> {
         exr: &Path,
         png: Option<&Path>,
     ) -> Result<Value> {
-        let width = self.args.width.or(desc.width).unwrap_or(640);
-        let height = self.args.height.or(desc.height).unwrap_or(480);
+        let width = self.args.width.or(desc.width).unwrap_or(DEFAULT_IMAGE_SIDE);
+        let height = self
+            .args
+            .height
+            .or(desc.height)
+            .unwrap_or(DEFAULT_IMAGE_SIDE);
         let camera = Camera::new(desc, width, height)?;
         let px = u64::from(width) * u64::from(height);
         let per_px = BYTES_PER_PIXEL

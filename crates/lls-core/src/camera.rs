@@ -7,6 +7,14 @@
 //! direction; `fov_y_deg` is the full vertical field of view over the image
 //! height; row 0 is the top row; a pixel is the plain mean of samples spread
 //! uniformly over its square.
+//!
+//! The file is the reference renderer's camera JSON (`ref_render.py
+//! --camera-json`), read the same way: `up` may be left out (then `[0, 1,
+//! 0]`), `fov` stands for `fov_y_deg`, and an image size the file and the
+//! command line leave out is 256 ([`DEFAULT_IMAGE_SIDE`]). Unlike there, a
+//! key outside these is an error (a misspelt `up` would otherwise be
+//! replaced by the default without a word), and so are `fov` and
+//! `fov_y_deg` with different values.
 
 use std::path::Path;
 
@@ -16,11 +24,20 @@ use serde::{Deserialize, Serialize};
 /// The largest accepted image width or height.
 pub const MAX_IMAGE_SIDE: u32 = 65536;
 
+/// Image width and height where neither the camera file nor the command
+/// line gives one: the reference renderer's.
+pub const DEFAULT_IMAGE_SIDE: u32 = 256;
+
+/// The up direction where the camera file gives none: the reference
+/// renderer's.
+pub const DEFAULT_UP: [f32; 3] = [0.0, 1.0, 0.0];
+
 /// Largest image, in pixels (2^28, a 16384 x 16384 frame: 3 GiB of f32 RGB).
 pub const MAX_IMAGE_PIXELS: u64 = 1 << 28;
 
 /// A camera as stored in a JSON file:
-/// `{"eye":[x,y,z],"target":[x,y,z],"up":[x,y,z],"fov_y_deg":f,"width"?:u32,"height"?:u32}`.
+/// `{"eye":[x,y,z],"target":[x,y,z],"up"?:[x,y,z],"fov_y_deg":f,"width"?:u32,"height"?:u32}`
+/// (`fov` for `fov_y_deg` is read too; see the module documentation).
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraDesc {
@@ -70,7 +87,7 @@ pub enum CameraError {
     },
     /// The object has a key the format does not know.
     #[error(
-        "{file}: unknown camera key `{key}` (expected eye, target, up, fov_y_deg, width, height)"
+        "{file}: unknown camera key `{key}` (expected eye, target, up, fov_y_deg or fov, width, height)"
     )]
     UnknownKey {
         /// The file.
@@ -108,7 +125,7 @@ pub enum CameraError {
     },
 }
 
-const KEYS: [&str; 6] = ["eye", "target", "up", "fov_y_deg", "width", "height"];
+const KEYS: [&str; 7] = ["eye", "target", "up", "fov_y_deg", "fov", "width", "height"];
 
 fn invalid(file: &str, key: &str, message: impl Into<String>) -> CameraError {
     CameraError::Invalid {
@@ -185,16 +202,39 @@ impl CameraDesc {
                 key: key.clone(),
             });
         }
+        let fov_y_deg = match (
+            field::<f32>(&map, "fov_y_deg", source)?,
+            field::<f32>(&map, "fov", source)?,
+        ) {
+            (Some(a), Some(b)) if a != b => {
+                return Err(invalid(
+                    source,
+                    "fov",
+                    format!("{b} differs from fov_y_deg {a} (give one of them)"),
+                ));
+            }
+            (Some(a), _) | (None, Some(a)) => a,
+            (None, None) => required(&map, "fov_y_deg", source)?,
+        };
+        let up = field(&map, "up", source)?;
         let desc = CameraDesc {
             eye: required(&map, "eye", source)?,
             target: required(&map, "target", source)?,
-            up: required(&map, "up", source)?,
-            fov_y_deg: required(&map, "fov_y_deg", source)?,
+            up: up.unwrap_or(DEFAULT_UP),
+            fov_y_deg,
             width: field::<Option<u32>>(&map, "width", source)?.flatten(),
             height: field::<Option<u32>>(&map, "height", source)?.flatten(),
         };
-        desc.validate(source)?;
-        Ok(desc)
+        match desc.validate(source) {
+            Err(CameraError::Invalid { key, .. }) if key == "up" && up.is_none() => Err(invalid(
+                source,
+                "up",
+                format!(
+                    "is missing, and the default {DEFAULT_UP:?} is parallel to the view direction"
+                ),
+            )),
+            r => r.map(|()| desc),
+        }
     }
 
     /// Reads, parses and validates a camera JSON file.
@@ -388,6 +428,24 @@ mod tests {
         assert!(!msg.contains('\n'), "{msg}");
     }
 
+    /// What the reference renderer reads (`ref_render.py`'s `load_camera`):
+    /// `up` defaults to `[0, 1, 0]`, `fov` stands for `fov_y_deg`.
+    #[test]
+    fn reads_the_reference_renderers_dialect() {
+        let full = CameraDesc::from_json(
+            r#"{"eye":[1,2,3],"target":[0,0,1],"up":[0,1,0],"fov_y_deg":38}"#,
+            "a",
+        )
+        .unwrap();
+        for text in [
+            r#"{"eye":[1,2,3],"target":[0,0,1],"fov_y_deg":38}"#,
+            r#"{"eye":[1,2,3],"target":[0,0,1],"fov":38}"#,
+            r#"{"eye":[1,2,3],"target":[0,0,1],"up":[0,1,0],"fov":38,"fov_y_deg":38}"#,
+        ] {
+            assert_eq!(CameraDesc::from_json(text, "b").unwrap(), full, "{text}");
+        }
+    }
+
     #[test]
     fn parses_good_and_optional_size() {
         let d = CameraDesc::from_json(GOOD, "cam.json").unwrap();
@@ -406,9 +464,13 @@ mod tests {
 
     #[test]
     fn json_errors_name_the_key() {
-        let e = err(r#"{"eye":[0,0,0],"target":[0,0,1],"fov_y_deg":60}"#);
+        let e = err(r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0]}"#);
         assert!(matches!(e, CameraError::MissingKey { .. }));
+        assert_names(&e, "fov_y_deg");
+        let e = err(r#"{"eye":[0,0,0],"target":[0,-1,0],"fov_y_deg":60}"#);
+        assert!(matches!(e, CameraError::Invalid { .. }));
         assert_names(&e, "up");
+        assert!(e.to_string().contains("default"), "{e}");
         let e = err(r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0],"fov_y_deg":"wide"}"#);
         assert!(matches!(e, CameraError::WrongType { .. }));
         assert_names(&e, "fov_y_deg");
@@ -416,8 +478,11 @@ mod tests {
         assert!(matches!(e, CameraError::WrongType { .. }));
         assert_names(&e, "eye");
         let e = err(r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0],"fov_y_deg":60,"fov":3}"#);
-        assert!(matches!(e, CameraError::UnknownKey { .. }));
+        assert!(matches!(e, CameraError::Invalid { .. }));
         assert_names(&e, "fov");
+        let e = err(r#"{"eye":[0,0,0],"target":[0,0,1],"upp":[0,1,0],"fov_y_deg":60}"#);
+        assert!(matches!(e, CameraError::UnknownKey { .. }));
+        assert_names(&e, "upp");
         let e = err(r#"{"eye":[0,0,0],"target":[0,0,1],"up":[0,1,0],"fov_y_deg":60,"width":-1}"#);
         assert!(matches!(e, CameraError::WrongType { .. }));
         assert_names(&e, "width");
