@@ -437,6 +437,9 @@ struct ObjScan {
     mtllibs: Vec<(usize, String)>,
     forward: Vec<ForwardRef>,
     lines_points: usize,
+    /// Vertices with a weight `w` other than 1 (ignored, as the reference
+    /// renderer ignores it).
+    weighted: usize,
     unknown: Vec<(String, usize)>,
 }
 
@@ -523,7 +526,8 @@ fn scan_obj(path: &Path, text: &str) -> Result<ObjScan, SceneError> {
         };
         match key {
             "v" => {
-                let (p, p64) = scan_vertex(path, line, rest)?;
+                let (p, p64, weighted) = scan_vertex(path, line, rest)?;
+                scan.weighted += usize::from(weighted);
                 scan.positions.push(p);
                 scan.positions64.push(p64);
                 scan.counts[0] += 1;
@@ -573,10 +577,17 @@ fn scan_obj(path: &Path, text: &str) -> Result<ObjScan, SceneError> {
     Ok(scan)
 }
 
-/// One `v` statement: the position in `f32` and as written (`f64`), after
-/// the division by `w` if there is one; the colour of `v x y z r g b` is
-/// checked and dropped.
-fn scan_vertex(path: &Path, line: usize, rest: &str) -> Result<([f32; 3], [f64; 3]), SceneError> {
+/// One `v` statement: the position in `f32` and as written (`f64`), and
+/// whether it gives a weight `w` other than 1. The weight is checked and
+/// ignored: it belongs to rational curves and surfaces, polygons have no
+/// use for it, and the reference renderer (`ref_render.py`) reads `x y z`
+/// alone, so a scene renders as it does there. The colour of `v x y z r g
+/// b` is checked and dropped.
+fn scan_vertex(
+    path: &Path,
+    line: usize,
+    rest: &str,
+) -> Result<([f32; 3], [f64; 3], bool), SceneError> {
     let words: Vec<&str> = rest.split_whitespace().collect();
     if !matches!(words.len(), 3 | 4 | 6) {
         return Err(syntax_error(
@@ -594,36 +605,15 @@ fn scan_vertex(path: &Path, line: usize, rest: &str) -> Result<([f32; 3], [f64; 
         p[k] = parse_f32(path, line, "vertex coordinate", words[k])?;
         p64[k] = words[k].parse().unwrap_or(p[k] as f64);
     }
+    let mut weighted = false;
     if words.len() == 4 {
-        let w = parse_f32(path, line, "vertex weight", words[3])?;
-        if w == 0.0 {
-            return Err(syntax_error(
-                path,
-                line,
-                "vertex weight w is zero".to_owned(),
-            ));
-        }
-        let w64: f64 = words[3].parse().unwrap_or(w as f64);
-        for c in &mut p {
-            *c /= w;
-        }
-        for c in &mut p64 {
-            *c /= w64;
-        }
-        if !p.iter().all(|c| c.is_finite()) {
-            return Err(SceneError::NonFinite {
-                path: path.to_owned(),
-                line,
-                what: "vertex coordinate (after dividing by w)",
-                text: rest.to_owned(),
-            });
-        }
+        weighted = parse_f32(path, line, "vertex weight", words[3])? != 1.0;
     } else if words.len() == 6 {
         for w in &words[3..] {
             parse_f32(path, line, "vertex colour", w)?;
         }
     }
-    Ok((p, p64))
+    Ok((p, p64, weighted))
 }
 
 /// One `f` statement: resolves its indices (position, and texture and
@@ -849,6 +839,14 @@ pub fn load_obj(path: &Path) -> Result<(Scene, LoadReport), SceneError> {
 /// Warns about the statements the pre-scan skipped: lines and points, and
 /// unsupported keywords.
 fn warn_ignored_statements(path: &Path, scan: &ObjScan, report: &mut LoadReport) {
+    if scan.weighted > 0 {
+        report.warnings.push(format!(
+            "{}: {} vertex weight(s) `w` other than 1 ignored (polygons have no use for them; \
+             the reference renderer reads x y z alone)",
+            path.display(),
+            scan.weighted
+        ));
+    }
     if scan.lines_points > 0 {
         report.warnings.push(format!(
             "{}: {} line/point element(s) (`l`, `p`) ignored",

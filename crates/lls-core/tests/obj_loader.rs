@@ -299,7 +299,7 @@ fn quirks_load() {
             "f 1 2 3 # forward reference, no usemtl\r\n",
             "v 0 0 0 # a\r\n",
             "v 1 0 0\r\n",
-            "v 1 1 0 2\r\n", // w = 2 halves the coordinates
+            "v 0.5 0.5 0 2\r\n", // a weight w, ignored
             "v 0 1 0 0.5 0.5 0.5\r\n",
             "v -1 1 0\r\n",
             "vt 0 0\r\n",
@@ -333,12 +333,16 @@ fn quirks_load() {
     assert!(w.contains("line/point"), "{w}");
     assert!(w.contains("`curv`"), "{w}");
     assert!(w.contains("without a usemtl"), "{w}");
+    assert!(
+        w.contains("1 vertex weight(s) `w` other than 1 ignored"),
+        "{w}"
+    );
     let names = &scene.material_names;
     let grey = names.iter().position(|n| n == "grey one").unwrap();
     assert_eq!(scene.materials[grey].kd, [0.25; 3]);
     let hot = names.iter().position(|n| n == "hot").unwrap();
     assert_eq!(scene.materials[hot].kd, [1.0, 0.0, 0.5]);
-    // Pentagon fan (v0, vi, vi+1) with the w-divided third vertex.
+    // Pentagon fan (v0, vi, vi+1); the third vertex's weight is ignored.
     let p = [
         [0.0, 0.0, 0.0],
         [1.0, 0.0, 0.0],
@@ -451,18 +455,9 @@ fn malformed_obj_corpus() {
             1,
             |e| matches!(e, SceneError::NonFinite { .. }),
         ),
-        ("w0.obj", format!("{tri}v 1 1 1 0\nf 1 2 3\n"), 4, |e| {
-            matches!(e, SceneError::Syntax { .. })
-        }),
         ("wnan.obj", format!("{tri}v 1 1 1 NaN\nf 1 2 3\n"), 4, |e| {
             matches!(e, SceneError::NonFinite { .. })
         }),
-        (
-            "wsmall.obj",
-            format!("{tri}v 1e30 1 1 1e-30\nf 1 2 3\n"),
-            4,
-            |e| matches!(e, SceneError::NonFinite { .. }),
-        ),
         (
             "short_v.obj",
             format!("{tri}v 1.0 2.0\nf 1 2 3\n"),
