@@ -255,7 +255,7 @@ fn damaged_caches_fail_cleanly() {
     let out = d.join("o.exr");
     let cache = Cache::open(&good, &OpenOptions::default()).unwrap();
     let sections = cache.sections();
-    assert_eq!(sections.len(), 20);
+    assert_eq!(sections.len(), 22);
     drop(cache);
 
     // Truncation at every section boundary, in each section's middle, and

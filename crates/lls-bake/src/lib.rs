@@ -35,7 +35,8 @@ use lls_core::baked::{Baked, BakedFrame};
 use lls_core::bvh::{BvhData, BvhError, Tracer, build_bvh};
 use lls_core::cells::CELL_REACH;
 use lls_core::records::{
-    CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, PartialEntry, Ssp, Vpl,
+    CellEmitter, CellFar, CellInfo, CellPartials, CutAggregate, CutEntry, Emitter, KdNode,
+    PackedPartial, PartialEntry, Ssp, Vpl, pack_partials,
 };
 use lls_core::scene::Scene;
 use std::collections::BTreeMap;
@@ -299,8 +300,14 @@ pub struct BakeOutput {
     pub cut_aggregates: Vec<CutAggregate>,
     /// The cells' cuts (their fully visible VPLs).
     pub cell_cuts: Vec<CutEntry>,
-    /// The cells' partly visible VPLs.
-    pub cell_partials: Vec<PartialEntry>,
+    /// The cells' partly visible VPLs, packed as the cache stores them
+    /// ([`BakeOutput::partials_of`] decodes a cell's).
+    pub cell_partials: Vec<PackedPartial>,
+    /// The base of each block's VPL indices (one per `partial_blocks`
+    /// value; [`lls_core::records::pack_partials`]).
+    pub partial_bases: Vec<u32>,
+    /// The whole VPL indices of the blocks that span 2^16 or more.
+    pub partial_wide: Vec<u32>,
     /// The emitters each cell sees (empty with `--direct vpls`).
     pub cell_emitters: Vec<CellEmitter>,
     /// Each cell's far field.
@@ -351,8 +358,24 @@ impl BakeOutput {
             partial_within: &self.partial_within,
             cell_seen: &self.cell_seen,
             emitter_groups: &self.emitter_groups,
+            partial_bases: &self.partial_bases,
+            partial_wide: &self.partial_wide,
             frame: self.frame,
         }
+    }
+
+    /// The partly visible entries of `cell` (one of `self.cells`), decoded.
+    pub fn partials_of(&self, cell: &CellInfo) -> Vec<PartialEntry> {
+        let (first, n) = (cell.partial_first as usize, cell.n_partial as usize);
+        let b = cell.block_first as usize;
+        let nb = lls_core::records::partial_block_count(cell.n_partial) as usize;
+        CellPartials::new(
+            &self.cell_partials[first..first + n],
+            &self.partial_bases[b..b + nb],
+            &self.partial_wide,
+        )
+        .iter()
+        .collect()
     }
 }
 
@@ -558,6 +581,20 @@ impl Prepared {
         let first_s = timings.get("lightsets_first_pass").copied().unwrap_or(0.0);
         timings.insert("lightsets", first_s + finish_s);
         sets.add_stats(&mut stats);
+        // The partly visible entries as the cache stores them, cell after
+        // cell (the cells' ranges already index them in this order).
+        let (mut packed, mut bases, mut wide) = (
+            Vec::with_capacity(sets.partials.len()),
+            Vec::with_capacity(sets.blocks.len()),
+            Vec::new(),
+        );
+        for c in &sets.cells {
+            let first = c.partial_first as usize;
+            assert_eq!(first, packed.len(), "cells in entry order");
+            assert_eq!(c.block_first as usize, bases.len(), "cells in block order");
+            let entries = &sets.partials[first..first + c.n_partial as usize];
+            pack_partials(entries, &mut packed, &mut bases, &mut wide);
+        }
         Ok(BakeOutput {
             bvh,
             emitters,
@@ -576,7 +613,9 @@ impl Prepared {
             cells: sets.cells,
             cut_aggregates: sets.aggregates,
             cell_cuts: sets.cuts,
-            cell_partials: sets.partials,
+            cell_partials: packed,
+            partial_bases: bases,
+            partial_wide: wide,
             cell_emitters: sets.emitters,
             cell_far: sets.cell_far,
             partial_blocks: sets.blocks,
@@ -724,6 +763,8 @@ mod tests {
         assert_eq!(out.cut_aggregates, whole.cut_aggregates);
         assert_eq!(out.cell_cuts, whole.cell_cuts);
         assert_eq!(out.cell_partials, whole.cell_partials);
+        assert_eq!(out.partial_bases, whole.partial_bases);
+        assert_eq!(out.partial_wide, whole.partial_wide);
         assert_eq!(out.frame, whole.frame);
     }
 

@@ -67,9 +67,8 @@ fn the_stored_seen_counts_are_the_stored_sets() {
         let mut some = 0;
         for (i, c) in out.cells.iter().enumerate() {
             let cut = &out.cell_cuts[c.cut_first as usize..(c.cut_first + c.n_cut) as usize];
-            let partial = &out.cell_partials
-                [c.partial_first as usize..(c.partial_first + c.n_partial) as usize];
-            let want = cell_seen_vpls(cut, partial, out.vpls.len(), &out.cut_aggregates);
+            let partial = out.partials_of(c);
+            let want = cell_seen_vpls(cut, &partial, out.vpls.len(), &out.cut_aggregates);
             assert_eq!(out.cell_seen[i], want, "cell {i}");
             some += usize::from(want > 0.0);
         }

@@ -38,9 +38,7 @@ fn check(scene: &str, params: BakeParams) {
     for (i, (ca, cb)) in a.cells.iter().zip(&b.cells).enumerate() {
         let sets = |o: &lls_bake::BakeOutput, c: &lls_core::records::CellInfo| {
             let cut = &o.cell_cuts[c.cut_first as usize..(c.cut_first + c.n_cut) as usize];
-            let part = &o.cell_partials
-                [c.partial_first as usize..(c.partial_first + c.n_partial) as usize];
-            (cut.to_vec(), part.to_vec())
+            (cut.to_vec(), o.partials_of(c))
         };
         if ca != cb || sets(&a, ca) != sets(&b, cb) {
             differ += 1;
@@ -53,6 +51,8 @@ fn check(scene: &str, params: BakeParams) {
     assert_eq!(a.cells, b.cells);
     assert_eq!(a.cell_cuts, b.cell_cuts);
     assert_eq!(a.cell_partials, b.cell_partials);
+    assert_eq!(a.partial_bases, b.partial_bases);
+    assert_eq!(a.partial_wide, b.partial_wide);
     assert_eq!(a.cut_aggregates, b.cut_aggregates);
 }
 

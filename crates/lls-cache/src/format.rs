@@ -7,7 +7,7 @@
 use lls_core::baked::{Baked, BakedFrame};
 use lls_core::records::{
     BvhNode, CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
-    PartialEntry, Ssp, TriPack, Triangle, Vpl,
+    PackedPartial, Ssp, TriPack, Triangle, Vpl,
 };
 use xxhash_rust::xxh3::Xxh3;
 
@@ -139,13 +139,15 @@ array_sections! {
     KdNodes kd_nodes: KdNode,
     Cells cells: CellInfo,
     CellCuts cell_cuts: CutEntry,
-    CellPartials cell_partials: PartialEntry,
+    CellPartials cell_partials: PackedPartial,
     CellEmitters cell_emitters: CellEmitter,
     CellFar cell_far: CellFar,
     PartialBlocks partial_blocks: u32,
     PartialWithin partial_within: u8,
     CellSeen cell_seen: f64,
     EmitterGroups emitter_groups: u32,
+    PartialBases partial_bases: u32,
+    PartialWide partial_wide: u32,
 }
 
 const _: () = {

@@ -50,7 +50,7 @@ pub use write::write_cache;
 pub use lls_core::baked::{Baked, BakedFrame};
 
 /// The cache format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 13;
+pub const FORMAT_VERSION: u32 = 14;
 
 /// Where a cache comes from: the program, scene and bake parameters that
 /// made it, and the bake's deterministic summary figures. Stored, together

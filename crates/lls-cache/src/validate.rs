@@ -6,7 +6,7 @@ use std::path::Path;
 use crate::format::Sec;
 use crate::{Baked, CacheError};
 use lls_core::light::BLOCK_CDF_ONE;
-use lls_core::records::partial_block_count;
+use lls_core::records::{PARTIAL_BLOCK, WIDE_BLOCK, partial_block_count};
 
 /// Is the bfloat16 `q` a finite, non-negative value (`-0` included), as
 /// the geometry of a partly visible entry must be? The test of
@@ -30,14 +30,16 @@ fn geometry_ok(q: u16) -> bool {
 /// each cell's cut, partly visible, block CDF and emitter entries lie
 /// inside their arrays (no overflow) and its block CDF strictly increases
 /// to exactly `BLOCK_CDF_ONE`, `cell_cuts[i].node < vpls.len() +
-/// cut_aggregates.len()`, `cell_partials[i].vpl < vpls.len()`,
+/// cut_aggregates.len()`, every partly visible entry's decoded VPL index
+/// (its block's base plus `vpl_low`, or its wide block's stored index) `<
+/// vpls.len()`,
 /// `emitter_groups` starts at 0 and strictly increases below
 /// `emitters.len()` (empty exactly when `emitters` is),
 /// `cell_emitters[i].group < emitter_groups.len()`, no `partial_within` value
 /// is 0, every `cell_seen` value is finite and non-negative; and
 /// `tri_material`, `triangles` have one length, `ssps`, `kd_nodes`,
 /// `cells`, `cell_seen` another, `partial_within` and `cell_partials` a
-/// third
+/// third, `partial_bases` and `partial_blocks` a fourth
 /// (cache-format.md, "Validation", lists every rule).
 pub(crate) fn validate_contents(path: &Path, c: &Baked) -> Result<(), CacheError> {
     let v = Validator { path };
@@ -66,6 +68,12 @@ impl Validator<'_> {
             c.partial_within.len(),
             Sec::CellPartials,
             c.cell_partials.len(),
+        )?;
+        v.counts(
+            Sec::PartialBases,
+            c.partial_bases.len(),
+            Sec::PartialBlocks,
+            c.partial_blocks.len(),
         )?;
 
         let f = &c.frame;
@@ -308,9 +316,10 @@ impl Validator<'_> {
             bad | (u64::from(e.node) >= n_nodes) | !e.cdf.is_finite()
         });
         let n_vpls = c.vpls.len() as u64;
-        let partials_bad = c.cell_partials.iter().fold(false, |bad, e| {
-            bad | (u64::from(e.vpl) >= n_vpls) | !geometry_ok(e.geometry_q)
-        });
+        let geometry_bad = c
+            .cell_partials
+            .iter()
+            .fold(false, |bad, e| bad | !geometry_ok(e.geometry_q));
         // A within-block weight of 0 would give its entry probability 0
         // (a branch-free pass first, as above).
         let within_bad = c
@@ -339,24 +348,18 @@ impl Validator<'_> {
             )?;
             v.finite(Sec::CellCuts, i, [e.cdf])?;
         }
-        let partials = if partials_bad { c.cell_partials } else { &[] };
+        let partials = if geometry_bad { c.cell_partials } else { &[] };
         for (i, e) in partials.iter().enumerate() {
-            v.index(
-                Sec::CellPartials,
-                i,
-                "vpl index",
-                e.vpl,
-                Sec::Vpls,
-                c.vpls.len(),
-            )?;
             if !geometry_ok(e.geometry_q) {
+                let g = f32::from_bits(u32::from(e.geometry_q) << 16);
                 return Err(v.bad(
                     Sec::CellPartials,
                     i,
-                    format!("geometry {} is not finite and non-negative", e.geometry()),
+                    format!("geometry {g} is not finite and non-negative"),
                 ));
             }
         }
+        v.partial_vpls(c, n_vpls)?;
         for (i, e) in c.cell_emitters.iter().enumerate() {
             v.index(
                 Sec::CellEmitters,
@@ -514,6 +517,66 @@ impl Validator<'_> {
             None => Ok(()),
             Some(x) => Err(self.bad(section, index, format!("non-finite value {x}"))),
         }
+    }
+
+    /// Every cell's partly visible VPL indices, decoded from their blocks'
+    /// bases (after the cells' ranges are checked): below `n_vpls`, and a
+    /// wide block's indices inside `partial_wide`. One pass over the
+    /// entries, a block at a time.
+    fn partial_vpls(&self, c: &Baked, n_vpls: u64) -> Result<(), CacheError> {
+        for cell in c.cells {
+            let first = cell.partial_first as usize;
+            let n = cell.n_partial as usize;
+            let b0 = cell.block_first as usize;
+            for (b, start) in (first..first + n).step_by(PARTIAL_BLOCK).enumerate() {
+                let len = PARTIAL_BLOCK.min(first + n - start);
+                let bi = b0 + b;
+                let base = c.partial_bases[bi];
+                let entries = &c.cell_partials[start..start + len];
+                if base & WIDE_BLOCK == 0 {
+                    let most = entries.iter().map(|e| e.vpl_low).max().unwrap_or(0);
+                    if u64::from(base) + u64::from(most) < n_vpls {
+                        continue;
+                    }
+                    let j = entries
+                        .iter()
+                        .position(|e| u64::from(base) + u64::from(e.vpl_low) >= n_vpls)
+                        .unwrap_or(0);
+                    return Err(CacheError::IndexOutOfRange {
+                        path: self.path.to_path_buf(),
+                        section: Sec::CellPartials.name(),
+                        index: (start + j) as u64,
+                        field: "vpl index",
+                        value: u64::from(base) + u64::from(entries[j].vpl_low),
+                        target: Sec::Vpls.name(),
+                        limit: n_vpls,
+                    });
+                }
+                let at = (base & !WIDE_BLOCK) as usize;
+                let Some(whole) = c.partial_wide.get(at..at + len) else {
+                    return Err(self.bad(
+                        Sec::PartialBases,
+                        bi,
+                        format!(
+                            "wide block at {at} of {len} entries runs past partial_wide ({})",
+                            c.partial_wide.len()
+                        ),
+                    ));
+                };
+                if let Some(j) = whole.iter().position(|&x| u64::from(x) >= n_vpls) {
+                    return Err(CacheError::IndexOutOfRange {
+                        path: self.path.to_path_buf(),
+                        section: Sec::PartialWide.name(),
+                        index: (at + j) as u64,
+                        field: "vpl index",
+                        value: u64::from(whole[j]),
+                        target: Sec::Vpls.name(),
+                        limit: n_vpls,
+                    });
+                }
+            }
+        }
+        Ok(())
     }
 
     fn bad(&self, section: Sec, index: usize, detail: String) -> CacheError {

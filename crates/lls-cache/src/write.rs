@@ -329,6 +329,8 @@ mod tests {
             partial_within: &[],
             cell_seen: &a.seen,
             emitter_groups: &[],
+            partial_bases: &[],
+            partial_wide: &[],
             frame: crate::BakedFrame {
                 rule: lls_core::cells::CellRule {
                     normal_cos: 0.5,

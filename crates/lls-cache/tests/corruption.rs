@@ -406,16 +406,41 @@ fn record_edits_hit_index_validation() {
         ) && err.to_string().contains(what)
     };
 
-    // cell_partials[1].vpl = 99999.
+    // cell_partials[1] decoding to VPL 65535: every block's base 0 (not
+    // wide), entry 1's `vpl_low` 65535 (its bytes 0..2; entries are 6
+    // bytes).
     let ce = section("cell_partials");
+    let pb = section("partial_bases");
     assert!(ce.count > 2);
     let mut b = good.clone();
-    wr_u32(&mut b, ce.offset as usize + 8, 99999);
+    for k in 0..pb.count as usize {
+        wr_u32(&mut b, pb.offset as usize + 4 * k, 0);
+    }
+    b[ce.offset as usize + 6..ce.offset as usize + 8].copy_from_slice(&65535u16.to_le_bytes());
     reseal_all(&mut b);
     let err = open(&b);
     assert!(
         err.to_string()
-            .contains("vpl index 99999 out of range in cell_partials[1] (`vpls` has "),
+            .contains("vpl index 65535 out of range in cell_partials[1] (`vpls` has "),
+        "{err}"
+    );
+
+    // A wide block whose indices run past `partial_wide`, and one whose
+    // stored index is out of range.
+    let pw = section("partial_wide");
+    assert!(pw.count > 0, "the synthetic cache has wide blocks");
+    let err = edited(
+        pb.offset as usize,
+        &(0x8000_0000u32 | 0x7fff_fff0).to_le_bytes(),
+    );
+    assert!(
+        bad_record(&err, "partial_bases", 0, "runs past partial_wide"),
+        "{err}"
+    );
+    let err = edited(pw.offset as usize, &99999u32.to_le_bytes());
+    assert!(
+        err.to_string()
+            .contains("vpl index 99999 out of range in partial_wide[0] (`vpls` has "),
         "{err}"
     );
 
@@ -574,11 +599,11 @@ fn record_edits_hit_index_validation() {
         }
     ));
 
-    // A partly visible entry whose geometry term (bfloat16, bytes 6..8 of
-    // the 8-byte entry) is infinite, then negative.
+    // A partly visible entry whose geometry term (bfloat16, bytes 4..6 of
+    // the 6-byte entry) is infinite, then negative.
     let ce = section("cell_partials");
     for (bits, what) in [(0x7f80u16, "inf"), (0xbf80u16, "-1")] {
-        let err = edited(ce.offset as usize + 8 + 6, &bits.to_le_bytes());
+        let err = edited(ce.offset as usize + 6 + 4, &bits.to_le_bytes());
         let what = format!("geometry {what} is not finite");
         assert!(bad_record(&err, "cell_partials", 1, &what), "{err}");
     }

@@ -22,6 +22,8 @@ fn assert_same(cache: &Cache, o: &Owned) {
     assert_eq!(c.cut_aggregates, &o.cut_aggregates[..]);
     assert_eq!(c.cell_cuts, &o.cell_cuts[..]);
     assert_eq!(c.cell_partials, &o.cell_partials[..]);
+    assert_eq!(c.partial_bases, &o.partial_bases[..]);
+    assert_eq!(c.partial_wide, &o.partial_wide[..]);
 }
 
 #[test]
@@ -126,7 +128,7 @@ fn documented_layout_holds() {
     assert_eq!(&b[12..16], &[4, 3, 2, 1]);
     assert_eq!(common::rd_u32(&b, 16), 64);
     assert_eq!(common::rd_u32(&b, 20), 64);
-    assert_eq!(common::section_count(&b), 20);
+    assert_eq!(common::section_count(&b), 22);
     assert_eq!(common::rd_u64(&b, 32), b.len() as u64);
     assert_eq!(common::rd_u64(&b, 40), 64);
     let names: Vec<_> = common::entries(&b).into_iter().map(|e| e.name).collect();
@@ -152,11 +154,13 @@ fn documented_layout_holds() {
             "partial_blocks",
             "partial_within",
             "cell_seen",
-            "emitter_groups"
+            "emitter_groups",
+            "partial_bases",
+            "partial_wide"
         ]
     );
     let c = Cache::open(&path, &OpenOptions::default()).unwrap();
-    let mut prev_end: u64 = 64 + 20 * 64;
+    let mut prev_end: u64 = 64 + 22 * 64;
     for (e, s) in common::entries(&b).iter().zip(c.sections()) {
         assert_eq!(
             (e.offset, e.length, e.count, e.elem),
@@ -274,6 +278,8 @@ fn empty_arrays_are_legal() {
         partial_within: &[],
         cell_seen: &[],
         emitter_groups: &[],
+        partial_bases: &[],
+        partial_wide: &[],
         frame: o.frame,
     };
     let dir = scratch("empty");

@@ -7,8 +7,8 @@
 
 use crate::cells::CellRule;
 use crate::records::{
-    BvhNode, CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode, Material,
-    PartialEntry, Ssp, TriPack, Triangle, Vpl,
+    BvhNode, CellEmitter, CellFar, CellInfo, CellPartials, CutAggregate, CutEntry, Emitter, KdNode,
+    Material, PackedPartial, Ssp, TriPack, Triangle, Vpl, partial_block_count,
 };
 use serde::{Deserialize, Serialize};
 
@@ -71,8 +71,10 @@ pub struct Baked<'a> {
     pub cells: &'a [CellInfo],
     /// The cells' cuts (their fully visible VPLs), cell after cell.
     pub cell_cuts: &'a [CutEntry],
-    /// The cells' partly visible VPLs, cell after cell.
-    pub cell_partials: &'a [PartialEntry],
+    /// The cells' partly visible VPLs, cell after cell, packed (their VPL
+    /// indices relative to their block's base in [`Baked::partial_bases`]):
+    /// [`Baked::partials_of`] decodes a cell's.
+    pub cell_partials: &'a [PackedPartial],
     /// The emitters each cell sees, cell after cell.
     pub cell_emitters: &'a [CellEmitter],
     /// Each cell's far field (one per cell).
@@ -84,6 +86,13 @@ pub struct Baked<'a> {
     /// for entry beside [`Baked::cell_partials`]
     /// ([`crate::light::partial_within`]).
     pub partial_within: &'a [u8],
+    /// Per block of [`Baked::partial_blocks`] (same index), the base of its
+    /// entries' VPL indices, or [`crate::records::WIDE_BLOCK`] and where in
+    /// [`Baked::partial_wide`] its whole indices are.
+    pub partial_bases: &'a [u32],
+    /// The whole VPL indices of the blocks that span 2^16 or more (empty
+    /// in most caches).
+    pub partial_wide: &'a [u32],
     /// How many VPLs each cell's points see by its stored sets
     /// ([`crate::light::seen_vpls`]), one per cell: what render widens the
     /// cell's clamp by ([`crate::light::clamp_factor`]).
@@ -94,4 +103,23 @@ pub struct Baked<'a> {
     pub emitter_groups: &'a [u32],
     /// The cell rule and the scene's bounding sphere.
     pub frame: BakedFrame,
+}
+
+impl<'a> Baked<'a> {
+    /// The partly visible entries of `cell` (empty where its ranges do not
+    /// fit the arrays, which the cache reader refuses).
+    pub fn partials_of(&self, cell: &CellInfo) -> CellPartials<'a> {
+        let (first, n) = (cell.partial_first as usize, cell.n_partial as usize);
+        let (b, nb) = (
+            cell.block_first as usize,
+            partial_block_count(cell.n_partial) as usize,
+        );
+        match (
+            self.cell_partials.get(first..first + n),
+            self.partial_bases.get(b..b + nb),
+        ) {
+            (Some(p), Some(bases)) => CellPartials::new(p, bases, self.partial_wide),
+            _ => CellPartials::default(),
+        }
+    }
 }

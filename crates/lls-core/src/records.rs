@@ -392,6 +392,129 @@ impl PartialEntry {
     }
 }
 
+/// A partly visible entry as the cache stores it (cache format 14): a
+/// [`PartialEntry`] whose VPL index is kept relative to its block's base
+/// ([`Baked::partial_bases`](crate::baked::Baked::partial_bases)), so that
+/// it takes 6 bytes instead of 8. The visible fraction and the geometry
+/// term are the same bits as the entry's.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+#[repr(C)]
+pub struct PackedPartial {
+    /// The VPL index minus the block's base (0 in a wide block, whose
+    /// indices are stored whole: see [`WIDE_BLOCK`]).
+    pub vpl_low: u16,
+    /// [`PartialEntry::visible_q`].
+    pub visible_q: u16,
+    /// [`PartialEntry::geometry_q`].
+    pub geometry_q: u16,
+}
+
+/// Flag of a block base ([`Baked::partial_bases`](crate::baked::Baked::partial_bases))
+/// whose block spans 2^16 VPL indices or more: its entries' indices are
+/// stored whole, from `partial_wide[base & !WIDE_BLOCK]` on, one per entry.
+/// Without the flag, the base is the VPL index of the block's first entry
+/// (below 2^31), and entry `i`'s index is `base + vpl_low`.
+pub const WIDE_BLOCK: u32 = 1 << 31;
+
+/// Appends one cell's partly visible `entries` (in increasing VPL order,
+/// as the bake writes them) in their stored form: one [`PackedPartial`]
+/// each to `packed`, one base per block of [`PARTIAL_BLOCK`] to `bases`,
+/// and the whole indices of the blocks that span 2^16 indices or more to
+/// `wide`. [`CellPartials::get`] gives the entries back, bit for bit.
+///
+/// # Panics
+///
+/// If a VPL index or the wide array reaches 2^31 (the bake's VPL count
+/// and the reader's checks stay far below).
+pub fn pack_partials(
+    entries: &[PartialEntry],
+    packed: &mut Vec<PackedPartial>,
+    bases: &mut Vec<u32>,
+    wide: &mut Vec<u32>,
+) {
+    for block in entries.chunks(PARTIAL_BLOCK) {
+        let lo = block.iter().map(|e| e.vpl).min().unwrap_or(0);
+        let hi = block.iter().map(|e| e.vpl).max().unwrap_or(0);
+        assert!(hi < WIDE_BLOCK, "VPL index {hi} too large to store");
+        let narrow = hi - lo <= u32::from(u16::MAX);
+        if narrow {
+            bases.push(lo);
+        } else {
+            let at = u32::try_from(wide.len())
+                .ok()
+                .filter(|&at| at < WIDE_BLOCK)
+                .expect("wide partial blocks beyond 2^31 indices");
+            bases.push(WIDE_BLOCK | at);
+            wide.extend(block.iter().map(|e| e.vpl));
+        }
+        packed.extend(block.iter().map(|e| PackedPartial {
+            vpl_low: if narrow { (e.vpl - lo) as u16 } else { 0 },
+            visible_q: e.visible_q,
+            geometry_q: e.geometry_q,
+        }));
+    }
+}
+
+/// One cell's partly visible entries as stored: its [`PackedPartial`]s,
+/// its blocks' bases and the whole wide array. Read in place from the
+/// mapping; [`CellPartials::get`] decodes an entry.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CellPartials<'a> {
+    packed: &'a [PackedPartial],
+    bases: &'a [u32],
+    wide: &'a [u32],
+}
+
+impl<'a> CellPartials<'a> {
+    /// The cell's entries `packed`, the bases of its blocks `bases` (one per
+    /// [`PARTIAL_BLOCK`] entries, the last block maybe shorter) and the
+    /// cache's whole wide array. A base or wide index out of range (which
+    /// the cache reader refuses) gives no entry for the block's members.
+    pub fn new(packed: &'a [PackedPartial], bases: &'a [u32], wide: &'a [u32]) -> Self {
+        CellPartials {
+            packed,
+            bases,
+            wide,
+        }
+    }
+
+    /// The number of entries.
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.packed.len()
+    }
+
+    /// Whether the cell has no partly visible entry.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.packed.is_empty()
+    }
+
+    /// Entry `i`, decoded (`None` past the end, or where the stored base
+    /// or wide index is out of range).
+    #[inline]
+    pub fn get(&self, i: usize) -> Option<PartialEntry> {
+        let p = self.packed.get(i)?;
+        let base = *self.bases.get(i / PARTIAL_BLOCK)?;
+        let vpl = if base & WIDE_BLOCK == 0 {
+            base.checked_add(u32::from(p.vpl_low))?
+        } else {
+            let at = (base & !WIDE_BLOCK) as usize + i % PARTIAL_BLOCK;
+            *self.wide.get(at)?
+        };
+        Some(PartialEntry {
+            vpl,
+            visible_q: p.visible_q,
+            geometry_q: p.geometry_q,
+        })
+    }
+
+    /// The entries in order, decoded (stopping at the first that cannot be).
+    pub fn iter(&self) -> impl Iterator<Item = PartialEntry> + '_ {
+        (0..self.len()).map_while(|i| self.get(i))
+    }
+}
+
 /// The bfloat16 bits of `x` (finite): its upper 16 bits, rounded to nearest
 /// even; a value that would round past f32's largest finite one stays at it.
 pub fn bf16_bits(x: f32) -> u16 {
@@ -459,6 +582,7 @@ const _: () = {
     assert!(size_of::<CellEmitter>() == 12);
     assert!(size_of::<CutEntry>() == 8);
     assert!(size_of::<PartialEntry>() == 8);
+    assert!(size_of::<PackedPartial>() == 6);
     assert!(size_of::<BvhNode>() == 256);
     assert!(size_of::<TriPack>() == 160);
     assert!(align_of::<BvhNode>() == 64 && align_of::<TriPack>() == 32);
@@ -467,6 +591,91 @@ const _: () = {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Packed entries decode to the same entries, bit for bit: blocks
+    /// whose indices span less than 2^16 relative to their least, and wide
+    /// blocks (a span of 2^16 or more) whole; a cut-off last block; bases
+    /// or wide indices out of range give no entry rather than a wrong one.
+    #[test]
+    fn packed_partials_decode_to_the_entries() {
+        let mut rng = crate::sampling::Rng::new(3, 0, 0);
+        let mut cells: Vec<Vec<PartialEntry>> = Vec::new();
+        for (n, spread) in [
+            (0usize, 1u32),
+            (1, 1),
+            (16, 3),
+            (37, 100),
+            (40, 9000),
+            (33, 1 << 20),
+        ] {
+            let mut v = 0u32;
+            let entries = (0..n)
+                .map(|_| {
+                    v += 1 + (rng.next_f32() * spread as f32) as u32;
+                    PartialEntry::new(v, rng.next_f32(), rng.next_f32() * 10.0)
+                })
+                .collect();
+            cells.push(entries);
+        }
+        // A block spanning exactly 2^16 - 1 is narrow, 2^16 wide.
+        cells.push(vec![
+            PartialEntry::new(5, 0.5, 1.0),
+            PartialEntry::new(5 + 65535, 0.5, 1.0),
+        ]);
+        cells.push(vec![
+            PartialEntry::new(5, 0.5, 1.0),
+            PartialEntry::new(5 + 65536, 0.5, 1.0),
+        ]);
+        let (mut packed, mut bases, mut wide) = (Vec::new(), Vec::new(), Vec::new());
+        let mut ranges = Vec::new();
+        for e in &cells {
+            let (p0, b0) = (packed.len(), bases.len());
+            pack_partials(e, &mut packed, &mut bases, &mut wide);
+            assert_eq!(packed.len() - p0, e.len());
+            assert_eq!(
+                bases.len() - b0,
+                partial_block_count(e.len() as u32) as usize
+            );
+            ranges.push((p0..packed.len(), b0..bases.len()));
+        }
+        // Which blocks must be wide, from their spans.
+        let blocks: Vec<&[PartialEntry]> =
+            cells.iter().flat_map(|e| e.chunks(PARTIAL_BLOCK)).collect();
+        let spans_wide: Vec<bool> = blocks
+            .iter()
+            .map(|b| b[b.len() - 1].vpl - b[0].vpl > 65535)
+            .collect();
+        let is_wide: Vec<bool> = bases.iter().map(|&b| b & WIDE_BLOCK != 0).collect();
+        assert_eq!(is_wide, spans_wide);
+        assert!(*is_wide.last().unwrap(), "the 2^16 pair");
+        assert!(!is_wide[is_wide.len() - 2], "the 2^16 - 1 pair");
+        assert!(is_wide.iter().filter(|&&w| w).count() >= 4);
+        let wide_entries: usize = blocks
+            .iter()
+            .zip(&spans_wide)
+            .filter(|x| *x.1)
+            .map(|x| x.0.len())
+            .sum();
+        assert_eq!(wide.len(), wide_entries);
+        for (e, (p, b)) in cells.iter().zip(&ranges) {
+            let view = CellPartials::new(&packed[p.clone()], &bases[b.clone()], &wide);
+            assert_eq!(view.len(), e.len());
+            assert_eq!(view.iter().collect::<Vec<_>>(), *e);
+            assert_eq!(view.get(e.len()), None);
+        }
+        // A base pointing past the wide array, or overflowing: no entry.
+        let p = [PackedPartial {
+            vpl_low: 7,
+            visible_q: 1,
+            geometry_q: 1,
+        }];
+        assert_eq!(
+            CellPartials::new(&p, &[WIDE_BLOCK | 5], &wide[..3]).get(0),
+            None
+        );
+        assert_eq!(CellPartials::new(&p, &[u32::MAX - 3], &[]).get(0), None);
+        assert_eq!(CellPartials::new(&p, &[], &[]).get(0), None);
+    }
 
     #[test]
     fn bfloat16_rounds_to_nearest_even_and_keeps_f32_range() {

@@ -15,7 +15,9 @@ use lls_core::bvh::Tracer;
 use lls_core::far::{FarField, PLANE_COS, PLANE_TOL};
 use lls_core::light::{Clamps, Coupling, VISIBILITY_SPREAD, light_node, node_terms_clamped};
 use lls_core::ray::{Segment, SurfacePoint};
-use lls_core::records::{CellInfo, CutEntry, LightNode, PARTIAL_BLOCK, Vpl, partial_block_count};
+use lls_core::records::{
+    CellInfo, CellPartials, CutEntry, LightNode, PARTIAL_BLOCK, Vpl, partial_block_count,
+};
 use lls_core::sampling::Rng;
 
 /// How many VPLs a gather evaluates: importance samples among the cut's
@@ -571,7 +573,7 @@ impl Renderer<'_> {
         if budget_rays == 0 || partial.len() <= budget_rays {
             // Every partly visible VPL tested (exact lls).
             st.cands.clear();
-            for e in partial {
+            for e in partial.iter() {
                 c.vpl_evaluations += 1;
                 let Some(v) = self.vpls.get(e.vpl as usize) else {
                     continue;
@@ -617,7 +619,7 @@ impl Renderer<'_> {
     fn sample_partial(
         &self,
         cell: &CellInfo,
-        partial: &[lls_core::records::PartialEntry],
+        partial: CellPartials<'_>,
         budget: Budget,
         (s, clamps): (&Shading, &Clamps),
         rng: &mut Rng,
@@ -659,7 +661,11 @@ impl Renderer<'_> {
                 }
                 None
             },
-            |i, p| draws.extend(self.draw(s, &partial[i], 1.0 / (f64::from(m) * p), clamps, k)),
+            |i, p| {
+                if let Some(e) = partial.get(i) {
+                    draws.extend(self.draw(s, &e, 1.0 / (f64::from(m) * p), clamps, k));
+                }
+            },
         );
         self.shadow_draws(s, &draws, c, st, acc);
         st.draws = draws;
@@ -726,8 +732,12 @@ impl Renderer<'_> {
     }
 
     /// A cell's cut and partly visible entries ([`crate::cell_sets`]).
-    fn sets(&self, cell: &CellInfo) -> (&[CutEntry], &[lls_core::records::PartialEntry]) {
-        crate::cell_sets(cell, self.cuts, self.partials)
+    fn sets(&self, cell: &CellInfo) -> (&[CutEntry], CellPartials<'_>) {
+        crate::cell_sets(
+            cell,
+            self.cuts,
+            (self.partials, self.partial_bases, self.partial_wide),
+        )
     }
 
     /// The clamped terms of cut entry `e` at `(p, n)` per channel, flux

@@ -38,8 +38,8 @@ pub use lls_core::light::{
 };
 use lls_core::progress::Progress;
 use lls_core::records::{
-    CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, Material, PartialEntry,
-    VPL_ON_LIGHT, Vpl,
+    CellEmitter, CellFar, CellInfo, CellPartials, CutAggregate, CutEntry, Emitter, Material,
+    PackedPartial, VPL_ON_LIGHT, Vpl, partial_block_count,
 };
 use lls_core::sampling::{OwenSobol, Rng};
 use rayon::prelude::*;
@@ -419,7 +419,9 @@ pub struct Renderer<'a> {
     pub(crate) aggregates: &'a [CutAggregate],
     pub(crate) cells: &'a [CellInfo],
     pub(crate) cuts: &'a [CutEntry],
-    pub(crate) partials: &'a [PartialEntry],
+    pub(crate) partials: &'a [PackedPartial],
+    pub(crate) partial_bases: &'a [u32],
+    pub(crate) partial_wide: &'a [u32],
     pub(crate) cell_emitters: &'a [CellEmitter],
     pub(crate) cell_far: &'a [CellFar],
     pub(crate) partial_blocks: &'a [u32],
@@ -522,14 +524,20 @@ impl Drop for Pooled<'_> {
 pub(crate) fn cell_sets<'a>(
     c: &CellInfo,
     cuts: &'a [CutEntry],
-    partials: &'a [PartialEntry],
-) -> (&'a [CutEntry], &'a [PartialEntry]) {
+    (partials, bases, wide): (&'a [PackedPartial], &'a [u32], &'a [u32]),
+) -> (&'a [CutEntry], CellPartials<'a>) {
     let range = |first: u32, n: u32| first as usize..(first as usize).saturating_add(n as usize);
+    let blocks = range(c.block_first, partial_block_count(c.n_partial));
+    let partial = match (
+        partials.get(range(c.partial_first, c.n_partial)),
+        bases.get(blocks),
+    ) {
+        (Some(p), Some(b)) => CellPartials::new(p, b, wide),
+        _ => CellPartials::default(),
+    };
     (
         cuts.get(range(c.cut_first, c.n_cut)).unwrap_or(&[]),
-        partials
-            .get(range(c.partial_first, c.n_partial))
-            .unwrap_or(&[]),
+        partial,
     )
 }
 
@@ -558,6 +566,8 @@ impl<'a> Renderer<'a> {
             cells: baked.cells,
             cuts: baked.cell_cuts,
             partials: baked.cell_partials,
+            partial_bases: baked.partial_bases,
+            partial_wide: baked.partial_wide,
             cell_emitters: baked.cell_emitters,
             cell_far: baked.cell_far,
             partial_blocks: baked.partial_blocks,
@@ -783,10 +793,16 @@ mod tests {
             CutEntry { node: 9, cdf: 0.5 },
             CutEntry { node: 12, cdf: 1.0 },
         ];
-        let partials = [
-            PartialEntry::new(0, 0.25, 0.0),
-            PartialEntry::new(1, 0.5, 0.0),
-        ];
+        let (mut partials, mut bases, mut wide) = (Vec::new(), Vec::new(), Vec::new());
+        lls_core::records::pack_partials(
+            &[
+                lls_core::records::PartialEntry::new(0, 0.25, 0.0),
+                lls_core::records::PartialEntry::new(1, 0.5, 0.0),
+            ],
+            &mut partials,
+            &mut bases,
+            &mut wide,
+        );
         let cell = CellInfo {
             cut_first: 0,
             n_cut: 2,
@@ -794,8 +810,10 @@ mod tests {
             n_partial: 2,
             ..CellInfo::default()
         };
-        let (cut, partial) = cell_sets(&cell, &cuts, &partials);
-        let v = lls_core::light::cell_seen_vpls(cut, partial, vpls.len(), &internal);
+        let (cut, partial) = cell_sets(&cell, &cuts, (&partials, &bases, &wide));
+        let partial: Vec<lls_core::records::PartialEntry> = partial.iter().collect();
+        assert_eq!(partial.len(), 2);
+        let v = lls_core::light::cell_seen_vpls(cut, &partial, vpls.len(), &internal);
         // The fractions as stored: 16384 and 32768 of 65535.
         assert_eq!(v, 1.0 + 4.0 + (16384.0 + 32768.0) / 65535.0);
     }

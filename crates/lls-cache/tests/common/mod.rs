@@ -14,8 +14,8 @@ use lls_cache::{Baked, BakedFrame, Cache, CacheError, CacheMeta, write_cache};
 use lls_core::cells::CellRule;
 use lls_core::records::{
     BVH_EMPTY, BvhNode, CellEmitter, CellFar, CellInfo, CutAggregate, CutEntry, Emitter, KdNode,
-    LightNode, Material, PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT, VPL_ON_REFLECTOR, Vpl,
-    partial_block_count,
+    LightNode, Material, PackedPartial, PartialEntry, Ssp, TriPack, Triangle, VPL_ON_LIGHT,
+    VPL_ON_REFLECTOR, Vpl, WIDE_BLOCK, pack_partials, partial_block_count,
 };
 
 /// A 64-bit hash of `z` (SplitMix64: the project's mixer over `z` plus the
@@ -65,7 +65,9 @@ pub struct Owned {
     pub kd_nodes: Vec<KdNode>,
     pub cells: Vec<CellInfo>,
     pub cell_cuts: Vec<CutEntry>,
-    pub cell_partials: Vec<PartialEntry>,
+    pub cell_partials: Vec<PackedPartial>,
+    pub partial_bases: Vec<u32>,
+    pub partial_wide: Vec<u32>,
     pub cell_emitters: Vec<CellEmitter>,
     pub cell_far: Vec<CellFar>,
     pub partial_blocks: Vec<u32>,
@@ -96,6 +98,8 @@ impl Owned {
             partial_within: &self.partial_within,
             cell_seen: &self.cell_seen,
             emitter_groups: &self.emitter_groups,
+            partial_bases: &self.partial_bases,
+            partial_wide: &self.partial_wide,
             frame: self.frame,
         }
     }
@@ -218,6 +222,8 @@ pub fn synthetic(seed: u64) -> Owned {
     let mut cells = Vec::new();
     let mut cell_cuts = Vec::new();
     let mut cell_partials = Vec::new();
+    let mut partial_bases = Vec::new();
+    let mut partial_wide = Vec::new();
     let mut cell_emitters = Vec::new();
     let mut partial_blocks = Vec::new();
     for _ in 0..n_ssp {
@@ -259,12 +265,28 @@ pub fn synthetic(seed: u64) -> Owned {
                 cdf: r.f32(),
             });
         }
-        for _ in 0..n_partial {
-            cell_partials.push(PartialEntry::new(
-                r.below(n_vpl as u64) as u32,
-                r.f32(),
-                r.f32(),
-            ));
+        let entries: Vec<PartialEntry> = (0..n_partial)
+            .map(|_| PartialEntry::new(r.below(n_vpl as u64) as u32, r.f32(), r.f32()))
+            .collect();
+        if r.below(4) == 0 {
+            // Stored as wide blocks (whole indices), which a reader must
+            // take whatever the blocks' spans.
+            for block in entries.chunks(lls_core::records::PARTIAL_BLOCK) {
+                partial_bases.push(WIDE_BLOCK | partial_wide.len() as u32);
+                partial_wide.extend(block.iter().map(|e| e.vpl));
+                cell_partials.extend(block.iter().map(|e| PackedPartial {
+                    vpl_low: 0,
+                    visible_q: e.visible_q,
+                    geometry_q: e.geometry_q,
+                }));
+            }
+        } else {
+            pack_partials(
+                &entries,
+                &mut cell_partials,
+                &mut partial_bases,
+                &mut partial_wide,
+            );
         }
     }
     let partial_within = (0..cell_partials.len())
@@ -320,6 +342,8 @@ pub fn synthetic(seed: u64) -> Owned {
         cells,
         cell_cuts,
         cell_partials,
+        partial_bases,
+        partial_wide,
         cell_emitters,
         cell_far,
         partial_within,
@@ -469,8 +493,7 @@ pub fn touch_everything(cache: &Cache) -> u64 {
                 acc += v.kind as u64;
             }
         }
-        let (first, n) = (cell.partial_first as usize, cell.n_partial as usize);
-        for e in &c.cell_partials[first..first + n] {
+        for e in c.partials_of(cell).iter() {
             acc += c.vpls[e.vpl as usize].kind as u64;
         }
     }
