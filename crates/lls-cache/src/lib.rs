@@ -160,7 +160,7 @@ pub enum CacheError {
         supported: u32,
     },
     /// The cache has an older, no longer supported version.
-    #[error("{}: format version {found}, this build reads {supported}", path.display())]
+    #[error("{}: format version {found}, this build reads {supported}: bake it again", path.display())]
     UnsupportedVersion {
         /// The file concerned.
         path: PathBuf,

@@ -217,6 +217,9 @@ fn version_and_endianness() {
         matches!(err, CacheError::UnsupportedVersion { found: 0, .. }),
         "{err}"
     );
+    assert!(err.to_string().ends_with(&format!(
+        "format version 0, this build reads {FORMAT_VERSION}: bake it again"
+    )));
     let mut b = good.clone();
     b[12..16].copy_from_slice(&[1, 2, 3, 4]);
     reseal_header(&mut b);
