@@ -597,10 +597,13 @@ fn print_summary(path: &std::path::Path, s: &std::collections::BTreeMap<String, 
         g("time_write_s"),
         g("time_total_s")
     );
-    use lls_core::records::{CellInfo, CutEntry, KdNode, PartialEntry, Ssp};
+    use lls_core::records::{CellInfo, CutEntry, KdNode, PackedPartial, Ssp};
     let per_cell = (size_of::<CellInfo>() + size_of::<Ssp>() + size_of::<KdNode>()) as f64;
+    // As stored: a packed entry and its within-block weight, and per block
+    // of entries its CDF value and base.
     let set_bytes = g("cut_entries") * size_of::<CutEntry>() as f64
-        + g("partial_entries") * size_of::<PartialEntry>() as f64
+        + g("partial_entries") * (size_of::<PackedPartial>() + 1) as f64
+        + g("partial_blocks") * 8.0
         + cells * per_cell;
     println!(
         "sets       cuts of {:.1} nodes per cell for {:.1} fully visible VPLs, {:.1} partly visible VPLs per cell",

@@ -178,6 +178,7 @@ impl LightSets {
             self.cell_far.iter().filter(|f| f.n_far > 0).count() as f64,
         );
         stats.insert("partial_entries".into(), self.partials.len() as f64);
+        stats.insert("partial_blocks".into(), self.blocks.len() as f64);
         stats.insert("cut_vpls".into(), self.cut_vpls as f64);
     }
 }
