@@ -366,12 +366,10 @@ impl BakeOutput {
 
     /// The partly visible entries of `cell` (one of `self.cells`), decoded.
     pub fn partials_of(&self, cell: &CellInfo) -> Vec<PartialEntry> {
-        let (first, n) = (cell.partial_first as usize, cell.n_partial as usize);
-        let b = cell.block_first as usize;
-        let nb = lls_core::records::partial_block_count(cell.n_partial) as usize;
-        CellPartials::new(
-            &self.cell_partials[first..first + n],
-            &self.partial_bases[b..b + nb],
+        CellPartials::of_cell(
+            cell,
+            &self.cell_partials,
+            &self.partial_bases,
             &self.partial_wide,
         )
         .iter()

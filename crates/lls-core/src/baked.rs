@@ -8,7 +8,7 @@
 use crate::cells::CellRule;
 use crate::records::{
     BvhNode, CellEmitter, CellFar, CellInfo, CellPartials, CutAggregate, CutEntry, Emitter, KdNode,
-    Material, PackedPartial, Ssp, TriPack, Triangle, Vpl, partial_block_count,
+    Material, PackedPartial, Ssp, TriPack, Triangle, Vpl,
 };
 use serde::{Deserialize, Serialize};
 
@@ -109,17 +109,11 @@ impl<'a> Baked<'a> {
     /// The partly visible entries of `cell` (empty where its ranges do not
     /// fit the arrays, which the cache reader refuses).
     pub fn partials_of(&self, cell: &CellInfo) -> CellPartials<'a> {
-        let (first, n) = (cell.partial_first as usize, cell.n_partial as usize);
-        let (b, nb) = (
-            cell.block_first as usize,
-            partial_block_count(cell.n_partial) as usize,
-        );
-        match (
-            self.cell_partials.get(first..first + n),
-            self.partial_bases.get(b..b + nb),
-        ) {
-            (Some(p), Some(bases)) => CellPartials::new(p, bases, self.partial_wide),
-            _ => CellPartials::default(),
-        }
+        CellPartials::of_cell(
+            cell,
+            self.cell_partials,
+            self.partial_bases,
+            self.partial_wide,
+        )
     }
 }

@@ -478,6 +478,27 @@ impl<'a> CellPartials<'a> {
         }
     }
 
+    /// The entries of `cell` among all cells' `packed` entries and block
+    /// `bases` (`wide` the whole wide array): its `partial_first ..` and
+    /// `block_first ..` ranges, none where they do not fit the arrays
+    /// (which the cache reader refuses).
+    pub fn of_cell(
+        cell: &CellInfo,
+        packed: &'a [PackedPartial],
+        bases: &'a [u32],
+        wide: &'a [u32],
+    ) -> Self {
+        let range =
+            |first: u32, n: u32| first as usize..(first as usize).saturating_add(n as usize);
+        match (
+            packed.get(range(cell.partial_first, cell.n_partial)),
+            bases.get(range(cell.block_first, partial_block_count(cell.n_partial))),
+        ) {
+            (Some(p), Some(b)) => CellPartials::new(p, b, wide),
+            _ => CellPartials::default(),
+        }
+    }
+
     /// The number of entries.
     #[inline]
     pub fn len(&self) -> usize {

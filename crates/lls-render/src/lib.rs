@@ -39,7 +39,7 @@ pub use lls_core::light::{
 use lls_core::progress::Progress;
 use lls_core::records::{
     CellEmitter, CellFar, CellInfo, CellPartials, CutAggregate, CutEntry, Emitter, Material,
-    PackedPartial, VPL_ON_LIGHT, Vpl, partial_block_count,
+    PackedPartial, VPL_ON_LIGHT, Vpl,
 };
 use lls_core::sampling::{OwenSobol, Rng};
 use rayon::prelude::*;
@@ -526,18 +526,10 @@ pub(crate) fn cell_sets<'a>(
     cuts: &'a [CutEntry],
     (partials, bases, wide): (&'a [PackedPartial], &'a [u32], &'a [u32]),
 ) -> (&'a [CutEntry], CellPartials<'a>) {
-    let range = |first: u32, n: u32| first as usize..(first as usize).saturating_add(n as usize);
-    let blocks = range(c.block_first, partial_block_count(c.n_partial));
-    let partial = match (
-        partials.get(range(c.partial_first, c.n_partial)),
-        bases.get(blocks),
-    ) {
-        (Some(p), Some(b)) => CellPartials::new(p, b, wide),
-        _ => CellPartials::default(),
-    };
+    let cut = (c.cut_first as usize)..(c.cut_first as usize).saturating_add(c.n_cut as usize);
     (
-        cuts.get(range(c.cut_first, c.n_cut)).unwrap_or(&[]),
-        partial,
+        cuts.get(cut).unwrap_or(&[]),
+        CellPartials::of_cell(c, partials, bases, wide),
     )
 }
 
