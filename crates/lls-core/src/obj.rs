@@ -440,6 +440,8 @@ struct ObjScan {
     /// Vertices with a weight `w` other than 1 (ignored, as the reference
     /// renderer ignores it).
     weighted: usize,
+    /// Vertices with values beyond `x y z w` or `x y z r g b` (ignored).
+    extra_values: usize,
     unknown: Vec<(String, usize)>,
 }
 
@@ -526,8 +528,9 @@ fn scan_obj(path: &Path, text: &str) -> Result<ObjScan, SceneError> {
         };
         match key {
             "v" => {
-                let (p, p64, weighted) = scan_vertex(path, line, rest)?;
+                let (p, p64, weighted, extra) = scan_vertex(path, line, rest)?;
                 scan.weighted += usize::from(weighted);
+                scan.extra_values += usize::from(extra);
                 scan.positions.push(p);
                 scan.positions64.push(p64);
                 scan.counts[0] += 1;
@@ -578,18 +581,20 @@ fn scan_obj(path: &Path, text: &str) -> Result<ObjScan, SceneError> {
 }
 
 /// One `v` statement: the position in `f32` and as written (`f64`), and
-/// whether it gives a weight `w` other than 1. The weight is checked and
-/// ignored: it belongs to rational curves and surfaces, polygons have no
-/// use for it, and the reference renderer (`ref_render.py`) reads `x y z`
-/// alone, so a scene renders as it does there. The colour of `v x y z r g
-/// b` is checked and dropped.
+/// whether it gives a weight `w` other than 1 and whether it has values
+/// beyond `x y z w` or `x y z r g b`. The weight is checked and ignored: it
+/// belongs to rational curves and surfaces, polygons have no use for it,
+/// and the reference renderer (`ref_render.py`) reads `x y z` alone, so a
+/// scene renders as it does there. The colour of `v x y z r g b`, and any
+/// other values after `x y z` (which the reference ignores too), are
+/// checked to be numbers and dropped.
 fn scan_vertex(
     path: &Path,
     line: usize,
     rest: &str,
-) -> Result<([f32; 3], [f64; 3], bool), SceneError> {
+) -> Result<([f32; 3], [f64; 3], bool, bool), SceneError> {
     let words: Vec<&str> = rest.split_whitespace().collect();
-    if !matches!(words.len(), 3 | 4 | 6) {
+    if words.len() < 3 {
         return Err(syntax_error(
             path,
             line,
@@ -606,14 +611,21 @@ fn scan_vertex(
         p64[k] = words[k].parse().unwrap_or(p[k] as f64);
     }
     let mut weighted = false;
-    if words.len() == 4 {
-        weighted = parse_f32(path, line, "vertex weight", words[3])? != 1.0;
-    } else if words.len() == 6 {
-        for w in &words[3..] {
-            parse_f32(path, line, "vertex colour", w)?;
+    match words.len() {
+        3 => {}
+        4 => weighted = parse_f32(path, line, "vertex weight", words[3])? != 1.0,
+        6 => {
+            for w in &words[3..] {
+                parse_f32(path, line, "vertex colour", w)?;
+            }
+        }
+        _ => {
+            for w in &words[3..] {
+                parse_f32(path, line, "vertex value", w)?;
+            }
         }
     }
-    Ok((p, p64, weighted))
+    Ok((p, p64, weighted, !matches!(words.len(), 3 | 4 | 6)))
 }
 
 /// One `f` statement: resolves its indices (position, and texture and
@@ -845,6 +857,14 @@ fn warn_ignored_statements(path: &Path, scan: &ObjScan, report: &mut LoadReport)
              the reference renderer reads x y z alone)",
             path.display(),
             scan.weighted
+        ));
+    }
+    if scan.extra_values > 0 {
+        report.warnings.push(format!(
+            "{}: {} vertex line(s) with values beyond `x y z w` or `x y z r g b`; \
+             x y z read, the rest ignored (as the reference renderer does)",
+            path.display(),
+            scan.extra_values
         ));
     }
     if scan.lines_points > 0 {

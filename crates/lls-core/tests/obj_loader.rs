@@ -466,7 +466,7 @@ fn malformed_obj_corpus() {
         ),
         (
             "five_v.obj",
-            format!("{tri}v 1 2 3 4 5\nf 1 2 3\n"),
+            format!("{tri}v 1 2 3 4 x\nf 1 2 3\n"),
             4,
             |e| matches!(e, SceneError::Syntax { .. }),
         ),
@@ -823,4 +823,25 @@ fn the_default_grey_is_the_reference_renderers() {
         "{:#?}",
         report.warnings
     );
+}
+
+/// Values after `x y z` beyond a weight or a colour (`v x y z w r g b`,
+/// `v x y z r g b a`) are read as the reference renderer reads them: `x y
+/// z`, the rest ignored, with one warning; they must still be numbers.
+#[test]
+fn extra_vertex_values_are_ignored_with_a_warning() {
+    let dir = scratch("extra_vertex_values");
+    let obj = dir.join("x.obj");
+    std::fs::write(
+        &obj,
+        "v 0 0 0 1 0.5 0.5 0.5\nv 1 0 0 0.1 0.2 0.3 1\nv 0 1 0 1 2\nf 1 2 3\n",
+    )
+    .unwrap();
+    let (scene, report) = load_ok(&obj);
+    assert_eq!(
+        scene.triangles[0].v,
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    );
+    let w = report.warnings.join("\n");
+    assert!(w.contains("3 vertex line(s) with values beyond"), "{w}");
 }
