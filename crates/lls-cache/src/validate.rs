@@ -6,7 +6,7 @@ use std::path::Path;
 use crate::format::Sec;
 use crate::{Baked, CacheError};
 use lls_core::light::BLOCK_CDF_ONE;
-use lls_core::records::{PARTIAL_BLOCK, WIDE_BLOCK, partial_block_count};
+use lls_core::records::{PARTIAL_BLOCK, WIDE_BLOCK, bf16_value, partial_block_count};
 
 /// Is the bfloat16 `q` a finite, non-negative value (`-0` included), as
 /// the geometry of a partly visible entry must be? The test of
@@ -351,11 +351,13 @@ impl Validator<'_> {
         let partials = if geometry_bad { c.cell_partials } else { &[] };
         for (i, e) in partials.iter().enumerate() {
             if !geometry_ok(e.geometry_q) {
-                let g = f32::from_bits(u32::from(e.geometry_q) << 16);
                 return Err(v.bad(
                     Sec::CellPartials,
                     i,
-                    format!("geometry {g} is not finite and non-negative"),
+                    format!(
+                        "geometry {} is not finite and non-negative",
+                        bf16_value(e.geometry_q)
+                    ),
                 ));
             }
         }
@@ -538,19 +540,19 @@ impl Validator<'_> {
                     if u64::from(base) + u64::from(most) < n_vpls {
                         continue;
                     }
-                    let j = entries
-                        .iter()
-                        .position(|e| u64::from(base) + u64::from(e.vpl_low) >= n_vpls)
-                        .unwrap_or(0);
-                    return Err(CacheError::IndexOutOfRange {
-                        path: self.path.to_path_buf(),
-                        section: Sec::CellPartials.name(),
-                        index: (start + j) as u64,
-                        field: "vpl index",
-                        value: u64::from(base) + u64::from(entries[j].vpl_low),
-                        target: Sec::Vpls.name(),
-                        limit: n_vpls,
-                    });
+                    // A base below 2^31 plus a u16 fits a u32.
+                    for (j, e) in entries.iter().enumerate() {
+                        let vpl = base + u32::from(e.vpl_low);
+                        self.index(
+                            Sec::CellPartials,
+                            start + j,
+                            "vpl index",
+                            vpl,
+                            Sec::Vpls,
+                            c.vpls.len(),
+                        )?;
+                    }
+                    continue;
                 }
                 let at = (base & !WIDE_BLOCK) as usize;
                 let Some(whole) = c.partial_wide.get(at..at + len) else {
@@ -563,16 +565,15 @@ impl Validator<'_> {
                         ),
                     ));
                 };
-                if let Some(j) = whole.iter().position(|&x| u64::from(x) >= n_vpls) {
-                    return Err(CacheError::IndexOutOfRange {
-                        path: self.path.to_path_buf(),
-                        section: Sec::PartialWide.name(),
-                        index: (at + j) as u64,
-                        field: "vpl index",
-                        value: u64::from(whole[j]),
-                        target: Sec::Vpls.name(),
-                        limit: n_vpls,
-                    });
+                for (j, &vpl) in whole.iter().enumerate() {
+                    self.index(
+                        Sec::PartialWide,
+                        at + j,
+                        "vpl index",
+                        vpl,
+                        Sec::Vpls,
+                        c.vpls.len(),
+                    )?;
                 }
             }
         }

@@ -157,9 +157,6 @@ pub struct LoadReport {
 /// Name given to the default grey material in [`Scene::material_names`].
 pub const DEFAULT_MATERIAL_NAME: &str = "(default grey)";
 
-/// Kd of a material that defines none (the reference renderer's default).
-const MISSING_KD: [f32; 3] = DEFAULT_KD;
-
 /// Reads a text file: not a directory, readable, UTF-8.
 fn read_text(path: &Path) -> Result<String, SceneError> {
     if path.is_dir() {
@@ -395,9 +392,9 @@ fn finish_mtl(path: &Path, c: MtlCurrent, warnings: &mut Vec<String>) -> MtlMate
                 "{}: material `{}` has no Kd; using {:?}",
                 path.display(),
                 c.name,
-                MISSING_KD
+                DEFAULT_KD
             ));
-            MISSING_KD
+            DEFAULT_KD
         }
     };
     MtlMaterial {
@@ -929,7 +926,7 @@ fn scene_with_materials(tobj_materials: &[tobj::Material]) -> Scene {
     let mut scene = Scene::default();
     for m in tobj_materials {
         scene.materials.push(Material {
-            kd: tobj_color(m.diffuse, m, "Kd").unwrap_or(MISSING_KD),
+            kd: tobj_color(m.diffuse, m, "Kd").unwrap_or(DEFAULT_KD),
             ke: tobj_color(m.emissive, m, "Ke").unwrap_or([0.0; 3]),
         });
         scene.material_names.push(m.name.clone());

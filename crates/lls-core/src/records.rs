@@ -379,7 +379,7 @@ impl PartialEntry {
     /// The mean geometry term.
     #[inline]
     pub fn geometry(&self) -> f32 {
-        f32::from_bits(u32::from(self.geometry_q) << 16)
+        bf16_value(self.geometry_q)
     }
 
     /// The weight of the VPL (of flux luminance `lum`) in the cell's
@@ -412,8 +412,8 @@ pub struct PackedPartial {
 /// Flag of a block base ([`Baked::partial_bases`](crate::baked::Baked::partial_bases))
 /// whose block spans 2^16 VPL indices or more: its entries' indices are
 /// stored whole, from `partial_wide[base & !WIDE_BLOCK]` on, one per entry.
-/// Without the flag, the base is the VPL index of the block's first entry
-/// (below 2^31), and entry `i`'s index is `base + vpl_low`.
+/// Without the flag, the base is the least VPL index of the block's
+/// entries (below 2^31), and entry `i`'s index is `base + vpl_low`.
 pub const WIDE_BLOCK: u32 = 1 << 31;
 
 /// Appends one cell's partly visible `entries` (in increasing VPL order,
@@ -534,6 +534,13 @@ impl<'a> CellPartials<'a> {
     pub fn iter(&self) -> impl Iterator<Item = PartialEntry> + '_ {
         (0..self.len()).map_while(|i| self.get(i))
     }
+}
+
+/// The `f32` value of the bfloat16 bits `q` (the inverse of [`bf16_bits`]
+/// on its results).
+#[inline]
+pub fn bf16_value(q: u16) -> f32 {
+    f32::from_bits(u32::from(q) << 16)
 }
 
 /// The bfloat16 bits of `x` (finite): its upper 16 bits, rounded to nearest
